@@ -1,0 +1,174 @@
+"""The ``ccjax`` command line (also ``python -m ccjax``).
+
+The CLI prints float64 digits, so it enables x64 at start-up (the library
+itself never does).
+"""
+
+import argparse
+import os
+import sys
+import time
+from importlib import resources
+
+
+def builtin_cage(name: str) -> str:
+    """Path of a cage shipped with ccjax (``spot``)."""
+    path = resources.files("ccjax") / "_data" / "cages" / f"{name}.obj"
+    if not path.is_file():
+        raise SystemExit(f"ccjax: no built-in cage named {name!r}")
+    return str(path)
+
+
+def _resolve(path: str) -> str:
+    if path.startswith("builtin:"):
+        return builtin_cage(path.split(":", 1)[1])
+    return path
+
+
+def _cmd_info(args):
+    from ._io import read_obj
+    from ._topology import analyse
+
+    cage = read_obj(_resolve(args.cage), ignore_tags=args.ignore_tags)
+    topo = analyse(cage)
+    print(f"{args.cage}: {cage!r}")
+    print(topo.summary())
+    import numpy as np
+
+    for label, mask in (("interior", ~topo.vertex_boundary), ("boundary", topo.vertex_boundary)):
+        used = mask & (topo.vertex_kind != 0)
+        if used.any():
+            vals, counts = np.unique(topo.vertex_valence[used], return_counts=True)
+            hist = ", ".join(f"{v}: {c}" for v, c in zip(vals, counts))
+            print(f"{label} valences: {hist}")
+    if topo.unused_vertices.size:
+        print(f"unused vertices: {topo.unused_vertices[:20].tolist()}")
+    return 0
+
+
+def _cmd_refine(args):
+    from ._io import read_obj, write_obj
+    from ._refine import refine
+
+    cage = read_obj(_resolve(args.cage), ignore_tags=args.ignore_tags)
+    t0 = time.perf_counter()
+    r = refine(cage, args.levels)
+    dt = time.perf_counter() - t0
+    write_obj(args.output, r.cage, overwrite=args.overwrite,
+              comment=f"ccjax refine: {args.levels} Catmull-Clark level(s) of {args.cage}")
+    print(f"{cage!r} -> {r.cage!r} in {dt:.2f} s, written to {args.output}", file=sys.stderr)
+    return 0
+
+
+def _read_queries(path):
+    import numpy as np
+
+    from ._cage import CageError
+
+    faces, us, vs = [], [], []
+    with open(path, encoding="utf-8") as fh:
+        for lineno, line in enumerate(fh, 1):
+            line = line.split("#", 1)[0].strip()
+            if not line:
+                continue
+            parts = line.split()
+            if len(parts) != 3:
+                raise CageError(f"{path}, line {lineno}: expected 'ptexface u v', got {line!r}")
+            try:
+                f = int(parts[0])
+                u = float(parts[1])
+                v = float(parts[2])
+            except ValueError:
+                raise CageError(f"{path}, line {lineno}: cannot parse {line!r} as 'ptexface u v'") from None
+            faces.append(f)
+            us.append(u)
+            vs.append(v)
+    if not faces:
+        raise CageError(f"{path}: no queries")
+    return np.array(faces, np.int64), np.array(us), np.array(vs)
+
+
+def _cmd_eval(args):
+    import numpy as np
+
+    from ._io import read_obj
+    from ._surface import Surface
+
+    cage = read_obj(_resolve(args.cage), ignore_tags=args.ignore_tags)
+    if args.queries is None:
+        rng = np.random.default_rng(0)
+        surface = Surface(cage)
+        face = np.arange(min(5, surface.num_ptex))
+        u = rng.random(face.size)
+        v = rng.random(face.size)
+    else:
+        face, u, v = _read_queries(args.queries)
+        surface = Surface(cage)
+    if args.output and os.path.exists(args.output) and not args.overwrite:
+        raise SystemExit(f"ccjax: {args.output} exists; pass --overwrite to replace it")
+    out = surface.evaluate(face, u, v, order=args.order)
+    cols = [out.position]
+    if args.order >= 1:
+        cols += [out.du, out.dv]
+    if args.order >= 2:
+        cols += [out.duu, out.duv, out.dvv]
+    data = np.concatenate([np.asarray(c, np.float64) for c in cols], axis=1)
+    lines = [f"{f} {uu:.17g} {vv:.17g} " + " ".join(f"{x:.17g}" for x in row)
+             for f, uu, vv, row in zip(face, u, v, data)]
+    text = "\n".join(lines) + "\n"
+    if args.output:
+        tmp = args.output + ".tmp"
+        with open(tmp, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, args.output)
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="ccjax", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def common(p):
+        p.add_argument("--ignore-tags", action="store_true",
+                       help="skip OpenSubdiv 't' tag lines (creases, corners, holes) instead of refusing")
+
+    p = sub.add_parser("info", help="validate a cage and print its topology")
+    p.add_argument("cage", help="polygon OBJ file, or builtin:spot")
+    common(p)
+    p.set_defaults(func=_cmd_info)
+
+    p = sub.add_parser("refine", help="exact Catmull-Clark refinement (edge-only boundary rule)")
+    p.add_argument("cage")
+    p.add_argument("-o", "--output", required=True)
+    p.add_argument("--levels", type=int, default=1)
+    p.add_argument("--overwrite", action="store_true")
+    common(p)
+    p.set_defaults(func=_cmd_refine)
+
+    p = sub.add_parser("eval", help="evaluate the exact limit surface at (ptexface, u, v) queries")
+    p.add_argument("cage")
+    p.add_argument("queries", nargs="?", help="text file of 'ptexface u v' lines (# comments); "
+                   "without it, 5 random points of the first faces")
+    p.add_argument("--order", type=int, choices=(0, 1, 2), default=1)
+    p.add_argument("-o", "--output")
+    p.add_argument("--overwrite", action="store_true")
+    common(p)
+    p.set_defaults(func=_cmd_eval)
+
+    args = parser.parse_args(argv)
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from ._cage import CageError
+
+    try:
+        return args.func(args)
+    except FileExistsError as exc:
+        print(f"ccjax: error: {exc.filename or exc} exists; pass --overwrite to replace it",
+              file=sys.stderr)
+        return 2
+    except (CageError, ValueError, OSError) as exc:
+        print(f"ccjax: error: {exc}", file=sys.stderr)
+        return 2

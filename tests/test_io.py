@@ -1,0 +1,370 @@
+"""Tests of polygon-preserving OBJ reading / writing (ccjax._io)."""
+
+import os
+import re
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ccjax._cage import Cage, CageError
+from ccjax._io import read_obj, write_obj
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+SPOT = SHARED / "data" / "keenan_spot" / "spot_control_mesh.obj"
+OSD_SHAPES = SHARED / "reference" / "opensubdiv_shapes"
+
+
+def need(path):
+    if not path.exists():
+        pytest.skip(f"{path} not available")
+    return path
+
+
+def write_text(tmp_path, text, name="cage.obj"):
+    path = tmp_path / name
+    path.write_bytes(text.encode("utf-8") if isinstance(text, str) else text)
+    return path
+
+
+def bits(a):
+    return np.ascontiguousarray(np.asarray(a, dtype=np.float64)).view(np.int64)
+
+
+def assert_same_cage(a, b):
+    assert a.vertices.dtype == b.vertices.dtype == np.float64
+    np.testing.assert_array_equal(bits(a.vertices), bits(b.vertices))  # bit-exact, -0.0 too
+    np.testing.assert_array_equal(a.face_vertices, b.face_vertices)
+    np.testing.assert_array_equal(a.face_offsets, b.face_offsets)
+    if a.uvs is None:
+        assert b.uvs is None and b.face_uvs is None
+    else:
+        np.testing.assert_array_equal(bits(a.uvs), bits(b.uvs))
+        np.testing.assert_array_equal(a.face_uvs, b.face_uvs)
+
+
+def mixed_cage():
+    """A tri, a quad and a pentagon with face-varying uvs and awkward floats."""
+    vertices = np.array([
+        [0.1, 0.2, 0.3],
+        [1e-300, -0.0, 5e-324],                       # tiny, signed zero, subnormal
+        [1.7976931348623157e308, -1 / 3, 2.0 ** -1074],
+        [np.float32(0.1), 123456789.123456789, -2.5e-17],
+        [np.pi, np.e, -1e300],
+        [0.0, 1.0, -1.0],
+        [7.0, 8.0, 9.0],
+    ])
+    faces = [[0, 1, 2], [0, 2, 3, 4], [4, 3, 5, 6, 1]]
+    uvs = np.array([[0.1, 0.9], [-0.0, 1 / 3], [0.5, 0.25], [1e-310, 1.0], [0.7, 0.3]])
+    face_uvs = np.array([0, 1, 2, 3, 2, 1, 0, 4, 3, 2, 1, 0])
+    base = Cage(vertices, faces)
+    return Cage.from_flat(vertices, base.face_vertices, base.face_offsets,
+                          uvs=uvs, face_uvs=face_uvs)
+
+
+# --------------------------------------------------------------------- round trips
+
+def test_round_trip_mixed_cage_bit_exact(tmp_path):
+    cage = mixed_cage()
+    path = tmp_path / "mixed.obj"
+    write_obj(path, cage)
+    back = read_obj(path)
+    assert_same_cage(cage, back)
+    assert back.face_sizes.tolist() == [3, 4, 5]
+    assert np.signbit(back.vertices[1, 1])           # -0.0 is kept
+    text = path.read_text()
+    assert "f 1/1 2/2 3/3\n" in text
+    assert "f 5/5 4/4 6/3 7/2 2/1\n" in text
+
+
+def test_round_trip_without_uvs(tmp_path):
+    cage = Cage(mixed_cage().vertices, [[0, 1, 2], [0, 2, 3, 4]])
+    path = tmp_path / "nouv.obj"
+    write_obj(path, cage)
+    assert "vt" not in path.read_text()
+    assert "f 1 3 4 5\n" in path.read_text()
+    assert_same_cage(cage, read_obj(path))
+
+
+def test_round_trip_float32_vertices(tmp_path):
+    v32 = np.array([[0.1, 0.2, 0.3], [1, 0, 0], [0, 1, 0]], dtype=np.float32)
+    cage = Cage(v32, [[0, 1, 2]])
+    write_obj(tmp_path / "f32.obj", cage)
+    back = read_obj(tmp_path / "f32.obj")
+    np.testing.assert_array_equal(back.vertices, v32.astype(np.float64))
+
+
+def test_write_comment(tmp_path):
+    path = tmp_path / "c.obj"
+    write_obj(path, mixed_cage(), comment="made by a test\nsecond line")
+    lines = path.read_text().splitlines()
+    assert lines[:2] == ["# made by a test", "# second line"]
+    assert_same_cage(mixed_cage(), read_obj(path))
+
+
+def test_spot_counts_and_round_trip(tmp_path):
+    cage = read_obj(need(SPOT))
+    assert cage.num_vertices == 188 and cage.num_faces == 180
+    sizes, counts = np.unique(cage.face_sizes, return_counts=True)
+    assert dict(zip(sizes.tolist(), counts.tolist())) == {3: 4, 4: 160, 5: 16}
+    assert cage.uvs is not None and cage.uvs.shape == (267, 2)
+    assert cage.face_uvs.shape == cage.face_vertices.shape
+    # the first face line of the file, exactly
+    first_f = next(line for line in SPOT.read_text().splitlines() if line.startswith("f "))
+    toks = [t.split("/") for t in first_f.split()[1:]]
+    n0 = cage.face_sizes[0]
+    assert cage.face_vertices[:n0].tolist() == [int(t[0]) - 1 for t in toks]
+    assert cage.face_uvs[:n0].tolist() == [int(t[1]) - 1 for t in toks]
+    out = tmp_path / "spot.obj"
+    write_obj(out, cage)
+    assert_same_cage(cage, read_obj(out))
+
+
+def test_opensubdiv_shapes_read(tmp_path):
+    """Every reference shape reads with ignore_tags (bar one deliberately degenerate face)."""
+    need(OSD_SHAPES)
+    for path in sorted(OSD_SHAPES.glob("*.obj")):
+        try:
+            cage = read_obj(path, ignore_tags=True)
+        except CageError as e:
+            # catmark_nonman_edges has `f 67/75 67/76 68/77 68/78` (2 distinct vertices)
+            assert path.name == "catmark_nonman_edges.obj", str(e)
+            assert "line 215: face has fewer than 3 distinct vertices" in str(e)
+            continue
+        assert cage.num_faces > 0
+
+
+# ------------------------------------------------------------------- accepted syntax
+
+def test_syntax_variants(tmp_path):
+    text = (
+        "# a comment\n"
+        "mtllib things.mtl\n"
+        "o thing\n"
+        "\n"
+        "v 0 0 0 1.0\n"                 # w component
+        "v 1 0 0 0.5 0.5 0.5\n"         # vertex colours
+        "v 1 1 0   # trailing comment\n"
+        "v 0 1 0\n"
+        "\tv 2 0 0\n"                    # leading whitespace
+        "vt 0 0\n"
+        "vt 1 0 0\n"                    # vt with w
+        "vt 1 1\n"
+        "vt 0.5\n"                      # vt with u only (v = 0)
+        "vn 0 0 1\n"
+        "g group1\n"
+        "usemtl red\n"
+        "s 1\n"
+        "f 1/1/1 2/2/1 3/3/1 4/4/1\n"
+        "s off\n"
+        "f -4/-4 -3/-3 -1/-1\n"        # relative indices (v and vt)
+        "l 1 2\n"
+        "p 3\n"
+        "f 2/2 5/4 \\\n"                # continuation line
+        "  3/3\n"
+        "f 3/1/1 5/2/1 4/3/1 \n"
+    )
+    cage = read_obj(write_text(tmp_path, text))
+    assert cage.num_vertices == 5 and cage.num_faces == 4
+    np.testing.assert_array_equal(cage.vertices[1], [1, 0, 0])
+    np.testing.assert_array_equal(cage.vertices[4], [2, 0, 0])
+    np.testing.assert_array_equal(cage.uvs, [[0, 0], [1, 0], [1, 1], [0.5, 0]])
+    assert [f.tolist() for f in cage.faces] == [[0, 1, 2, 3], [1, 2, 4], [1, 4, 2], [2, 4, 3]]
+    assert cage.face_uvs.tolist() == [0, 1, 2, 3, 0, 1, 3, 1, 3, 2, 0, 1, 2]
+
+
+def test_crlf_bom_and_vertex_normal_tokens(tmp_path):
+    text = "\ufeffv 0 0 0\r\nv 1 0 0\r\nv 0 1 0\r\nvn 0 0 1\r\nf 1//1 2//1 3//1\r\n"
+    cage = read_obj(write_text(tmp_path, text))
+    assert cage.uvs is None and cage.faces[0].tolist() == [0, 1, 2]
+
+
+def test_negative_vertex_indices_are_relative(tmp_path):
+    text = "v 0 0 0\nv 1 0 0\nv 0 1 0\nf -3 -2 -1\nv 1 1 0\nf -4 -3 -1\nf -1 -2 -3\n"
+    cage = read_obj(write_text(tmp_path, text))
+    assert [f.tolist() for f in cage.faces] == [[0, 1, 2], [0, 1, 3], [3, 2, 1]]
+
+
+def test_forward_positive_reference_allowed(tmp_path):
+    cage = read_obj(write_text(tmp_path, "v 0 0 0\nf 1 2 3\nv 1 0 0\nv 0 1 0\n"))
+    assert cage.faces[0].tolist() == [0, 1, 2]
+
+
+def test_vt_lines_unused_by_faces_are_dropped(tmp_path):
+    cage = read_obj(write_text(tmp_path, "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nf 1 2 3\n"))
+    assert cage.uvs is None and cage.face_uvs is None
+
+
+def test_repeated_vertex_with_three_distinct_is_read(tmp_path):
+    text = "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3 2\n"
+    cage = read_obj(write_text(tmp_path, text))
+    assert cage.faces[0].tolist() == [0, 1, 2, 1]
+
+
+def test_unknown_statements_warn_once(tmp_path):
+    text = "cstype bspline\nv 0 0 0\nv 1 0 0\nv 0 1 0\ncurv 0 1 1 2\nf 1 2 3\ncurv 0 1 2 3\n"
+    path = write_text(tmp_path, text)
+    with pytest.warns(UserWarning, match=r"'cstype' x1 \(first at line 1\), 'curv' x2 "
+                                         r"\(first at line 5\)") as record:
+        cage = read_obj(path)
+    assert len(record) == 1
+    assert cage.num_faces == 1
+
+
+# ---------------------------------------------------------------------------- tags
+
+def test_tags_refused_and_ignored(tmp_path):
+    text = ("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n"
+            "t crease 2/1/0 0 1 3.0\nt corner 1/1/0 2 4.0\n")
+    path = write_text(tmp_path, text)
+    with pytest.raises(CageError, match=re.escape(f"{path}, line 6: OpenSubdiv tag 'crease'")
+                       + ".*not supported yet.*ignore_tags=True"):
+        read_obj(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        cage = read_obj(path, ignore_tags=True)
+    assert cage.num_faces == 1
+
+
+def test_opensubdiv_crease_file(tmp_path):
+    path = need(OSD_SHAPES / "catmark_cube_creases0.obj")
+    with pytest.raises(CageError, match=re.escape(f"{path}, line 56: OpenSubdiv tag 'crease'")):
+        read_obj(path)
+    cage = read_obj(path, ignore_tags=True)
+    assert cage.num_vertices == 8 and cage.num_faces == 6 and cage.uvs.shape == (14, 2)
+
+
+@pytest.mark.parametrize("tag", ["corner", "hole", "interpolateboundary"])
+def test_other_tags_named(tmp_path, tag):
+    path = write_text(tmp_path, f"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nt {tag} 1/1/0 0 1\n")
+    with pytest.raises(CageError, match=re.escape(f"line 5: OpenSubdiv tag '{tag}'")):
+        read_obj(path)
+
+
+# ---------------------------------------------------------------------- malformed
+
+TRI = "v 0 0 0\nv 1 0 0\nv 0 1 0\n"
+
+MALFORMED = [
+    # (file text, 1-based line of the error, regex for what is wrong)
+    ("v 0 0 0\nv 1 x 0\nv 0 1 0\nf 1 2 3\n", 2, r"bad number 'x' in vertex coordinates"),
+    ("v 0 0 0\nv 1 0\nv 0 1 0\nf 1 2 3\n", 2, r"needs 3 coordinates.* has 2"),
+    ("v 0 0 0\nv\nv 0 1 0\nf 1 2 3\n", 2, r"needs 3 coordinates.* has 0"),
+    (TRI + "vt 0 zero\nf 1/1 2/1 3/1\n", 4, r"bad number 'zero' in texture coordinates"),
+    (TRI + "vt\nf 1/1 2/1 3/1\n", 4, r"'vt' line needs at least 1 coordinate"),
+    (TRI + "f 0 1 2\n", 4, r"vertex index 0 is invalid"),
+    (TRI + "f 1 2 3\nf 1 2 4\n", 5, r"vertex index 4 is out of range: the file has 3 vertices"),
+    (TRI + "f 1 2 99999999999999999999999\n", 4, r"vertex index \(huge\) is out of range"),
+    ("v 0 0 0\nv 1 0 0\nf -1 -2 -3\nv 0 1 0\n", 3,
+     r"relative vertex index -3 is out of range: only 2 vertices are defined before"),
+    (TRI + "vt 0 0\nf 1/1 2/2 3/1\n", 5,
+     r"texture \(vt\) index 2 is out of range: the file has 1 texture coordinates"),
+    (TRI + "vt 0 0\nf 1/1 2/-2 3/1\n", 5, r"relative texture \(vt\) index -2 is out of range"),
+    (TRI + "vt 0 0\nf 1/0 2/1 3/1\n", 5, r"texture \(vt\) index 0 is invalid"),
+    (TRI + "f 1/1 2/1 3/1\n", 4, r"texture \(vt\) index 1 is out of range: the file has 0"),
+    (TRI + "f 1 2 3\nf 1 2 2\n", 5, r"fewer than 3 distinct vertices"),
+    (TRI + "f 1 -1 3\n", 4, r"fewer than 3 distinct vertices"),
+    (TRI + "f 1 2\n", 4, r"at least 3 corners, this one has 2"),
+    (TRI + "f\n", 4, r"at least 3 corners, this one has 0"),
+    ("v 0 0 0\nv 1 nan 0\nv 0 1 0\nf 1 2 3\n", 2, r"vertex 2 has a non-finite coordinate"),
+    ("v 0 0 0\nv 1 0 0\nv 0 1 -inf\nf 1 2 3\n", 3, r"vertex 3 has a non-finite coordinate"),
+    ("v 0 0 0\nv 1 0 0\nv 0 1 1e999\nf 1 2 3\n", 3, r"non-finite"),
+    (TRI + "vt 0 0\nvt inf 0\nf 1/1 2/2 3/1\n", 5, r"texture coordinate 2 is non-finite"),
+    (TRI + "vt 0 0\nf 1/1 2/1 3/1\nf 1 2 3\n", 6,
+     r"this face has no texture \(vt\) indices but the first face \(line 5\) has"),
+    (TRI + "vt 0 0\nf 1 2 3\nf 3/1 2/1 1/1\n", 6,
+     r"this face has texture \(vt\) indices but the first face \(line 5\) has no"),
+    (TRI + "vt 0 0\nf 1/1 2 3/1\n", 5, r"mixes corners with and without texture"),
+    (TRI + "f 1/1/1/1 2 3\n", 4, r"bad face corner '1/1/1/1'"),
+    (TRI + "f 1 two 3\n", 4, r"bad vertex index 'two'"),
+    (TRI + "f 1 2.0 3\n", 4, r"bad vertex index '2.0'"),
+    (TRI + "vt 0 0\nf 1/1 2/x 3/1\n", 5, r"bad texture index 'x'"),
+    (TRI + "f 1//n 2//1 3//1\n", 4, r"bad normal index 'n'"),
+    (TRI + "f /1 2 3\n", 4, r"has no vertex index"),
+]
+
+
+@pytest.mark.parametrize("text, line, what", MALFORMED)
+def test_malformed(tmp_path, text, line, what):
+    path = write_text(tmp_path, text, name="bad_cage.obj")
+    with pytest.raises(CageError, match=re.escape(f"{path}, line {line}: ") + ".*" + what):
+        read_obj(path)
+
+
+def test_malformed_line_numbers_survive_crlf_and_comments(tmp_path):
+    text = "# header\r\n\r\nv 0 0 0\r\nv 1 0 0\r\n# c\r\nv 0 1 0\r\nf 1 2 4\r\n"
+    path = write_text(tmp_path, text)
+    with pytest.raises(CageError, match=re.escape(f"{path}, line 7: vertex index 4")):
+        read_obj(path)
+
+
+def test_malformed_after_continuation(tmp_path):
+    text = "v 0 0 \\\n 0\nv 1 0 0\nv 0 1 0\nf 1 2 \\\n 3\nf 1 2 4\n"
+    path = write_text(tmp_path, text)
+    assert read_obj(write_text(tmp_path, text[:-8], "ok.obj")).num_faces == 1
+    with pytest.raises(CageError, match=re.escape(f"{path}, line 7: vertex index 4")):
+        read_obj(path)
+
+
+def test_non_utf8(tmp_path):
+    path = write_text(tmp_path, b"v 0 0 0\nv 1 0 0\n# caf\xe9\nv 0 1 0\nf 1 2 3\n")
+    with pytest.raises(CageError, match=re.escape(f"{path}, line 3: ") + ".*not valid UTF-8"):
+        read_obj(path)
+
+
+def test_no_faces(tmp_path):
+    path = write_text(tmp_path, TRI + "# no faces here\n")
+    with pytest.raises(CageError, match=re.escape(str(path)) + r".*no faces"):
+        read_obj(path)
+    empty = write_text(tmp_path, "", name="empty.obj")
+    with pytest.raises(CageError, match=re.escape(str(empty)) + r".*no faces"):
+        read_obj(empty)
+
+
+def test_missing_and_unreadable_files(tmp_path):
+    missing = tmp_path / "nope.obj"
+    with pytest.raises(CageError, match=re.escape(repr(str(missing))) + " does not exist"):
+        read_obj(missing)
+    with pytest.raises(FileNotFoundError):         # also a FileNotFoundError
+        read_obj(missing)
+    with pytest.raises(CageError, match="is a directory"):
+        read_obj(tmp_path)
+
+
+# ------------------------------------------------------------------------- writing
+
+def test_write_refuses_existing_file(tmp_path):
+    path = tmp_path / "keep.obj"
+    path.write_text("precious\n")
+    with pytest.raises(FileExistsError, match=re.escape(repr(str(path))) + ".*overwrite=True"):
+        write_obj(path, mixed_cage())
+    assert path.read_text() == "precious\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.obj"]   # no temp file left
+    write_obj(path, mixed_cage(), overwrite=True)
+    assert_same_cage(mixed_cage(), read_obj(path))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.obj"]
+
+
+def test_write_refuses_non_finite_and_keeps_old_file(tmp_path):
+    path = tmp_path / "keep.obj"
+    path.write_text("precious\n")
+    bad = mixed_cage().with_vertices(np.where(np.eye(7, 3, dtype=bool), np.nan, 1.0))
+    with pytest.raises(CageError, match=r"vertices \[0, 1, 2\] have nan"):
+        write_obj(path, bad, overwrite=True)
+    assert path.read_text() == "precious\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.obj"]
+
+
+def test_write_missing_directory(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        write_obj(tmp_path / "no" / "such" / "dir.obj", mixed_cage())
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_write_accepts_str_path_and_respects_umask(tmp_path):
+    path = str(tmp_path / "s.obj")
+    write_obj(path, mixed_cage())
+    umask = os.umask(0)
+    os.umask(umask)
+    assert os.stat(path).st_mode & 0o777 == 0o666 & ~umask
