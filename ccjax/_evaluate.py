@@ -1,0 +1,311 @@
+"""The jitted limit-surface kernel: per query, weights over a leaf's control points.
+
+Every query (ptex face, u, v) finds its leaf in the patch plan's lookup grid,
+maps (u, v) into the leaf frame x = A (u, v) + b, and computes the weights of
+the leaf's S control points (rows of the plan's sparse matrix M) for the
+position and the requested derivatives:
+
+* REGULAR leaf: the bicubic B-spline weights at x.
+* EIGEN leaf: level n = floor(-log2 max(x)) + 1 (an integer, from frexp),
+  sub-patch k and its parameter t, then weights b(t) G_k J^(n-1) T^-1 with the
+  lambda = 1 term kept out of every derivative (so no cancellation near the
+  vertex). At the vertex itself (max(x) < 2^-(n_cap - 1), n_cap = 500 in
+  float64, 60 in float32) the position is the limit point, the parametric
+  derivatives are returned as zero (they are 0 or unbounded there, depending
+  on the valence), and the normal is the limit of the normal along the
+  diagonal u = v of the configuration (see DESIGN.md section 2).
+
+Derivatives are chained back to the user's (u, v) through A. Data arrays are
+pytree leaves of ``SurfaceData`` (arguments of the jitted function, never
+closed-over constants).
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._bspline import num_derivatives, patch_weights
+
+class SurfaceData(eqx.Module):
+    """The device-side arrays of a Surface (all pytree leaves)."""
+
+    m_rows: jax.Array  # (nnz,) int32
+    m_cols: jax.Array  # (nnz,) int32
+    m_vals: jax.Array  # (nnz,) float64 (cast to the control points' dtype)
+    lookup: jax.Array  # (P, G, G) int32
+    leaf_kind: jax.Array  # (L,) int32
+    leaf_A: jax.Array  # (L, 2, 2)
+    leaf_b: jax.Array  # (L, 2)
+    leaf_index: jax.Array  # (L,)
+    reg_idx: jax.Array  # (R, 16)
+    eig_idx: jax.Array  # (E, Kmax)
+    eig_cfg: jax.Array  # (E,)
+    lam: jax.Array  # (C, Kmax) eigenvalues, padded with 0
+    jordan: jax.Array  # (C,) r of the 2x2 Jordan block, -1 if none
+    tinv: jax.Array  # (C, Kmax, Kmax)
+    coef: jax.Array  # (C, 3, 16, Kmax)
+    wnormal: jax.Array  # (C, Kmax, Kmax) limit-normal pair weights
+    num_points: int = eqx.field(static=True)
+    grid: int = eqx.field(static=True)
+    kmax: int = eqx.field(static=True)
+
+
+def surface_data(plan) -> SurfaceData:
+    """Pack a PatchPlan into SurfaceData (NumPy arrays; jnp conversion at call time)."""
+    M = plan.M.tocoo()
+    C = max(len(plan.tables), 1)
+    K = plan.kmax
+    lam = np.zeros((C, K))
+    jordan = np.full(C, -1, dtype=np.int32)
+    tinv = np.zeros((C, K, K))
+    coef = np.zeros((C, 3, 16, K))
+    wnormal = np.zeros((C, K, K))
+    for c, t in enumerate(plan.tables):
+        wnormal[c, :t.K, :t.K] = limit_normal_weights(t)
+        lam[c, :t.K] = t.eigenvalues
+        jordan[c] = t.jordan
+        tinv[c, :t.K, :t.K] = t.Tinv
+        coef[c, :, :, :t.K] = t.G
+    eig_idx = plan.eig_idx if plan.eig_idx.size else np.zeros((1, K), np.int32)
+    reg_idx = plan.reg_idx if plan.reg_idx.size else np.zeros((1, 16), np.int32)
+    return SurfaceData(
+        m_rows=np.asarray(M.row, np.int32), m_cols=np.asarray(M.col, np.int32),
+        m_vals=np.asarray(M.data, np.float64), lookup=plan.lookup,
+        leaf_kind=plan.leaf_kind, leaf_A=plan.leaf_A, leaf_b=plan.leaf_b,
+        leaf_index=plan.leaf_index, reg_idx=reg_idx, eig_idx=eig_idx,
+        eig_cfg=plan.eig_cfg if plan.eig_cfg.size else np.zeros(1, np.int32),
+        lam=lam, jordan=jordan, tinv=tinv, coef=coef, wnormal=wnormal,
+        num_points=int(plan.M.shape[0]), grid=int(plan.lookup.shape[1]), kmax=int(K))
+
+
+def _ipow(x, n, bits: int = 21):
+    """x ** n for an integer array n in [0, 2^bits) by binary powering: exact-ish, no log, no NaN."""
+    x = jax.lax.stop_gradient(x)
+    result = jnp.ones_like(x)
+    base = x
+    for bit in range(bits):
+        result = jnp.where((n >> bit) & 1, result * base, result)
+        base = base * base
+    return result
+
+
+def _level(m, n_cap):
+    """Integer n = floor(-log2 m) + 1 for m in (0, 2), clipped to [1, n_cap]."""
+    mant, e = jnp.frexp(m)
+    n = 1 - e + (mant == 0.5).astype(e.dtype)
+    return jnp.clip(n, 1, n_cap)
+
+
+def _eigen_weights(d: SurfaceData, eidx, x, order, dtype):
+    """(nd, Kmax) weights of the configuration points in the configuration frame x.
+
+    Returns (w, at_vertex).
+    """
+    n_cap = 500 if dtype == jnp.float64 else 60
+    cfg = d.eig_cfg[eidx]
+    lam = d.lam[cfg].astype(dtype)
+    r = d.jordan[cfg]
+    K = d.kmax
+    m = jnp.maximum(x[0], x[1])
+    at_vertex = m < 2.0 ** (1 - n_cap)
+    m_safe = jnp.where(at_vertex, 1.0, m)
+    n = _level(m_safe, n_cap)
+    scale = jnp.ldexp(jnp.ones((), dtype), n - 1)
+    us = jnp.where(at_vertex, 0.75, x[0] * scale)
+    vs = jnp.where(at_vertex, 0.75, x[1] * scale)
+    hu = us >= 0.5
+    hv = vs >= 0.5
+    k = jnp.where(hu & ~hv, 0, jnp.where(hu & hv, 1, 2))
+    tu = jnp.where(hu, 2.0 * us - 1.0, 2.0 * us)
+    tv = jnp.where(hv, 2.0 * vs - 1.0, 2.0 * vs)
+    order_n = max(order, 1)
+    b = patch_weights(tu, tv, order_n).astype(dtype)  # (nd, 16)
+    y = b @ d.coef[cfg, k].astype(dtype)  # (nd, K)
+    idx = jnp.arange(K)
+    is_r1 = (idx == r + 1) & (r >= 0)
+    y_r = jnp.where(r >= 0, y[:, jnp.maximum(r, 0)], 0.0)  # (nd,)
+    lam_r = jnp.where(r >= 0, lam[jnp.maximum(r, 0)], 0.0)
+
+    def coefficients(nm1, lam_scaled, lam_r_scaled, jscale):
+        p = _ipow(lam_scaled, nm1)
+        jterm = jnp.where(nm1 >= 1, nm1.astype(dtype) * _ipow(lam_r_scaled, jnp.maximum(nm1 - 1, 0)),
+                          0.0)
+        return p, jterm * jscale
+
+    nm1 = n - 1
+    p, jt = coefficients(nm1, lam, lam_r, 1.0)
+    c = y * p[None, :] + is_r1[None, :] * (y_r * jt)[:, None]
+    nd = num_derivatives(order_n)
+    # lambda = 1 term: exactly 1 in the position, exactly 0 in every derivative
+    first = (idx == 0)[None, :]
+    c = jnp.where(first, jnp.where(jnp.arange(nd)[:, None] == 0, 1.0, 0.0), c)
+    dscale = jnp.array([1.0, 2.0, 2.0, 4.0, 4.0, 4.0][:nd], dtype)
+    # 2^n per derivative: (2^(n-1)) * 2 keeps it exact
+    powers = jnp.array([0, 1, 1, 2, 2, 2][:nd])
+    c = c * jnp.where(powers[:, None] == 0, 1.0,
+                      dscale[:, None] * jnp.power(scale, powers.astype(dtype))[:, None])
+    tinv = d.tinv[cfg].astype(dtype)
+    w = c @ tinv  # (nd, K)
+
+    w = jnp.where(at_vertex, jnp.where(jnp.arange(nd)[:, None] == 0, tinv[0][None, :], 0.0), w)
+    return w[:num_derivatives(order)], at_vertex
+
+
+def _chain(w, A, order):
+    """Map weights from the leaf frame x to the user's (u, v): x = A (u, v) + b."""
+    out = [w[0]]
+    if order >= 1:
+        out += [A[0, 0] * w[1] + A[1, 0] * w[2], A[0, 1] * w[1] + A[1, 1] * w[2]]
+    if order >= 2:
+        xx, xy, yy = w[3], w[4], w[5]
+
+        def h(c, e):
+            return (A[0, c] * A[0, e] * xx + (A[0, c] * A[1, e] + A[1, c] * A[0, e]) * xy
+                    + A[1, c] * A[1, e] * yy)
+
+        out += [h(0, 0), h(0, 1), h(1, 1)]
+    return jnp.stack(out)
+
+
+def query_weights(d: SurfaceData, face, u, v, order: int, dtype):
+    """Weights for one query.
+
+    Returns (idx (S,), w (nd, S), at_vertex, eigen patch index, orientation
+    sign of the leaf frame).
+    """
+    g = d.grid
+    i = jnp.clip(jnp.floor(u * g).astype(jnp.int32), 0, g - 1)
+    j = jnp.clip(jnp.floor(v * g).astype(jnp.int32), 0, g - 1)
+    leaf = d.lookup[face, i, j]
+    A = d.leaf_A[leaf].astype(dtype)
+    x = A @ jnp.stack([u, v]).astype(dtype) + d.leaf_b[leaf].astype(dtype)
+    kind = d.leaf_kind[leaf]
+    li = d.leaf_index[leaf]
+    S = max(16, d.kmax)
+    # regular
+    ridx = d.reg_idx[jnp.where(kind == 0, li, 0)]
+    wr = patch_weights(x[0], x[1], order).astype(dtype)
+    wr = jnp.pad(wr, ((0, 0), (0, S - 16)))
+    ridx = jnp.pad(ridx, (0, S - 16))
+    # eigen
+    eidx = jnp.where(kind == 1, li, 0)
+    we, at_vertex = _eigen_weights(d, eidx, x, order, dtype)
+    pad = S - d.kmax
+    we = jnp.pad(we, ((0, 0), (0, pad)))
+    iidx = jnp.pad(d.eig_idx[eidx], (0, pad))
+    is_e = kind == 1
+    w = jnp.where(is_e, we, wr)
+    idx = jnp.where(is_e, iidx, ridx)
+    w = _chain(w, A, order)
+    orient = jnp.sign(A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0])
+    return idx, w, is_e & at_vertex, eidx, orient
+
+
+def all_points(d: SurfaceData, X):
+    """(num_points, 3): every leaf control point (cage, refined and phantom points)."""
+    vals = d.m_vals.astype(X.dtype)
+    return jax.ops.segment_sum(vals[:, None] * X[d.m_cols], d.m_rows, num_segments=d.num_points)
+
+
+def vertex_normals(d: SurfaceData, P):
+    """(E, 3) limit normal (unnormalised) at the extraordinary vertex of every eigen patch.
+
+    sum_ij W_ij Chat_i x Chat_j in the configuration frame, with W the leading
+    pairs of the tangents' eigen-expansion (see ``limit_normal_weights``).
+    """
+    dtype = P.dtype
+    C0 = P[d.eig_idx]  # (E, K, 3)
+    tinv = d.tinv[d.eig_cfg].astype(dtype)
+    chat = jnp.einsum("eij,ejc->eic", tinv, C0 - C0[:, :1, :])
+    wc = jnp.einsum("eij,ejc->eic", d.wnormal[d.eig_cfg].astype(dtype), chat)
+    return jnp.sum(jnp.cross(chat, wc), axis=1)
+
+
+def limit_normal_weights(table, tol=1e-10):
+    """(K, K) antisymmetric W with limit normal at the vertex = sum_ij W_ij Chat_i x Chat_j.
+
+    Along the diagonal (t = (1/2, 1/2) of sub-patch k = 2 at level n), the
+    tangents are sum_i c_i(n) a_i Chat_i with c_i = lambda_i^(n-1), plus, for a
+    Jordan block at (r, r+1), a term (n-1) lambda_r^(n-2) a_r Chat_(r+1). The
+    cross product of the tangents is dominated, as n grows, by the pairs of
+    terms with the largest growth (lambda_s lambda_t, polynomial degree) whose
+    weight a^u_s a^v_t - a^u_t a^v_s is non-zero: W keeps exactly those.
+    """
+    from ._bspline import patch_weights as _pw
+
+    b = np.asarray(_pw(np.float64(0.5), np.float64(0.5), 1))
+    yu = b[1] @ table.G[1]
+    yv = b[2] @ table.G[1]
+    lam = table.eigenvalues
+    terms = [(i, lam[i], 0, yu[i], yv[i]) for i in range(1, table.K) if lam[i] != 0]
+    r = table.jordan
+    if r >= 0 and lam[r] != 0:
+        terms.append((r + 1, lam[r], 1, yu[r] / lam[r], yv[r] / lam[r]))
+    scale = max(np.max(np.abs(yu)), np.max(np.abs(yv)))
+    best = None
+    pairs = []
+    for a in range(len(terms)):
+        for c in range(a + 1, len(terms)):
+            i, li, pi, ui, vi = terms[a]
+            j, lj, pj, uj, vj = terms[c]
+            if i == j:
+                continue
+            w = ui * vj - uj * vi
+            if abs(w) <= tol * scale * scale:
+                continue
+            pairs.append((li * lj, pi + pj, i, j, w))
+    W = np.zeros((table.K, table.K))
+    if not pairs:
+        return W
+    top = max(p[0] for p in pairs)
+    group = [p for p in pairs if p[0] >= top * (1 - 1e-9)]
+    deg = max(p[1] for p in group)
+    for g, dg, i, j, w in group:
+        if dg == deg:
+            W[i, j] += w
+            W[j, i] -= w
+    return W / 2.0
+
+
+def _safe_normalise(n):
+    nn = jnp.sum(n * n, axis=-1, keepdims=True)
+    ok = nn > 0
+    return jnp.where(ok, n / jnp.sqrt(jnp.where(ok, nn, 1.0)), 0.0), ok[..., 0]
+
+
+def evaluate_kernel(d: SurfaceData, X, face, u, v, order: int):
+    """Positions, derivatives and normals (arrays in a tuple of 1 + 2 + 3 + 1 at most)."""
+    dtype = X.dtype
+    P = all_points(d, X)
+    if order >= 1:
+        vnormal = vertex_normals(d, P)
+
+    def one(f, uu, vv):
+        idx, w, at_vertex, eidx, orient = query_weights(d, f, uu, vv, order, dtype)
+        pts = P[idx]  # (S, 3)
+        vals = w @ pts  # (nd, 3)
+        if order == 0:
+            return vals, jnp.zeros(3, dtype)
+        n, ok = _safe_normalise(jnp.cross(vals[1], vals[2]))
+        nv, _ = _safe_normalise(orient * vnormal[eidx])
+        n = jnp.where(at_vertex, nv, n)
+        return vals, n
+
+    vals, normal = jax.vmap(one)(face, u.astype(dtype), v.astype(dtype))
+    return vals, normal
+
+
+evaluate_jit = jax.jit(evaluate_kernel, static_argnames=("order",))
+
+
+def weights_kernel(d: SurfaceData, face, u, v, order: int, dtype):
+    """Per-query (idx, w) for limit stencils."""
+    def one(f, uu, vv):
+        idx, w = query_weights(d, f, uu, vv, order, dtype)[:2]
+        return idx, w
+
+    return jax.vmap(one)(face, u.astype(dtype), v.astype(dtype))
+
+
+weights_jit = jax.jit(weights_kernel, static_argnames=("order", "dtype"))
