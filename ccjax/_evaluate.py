@@ -79,7 +79,7 @@ def surface_data(plan) -> SurfaceData:
         num_points=int(plan.M.shape[0]), grid=int(plan.lookup.shape[1]), kmax=int(K))
 
 
-def _ipow(x, n, bits: int = 21):
+def _ipow(x, n, bits: int):
     """x ** n for an integer array n in [0, 2^bits) by binary powering: exact-ish, no log, no NaN."""
     x = jax.lax.stop_gradient(x)
     result = jnp.ones_like(x)
@@ -97,12 +97,14 @@ def _level(m, n_cap):
     return jnp.clip(n, 1, n_cap)
 
 
-def _eigen_weights(d: SurfaceData, eidx, x, order, dtype):
-    """(nd, Kmax) weights of the configuration points in the configuration frame x.
+def _eigen_coefficients(d: SurfaceData, eidx, x, order, dtype):
+    """(nd, Kmax) coefficients of the eigen-coordinates Chat0 in the configuration frame x.
 
-    Returns (w, at_vertex).
+    Position and derivatives are ``c @ Chat0`` (Chat0 = T^-1 C0); their weights
+    over the configuration points are ``c @ T^-1``. Returns (c, at_vertex).
     """
     n_cap = 500 if dtype == jnp.float64 else 60
+    bits = 9 if dtype == jnp.float64 else 6  # n - 1 < 2^bits
     cfg = d.eig_cfg[eidx]
     lam = d.lam[cfg].astype(dtype)
     r = d.jordan[cfg]
@@ -112,44 +114,32 @@ def _eigen_weights(d: SurfaceData, eidx, x, order, dtype):
     m_safe = jnp.where(at_vertex, 1.0, m)
     n = _level(m_safe, n_cap)
     scale = jnp.ldexp(jnp.ones((), dtype), n - 1)
-    us = jnp.where(at_vertex, 0.75, x[0] * scale)
-    vs = jnp.where(at_vertex, 0.75, x[1] * scale)
+    us = x[0] * scale
+    vs = x[1] * scale
     hu = us >= 0.5
     hv = vs >= 0.5
     k = jnp.where(hu & ~hv, 0, jnp.where(hu & hv, 1, 2))
     tu = jnp.where(hu, 2.0 * us - 1.0, 2.0 * us)
     tv = jnp.where(hv, 2.0 * vs - 1.0, 2.0 * vs)
-    order_n = max(order, 1)
-    b = patch_weights(tu, tv, order_n).astype(dtype)  # (nd, 16)
+    b = patch_weights(tu, tv, order).astype(dtype)  # (nd, 16)
     y = b @ d.coef[cfg, k].astype(dtype)  # (nd, K)
     idx = jnp.arange(K)
-    is_r1 = (idx == r + 1) & (r >= 0)
-    y_r = jnp.where(r >= 0, y[:, jnp.maximum(r, 0)], 0.0)  # (nd,)
-    lam_r = jnp.where(r >= 0, lam[jnp.maximum(r, 0)], 0.0)
-
-    def coefficients(nm1, lam_scaled, lam_r_scaled, jscale):
-        p = _ipow(lam_scaled, nm1)
-        jterm = jnp.where(nm1 >= 1, nm1.astype(dtype) * _ipow(lam_r_scaled, jnp.maximum(nm1 - 1, 0)),
-                          0.0)
-        return p, jterm * jscale
-
     nm1 = n - 1
-    p, jt = coefficients(nm1, lam, lam_r, 1.0)
-    c = y * p[None, :] + is_r1[None, :] * (y_r * jt)[:, None]
-    nd = num_derivatives(order_n)
+    p = _ipow(lam, nm1, bits)
+    # Jordan block at (r, r+1): Chat_(r+1) gains y_r (n-1) lambda_r^(n-2)
+    rr = jnp.maximum(r, 0)
+    jt = jnp.where((r >= 0) & (nm1 >= 1),
+                   nm1.astype(dtype) * _ipow(lam[rr], jnp.maximum(nm1 - 1, 0), bits), 0.0)
+    c = y * p[None, :] + ((idx == r + 1) & (r >= 0))[None, :] * (y[:, rr] * jt)[:, None]
+    nd = num_derivatives(order)
+    row = jnp.arange(nd)[:, None]
     # lambda = 1 term: exactly 1 in the position, exactly 0 in every derivative
-    first = (idx == 0)[None, :]
-    c = jnp.where(first, jnp.where(jnp.arange(nd)[:, None] == 0, 1.0, 0.0), c)
-    dscale = jnp.array([1.0, 2.0, 2.0, 4.0, 4.0, 4.0][:nd], dtype)
-    # 2^n per derivative: (2^(n-1)) * 2 keeps it exact
-    powers = jnp.array([0, 1, 1, 2, 2, 2][:nd])
-    c = c * jnp.where(powers[:, None] == 0, 1.0,
-                      dscale[:, None] * jnp.power(scale, powers.astype(dtype))[:, None])
-    tinv = d.tinv[cfg].astype(dtype)
-    w = c @ tinv  # (nd, K)
-
-    w = jnp.where(at_vertex, jnp.where(jnp.arange(nd)[:, None] == 0, tinv[0][None, :], 0.0), w)
-    return w[:num_derivatives(order)], at_vertex
+    c = jnp.where(idx[None, :] == 0, jnp.where(row == 0, 1.0, 0.0), c)
+    # each derivative in u or v multiplies by 2^n = 2 * 2^(n-1) (exact)
+    powers = jnp.array([0, 1, 1, 2, 2, 2][:nd])[:, None]
+    c = c * jnp.where(powers == 0, 1.0, jnp.where(powers == 1, 2.0 * scale, 4.0 * scale * scale))
+    c = jnp.where(at_vertex, jnp.where((row == 0) & (idx[None, :] == 0), 1.0, 0.0), c)
+    return c, at_vertex
 
 
 def _chain(w, A, order):
@@ -168,38 +158,53 @@ def _chain(w, A, order):
     return jnp.stack(out)
 
 
-def query_weights(d: SurfaceData, face, u, v, order: int, dtype):
-    """Weights for one query.
-
-    Returns (idx (S,), w (nd, S), at_vertex, eigen patch index, orientation
-    sign of the leaf frame).
-    """
+def locate(d: SurfaceData, face, u, v, dtype):
+    """Leaf of a query and its frame: (kind, leaf index in its class, A, x)."""
     g = d.grid
     i = jnp.clip(jnp.floor(u * g).astype(jnp.int32), 0, g - 1)
     j = jnp.clip(jnp.floor(v * g).astype(jnp.int32), 0, g - 1)
     leaf = d.lookup[face, i, j]
     A = d.leaf_A[leaf].astype(dtype)
     x = A @ jnp.stack([u, v]).astype(dtype) + d.leaf_b[leaf].astype(dtype)
-    kind = d.leaf_kind[leaf]
-    li = d.leaf_index[leaf]
+    return d.leaf_kind[leaf], d.leaf_index[leaf], A, x
+
+
+def _orientation(A):
+    return jnp.sign(A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0])
+
+
+def query_weights(d: SurfaceData, face, u, v, order: int, dtype):
+    """Weights of one query over its leaf's control points (rows of M).
+
+    Returns (idx (S,), w (nd, S)) with S = max(16, Kmax).
+    """
+    kind, li, A, x = locate(d, face, u, v, dtype)
     S = max(16, d.kmax)
-    # regular
-    ridx = d.reg_idx[jnp.where(kind == 0, li, 0)]
-    wr = patch_weights(x[0], x[1], order).astype(dtype)
-    wr = jnp.pad(wr, ((0, 0), (0, S - 16)))
-    ridx = jnp.pad(ridx, (0, S - 16))
-    # eigen
+    ridx = jnp.pad(d.reg_idx[jnp.where(kind == 0, li, 0)], (0, S - 16))
+    wr = jnp.pad(patch_weights(x[0], x[1], order).astype(dtype), ((0, 0), (0, S - 16)))
     eidx = jnp.where(kind == 1, li, 0)
-    we, at_vertex = _eigen_weights(d, eidx, x, order, dtype)
+    c, _ = _eigen_coefficients(d, eidx, x, order, dtype)
+    cfg = d.eig_cfg[eidx]
     pad = S - d.kmax
-    we = jnp.pad(we, ((0, 0), (0, pad)))
+    we = jnp.pad(c @ d.tinv[cfg].astype(dtype), ((0, 0), (0, pad)))
     iidx = jnp.pad(d.eig_idx[eidx], (0, pad))
     is_e = kind == 1
     w = jnp.where(is_e, we, wr)
     idx = jnp.where(is_e, iidx, ridx)
-    w = _chain(w, A, order)
-    orient = jnp.sign(A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0])
-    return idx, w, is_e & at_vertex, eidx, orient
+    return idx, _chain(w, A, order)
+
+
+def eigen_coordinates(d: SurfaceData, P):
+    """(E, Kmax, 3) Chat0 = T^-1 C0 of every eigen patch.
+
+    Computed from C0 - C0[0] (exact in exact arithmetic, since T^-1 1 = e_0) so
+    that the derivative coordinates do not lose digits to the cage's offset
+    from the origin.
+    """
+    C0 = P[d.eig_idx]
+    ref = C0[:, :1, :]
+    chat = jnp.einsum("eij,ejc->eic", d.tinv[d.eig_cfg].astype(P.dtype), C0 - ref)
+    return chat.at[:, 0, :].add(ref[:, 0, :])
 
 
 def all_points(d: SurfaceData, X):
@@ -208,17 +213,13 @@ def all_points(d: SurfaceData, X):
     return jax.ops.segment_sum(vals[:, None] * X[d.m_cols], d.m_rows, num_segments=d.num_points)
 
 
-def vertex_normals(d: SurfaceData, P):
+def vertex_normals(d: SurfaceData, chat):
     """(E, 3) limit normal (unnormalised) at the extraordinary vertex of every eigen patch.
 
     sum_ij W_ij Chat_i x Chat_j in the configuration frame, with W the leading
     pairs of the tangents' eigen-expansion (see ``limit_normal_weights``).
     """
-    dtype = P.dtype
-    C0 = P[d.eig_idx]  # (E, K, 3)
-    tinv = d.tinv[d.eig_cfg].astype(dtype)
-    chat = jnp.einsum("eij,ejc->eic", tinv, C0 - C0[:, :1, :])
-    wc = jnp.einsum("eij,ejc->eic", d.wnormal[d.eig_cfg].astype(dtype), chat)
+    wc = jnp.einsum("eij,ejc->eic", d.wnormal[d.eig_cfg].astype(chat.dtype), chat)
     return jnp.sum(jnp.cross(chat, wc), axis=1)
 
 
@@ -275,25 +276,27 @@ def _safe_normalise(n):
 
 
 def evaluate_kernel(d: SurfaceData, X, face, u, v, order: int):
-    """Positions, derivatives and normals (arrays in a tuple of 1 + 2 + 3 + 1 at most)."""
+    """Positions and derivatives (Q, nd, 3) and unit normals (Q, 3) (zeros for order 0)."""
     dtype = X.dtype
     P = all_points(d, X)
-    if order >= 1:
-        vnormal = vertex_normals(d, P)
+    chat = eigen_coordinates(d, P)
+    vnormal = vertex_normals(d, chat) if order >= 1 else None
 
     def one(f, uu, vv):
-        idx, w, at_vertex, eidx, orient = query_weights(d, f, uu, vv, order, dtype)
-        pts = P[idx]  # (S, 3)
-        vals = w @ pts  # (nd, 3)
+        kind, li, A, x = locate(d, f, uu, vv, dtype)
+        reg = patch_weights(x[0], x[1], order).astype(dtype) @ P[d.reg_idx[jnp.where(kind == 0, li, 0)]]
+        eidx = jnp.where(kind == 1, li, 0)
+        c, at_vertex = _eigen_coefficients(d, eidx, x, order, dtype)
+        eig = c @ chat[eidx]
+        is_e = kind == 1
+        vals = _chain(jnp.where(is_e, eig, reg), A, order)  # (nd, 3)
         if order == 0:
             return vals, jnp.zeros(3, dtype)
         n, ok = _safe_normalise(jnp.cross(vals[1], vals[2]))
-        nv, _ = _safe_normalise(orient * vnormal[eidx])
-        n = jnp.where(at_vertex, nv, n)
-        return vals, n
+        nv, _ = _safe_normalise(_orientation(A) * vnormal[eidx])
+        return vals, jnp.where(is_e & at_vertex, nv, n)
 
-    vals, normal = jax.vmap(one)(face, u.astype(dtype), v.astype(dtype))
-    return vals, normal
+    return jax.vmap(one)(face, u.astype(dtype), v.astype(dtype))
 
 
 evaluate_jit = jax.jit(evaluate_kernel, static_argnames=("order",))
@@ -302,8 +305,7 @@ evaluate_jit = jax.jit(evaluate_kernel, static_argnames=("order",))
 def weights_kernel(d: SurfaceData, face, u, v, order: int, dtype):
     """Per-query (idx, w) for limit stencils."""
     def one(f, uu, vv):
-        idx, w = query_weights(d, f, uu, vv, order, dtype)[:2]
-        return idx, w
+        return query_weights(d, f, uu, vv, order, dtype)
 
     return jax.vmap(one)(face, u.astype(dtype), v.astype(dtype))
 
