@@ -5,6 +5,7 @@ itself never does).
 """
 
 import argparse
+import errno
 import os
 import sys
 import time
@@ -105,7 +106,7 @@ def _cmd_eval(args):
         face, u, v = _read_queries(args.queries)
         surface = Surface(cage)
     if args.output and os.path.exists(args.output) and not args.overwrite:
-        raise SystemExit(f"ccjax: {args.output} exists; pass --overwrite to replace it")
+        raise FileExistsError(errno.EEXIST, "output exists", args.output)
     out = surface.evaluate(face, u, v, order=args.order)
     cols = [out.position]
     if args.order >= 1:
