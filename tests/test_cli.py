@@ -1,0 +1,248 @@
+"""The ``ccjax`` command line: eval, info, refine.
+
+Most tests call ``ccjax._cli.main(argv)`` in-process (much faster than a subprocess: JAX is
+imported once); ``run_cli`` turns a SystemExit into the exit status the process would have had.
+One test runs ``python -m ccjax`` in a subprocess to check a real exit status.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import cages
+import evalhelp as eh
+import oracle
+
+ccjax = pytest.importorskip("ccjax")
+from ccjax import _cli  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+SPOT_BUILTIN = REPO / "ccjax" / "_data" / "cages" / "spot.obj"
+
+
+def run_cli(argv, capsys):
+    """(exit status, stdout, stderr) of ``ccjax argv`` run in-process."""
+    capsys.readouterr()
+    try:
+        rc = _cli.main([str(a) for a in argv])
+    except SystemExit as exc:                  # as the interpreter would map it
+        code = exc.code
+        if code is None:
+            rc = 0
+        elif isinstance(code, int):
+            rc = code
+        else:
+            print(code, file=sys.stderr)
+            rc = 1
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def write_case(path, c):
+    ccjax.write_obj(path, eh.to_cage(c), overwrite=True)
+    return path
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    torus = write_case(d / "torus.obj", eh.case("torus"))
+    mixed = write_case(d / "mixed.obj", eh.case("planar_irregular"))
+    q = d / "queries.txt"
+    q.write_text("# ptexface u v\n"
+                 "\n"
+                 "0 0.5 0.5\n"
+                 "   3 0.125 0.75   # trailing comment\n"
+                 "\t\n"
+                 "7 0 0\n"
+                 "# another comment\n"
+                 "29 1 1\n"
+                 "12 0.3333333333333333 1e-3\n"
+                 "5 1.0 0.999\n")
+    qm = d / "queries_mixed.txt"          # EV corners, n-gon sub-faces and their centres
+    qm.write_text("0 0 0\n1 1 1\n2 0.5 0.25\n5 0 0\n9 1 1\n12 0.01 0.02\n18 0.7 0.2\n")
+    return dict(dir=d, torus=torus, mixed=mixed, q=q, qm=qm)
+
+
+QUERIES = (np.array([0, 3, 7, 29, 12, 5]), np.array([0.5, 0.125, 0.0, 1.0, 0.3333333333333333, 1.0]),
+           np.array([0.5, 0.75, 0.0, 1.0, 1e-3, 0.999]))
+QUERIES_MIXED = (np.array([0, 1, 2, 5, 9, 12, 18]), np.array([0, 1, 0.5, 0, 1, 0.01, 0.7]),
+                 np.array([0, 1, 0.25, 0, 1, 0.02, 0.2]))
+
+
+def parse_eval(text, order):
+    rows = [line.split() for line in text.splitlines() if line.strip()]
+    ncol = 3 + 3 * (1, 3, 6)[order]
+    assert all(len(r) == ncol for r in rows), f"expected {ncol} columns: {rows[:2]}"
+    face = np.array([int(r[0]) for r in rows])
+    vals = np.array([[float(x) for x in r[1:]] for r in rows])
+    return face, vals[:, 0], vals[:, 1], vals[:, 2:]
+
+
+def expected_eval(path, queries, order):
+    s = eh.surface_class()(ccjax.read_obj(path))
+    out = s.evaluate(*queries, order=order)
+    cols = [out.position] + ([out.du, out.dv] if order >= 1 else []) + \
+        ([out.duu, out.duv, out.dvv] if order >= 2 else [])
+    return np.concatenate([np.asarray(c, np.float64) for c in cols], axis=1)
+
+
+@pytest.mark.parametrize("order", [0, 1, 2])
+def test_eval_matches_surface(files, capsys, order):
+    """`ccjax eval cage queries --order k` prints 'ptexface u v P [Du Dv [Duu Duv Dvv]]' with
+    %.17g (round-trip exact) equal to Surface.evaluate; comments and blank lines are skipped."""
+    rc, out, err = run_cli(["eval", files["torus"], files["q"], "--order", order], capsys)
+    assert rc == 0, err
+    face, u, v, vals = parse_eval(out, order)
+    np.testing.assert_array_equal(face, QUERIES[0])
+    np.testing.assert_array_equal(u, QUERIES[1])
+    np.testing.assert_array_equal(v, QUERIES[2])
+    np.testing.assert_array_equal(vals, expected_eval(files["torus"], QUERIES, order))
+    # 17 significant digits
+    first = out.splitlines()[0].split()
+    assert any(len(re.sub(r"[-.]|e.*", "", x).lstrip("0")) == 17 for x in first[3:]), first
+
+
+def test_eval_extraordinary_cage(files, capsys):
+    rc, out, err = run_cli(["eval", files["mixed"], files["qm"], "--order", "2"], capsys)
+    assert rc == 0, err
+    face, u, v, vals = parse_eval(out, 2)
+    np.testing.assert_array_equal(face, QUERIES_MIXED[0])
+    np.testing.assert_array_equal(vals, expected_eval(files["mixed"], QUERIES_MIXED, 2))
+    assert np.all(np.isfinite(vals))
+
+
+def test_eval_default_order_is_one(files, capsys):
+    rc, out, err = run_cli(["eval", files["torus"], files["q"]], capsys)
+    assert rc == 0, err
+    parse_eval(out, 1)
+
+
+def test_eval_output_file_and_overwrite(files, capsys):
+    target = files["dir"] / "out.txt"
+    target.write_text("precious\n")
+    rc, out, err = run_cli(["eval", files["torus"], files["q"], "--order", "1", "-o", target], capsys)
+    assert target.read_text() == "precious\n", "existing output replaced without --overwrite"
+    assert "--overwrite" in err, err
+    assert rc == 2, f"exit status {rc} (expected 2: a usage error); stderr: {err!r}"
+
+
+def test_eval_output_file_with_overwrite(files, capsys):
+    target = files["dir"] / "out2.txt"
+    target.write_text("precious\n")
+    rc, out, err = run_cli(["eval", files["torus"], files["q"], "--order", "1", "-o", target,
+                            "--overwrite"], capsys)
+    assert rc == 0, err
+    _, _, _, vals = parse_eval(target.read_text(), 1)
+    np.testing.assert_array_equal(vals, expected_eval(files["torus"], QUERIES, 1))
+    assert out.strip() == ""
+    fresh = files["dir"] / "fresh.txt"
+    rc, _, err = run_cli(["eval", files["torus"], files["q"], "--order", "1", "-o", fresh], capsys)
+    assert rc == 0, err
+    assert fresh.read_text() == target.read_text()
+
+
+def test_eval_existing_output_exit_status_subprocess(files):
+    """The real process: refusing an existing -o without --overwrite exits with status 2."""
+    target = files["dir"] / "out3.txt"
+    target.write_text("precious\n")
+    p = subprocess.run([sys.executable, "-m", "ccjax", "eval", str(files["torus"]), str(files["q"]),
+                        "-o", str(target)], capture_output=True, text=True, timeout=300,
+                       cwd=str(REPO), env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert target.read_text() == "precious\n"
+    assert "--overwrite" in p.stderr, p.stderr
+    assert p.returncode == 2, f"exit status {p.returncode}; stderr: {p.stderr!r}"
+
+
+@pytest.mark.parametrize("line,lineno", [("0 0.5", 3), ("x 0.5 0.5", 3), ("0 0.5 zz", 3),
+                                         ("0 0.5 0.5 0.5", 3), ("1.5 0.5 0.5", 3)])
+def test_eval_malformed_query_line(files, capsys, line, lineno):
+    q = files["dir"] / "bad_queries.txt"
+    q.write_text(f"# header\n0 0.25 0.25\n{line}\n1 0.5 0.5\n")
+    rc, out, err = run_cli(["eval", files["torus"], q], capsys)
+    assert rc == 2, err
+    assert str(q) in err or q.name in err, err
+    assert re.search(rf"(line {lineno}\b|:{lineno}\b)", err), err
+    assert out == ""
+
+
+@pytest.mark.parametrize("text,index,word", [("0 0.5 0.5\n1 1.5 0.5\n", 1, "1.5"),
+                                             ("0 0.5 0.5\n999 0.5 0.5\n", 1, "999")])
+def test_eval_out_of_range_query(files, capsys, text, index, word):
+    q = files["dir"] / "range_queries.txt"
+    q.write_text(text)
+    rc, out, err = run_cli(["eval", files["torus"], q], capsys)
+    assert rc == 2, err
+    assert word in err, err
+
+
+def test_eval_missing_files(files, capsys):
+    rc, _, err = run_cli(["eval", files["dir"] / "nope.obj", files["q"]], capsys)
+    assert rc == 2, err
+    rc, _, err = run_cli(["eval", files["torus"], files["dir"] / "nope.txt"], capsys)
+    assert rc == 2, err
+    assert "nope.txt" in err
+
+
+def _valence_hist(path):
+    V, F = cages.read_obj(path)
+    val = oracle.vertex_valences(len(V), F)
+    bnb = oracle.boundary_neighbours(len(V), F)
+    used = {i for f in F for i in f}
+    hist = {"interior": {}, "boundary": {}}
+    for i in used:
+        key = "boundary" if i in bnb else "interior"
+        hist[key][val[i]] = hist[key].get(val[i], 0) + 1
+    return hist
+
+
+def test_info_builtin_spot(capsys):
+    rc, out, err = run_cli(["info", "builtin:spot"], capsys)
+    assert rc == 0, err
+    hist = _valence_hist(SPOT_BUILTIN)
+    assert not hist["boundary"]
+    line = next((ln for ln in out.splitlines() if "interior" in ln.lower() and "valence" in ln.lower()), None)
+    assert line is not None, out
+    pairs = dict((int(a), int(b)) for a, b in re.findall(r"(\d+)\s*:\s*(\d+)", line))
+    assert pairs == hist["interior"], (line, hist)
+
+
+def test_info_open_cage(files, capsys):
+    path = write_case(files["dir"] / "bfan6.obj", eh.case("bfan6"))
+    rc, out, err = run_cli(["info", path], capsys)
+    assert rc == 0, err
+    hist = _valence_hist(path)
+    line = next(ln for ln in out.splitlines() if "boundary" in ln.lower() and "valence" in ln.lower())
+    pairs = dict((int(a), int(b)) for a, b in re.findall(r"(\d+)\s*:\s*(\d+)", line))
+    assert pairs == hist["boundary"], (line, hist)
+
+
+def test_refine_writes_the_refined_cage(files, capsys):
+    out_path = files["dir"] / "refined.obj"
+    rc, out, err = run_cli(["refine", files["mixed"], "-o", out_path, "--levels", "2"], capsys)
+    assert rc == 0, err
+    got = ccjax.read_obj(out_path)
+    coarse = ccjax.read_obj(files["mixed"])
+    want = ccjax.refine(coarse, 2).cage
+    np.testing.assert_array_equal(got.vertices, want.vertices)
+    np.testing.assert_array_equal(got.face_vertices, want.face_vertices)
+    np.testing.assert_array_equal(got.face_offsets, want.face_offsets)
+    # and the independent oracle agrees
+    c = eh.case("planar_irregular")
+    X, F = oracle.catmull_clark_levels(c.vertices, c.faces, 2)
+    np.testing.assert_allclose(got.vertices, X, rtol=0, atol=1e-14)
+    assert [list(map(int, f)) for f in got.faces] == F
+    # existing output refused without --overwrite, replaced with it
+    rc, _, err = run_cli(["refine", files["mixed"], "-o", out_path, "--levels", "1"], capsys)
+    assert rc == 2 and "--overwrite" in err, (rc, err)
+    assert ccjax.read_obj(out_path).num_vertices == want.num_vertices
+    rc, _, err = run_cli(["refine", files["mixed"], "-o", out_path, "--levels", "1", "--overwrite"], capsys)
+    assert rc == 0, err
+    np.testing.assert_array_equal(ccjax.read_obj(out_path).vertices, ccjax.refine(coarse, 1).cage.vertices)
