@@ -3,9 +3,9 @@
 Cage: Spot refined once (many extraordinary vertices: interior valences 3, 5, 6 and
 the n-gon centres). Random queries (ptex face, u, v) at batch sizes 1e5 and 1e6, for
 positions (order 0) and positions + first derivatives (order 1), float64 and float32.
-Side by side in the same run: a naive reference, a Python loop over queries that
-evaluates each point with NumPy from the same patch plan (measured on a small batch and
-reported per point), so the ratio is measured, not assumed.
+Side by side in the same run: a naive reference, a Python loop that calls
+``surface.evaluate`` once per point (measured on a small batch and reported per point),
+so the ratio is measured, not assumed.
 
 Run:  python benchmarks/bench_evaluate.py [--sizes 100000 1000000] [--repeats 5]
 """
@@ -40,16 +40,11 @@ def machine():
     return f"{cpu}, {os.cpu_count()} cores, jax {jax.__version__} on {jax.devices()[0].platform}"
 
 
-def naive_eval(surface, face, u, v, X):
-    """Per-query Python loop with NumPy (the reference the ratio is taken against)."""
-    from ccjax._evaluate import query_weights
-
-    d = jax.tree_util.tree_map(np.asarray, surface._data)
-    P = np.asarray(ccjax._evaluate.all_points(surface._data, jnp.asarray(X)))
+def naive_eval(surface, face, u, v):
+    """The naive reference: a Python loop calling the library once per point."""
     out = np.zeros((face.size, 3))
     for q in range(face.size):
-        idx, w = query_weights(d, face[q], u[q], v[q], 0, jnp.float64)[:2]
-        out[q] = np.asarray(w)[0] @ P[np.asarray(idx)]
+        out[q] = np.asarray(surface.evaluate(face[q:q + 1], u[q:q + 1], v[q:q + 1], order=0).position[0])
     return out
 
 
@@ -57,7 +52,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[100_000, 1_000_000])
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--naive", type=int, default=200, help="queries for the naive loop")
+    ap.add_argument("--naive", type=int, default=300, help="queries for the naive loop")
     args = ap.parse_args()
     print("machine:", machine())
     cage = ccjax.refine(ccjax.read_obj(builtin_cage("spot")), 1).cage
@@ -71,9 +66,9 @@ def main():
     # naive reference
     fq = rng.integers(0, surface.num_ptex, args.naive)
     uq, vq = rng.random(args.naive), rng.random(args.naive)
-    naive_eval(surface, fq[:2], uq[:2], vq[:2], cage.vertices)  # warm up
+    naive_eval(surface, fq[:2], uq[:2], vq[:2])  # warm up (compiles the Q = 1 kernel)
     t0 = time.perf_counter()
-    ref = naive_eval(surface, fq, uq, vq, cage.vertices)
+    ref = naive_eval(surface, fq, uq, vq)
     naive_rate = args.naive / (time.perf_counter() - t0)
     got = np.asarray(surface.evaluate(fq, uq, vq, order=0).position)
     print(f"naive Python loop: {naive_rate:,.0f} points/s (order 0, float64); "
