@@ -65,6 +65,13 @@ class LimitStencils:
         return {k: m @ np.asarray(X) for k, m in self.matrices.items()}
 
 
+# Concrete (not traced) batches at least this large go through ccjax._fastpath: every query
+# as one bicubic evaluation against per-(patch, level, sub-patch) grids built once per call,
+# the few queries within 2^-12 of an extraordinary vertex through the exact kernel. Same
+# numbers to round-off; traced calls (jit, grad, vmap) always use the exact kernel.
+FAST_PATH_MIN_QUERIES = 16384
+
+
 def _is_concrete(*xs):
     return not any(isinstance(x, jax.core.Tracer) for x in xs)
 
@@ -178,9 +185,20 @@ class Surface:
             raise ValueError(f"order must be 0, 1 or 2, got {order!r}")
         X = self._check_control_points(control_points)
         face, u, v = self._check_queries(face, u, v, strict=True)
+        if face.shape[0] >= FAST_PATH_MIN_QUERIES and _is_concrete(X, face, u, v):
+            return self._fast().evaluate(face, u, v, order=order, control_points=X)
         vals, normal = evaluate_jit(self._data, X, face, u.astype(X.dtype), v.astype(X.dtype),
                                     order=order)
         return _pack(vals, normal, order)
+
+    def _fast(self):
+        """The fast evaluator for large concrete batches (ccjax._fastpath), built once."""
+        fast = getattr(self, "_fast_evaluator", None)
+        if fast is None:
+            from ._fastpath import FastEvaluator
+
+            fast = self._fast_evaluator = FastEvaluator(self)
+        return fast
 
     def _evaluate_unchecked(self, face, u, v, order: int = 1, control_points=None):
         """Like evaluate, but (u, v) may lie outside [0, 1]^2 (the patch is extrapolated).
