@@ -14,5 +14,14 @@ from ._integrals import (IntegralError as IntegralError, centroid as centroid,
                          integrate as integrate, quadrature_points as quadrature_points,
                          second_moments as second_moments, surface_area as surface_area,
                          thin_plate_energy as thin_plate_energy, willmore_energy as willmore_energy)
+from ._scatter import (AreaSampler as AreaSampler, Samples as Samples, area_samples as area_samples,
+                       face_areas as face_areas, stratified_samples as stratified_samples)
+from ._curvature import Curvature as Curvature, curvature as curvature
+from ._tessellate import tessellate as tessellate
+from ._bake import (Bake as Bake, apply_displacement as apply_displacement,
+                    bake_displacement as bake_displacement, bake_to_mesh as bake_to_mesh,
+                    load_bake as load_bake, write_atlas_png as write_atlas_png)
+from ._sharding import evaluate_sharded as evaluate_sharded, query_mesh as query_mesh
+from ._project import Projection as Projection, project as project
 
 __version__ = "0.1.0"

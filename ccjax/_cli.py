@@ -128,7 +128,8 @@ def _cmd_eval(args):
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="ccjax", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="ccjax", description="Exact Catmull-Clark limit surfaces: evaluation, fitting and tools.")
     sub = parser.add_subparsers(dest="command", required=True)
 
     def common(p):
@@ -157,6 +158,10 @@ def main(argv=None) -> int:
     p.add_argument("--overwrite", action="store_true")
     common(p)
     p.set_defaults(func=_cmd_eval)
+
+    from ._cli_apps import add_app_parsers
+
+    add_app_parsers(sub)
 
     args = parser.parse_args(argv)
     import jax

@@ -211,6 +211,36 @@ class Surface:
                                     jnp.asarray(v, X.dtype), order=order)
         return _pack(vals, normal, order)
 
+    def project(self, points, control_points=None, **kw):
+        """Closest points on the limit surface (see ``ccjax.project``)."""
+        from ._checks import check_points
+        from ._project import project
+
+        check_points(points)
+        return project(self, points, control_points, **kw)
+
+    def curvature(self, face, u, v, control_points=None):
+        """Principal curvatures and directions, mean and Gaussian curvature (``ccjax.curvature``)."""
+        from ._curvature import curvature
+
+        return curvature(self, face, u, v, control_points)
+
+    def tessellate(self, rate=8, control_points=None, curvature=False):
+        """The limit surface as a trimesh.Trimesh with shared vertices (``ccjax.tessellate``)."""
+        from ._tessellate import tessellate
+
+        return tessellate(self, rate, control_points, curvature=curvature)
+
+    def scatter(self, per_face=None, count=None, seed=0, control_points=None):
+        """n x n jittered samples per ptex face (``per_face``) or ``count`` area-uniform samples."""
+        from ._scatter import area_samples, stratified_samples
+
+        if (per_face is None) == (count is None):
+            raise ValueError("give exactly one of per_face and count")
+        if per_face is not None:
+            return stratified_samples(self, per_face, seed, control_points)
+        return area_samples(self, count, seed, control_points)
+
     def limit_stencils(self, face, u, v, order: int = 1) -> LimitStencils:
         """Sparse weights over the cage vertices at fixed queries (see LimitStencils)."""
         if order not in (0, 1, 2):

@@ -1,0 +1,394 @@
+"""Vector-displacement baking between a base surface and a detail surface (or a mesh).
+
+**Common structure.** The base cage B and the detail cage D share B's
+parameterisation: D is ``ccjax.refine(B, k).cage`` with its vertices moved
+(sculpted), same faces in the same order. A point (p, u, v) of B's ptex face p lies
+on D's face ``Refinement.map_ptex(p, u, v)`` (the documented child order of
+``ccjax.refine``: child j of face f has id face_offsets[f] + j, ...). D's topology
+is checked against refine(B, k) face by face (``CageError`` naming the first face
+that differs); k is found from the face count unless given.
+
+**Texels.** Every ptex face p of B gets a res x res grid; texel (i, j) has its centre
+at (u, v) = ((i + 1/2) / res, (j + 1/2) / res). Arrays are indexed
+``[p, i, j, :]``: axis 1 runs along u, axis 2 along v (``texel_u``, ``texel_v``).
+
+**Displacement.** d = D(p, u, v) - B(p, u, v) on the limit surfaces, in world space
+and in B's tangent frame (t, b, n) at the texel: t = B_u / |B_u|, n the unit
+normal (B_u x B_v normalised), b = n x t (right-handed, orthonormal);
+tangent-space components (d.t, d.b, d.n). Re-applying, B + d_t t + d_b b + d_n n
+reproduces D's limit surface at the texels to round-off (``apply_displacement``).
+
+**File.** ``Bake.save(path)`` writes one .npz (``numpy.load(path)`` with the default
+allow_pickle=False reads it): 'displacement' (P, res, res, 3) tangent space,
+'displacement_world' (P, res, res, 3), 'hit' (P, res, res) bool, 'texel_u',
+'texel_v' (res,), 'res', 'levels', and the conventions as strings: 'format'
+(``ccjax-vector-displacement-1``), 'layout', 'texel_centres', 'tangent_frame',
+'space', 'source'. ``write_atlas_png`` draws the tiles (one per ptex face, v up,
+RGB = 0.5 + 0.5 d / max|d| of the tangent components t, b, n; misses grey).
+
+**Baking against a triangle mesh** (a scan): ``bake_to_mesh`` casts a ray from every
+texel's base point along +n and -n, up to ``max_distance`` each way (candidate
+triangles from trimesh's r-tree, ``mesh.triangles_tree``, which needs ``rtree``;
+exact ray-triangle tests), keeps the nearer hit and reports the misses (``hit``
+False, displacement 0, ``misses`` count).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import struct
+import zlib
+
+import numpy as np
+
+from ._cage import Cage, CageError
+from ._refine import refine
+from ._scatter import check_memory, evaluate_chunked, tangent_frame
+
+FORMAT = "ccjax-vector-displacement-1"
+LAYOUT = ("array[p, i, j, c]: p = ptex face of the base cage, i = texel index along u, "
+          "j = texel index along v, c = component")
+CENTRES = "texel (i, j) centre: (u, v) = ((i + 0.5) / res, (j + 0.5) / res)"
+FRAME = ("tangent frame at the texel on the base limit surface: t = B_u / |B_u|, "
+         "n = (B_u x B_v) / |B_u x B_v|, b = n x t; components (d.t, d.b, d.n)")
+
+
+def _check_res(res):
+    if isinstance(res, bool) or not isinstance(res, (int, np.integer)):
+        raise ValueError(f"texel resolution must be a positive integer, got {res!r}")
+    if res <= 0:
+        raise ValueError(f"texel resolution must be >= 1, got {res}")
+    return int(res)
+
+
+def texel_grid(res: int):
+    """(u, v) texel centres (res,) each: (i + 1/2) / res."""
+    res = _check_res(res)
+    c = (np.arange(res) + 0.5) / res
+    return c, c.copy()
+
+
+def _texel_queries(P, res):
+    c = (np.arange(res) + 0.5) / res
+    face = np.repeat(np.arange(P), res * res)
+    u = np.tile(np.repeat(c, res), P)
+    v = np.tile(np.tile(c, res), P)
+    return face, u, v
+
+
+@dataclasses.dataclass
+class Bake:
+    """Baked displacements (NumPy, float64), see the module docstring for the conventions.
+
+    tangent, world: (P, res, res, 3); base_position, base_frame ((P, res, res, 3, 3):
+    rows t, b, n); hit (P, res, res) bool (all True for surface-to-surface baking);
+    misses: number of texels without a hit; levels: refinement levels between base and
+    detail (-1 for a mesh); source: a description.
+    """
+
+    res: int
+    levels: int
+    tangent: np.ndarray
+    world: np.ndarray
+    base_position: np.ndarray
+    base_frame: np.ndarray
+    hit: np.ndarray
+    source: str = ""
+
+    @property
+    def misses(self) -> int:
+        return int(np.size(self.hit) - np.count_nonzero(self.hit))
+
+    @property
+    def texel_u(self):
+        return texel_grid(self.res)[0]
+
+    @property
+    def texel_v(self):
+        return texel_grid(self.res)[1]
+
+    def save(self, path: str, overwrite: bool = False) -> None:
+        """One .npz (uncompressed), loadable with allow_pickle=False."""
+        if os.path.exists(path) and not overwrite:
+            import errno
+
+            raise FileExistsError(errno.EEXIST, "output exists", path)
+        tmp = path + ".tmp.npz"
+        np.savez(tmp, displacement=self.tangent, displacement_world=self.world, hit=self.hit,
+                 texel_u=self.texel_u, texel_v=self.texel_v, res=np.int64(self.res),
+                 levels=np.int64(self.levels), format=np.str_(FORMAT), layout=np.str_(LAYOUT),
+                 texel_centres=np.str_(CENTRES), tangent_frame=np.str_(FRAME),
+                 space=np.str_("'displacement': tangent space (t, b, n); "
+                               "'displacement_world': world space (x, y, z)"),
+                 source=np.str_(self.source))
+        os.replace(tmp, path)
+
+
+def load_bake(path: str) -> dict:
+    """The arrays of a saved bake as a dict (checks the format string)."""
+    with np.load(path, allow_pickle=False) as z:
+        out = {k: z[k] for k in z.files}
+    if str(out.get("format", "")) != FORMAT:
+        raise ValueError(f"{path}: not a {FORMAT} file (format = {out.get('format')!r})")
+    return out
+
+
+def _levels_between(base: Cage, detail: Cage, levels):
+    F0 = base.num_faces
+    C0 = int(np.asarray(base.face_offsets)[-1])
+    if levels is None:
+        counts = [F0] + [C0 * 4 ** (k - 1) for k in range(1, 12)]
+        if detail.num_faces not in counts:
+            raise CageError(
+                f"the detail cage's topology does not match the base: it has {detail.num_faces} "
+                f"faces, and refining the base ({F0} faces) k times gives "
+                f"{', '.join(str(c) for c in counts[:5])}, ... faces")
+        levels = counts.index(detail.num_faces)
+    if isinstance(levels, bool) or not isinstance(levels, (int, np.integer)) or levels < 0:
+        raise ValueError(f"levels must be a non-negative integer, got {levels!r}")
+    return int(levels)
+
+
+def check_common_structure(base: Cage, detail: Cage, levels=None):
+    """The Refinement of ``base`` whose faces ``detail`` must have; CageError if they differ."""
+    levels = _levels_between(base, detail, levels)
+    r = refine(base, levels)
+    ref = r.cage
+    if ref.num_vertices != detail.num_vertices:
+        raise CageError(f"the detail cage's topology does not match the base refined {levels} "
+                        f"time(s): {detail.num_vertices} vertices instead of {ref.num_vertices}")
+    if ref.num_faces != detail.num_faces:
+        raise CageError(f"the detail cage's topology does not match the base refined {levels} "
+                        f"time(s): {detail.num_faces} faces instead of {ref.num_faces}")
+    ro, do = np.asarray(ref.face_offsets), np.asarray(detail.face_offsets)
+    rv, dv = np.asarray(ref.face_vertices), np.asarray(detail.face_vertices)
+    if not np.array_equal(ro, do) or not np.array_equal(rv, dv):
+        sizes_r, sizes_d = np.diff(ro), np.diff(do)
+        bad = np.flatnonzero(sizes_r != sizes_d)
+        if bad.size == 0:
+            corner = np.flatnonzero(rv != dv)[0]
+            bad = [int(np.searchsorted(ro, corner, side="right") - 1)]
+        f = int(bad[0])
+        raise CageError(
+            f"the detail cage's topology does not match the base refined {levels} time(s) "
+            f"(ccjax.refine's child order): face {f} has vertices "
+            f"{dv[do[f]:do[f + 1]].tolist()}, expected {rv[ro[f]:ro[f + 1]].tolist()}")
+    return r
+
+
+def _base_texels(base, res, control_points):
+    X = base._check_control_points(control_points)
+    P = base.num_ptex
+    check_memory(P * res * res, 8 * 3 * 9, "texels")
+    face, u, v = _texel_queries(P, res)
+    vals, nrm = evaluate_chunked(base, X, face, u, v, order=1)
+    t, b = tangent_frame(vals[:, 1], nrm)
+    return face, u, v, vals[:, 0], np.stack([t, b, nrm], axis=1)
+
+
+def _to_tangent(d, frame):
+    return np.einsum("qkc,qc->qk", frame, d)
+
+
+def bake_displacement(base, detail, res: int, levels=None, control_points=None,
+                      detail_control_points=None) -> Bake:
+    """Vector displacements D - B at res x res texels of every ptex face of ``base``.
+
+    base: a ccjax.Surface (B); detail: a ccjax.Surface or Cage (D) with the faces of
+    ``refine(B.cage, levels)`` (levels found from the face count when None).
+    """
+    from ._surface import Surface
+
+    res = _check_res(res)
+    dsurf = detail if isinstance(detail, Surface) else None
+    dcage = detail.cage if dsurf is not None else detail
+    if not isinstance(dcage, Cage):
+        raise CageError(f"detail must be a ccjax.Surface or Cage, got {type(detail).__name__}")
+    r = check_common_structure(base.cage, dcage, levels)
+    if dsurf is None:
+        dsurf = Surface(dcage)
+    face, u, v, pos, frame = _base_texels(base, res, control_points)
+    ff, fu, fv, _, _ = r.map_ptex(face, u, v)
+    XD = dsurf._check_control_points(detail_control_points)
+    dvals, _ = evaluate_chunked(dsurf, XD, ff, fu, fv, order=0)
+    d = dvals[:, 0] - pos
+    P = base.num_ptex
+    shape = (P, res, res, 3)
+    return Bake(res=res, levels=r.levels, tangent=_to_tangent(d, frame).reshape(shape),
+                world=d.reshape(shape), base_position=pos.reshape(shape),
+                base_frame=frame.reshape(P, res, res, 3, 3),
+                hit=np.ones((P, res, res), bool),
+                source=f"detail surface: base refined {r.levels} time(s), "
+                       f"{dcage.num_vertices} vertices")
+
+
+def apply_displacement(base, displacement, space: str = "tangent", control_points=None):
+    """Base limit points at the texels plus a (P, res, res, 3) displacement -> positions."""
+    d = np.asarray(displacement, np.float64)
+    P = base.num_ptex
+    if d.ndim != 4 or d.shape[0] != P or d.shape[1] != d.shape[2] or d.shape[3] != 3:
+        raise ValueError(f"displacement must have shape ({P}, res, res, 3), got {d.shape}")
+    if not np.all(np.isfinite(d)):
+        raise ValueError("displacement contains NaN or infinite values")
+    if space not in ("tangent", "world"):
+        raise ValueError(f"space must be 'tangent' or 'world', got {space!r}")
+    res = d.shape[1]
+    _, _, _, pos, frame = _base_texels(base, res, control_points)
+    dd = d.reshape(-1, 3)
+    if space == "tangent":
+        dd = np.einsum("qkc,qk->qc", frame, dd)
+    return (pos + dd).reshape(d.shape)
+
+
+def _segment_hits(mesh, origins, dirs, reach, chunk=8192):
+    """Signed distance t in [-reach, reach] to the nearest triangle along o + t d (inf: miss).
+
+    Candidates: trimesh's r-tree of triangle boxes (``mesh.triangles_tree``, needs rtree)
+    against each segment's box; exact Moller-Trumbore tests on the candidates (vectorised).
+    The segment keeps the candidate sets small; an unbounded ray would test a large part
+    of the mesh for every texel (memory ~ texels x triangles).
+    """
+    try:
+        tree = mesh.triangles_tree
+    except (ImportError, ModuleNotFoundError, ValueError) as exc:
+        raise ImportError("baking against a mesh needs trimesh's triangle r-tree: "
+                          "pip install rtree") from exc
+    tris = np.asarray(mesh.triangles, np.float64)
+    Q = origins.shape[0]
+    best = np.full(Q, np.inf)
+    for s0 in range(0, Q, chunk):
+        o = origins[s0:s0 + chunk]
+        d = dirs[s0:s0 + chunk]
+        a, b = o - reach * d, o + reach * d
+        ids, counts = tree.intersection_v(np.minimum(a, b), np.maximum(a, b))
+        ids, counts = ids.astype(np.int64), counts.astype(np.int64)
+        if ids.size == 0:
+            continue
+        ray = np.repeat(np.arange(o.shape[0]), counts)
+        tri = tris[ids]
+        oo, dd = o[ray], d[ray]
+        e1 = tri[:, 1] - tri[:, 0]
+        e2 = tri[:, 2] - tri[:, 0]
+        pv = np.cross(dd, e2)
+        det = np.einsum("kc,kc->k", e1, pv)
+        ok = np.abs(det) > 1e-300
+        inv = 1.0 / np.where(ok, det, 1.0)
+        tv = oo - tri[:, 0]
+        bu = np.einsum("kc,kc->k", tv, pv) * inv
+        qv = np.cross(tv, e1)
+        bv = np.einsum("kc,kc->k", dd, qv) * inv
+        t = np.einsum("kc,kc->k", e2, qv) * inv
+        eps = 1e-12
+        inside = ok & (bu >= -eps) & (bv >= -eps) & (bu + bv <= 1 + eps) & (np.abs(t) <= reach)
+        if not np.any(inside):
+            continue
+        ray, t = ray[inside], t[inside]
+        # nearest |t| per ray, keeping its sign
+        order = np.lexsort((np.abs(t), ray))
+        ray, t = ray[order], t[order]
+        first = np.ones(ray.size, bool)
+        first[1:] = ray[1:] != ray[:-1]
+        sel = s0 + ray[first]
+        cur = best[sel]
+        tt = t[first]
+        best[sel] = np.where(np.abs(tt) < np.abs(cur), tt, cur)
+    return best
+
+
+def bake_to_mesh(base, mesh, res: int, max_distance=None, control_points=None) -> Bake:
+    """Displacements along B's normals to the nearest hit of a triangle mesh (both sides).
+
+    From every texel's base point p with unit normal n, the nearest intersection of the
+    segment p + s n, |s| <= max_distance (default: 10 % of the diagonal of the base
+    limit surface's bounding box at the texels) with the mesh gives d = s n
+    (tangent components (0, 0, s)). Texels with no hit get d = 0 and hit = False;
+    ``Bake.misses`` counts them.
+    """
+    import trimesh
+
+    res = _check_res(res)
+    if not isinstance(mesh, trimesh.Trimesh):
+        raise ValueError(f"mesh must be a trimesh.Trimesh, got {type(mesh).__name__}")
+    if len(mesh.faces) == 0:
+        raise ValueError("mesh has no triangles")
+    if not np.all(np.isfinite(mesh.vertices)):
+        raise ValueError("mesh vertices contain NaN or infinite coordinates")
+    if max_distance is not None and not (np.isfinite(max_distance) and max_distance > 0):
+        raise ValueError(f"max_distance must be a positive number, got {max_distance!r}")
+    face, u, v, pos, frame = _base_texels(base, res, control_points)
+    if max_distance is None:
+        max_distance = 0.1 * float(np.linalg.norm(pos.max(0) - pos.min(0)))
+    n = frame[:, 2]
+    signed = _segment_hits(mesh, pos, n, float(max_distance))
+    hit = np.isfinite(signed)
+    signed = np.where(hit, signed, 0.0)
+    d = signed[:, None] * n
+    P = base.num_ptex
+    Q = pos.shape[0]
+    shape = (P, res, res, 3)
+    tan = np.zeros((Q, 3))
+    tan[:, 2] = signed
+    return Bake(res=res, levels=-1, tangent=tan.reshape(shape), world=d.reshape(shape),
+                base_position=pos.reshape(shape), base_frame=frame.reshape(P, res, res, 3, 3),
+                hit=hit.reshape(P, res, res),
+                source=f"triangle mesh, {len(mesh.vertices)} vertices, {len(mesh.faces)} "
+                       f"triangles, segments along +-n up to {max_distance:.6g}")
+
+
+# ----------------------------------------------------------------------------------------------
+# PNG atlas (no matplotlib needed)
+# ----------------------------------------------------------------------------------------------
+
+def _write_png(path, rgb):
+    """Write an (H, W, 3) uint8 array as a PNG (zlib, no dependencies)."""
+    h, w, _ = rgb.shape
+    raw = b"".join(b"\x00" + rgb[y].tobytes() for y in range(h))
+
+    def chunk(tag, data):
+        c = struct.pack(">I", len(data)) + tag + data
+        return c + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+
+    png = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+           + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
+    with open(path, "wb") as fh:
+        fh.write(png)
+
+
+def atlas_image(displacement, hit=None, scale: int | None = None, gap: int = 1) -> np.ndarray:
+    """(H, W, 3) uint8 atlas of (P, res, res, 3) displacements: one tile per ptex face."""
+    d = np.asarray(displacement, np.float64)
+    P, res = d.shape[0], d.shape[1]
+    if scale is None:
+        scale = max(1, 16 // res)
+    m = np.max(np.abs(d)) if d.size else 0.0
+    col = 0.5 + 0.5 * d / (m if m > 0 else 1.0)
+    img_t = np.clip(np.round(col * 255), 0, 255).astype(np.uint8)
+    if hit is not None:
+        img_t[~np.asarray(hit, bool)] = 96
+    cols = int(np.ceil(np.sqrt(P)))
+    rows = int(np.ceil(P / cols))
+    ts = res * scale
+    H = rows * (ts + gap) + gap
+    W = cols * (ts + gap) + gap
+    img = np.full((H, W, 3), 32, np.uint8)
+    for p in range(P):
+        r, c = divmod(p, cols)
+        tile = img_t[p].transpose(1, 0, 2)[::-1]  # rows = v (up), columns = u
+        tile = np.repeat(np.repeat(tile, scale, 0), scale, 1)
+        y0, x0 = gap + r * (ts + gap), gap + c * (ts + gap)
+        img[y0:y0 + ts, x0:x0 + ts] = tile
+    return img
+
+
+def write_atlas_png(path: str, bake_or_displacement, overwrite: bool = False, **kw) -> None:
+    """PNG atlas of a Bake's tangent-space displacement (or of a (P, res, res, 3) array)."""
+    if os.path.exists(path) and not overwrite:
+        import errno
+
+        raise FileExistsError(errno.EEXIST, "output exists", path)
+    if isinstance(bake_or_displacement, Bake):
+        img = atlas_image(bake_or_displacement.tangent, bake_or_displacement.hit, **kw)
+    else:
+        img = atlas_image(bake_or_displacement, **kw)
+    _write_png(path, img)

@@ -1,0 +1,245 @@
+"""``ccjax`` subcommands for the applications: scatter, bake, tessellate, project.
+
+``add_app_parsers(subparsers)`` adds them to the main parser of ``ccjax._cli``; every
+subcommand sets ``func`` (called with the parsed args, returns the exit status) and
+reads cages through ``ccjax._cli._resolve`` (so ``builtin:spot`` works).
+
+Output formats:
+
+* ``scatter``: ``.npz`` (face, u, v, position, normal, tangent, bitangent arrays) or
+  text (one line per sample: ``face u v Px Py Pz Nx Ny Nz Tx Ty Tz``, ``%.17g``).
+* ``bake``: the .npz of ``ccjax._bake.Bake.save`` and optionally a PNG atlas.
+* ``tessellate``: .obj, .ply or .glb (``ccjax._tessellate.export``).
+* ``project``: text, one line per input point: ``face u v distance Px Py Pz``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import errno
+import os
+import sys
+
+import numpy as np
+
+from ._checks import check_points
+
+
+def _common(p):
+    p.add_argument("--ignore-tags", action="store_true",
+                   help="skip OpenSubdiv 't' tag lines (creases, corners, holes) instead of refusing")
+    p.add_argument("--overwrite", action="store_true", help="replace existing output files")
+
+
+def _read_cage(path, args):
+    from ._cli import _resolve
+    from ._io import read_obj
+
+    return read_obj(_resolve(path), ignore_tags=args.ignore_tags)
+
+
+def _check_out(path, overwrite):
+    if path and os.path.exists(path) and not overwrite:
+        raise FileExistsError(errno.EEXIST, "output exists", path)
+
+
+def _write_text(path, text):
+    if path in (None, "-"):
+        sys.stdout.write(text)
+        return
+    tmp = path + ".tmp"
+    with open(tmp, "w") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
+
+
+def read_points(path) -> np.ndarray:
+    """(Q, 3) points from a text file (x y z per line, # comments) or a mesh/point cloud
+    that trimesh reads (.ply, .obj, .off, .stl: its vertices)."""
+    from ._cage import CageError
+
+    ext = os.path.splitext(path)[1].lower()
+    if ext in (".ply", ".obj", ".off", ".stl", ".glb"):
+        import trimesh
+
+        geom = trimesh.load(path, process=False)
+        pts = np.asarray(getattr(geom, "vertices", np.zeros((0, 3))), np.float64)
+    else:
+        rows = []
+        with open(path, encoding="utf-8") as fh:
+            for lineno, line in enumerate(fh, 1):
+                line = line.split("#", 1)[0].strip()
+                if not line:
+                    continue
+                parts = line.replace(",", " ").split()
+                if len(parts) != 3:
+                    raise CageError(f"{path}, line {lineno}: expected 'x y z', got {line!r}")
+                try:
+                    rows.append([float(x) for x in parts])
+                except ValueError:
+                    raise CageError(f"{path}, line {lineno}: cannot parse {line!r} as 'x y z'") from None
+        pts = np.array(rows, np.float64).reshape(-1, 3)
+    check_points(pts, path)
+    return pts
+
+
+# ---- scatter ---------------------------------------------------------------------------------
+
+def _cmd_scatter(args):
+    from ._scatter import area_samples, stratified_samples
+    from ._surface import Surface
+
+    if (args.per_face is None) == (args.count is None):
+        raise ValueError("give exactly one of --per-face N (N x N jittered samples per ptex face) "
+                         "and --count N (area-uniform samples)")
+    _check_out(args.output, args.overwrite)
+    surface = Surface(_read_cage(args.cage, args))
+    if args.per_face is not None:
+        s = stratified_samples(surface, args.per_face, seed=args.seed)
+    else:
+        s = area_samples(surface, args.count, seed=args.seed)
+    if args.output and args.output.endswith(".npz"):
+        tmp = args.output + ".tmp.npz"
+        np.savez(tmp, face=s.face, u=s.u, v=s.v, position=s.position, normal=s.normal,
+                 tangent=s.tangent, bitangent=s.bitangent, seed=np.int64(args.seed))
+        os.replace(tmp, args.output)
+    else:
+        data = np.concatenate([s.position, s.normal, s.tangent], axis=1)
+        lines = [f"{f} {u:.17g} {v:.17g} " + " ".join(f"{x:.17g}" for x in row)
+                 for f, u, v, row in zip(s.face, s.u, s.v, data)]
+        _write_text(args.output, "\n".join(lines) + "\n")
+    print(f"{len(s)} samples on {surface.num_ptex} ptex faces (seed {args.seed})", file=sys.stderr)
+    return 0
+
+
+# ---- bake ------------------------------------------------------------------------------------
+
+def _cmd_bake(args):
+    from ._bake import bake_displacement, bake_to_mesh, write_atlas_png
+    from ._surface import Surface
+
+    if (args.detail is None) == (args.mesh is None):
+        raise ValueError("give exactly one of DETAIL.obj (a detail cage: the base refined k times "
+                         "and edited) and --mesh SCAN (a triangle mesh)")
+    _check_out(args.output, args.overwrite)
+    _check_out(args.png, args.overwrite)
+    base = Surface(_read_cage(args.base, args))
+    if args.detail is not None:
+        b = bake_displacement(base, _read_cage(args.detail, args), args.res, levels=args.levels)
+    else:
+        import trimesh
+
+        mesh = trimesh.load(args.mesh, force="mesh", process=False)
+        b = bake_to_mesh(base, mesh, args.res, max_distance=args.max_distance)
+    b.save(args.output, overwrite=args.overwrite)
+    if args.png:
+        write_atlas_png(args.png, b, overwrite=args.overwrite)
+    msg = (f"baked {base.num_ptex} ptex faces x {args.res}^2 texels to {args.output}; "
+           f"max |d| = {np.abs(b.world).max():.3g}")
+    if args.mesh is not None:
+        msg += f"; {b.misses} texel(s) missed the mesh"
+    print(msg, file=sys.stderr)
+    return 0
+
+
+# ---- tessellate ------------------------------------------------------------------------------
+
+def _cmd_tessellate(args):
+    from ._surface import Surface
+    from ._tessellate import export, tessellate
+
+    ext = os.path.splitext(args.output)[1].lower()
+    if ext not in (".obj", ".ply", ".glb"):
+        raise ValueError(f"output must end in .obj, .ply or .glb, got {args.output!r}")
+    _check_out(args.output, args.overwrite)
+    surface = Surface(_read_cage(args.cage, args))
+    mesh = tessellate(surface, args.rate, curvature=args.curvature)
+    export(mesh, args.output, overwrite=args.overwrite)
+    print(f"{len(mesh.vertices)} vertices, {len(mesh.faces)} triangles "
+          f"(watertight: {mesh.is_watertight}) written to {args.output}", file=sys.stderr)
+    return 0
+
+
+# ---- project ---------------------------------------------------------------------------------
+
+def _cmd_project(args):
+    from ._project import project
+    from ._surface import Surface
+
+    _check_out(args.output, args.overwrite)
+    pts = read_points(args.points)
+    surface = Surface(_read_cage(args.cage, args))
+    pr = project(surface, pts)
+    lines = [f"{f} {u:.17g} {v:.17g} {d:.17g} {p[0]:.17g} {p[1]:.17g} {p[2]:.17g}"
+             for f, u, v, d, p in zip(pr.face, pr.u, pr.v, pr.distance, pr.position)]
+    _write_text(args.output, "\n".join(lines) + "\n")
+    nc = int(np.count_nonzero(~np.asarray(pr.converged)))
+    print(f"projected {pts.shape[0]} points; max distance {np.max(pr.distance):.6g}"
+          + (f"; {nc} not converged" if nc else ""), file=sys.stderr)
+    return 0
+
+
+def add_app_parsers(sub) -> None:
+    """Add the scatter, bake, tessellate and project subcommands to ``sub`` (add_subparsers)."""
+    p = sub.add_parser("scatter", help="jittered stratified or area-uniform samples ('hairs')")
+    p.add_argument("cage", help="polygon OBJ file, or builtin:spot")
+    p.add_argument("--per-face", type=int, help="N: N x N jittered stratified samples per ptex face")
+    p.add_argument("--count", type=int, help="N area-uniform samples over the whole surface")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("-o", "--output", help=".npz or text (default: text on stdout)")
+    _common(p)
+    p.set_defaults(func=_cmd_scatter)
+
+    p = sub.add_parser("bake", help="vector displacements of a detail cage (or a mesh) over a base")
+    p.add_argument("base", help="base cage B (OBJ)")
+    p.add_argument("detail", nargs="?", help="detail cage D: B refined k times, then edited")
+    p.add_argument("--mesh", help="bake against this triangle mesh (e.g. a scan) along B's normals")
+    p.add_argument("--max-distance", type=float, help="with --mesh: ray reach each way "
+                   "(default 10%% of the base's bounding-box diagonal)")
+    p.add_argument("--levels", type=int, help="k (default: from the face counts)")
+    p.add_argument("--res", type=int, default=16, help="texels per side of every ptex face")
+    p.add_argument("-o", "--output", required=True, help="output .npz")
+    p.add_argument("--png", help="also write a PNG atlas")
+    _common(p)
+    p.set_defaults(func=_cmd_bake)
+
+    p = sub.add_parser("tessellate", help="triangle mesh of the limit surface (.obj/.ply/.glb)")
+    p.add_argument("cage")
+    p.add_argument("-o", "--output", required=True)
+    p.add_argument("--rate", type=int, default=8, help="segments per cage edge (even with n-gons)")
+    p.add_argument("--curvature", action="store_true", help="add per-vertex curvature (ply/glb)")
+    _common(p)
+    p.set_defaults(func=_cmd_tessellate)
+
+    p = sub.add_parser("project", help="closest points on the limit surface")
+    p.add_argument("cage")
+    p.add_argument("points", help="text file of 'x y z' lines, or a .ply/.obj/.off/.stl")
+    p.add_argument("-o", "--output", help="text output (default stdout)")
+    _common(p)
+    p.set_defaults(func=_cmd_project)
+
+
+def main(argv=None) -> int:
+    """Stand-alone entry point for the application subcommands (tests, until hooked into _cli)."""
+    parser = argparse.ArgumentParser(prog="ccjax")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_app_parsers(sub)
+    args = parser.parse_args(argv)
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from ._cage import CageError
+
+    try:
+        return args.func(args)
+    except FileExistsError as exc:
+        print(f"ccjax: error: {exc.filename or exc} exists; pass --overwrite to replace it",
+              file=sys.stderr)
+        return 2
+    except (CageError, ValueError, OSError) as exc:
+        print(f"ccjax: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

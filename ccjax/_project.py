@@ -1,0 +1,209 @@
+"""Closest points on the exact limit surface: ``project(surface, points)``.
+
+Initial guess: the nearest sample of a dense (u, v) grid on every ptex face
+(scipy KD-tree). Refinement: per point, damped Newton on
+f(u, v) = |S(u, v) - p|^2 / 2 (Gauss-Newton where the Hessian is not positive
+definite), with each step walked across ptex edges (``_walk``) and accepted
+only where it lowers the distance. Open-boundary edges stop the walk, so the
+result of a point beyond the surface's edge is its closest point on the
+boundary curve.
+"""
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.spatial
+
+from ._evaluate import evaluate_kernel
+from ._walk import walk, walk_tables
+
+
+def _bucket(n: int, minimum: int = 1024) -> int:
+    """Padded batch size so jitted kernels are reused: 1024 * 4^k up to 64k, then multiples of 64k.
+
+    Every new size costs a compilation (seconds on a small CPU), so there are few of them.
+    """
+    n = max(int(n), minimum)
+    p = minimum
+    while p < n and p < 65536:
+        p *= 4
+    if p >= n:
+        return p
+    return -(-n // 65536) * 65536
+
+
+def _pad(a, size, fill=0):
+    a = np.asarray(a)
+    if a.shape[0] == size:
+        return a
+    pad = np.full((size - a.shape[0],) + a.shape[1:], fill, dtype=a.dtype)
+    return np.concatenate([a, pad])
+
+
+@jax.jit
+def _local_kernel(d, X, face, u, v, pts):
+    """Position, tangents, normal and r . (Suu, Suv, Svv) with r = S - pts, per point."""
+    vals, normal = evaluate_kernel(d, X, face, u, v, order=2)
+    r = vals[:, 0] - pts
+    hr = jnp.stack([jnp.sum(r * vals[:, 3], -1), jnp.sum(r * vals[:, 4], -1),
+                    jnp.sum(r * vals[:, 5], -1)], -1)
+    return vals[:, 0], vals[:, 1], vals[:, 2], normal, hr
+
+
+class _Local:
+    """Host copy of ``_local_kernel``'s output for n points (float64 NumPy)."""
+
+    def __init__(self, surface, X, face, u, v, pts):
+        n = face.size
+        size = _bucket(n)
+        out = _local_kernel(surface._data, X, jnp.asarray(_pad(face, size), jnp.int32),
+                            jnp.asarray(_pad(u, size), X.dtype), jnp.asarray(_pad(v, size), X.dtype),
+                            jnp.asarray(_pad(pts, size), X.dtype))
+        self.pos, self.tu, self.tv, self.normal, self.hr = (np.array(a[:n], np.float64) for a in out)
+        r = self.pos - pts
+        self.dist = np.sqrt(np.sum(r * r, -1))
+        self.g = np.stack([np.sum(self.tu * r, -1), np.sum(self.tv * r, -1)], -1)
+
+    def take(self, idx):
+        o = object.__new__(_Local)
+        for k in ("pos", "tu", "tv", "normal", "hr", "dist", "g"):
+            setattr(o, k, getattr(self, k)[idx])
+        return o
+
+    def put(self, idx, other):
+        for k in ("pos", "tu", "tv", "normal", "hr", "dist", "g"):
+            getattr(self, k)[idx] = getattr(other, k)
+
+    def step(self, mu):
+        """Damped Newton step (Gauss-Newton where the Hessian is not positive definite)."""
+        a = np.sum(self.tu * self.tu, -1)
+        b = np.sum(self.tu * self.tv, -1)
+        c = np.sum(self.tv * self.tv, -1)
+        fa, fb, fc = a + self.hr[:, 0], b + self.hr[:, 1], c + self.hr[:, 2]
+        tr = a + c
+        pd = (fa > 0) & (fc > 0) & (fa * fc - fb * fb > 1e-10 * tr * tr)
+        ha = np.where(pd, fa, a) + mu * a + 1e-14 * tr
+        hb = np.where(pd, fb, b)
+        hc = np.where(pd, fc, c) + mu * c + 1e-14 * tr
+        det = ha * hc - hb * hb
+        ok = det > 0
+        det = np.where(ok, det, 1.0)
+        g = self.g
+        du = np.where(ok, -(hc * g[:, 0] - hb * g[:, 1]) / det, 0.0)
+        dv = np.where(ok, -(ha * g[:, 1] - hb * g[:, 0]) / det, 0.0)
+        return du, dv
+
+
+@dataclasses.dataclass
+class Projection:
+    """Closest points of Q query points on the limit surface.
+
+    face, u, v: (Q,) ptex coordinates of the closest point; position, normal:
+    (Q, 3); distance: (Q,) Euclidean distance; converged: (Q,) bool (the last
+    Newton step was below tolerance); iterations: Newton iterations run.
+    """
+
+    face: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    position: np.ndarray
+    normal: np.ndarray
+    distance: np.ndarray
+    converged: np.ndarray
+    iterations: int
+
+
+def surface_samples(surface, X, per_face: int):
+    """Cell-centre samples of every ptex face: (face, u, v, position) NumPy arrays."""
+    P = surface.num_ptex
+    g = (np.arange(per_face) + 0.5) / per_face
+    uu, vv = np.meshgrid(g, g, indexing="ij")
+    face = np.repeat(np.arange(P), per_face * per_face)
+    u = np.tile(uu.reshape(-1), P)
+    v = np.tile(vv.reshape(-1), P)
+    pos = _positions(surface, X, face, u, v)
+    return face, u, v, pos
+
+
+def _positions(surface, X, face, u, v):
+    """Limit positions in padded, reusable batches (the projection kernel, one compilation)."""
+    return _Local(surface, X, np.asarray(face), np.asarray(u, np.float64), np.asarray(v, np.float64),
+                  np.zeros((np.size(face), 3))).pos
+
+
+def initial_correspondences(surface, X, points, per_face=None):
+    """Nearest dense sample of the surface for every point: (face, u, v)."""
+    M = points.shape[0]
+    if per_face is None:
+        per_face = int(np.clip(math.ceil(math.sqrt(4.0 * M / max(surface.num_ptex, 1))), 4, 10))
+    sf, su, sv, spos = surface_samples(surface, X, per_face)
+    tree = scipy.spatial.cKDTree(spos)
+    _, k = tree.query(points, workers=-1)
+    return sf[k], su[k], sv[k]
+
+
+def project(surface, points, control_points=None, *, init=None, samples_per_face=None,
+            max_iterations: int = 50, tol: float = 1e-12, walk_tables_=None) -> Projection:
+    """Closest points on the limit surface of ``surface`` (optionally with ``control_points``).
+
+    points: (Q, 3). init: optional (face, u, v) warm start (else dense samples
+    and a KD-tree, ``samples_per_face`` per side of every ptex face, default
+    from the number of points). Newton iterations stop when every point's step
+    is below ``tol`` (in (u, v)) or after ``max_iterations``. Runs in the dtype
+    of the control points. Never flips jax_enable_x64.
+    """
+    X = surface._check_control_points(control_points)
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must have shape (Q, 3), got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("points contain NaN or infinite coordinates")
+    Q = pts.shape[0]
+    tables = walk_tables_ if walk_tables_ is not None else walk_tables(surface.topology)
+    if init is None:
+        face, u, v = initial_correspondences(surface, X, pts, samples_per_face)
+    else:
+        face, u, v = (np.array(a).reshape(-1) for a in init)
+    face = np.asarray(face, np.int64).copy()
+    u = np.asarray(u, np.float64).copy()
+    v = np.asarray(v, np.float64).copy()
+    loc, face, u, v, conv, it = _newton_loop(surface, X, tables, pts, face, u, v, max_iterations,
+                                             tol)
+    return Projection(face=face, u=u, v=v, position=loc.pos, normal=loc.normal, distance=loc.dist,
+                      converged=conv, iterations=it)
+
+
+def _newton_loop(surface, X, tables, pts, face, u, v, max_iterations, tol, max_step=0.5):
+    Q = pts.shape[0]
+    mu = np.zeros(Q)
+    conv = np.zeros(Q, bool)
+    loc = _Local(surface, X, face, u, v, pts)
+    act = np.arange(Q)
+    it = 0
+    for it in range(1, max_iterations + 1):
+        if act.size == 0:
+            it -= 1
+            break
+        cur = loc.take(act)
+        du, dv = cur.step(mu[act])
+        step = np.hypot(du, dv)
+        big = step > max_step
+        du = np.where(big, du * max_step / np.maximum(step, 1e-300), du)
+        dv = np.where(big, dv * max_step / np.maximum(step, 1e-300), dv)
+        w = walk(tables, face[act], u[act], v[act], du, dv)
+        trial = _Local(surface, X, w.face, w.u, w.v, pts[act])
+        accept = trial.dist <= cur.dist * (1 + 1e-14) + 1e-300
+        ia = act[accept]
+        face[ia], u[ia], v[ia] = w.face[accept], w.u[accept], w.v[accept]
+        loc.put(ia, trial.take(accept))
+        mu[ia] = mu[ia] * 0.25
+        mu[ia] = np.where(mu[ia] < 1e-8, 0.0, mu[ia])
+        rej = act[~accept]
+        mu[rej] = np.maximum(mu[rej] * 10.0, 1e-3)
+        done = (accept & (step <= tol)) | (mu[act] > 1e12)
+        conv[act[done & accept]] = True
+        act = act[~done]
+    return loc, face, u, v, conv, it
