@@ -23,5 +23,6 @@ from ._bake import (Bake as Bake, apply_displacement as apply_displacement,
                     load_bake as load_bake, write_atlas_png as write_atlas_png)
 from ._sharding import evaluate_sharded as evaluate_sharded, query_mesh as query_mesh
 from ._project import Projection as Projection, project as project
+from ._fitting import FitResult as FitResult, fit as fit
 
 __version__ = "0.1.0"

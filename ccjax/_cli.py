@@ -160,7 +160,9 @@ def main(argv=None) -> int:
     p.set_defaults(func=_cmd_eval)
 
     from ._cli_apps import add_app_parsers
+    from ._cli_fit import add_fit_parser
 
+    add_fit_parser(sub)
     add_app_parsers(sub)
 
     args = parser.parse_args(argv)

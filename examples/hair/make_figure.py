@@ -10,7 +10,7 @@ The hair roots are checked to lie on the limit surface: their closest points fou
 by ``ccjax._project.project`` from a KD-tree start (not from the roots' own (u, v))
 are at round-off distance.
 
-Run (from the repository root; needs matplotlib, ``pip install -e '.[plot]'``):
+Run (from the repository root; matplotlib comes with ccjax):
 
     .venv/bin/python examples/hair/make_figure.py [-o examples/hair/hair.png]
 """

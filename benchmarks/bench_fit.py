@@ -1,0 +1,214 @@
+"""Fitting benchmarks (issue 6): noise floor at scan size, basin of convergence, open boundary.
+
+    .venv/bin/python benchmarks/bench_fit.py noise-floor [--points 100000] [--levels 2]
+    .venv/bin/python benchmarks/bench_fit.py basin [--points 2000] [--seeds 4]
+    .venv/bin/python benchmarks/bench_fit.py boundary [--points 20000]
+    .venv/bin/python benchmarks/bench_fit.py solvers [--points 2000]
+
+noise-floor: Spot's cage refined ``--levels`` times (2: 2,882 control points) is the truth;
+``--points`` exact limit samples plus isotropic Gaussian noise (sigma = 1e-3 of the bounding
+box diagonal per coordinate); start from the truth with every control point moved by
+N(0, (2 sigma)^2) per coordinate; lifted fit (Schur solver, no regulariser). Target: RMS
+distance of the points to the fitted surface <= 1.05 sigma. The fit runs twice: the first
+run includes JAX compilation, the second is warm (compile time = difference).
+
+basin: Spot's cage, noise-free samples, starts perturbed by N(0, (p * diag)^2) per control
+point coordinate for several p; success = final RMS <= 1e-7 of the diagonal. Lifted vs
+alternating, success rate and median wall-clock time; writes benchmarks/fit_basin.png.
+
+boundary: the notched open cube (boundary corners and boundary EVs) refined once, noisy
+samples; distance of the fitted limit boundary curve to the true one vs sigma (target <= 2).
+
+solvers: one small problem through the Schur solver and optimistix (LM + LSMR).
+Results are printed as JSON lines.
+"""
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+import numpy as np  # noqa: E402
+import scipy.spatial  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "examples" / "fitting"))
+import ccjax  # noqa: E402
+from ccjax._cli import builtin_cage  # noqa: E402
+from ccjax._fitting import fit  # noqa: E402
+from ccjax._project import project  # noqa: E402
+
+
+def samples(surface, M, rng, X=None):
+    f = rng.integers(0, surface.num_ptex, M)
+    u, v = rng.random(M), rng.random(M)
+    return np.asarray(surface.evaluate(f, u, v, order=0, control_points=X).position)
+
+
+def emit(**kw):
+    print(json.dumps(kw), flush=True)
+
+
+def noise_floor(args):
+    cage = ccjax.refine(ccjax.read_obj(builtin_cage("spot")), args.levels).cage
+    s = ccjax.Surface(cage)
+    rng = np.random.default_rng(0)
+    clean = samples(s, args.points, rng)
+    diag = float(np.linalg.norm(np.ptp(clean, axis=0)))
+    sigma = 1e-3 * diag
+    pts = clean + rng.normal(scale=sigma, size=clean.shape)
+    X0 = cage.vertices + rng.normal(scale=2 * sigma, size=cage.vertices.shape)
+    runs = []
+    for rep in range(args.repeats):
+        t0 = time.perf_counter()
+        res = fit(s, pts, control_points=X0, regularization=0.0, max_iterations=args.iterations,
+                  ftol=1e-6, verbose=args.verbose)
+        wall = time.perf_counter() - t0
+        # time to reach the floor (first iteration with RMS of residuals <= 1.05 sigma)
+        reach = next((e["time"] for e in res.history if e["rms"] <= 1.05 * sigma), None)
+        runs.append(wall)
+        emit(part="noise-floor", run=rep, points=args.points, control_points=cage.num_vertices,
+             sigma=sigma, rms_over_sigma=res.rms / sigma, wall_s=wall, time_to_floor_s=reach,
+             iterations=res.history[-1]["iteration"], message=res.message, timings=res.timings)
+    if len(runs) > 1:
+        emit(part="noise-floor", compile_s_estimate=runs[0] - runs[1], warm_s=runs[1])
+
+
+def _spot_problem(M, seed):
+    cage = ccjax.read_obj(builtin_cage("spot"))
+    s = ccjax.Surface(cage)
+    pts = samples(s, M, np.random.default_rng(seed))
+    return cage, s, pts
+
+
+def basin(args):
+    cage, s, pts = _spot_problem(args.points, 0)
+    diag = float(np.linalg.norm(np.ptp(pts, axis=0)))
+    sizes = [float(x) for x in args.sizes.split(",")]
+    table = {m: [] for m in ("lifted", "alternating")}
+    # warm up both paths (compilation) once
+    for m in table:
+        fit(s, pts, control_points=cage.vertices, method=m, regularization=0.0, max_iterations=1)
+    for p in sizes:
+        for m in table:
+            ok, times = 0, []
+            for seed in range(args.seeds):
+                X0 = cage.vertices + np.random.default_rng(100 + seed).normal(
+                    scale=p * diag, size=cage.vertices.shape)
+                t0 = time.perf_counter()
+                res = fit(s, pts, control_points=X0, method=m, regularization=0.0,
+                          max_iterations=args.iterations if m == "lifted" else args.alt_iterations,
+                          ftol=1e-12)
+                times.append(time.perf_counter() - t0)
+                ok += res.rms <= 1e-7 * diag
+            rate = ok / args.seeds
+            table[m].append((p, rate, float(np.median(times))))
+            emit(part="basin", method=m, perturbation=p, success_rate=rate,
+                 median_wall_s=float(np.median(times)))
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+        for m, rows in table.items():
+            ax[0].semilogx([r[0] for r in rows], [r[1] for r in rows], "o-", label=m)
+            ax[1].loglog([r[0] for r in rows], [r[2] for r in rows], "o-", label=m)
+        ax[0].set_xlabel("initial perturbation (fraction of bbox diagonal)")
+        ax[0].set_ylabel("success rate (RMS <= 1e-7 diag)")
+        ax[1].set_xlabel("initial perturbation")
+        ax[1].set_ylabel("median wall-clock s (warm)")
+        for a in ax:
+            a.legend()
+            a.grid(True, alpha=0.3)
+        fig.suptitle(f"Spot, {args.points} noise-free points: basin of convergence")
+        fig.tight_layout()
+        out = ROOT / "benchmarks" / "fit_basin.png"
+        fig.savefig(out, dpi=100)
+        emit(part="basin", figure=str(out))
+    except ImportError:
+        pass
+
+
+def boundary(args):
+    from make_demosthenes_template import notched_open_cube
+
+    v, f = notched_open_cube(4)
+    v = v + 0.03 * np.random.default_rng(0).normal(size=v.shape)
+    cage = ccjax.refine(ccjax.Cage(v, f), 1).cage
+    s = ccjax.Surface(cage)
+    rng = np.random.default_rng(1)
+    clean = samples(s, args.points, rng)
+    diag = float(np.linalg.norm(np.ptp(clean, axis=0)))
+    sigma = 1e-3 * diag
+    pts = clean + rng.normal(scale=sigma, size=clean.shape)
+    X0 = cage.vertices + rng.normal(scale=2 * sigma, size=cage.vertices.shape)
+    res = fit(s, pts, control_points=X0, regularization=0.0, max_iterations=args.iterations,
+              ftol=1e-7)
+    # boundary curves: dense samples of every boundary ptex edge, true vs fitted
+    from ccjax._walk import ts_to_uv, walk_tables
+
+    T = walk_tables(s.topology)
+    bp, be = np.nonzero(T.boundary)
+    t = np.linspace(0, 1, 50)
+    P = np.repeat(bp, t.size)
+    E = np.repeat(be, t.size)
+    tt = np.tile(t, bp.size)
+    u, vv = ts_to_uv(E, tt, 0 * tt)
+    truth = np.asarray(s.evaluate(P, u, vv, order=0).position)
+    fitted = np.asarray(s.evaluate(P, u, vv, order=0, control_points=res.control_points).position)
+    dense_t = np.linspace(0, 1, 2000)
+    P2 = np.repeat(bp, dense_t.size)
+    E2 = np.repeat(be, dense_t.size)
+    u2, v2 = ts_to_uv(E2, np.tile(dense_t, bp.size), 0 * P2)
+    truth_dense = np.asarray(s.evaluate(P2, u2, v2, order=0).position)
+    dist, _ = scipy.spatial.cKDTree(truth_dense).query(fitted)
+    emit(part="boundary", points=args.points, control_points=cage.num_vertices, sigma=sigma,
+         rms_over_sigma=res.rms / sigma, boundary_max_over_sigma=float(dist.max() / sigma),
+         boundary_rms_over_sigma=float(np.sqrt(np.mean(dist ** 2)) / sigma),
+         same_parameter_max_over_sigma=float(np.linalg.norm(fitted - truth, axis=1).max() / sigma),
+         message=res.message)
+
+
+def solvers(args):
+    cage, s, pts = _spot_problem(args.points, 0)
+    diag = float(np.linalg.norm(np.ptp(pts, axis=0)))
+    X0 = cage.vertices + np.random.default_rng(5).normal(scale=0.01 * diag,
+                                                         size=cage.vertices.shape)
+    for solver in ("schur", "optimistix"):
+        for rep in range(2):
+            t0 = time.perf_counter()
+            res = fit(s, pts, control_points=X0, solver=solver, regularization=0.0,
+                      max_iterations=args.iterations)
+            emit(part="solvers", solver=solver, run=rep, wall_s=time.perf_counter() - t0,
+                 rms_over_diag=res.rms / diag, iterations=res.history[-1]["iteration"],
+                 message=res.message, last_result=res.solver_results[-1])
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("part", choices=("noise-floor", "basin", "boundary", "solvers"))
+    ap.add_argument("--points", type=int, default=None)
+    ap.add_argument("--levels", type=int, default=2)
+    ap.add_argument("--iterations", type=int, default=60)
+    ap.add_argument("--alt-iterations", type=int, default=60)
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--seeds", type=int, default=4)
+    ap.add_argument("--sizes", default="0.005,0.01,0.02,0.05,0.1")
+    ap.add_argument("--verbose", action="store_true")
+    args = ap.parse_args()
+    default_points = {"noise-floor": 100000, "basin": 2000, "boundary": 20000, "solvers": 2000}
+    if args.points is None:
+        args.points = default_points[args.part]
+    {"noise-floor": noise_floor, "basin": basin, "boundary": boundary, "solvers": solvers}[
+        args.part](args)
+
+
+if __name__ == "__main__":
+    main()

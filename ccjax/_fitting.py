@@ -1,0 +1,683 @@
+"""Fitting cages to point clouds: ``ccjax.fit(surface, points, ...) -> FitResult``.
+
+The problem. Data points p_i (M of them), control points X (the cage's V
+vertices), correspondences (face_i, u_i, v_i) on the exact limit surface S.
+Minimise
+
+    F(X, u, v) = sum_i |S(face_i, u_i, v_i; X) - p_i|^2 + beta sum_k |(L X)_k|^2,
+
+L the cage's umbrella Laplacian (boundary vertices: along their boundary),
+beta = regularization * M / V, all in coordinates normalised to the points'
+bounding box (centre 0, diagonal 1), so ``regularization`` weighs the mean
+squared Laplacian against the mean squared point distance.
+
+Methods.
+
+* ``"lifted"`` (default): control points and correspondences together.
+  ``solver="schur"`` (default): our own Levenberg-Marquardt loop in JAX. The
+  Gauss-Newton system has one 3x2 block per point (d r_i / d(u_i, v_i)) and a
+  sparse control-point block (the limit stencils, linear in X); the per-point
+  2x2 blocks are eliminated (Schur complement, as bundle adjusters do), which
+  leaves a 3V x 3V system S dX = b with
+  S = sum_i (w_i w_i^T) (x) Pi_i + lambda D + beta L^T L, Pi_i = I - T_i H_i^-1 T_i^T
+  (the point-to-tangent-plane projector as damping goes to 0); it is solved
+  matrix-free by preconditioned conjugate gradients (3x3 block-Jacobi), then
+  the (u, v) steps follow per point. Damping is Marquardt's (lambda times the
+  diagonal of J^T J: scale-free). ``solver="optimistix"``: optimistix's
+  LevenbergMarquardt with a matrix-free lineax.LSMR inner solve, in short
+  solves (face ids cannot live in the solver state).
+  Between steps (or short solves) every point whose (u, v) left [0, 1]^2 walks
+  into the neighbouring ptex face (``_walk``); at an open boundary it stays on
+  the boundary, and a point on a boundary edge whose descent direction points
+  off the surface keeps that coordinate fixed (an active bound), so the
+  surface is never pulled past its edge by extrapolation.
+* ``"alternating"``: the classic baseline. Closest points (``project``), then
+  the linear least-squares solve for X with those correspondences fixed
+  (limit stencils, one sparse factorisation for the three coordinates).
+
+Library code never flips jax_enable_x64: the fit runs in the dtype of the
+cage's control points as JAX sees them (float64 with x64 enabled).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.sparse
+import scipy.sparse.linalg
+
+from ._evaluate import all_points, evaluate_kernel, query_weights
+from ._project import _Local, _bucket, _pad, project
+from ._walk import walk, walk_tables
+
+METHODS = ("lifted", "alternating")
+SOLVERS = ("schur", "optimistix")
+
+
+# ----------------------------------------------------------------------------- results
+@dataclasses.dataclass
+class FitResult:
+    """The result of ``fit``.
+
+    Attributes:
+        control_points: (V, 3) fitted control points (NumPy, input units).
+        cage: the input cage with the fitted control points (``Cage``).
+        face, u, v: (M,) final correspondences (ptex face, u, v) per data point.
+        distance: (M,) distance of every point to its correspondence (after a final
+            warm-started projection onto the fitted surface: the closest point).
+        rms, max_distance: statistics of ``distance``.
+        history: list of per-iteration dicts: iteration, rms, max (distance of the points to
+            their correspondences), cost (objective, normalised units), time (s since the
+            start of ``fit``), lambda (damping), accepted, cg_iterations (Schur solver),
+            solver_result (optimistix).
+        converged: whether a convergence test (not the iteration limit) stopped the fit.
+        message: why it stopped.
+        solver_results: optimistix result names of every short solve (``"optimistix"``),
+            else the stop reason of every outer iteration.
+        method, solver: what ran; options: the options used; timings: seconds spent in
+            "initial_projection", "solve", "final_projection".
+    """
+
+    control_points: np.ndarray
+    cage: object
+    face: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    distance: np.ndarray
+    rms: float
+    max_distance: float
+    history: list
+    converged: bool
+    message: str
+    solver_results: list
+    method: str
+    solver: str
+    options: dict
+    timings: dict
+
+    def surface(self):
+        """The fitted limit surface (a new ``Surface``; analyses the cage again)."""
+        from ._surface import Surface
+
+        return Surface(self.cage)
+
+
+# ----------------------------------------------------------------------------- helpers
+def laplacian(topo) -> scipy.sparse.csr_matrix:
+    """(V, V) umbrella Laplacian L X = X - mean of neighbours; boundary vertices use their
+    boundary neighbours only (so the boundary curve is smoothed along itself); unused
+    vertices have zero rows."""
+    V = topo.num_vertices
+    e = topo.edges
+    bnd_edge = topo.edge_corners[:, 1] < 0
+    vb = topo.vertex_boundary
+    rows, cols = [], []
+    for a, b in ((0, 1), (1, 0)):
+        src, dst = e[:, a], e[:, b]
+        keep = ~vb[src] | bnd_edge
+        rows.append(src[keep])
+        cols.append(dst[keep])
+    rows = np.concatenate(rows)
+    cols = np.concatenate(cols)
+    A = scipy.sparse.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(V, V))
+    deg = np.asarray(A.sum(axis=1)).reshape(-1)
+    inv = np.where(deg > 0, 1.0 / np.maximum(deg, 1), 0.0)
+    L = scipy.sparse.diags((deg > 0).astype(float)) - scipy.sparse.diags(inv) @ A
+    return L.tocsr()
+
+
+def _check_points(points):
+    pts = np.asarray(points)
+    if pts.dtype == object or not np.issubdtype(pts.dtype, np.number):
+        raise ValueError("points must be a numeric (M, 3) array")
+    pts = pts.astype(np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must have shape (M, 3), got {pts.shape}")
+    if pts.shape[0] == 0:
+        raise ValueError("the point cloud is empty")
+    bad = ~np.all(np.isfinite(pts), axis=1)
+    if bad.any():
+        raise ValueError(f"{int(bad.sum())} points have NaN or infinite coordinates "
+                         f"(first: point {int(np.flatnonzero(bad)[0])})")
+    return pts
+
+
+def _boundary_sign(tables, face, u, v):
+    """(M, 2) -1 / +1 where u or v sits on an open-boundary edge at 0 / 1, else 0."""
+    b = tables.kind[face] == 0
+    su = np.where((u <= 0) & b[:, 3], -1.0, np.where((u >= 1) & b[:, 1], 1.0, 0.0))
+    sv = np.where((v <= 0) & b[:, 0], -1.0, np.where((v >= 1) & b[:, 2], 1.0, 0.0))
+    return np.stack([su, sv], axis=1)
+
+
+def _nudge_corners(u, v, eps=1e-6):
+    """Move correspondences sitting exactly on a ptex face's corner slightly inside.
+
+    At a corner the parametric derivatives can vanish (extraordinary vertices, boundary
+    corners): a point there could never move again, and the lifted fit would stall.
+    """
+    cu = (u <= 0) | (u >= 1)
+    cv = (v <= 0) | (v >= 1)
+    c = cu & cv
+    if c.any():
+        u = np.where(c, np.clip(u, eps, 1 - eps), u)
+        v = np.where(c, np.clip(v, eps, 1 - eps), v)
+    return u, v
+
+
+def _seg(vals, ids, n):
+    return jax.ops.segment_sum(vals, ids, num_segments=n)
+
+
+def _pcg(A, b, Minv, tol, maxiter):
+    """Preconditioned conjugate gradients on (V, 3) arrays; returns (x, iterations, rel. residual)."""
+    bn = jnp.sqrt(jnp.sum(b * b))
+    x = jnp.zeros_like(b)
+    r = b
+    z = Minv(r)
+    p = z
+    rz = jnp.sum(r * z)
+
+    def cond(s):
+        it, x, r, p, rz = s
+        return (it < maxiter) & (jnp.sqrt(jnp.sum(r * r)) > tol * bn)
+
+    def body(s):
+        it, x, r, p, rz = s
+        Ap = A(p)
+        pAp = jnp.sum(p * Ap)
+        alpha = jnp.where(pAp > 0, rz / jnp.where(pAp > 0, pAp, 1.0), 0.0)
+        x = x + alpha * p
+        r = r - alpha * Ap
+        z = Minv(r)
+        rz2 = jnp.sum(r * z)
+        p = z + jnp.where(rz > 0, rz2 / jnp.where(rz > 0, rz, 1.0), 0.0) * p
+        return it + 1, x, r, p, rz2
+
+    it, x, r, p, rz = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), x, r, p, rz))
+    return x, it, jnp.sqrt(jnp.sum(r * r)) / jnp.where(bn > 0, bn, 1.0)
+
+
+@functools.partial(jax.jit, static_argnames=("num_vertices", "cg_maxiter", "dense"))
+def _schur_step(d, X, face, u, v, pts, wts, bsign, lam, mu_t, beta, lap_r, lap_c, lap_v, cg_tol,
+                num_vertices, cg_maxiter, dense=False):
+    """One Levenberg-Marquardt step with the per-point (u, v) blocks eliminated.
+
+    Returns dX (V, 3), duv (M, 2), cost at the current state, cost of the linear model after
+    the step, CG iterations and relative residual, per-point distances |r_i|.
+    """
+    V = num_vertices
+    dtype = X.dtype
+    NP = d.num_points
+    idx, w = jax.vmap(lambda f, a, b: query_weights(d, f, a, b, 1, dtype))(face, u, v)
+    Pl = all_points(d, X)
+    vals = jnp.einsum("mks,msc->mkc", w, Pl[idx])
+    r = (vals[:, 0] - pts) * wts[:, None]
+    T = jnp.stack([vals[:, 1], vals[:, 2]], -1) * wts[:, None, None]  # (M, 3, 2)
+    w0 = w[:, 0, :] * wts[:, None]  # (M, S)
+    g = jnp.einsum("mci,mc->mi", T, r)
+    # active bounds: a coordinate on an open-boundary edge whose descent points off the surface
+    fixed = (bsign * (-g)) > 0
+    free = 1.0 - fixed.astype(dtype)
+    T = T * free[:, None, :]
+    A = jnp.einsum("mci,mcj->mij", T, T)
+    tr = A[:, 0, 0] + A[:, 1, 1]
+    eye2 = jnp.eye(2, dtype=dtype)
+    H = (A + lam * (A * eye2) + (1.0 - free)[:, :, None] * eye2
+         + (1e-10 * tr + 1e-30)[:, None, None] * eye2)
+    det = H[:, 0, 0] * H[:, 1, 1] - H[:, 0, 1] * H[:, 1, 0]
+    Hinv = jnp.stack([jnp.stack([H[:, 1, 1], -H[:, 0, 1]], -1),
+                      jnp.stack([-H[:, 1, 0], H[:, 0, 0]], -1)], -2) / det[:, None, None]
+    Pi = jnp.eye(3, dtype=dtype) - jnp.einsum("mci,mij,mdj->mcd", T, Hinv, T)
+
+    m_rows, m_cols, m_vals = d.m_rows, d.m_cols, d.m_vals.astype(dtype)
+    flat_idx = idx.reshape(-1)
+
+    def to_cage(yl):  # M^T
+        return _seg(m_vals[:, None] * yl[m_rows], m_cols, V)
+
+    def Jx(z):
+        zl = all_points(d, z)
+        return jnp.einsum("ms,msc->mc", w0, zl[idx])
+
+    def JxT(y):
+        yl = _seg((w0[:, :, None] * y[:, None, :]).reshape(-1, 3), flat_idx, NP)
+        return to_cage(yl)
+
+    def Lmv(z):
+        return _seg(lap_v[:, None] * z[lap_c], lap_r, V)
+
+    def LTmv(z):
+        return _seg(lap_v[:, None] * z[lap_r], lap_c, V)
+
+    # Marquardt scaling of the control points: c_k = sum_i w_ik^2 (cage space, approx.)
+    cl = _seg((w0 * w0).reshape(-1), flat_idx, NP)
+    c = _seg(m_vals * m_vals * cl[m_rows], m_cols, V)
+    c = c + 1e-3 * jnp.mean(c) + 1e-30
+    lapdiag = _seg(lap_v * lap_v, lap_c, V)
+    Dl = _seg(((w0 * w0)[:, :, None, None] * Pi[:, None, :, :]).reshape(-1, 3, 3), flat_idx, NP)
+    Dk = _seg((m_vals * m_vals)[:, None, None] * Dl[m_rows], m_cols, V)
+    eye3 = jnp.eye(3, dtype=dtype)
+    damp = lam * c
+    # tangential damping: c I - Dk ~ c (I - n n^T) damps the (nearly gauge) tangential moves
+    # of the control points, which keeps the Schur system well conditioned; it only shapes
+    # the step, not the objective
+    tang = mu_t * (c[:, None, None] * eye3 - Dk)
+    D = Dk + tang + (damp + beta * lapdiag + 1e-12 * c)[:, None, None] * eye3
+    Dinv = jnp.linalg.inv(D)
+
+    def Sop(z):
+        y = jnp.einsum("mcd,md->mc", Pi, Jx(z))
+        return (JxT(y) + damp[:, None] * z + jnp.einsum("vcd,vd->vc", tang, z)
+                + beta * LTmv(Lmv(z)))
+
+    LX = Lmv(X)
+    rhs = -(JxT(jnp.einsum("mcd,md->mc", Pi, r)) + beta * LTmv(LX))
+    if dense:
+        # small cages: form S column by column and solve it exactly (Cholesky)
+        basis = jnp.eye(3 * V, dtype=dtype).reshape(3 * V, V, 3)
+        Smat = jax.lax.map(Sop, basis, batch_size=min(3 * V, 64)).reshape(3 * V, 3 * V)
+        Smat = 0.5 * (Smat + Smat.T)
+        Smat = Smat + 1e-13 * jnp.mean(jnp.diag(Smat)) * jnp.eye(3 * V, dtype=dtype)
+        cf = jax.scipy.linalg.cho_factor(Smat)
+        dX = jax.scipy.linalg.cho_solve(cf, rhs.reshape(-1)).reshape(V, 3)
+        res = Sop(dX) - rhs
+        cg_it = jnp.zeros((), jnp.int32)
+        cg_res = jnp.sqrt(jnp.sum(res * res) / jnp.maximum(jnp.sum(rhs * rhs), 1e-300))
+    else:
+        dX, cg_it, cg_res = _pcg(Sop, rhs, lambda z: jnp.einsum("vcd,vd->vc", Dinv, z), cg_tol,
+                                 cg_maxiter)
+    jx = Jx(dX)
+    duv = -jnp.einsum("mij,mj->mi", Hinv, jnp.einsum("mci,mc->mi", T, r + jx)) * free
+    rlin = r + jx + jnp.einsum("mci,mi->mc", T, duv)
+    cost0 = jnp.sum(r * r) + beta * jnp.sum(LX * LX)
+    LX1 = LX + Lmv(dX)
+    cost_lin = jnp.sum(rlin * rlin) + beta * jnp.sum(LX1 * LX1)
+    r_raw = vals[:, 0] - pts
+    dist = jnp.sqrt(jnp.sum(r_raw * r_raw, -1))
+    return dX, duv, cost0, cost_lin, cg_it, cg_res, dist
+
+
+@jax.jit
+def _reg_cost(X, beta, lap_r, lap_c, lap_v):
+    LX = _seg(lap_v[:, None] * X[lap_c], lap_r, X.shape[0])
+    return beta * jnp.sum(LX * LX)
+
+
+# ----------------------------------------------------------------------------- the fit
+def fit(surface, points, *, control_points=None, method: str = "lifted", solver: str = "schur",
+        regularization: float = 1e-4, max_iterations: int = 50, ftol: float = 1e-9,
+        atol: float = 1e-14, correspondences=None, weights=None, cg_tol: float | None = None,
+        cg_max_iterations: int = 200, short_solve_steps: int = 5, max_uv_step: float = 0.5,
+        tangential_damping: float = 0.1, linear_solver: str = "auto", callback=None, verbose: bool = False) -> FitResult:
+    """Fit the control points of ``surface``'s cage to ``points`` (M, 3).
+
+    Args:
+        surface: a ``ccjax.Surface`` (its cage gives the topology and, unless
+            ``control_points`` is given, the starting control points).
+        points: (M, 3) finite data points.
+        control_points: optional (V, 3) starting control points.
+        method: ``"lifted"`` (control points and correspondences together, default) or
+            ``"alternating"`` (closest point / linear solve baseline).
+        solver: for the lifted method, ``"schur"`` (own Levenberg-Marquardt with the
+            per-point blocks eliminated and matrix-free CG, default) or ``"optimistix"``
+            (optimistix.LevenbergMarquardt with a lineax.LSMR inner solve).
+        regularization: weight alpha >= 0 of the umbrella-Laplacian smoothness term
+            (mean squared Laplacian of the normalised cage against the mean squared
+            point distance). 0 for exact data.
+        max_iterations: outer iterations (LM steps; short solves times
+            ``short_solve_steps`` for optimistix; alternations).
+        ftol: stop when the objective decreases by less than ftol * objective over two
+            accepted steps in a row. atol: stop when the RMS residual (normalised to the
+            bounding-box diagonal) is below atol.
+        correspondences: optional initial (face, u, v); else ``project``.
+        weights: optional (M,) non-negative per-point weights.
+        cg_tol: relative tolerance of the inner CG (default: adaptive, min(1e-2, sqrt of
+            the relative objective), at least 1e-10). cg_max_iterations: its limit.
+        short_solve_steps: optimistix steps between walks.
+        max_uv_step: longest (u, v) step per point per iteration (ptex units).
+        tangential_damping: extra damping (relative) of the control points' moves along the
+            surface, which are nearly free in the lifted problem (schur solver).
+        linear_solver: the Schur system's solve: ``"cg"`` (matrix-free preconditioned
+            conjugate gradients), ``"dense"`` (formed and Cholesky-factored; small cages) or
+            ``"auto"`` (currently cg; dense is exact but slow to form, for tiny cages only).
+        callback: called with every history entry (a dict). verbose: print them.
+    """
+    from ._surface import Surface
+
+    if not isinstance(surface, Surface):
+        raise TypeError(f"fit expects a ccjax.Surface, got {type(surface).__name__}")
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    if not (np.isfinite(regularization) and regularization >= 0):
+        raise ValueError(f"regularization must be a finite number >= 0, got {regularization!r}")
+    if linear_solver not in ("auto", "cg", "dense"):
+        raise ValueError(f"linear_solver must be 'auto', 'cg' or 'dense', got {linear_solver!r}")
+    if int(max_iterations) < 0:
+        raise ValueError("max_iterations must be >= 0")
+    pts = _check_points(points)
+    M = pts.shape[0]
+    X0 = np.asarray(surface._check_control_points(control_points), np.float64)
+    if not np.all(np.isfinite(X0)):
+        raise ValueError("control points contain NaN or infinite coordinates")
+    if weights is None:
+        wts = np.ones(M)
+    else:
+        wts = np.asarray(weights, np.float64).reshape(-1)
+        if wts.shape != (M,) or not np.all(np.isfinite(wts)) or np.any(wts < 0):
+            raise ValueError("weights must be M finite non-negative numbers")
+    options = dict(method=method, solver=solver, regularization=float(regularization),
+                   max_iterations=int(max_iterations), ftol=ftol, atol=atol, cg_tol=cg_tol,
+                   cg_max_iterations=cg_max_iterations, short_solve_steps=short_solve_steps,
+                   max_uv_step=max_uv_step, tangential_damping=tangential_damping,
+                   linear_solver=linear_solver)
+    t_start = time.perf_counter()
+    dtype = jnp.result_type(float)
+    # normalise: centre of the points' bounding box at 0, diagonal 1
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre = (lo + hi) / 2
+    scale = float(np.linalg.norm(hi - lo))
+    if scale <= 0:
+        scale = max(float(np.abs(pts).max()), 1.0)
+    pn = (pts - centre) / scale
+    Xn = (X0 - centre) / scale
+    topo = surface.topology
+    tables = walk_tables(topo)
+    V = topo.num_vertices
+    L = laplacian(topo).tocoo()
+    beta = float(regularization) * float(np.sum(wts > 0)) / max(np.count_nonzero(topo.vertex_kind), 1)
+
+    # initial correspondences
+    t0 = time.perf_counter()
+    Xj = jnp.asarray(Xn, dtype)
+    if correspondences is None:
+        pr = project(surface, pn, Xj, max_iterations=20, tol=1e-10, walk_tables_=tables)
+        face, u, v = pr.face, pr.u, pr.v
+    else:
+        face, u, v = (np.array(a).reshape(-1) for a in correspondences)
+        if not (face.shape == u.shape == v.shape == (M,)):
+            raise ValueError("correspondences must be three arrays of M entries")
+        face = face.astype(np.int64)
+        u = np.clip(u.astype(np.float64), 0, 1)
+        v = np.clip(v.astype(np.float64), 0, 1)
+    t_init = time.perf_counter() - t0
+
+    ctx = dict(surface=surface, tables=tables, pn=pn, wts=wts, V=V, L=L, beta=beta,
+               t_start=t_start, callback=callback, verbose=verbose, options=options,
+               dtype=dtype, scale=scale)
+    t0 = time.perf_counter()
+    if method == "alternating":
+        Xn, face, u, v, history, converged, message, results = _alternating(ctx, Xn, face, u, v)
+        solver_used = "alternating"
+    elif solver == "schur":
+        Xn, face, u, v, history, converged, message, results = _lifted_schur(ctx, Xn, face, u, v)
+        solver_used = "schur"
+    else:
+        Xn, face, u, v, history, converged, message, results = _lifted_optimistix(ctx, Xn, face,
+                                                                                    u, v)
+        solver_used = "optimistix"
+    t_solve = time.perf_counter() - t0
+    # final warm-started projection: distances to the closest points of the fitted surface
+    t0 = time.perf_counter()
+    pr = project(surface, pn, jnp.asarray(Xn, dtype), init=(face, u, v), max_iterations=20,
+                 tol=1e-12, walk_tables_=tables)
+    t_final = time.perf_counter() - t0
+    dist = pr.distance * scale
+    X = Xn * scale + centre
+    sel = wts > 0
+    rms = float(np.sqrt(np.mean(dist[sel] ** 2))) if sel.any() else 0.0
+    return FitResult(
+        control_points=X, cage=surface.cage.with_vertices(X), face=pr.face, u=pr.u, v=pr.v,
+        distance=dist, rms=rms, max_distance=float(dist[sel].max()) if sel.any() else 0.0,
+        history=history, converged=converged, message=message, solver_results=results,
+        method=method, solver=solver_used, options=options,
+        timings=dict(initial_projection=t_init, solve=t_solve, final_projection=t_final))
+
+
+def _rms(wts, dist, neff):
+    return float(np.sqrt(np.sum(np.where(wts > 0, dist, 0.0) ** 2) / neff))
+
+
+def _record(ctx, history, entry):
+    entry["time"] = time.perf_counter() - ctx["t_start"]
+    history.append(entry)
+    if ctx["callback"] is not None:
+        ctx["callback"](dict(entry))
+    if ctx["verbose"]:
+        extra = ""
+        if "lambda" in entry:
+            extra += f"  lambda {entry['lambda']:.1e}"
+        if "cg_iterations" in entry:
+            extra += f"  cg {entry['cg_iterations']} ({entry.get('cg_residual', 0.0):.1e})"
+        print(f"iter {entry['iteration']:4d}  rms {entry['rms']:.4e}  max {entry['max']:.4e}  "
+              f"time {entry['time']:7.2f} s{extra}", flush=True)
+
+
+def _distances_host(ctx, Xn, face, u, v):
+    loc = _Local(ctx["surface"], jnp.asarray(Xn, ctx["dtype"]), face, u, v, ctx["pn"])
+    return loc.dist
+
+
+def _lifted_schur(ctx, Xn, face, u, v):
+    surface, tables, pn, wts = ctx["surface"], ctx["tables"], ctx["pn"], ctx["wts"]
+    opts = ctx["options"]
+    dtype = ctx["dtype"]
+    V, L, beta, scale = ctx["V"], ctx["L"], ctx["beta"], ctx["scale"]
+    M = pn.shape[0]
+    size = _bucket(M)
+    d = surface._data
+    pj = jnp.asarray(_pad(pn, size), dtype)
+    wj = jnp.asarray(_pad(np.sqrt(wts), size), dtype)  # residuals carry sqrt(weight)
+    lap = (jnp.asarray(L.row, jnp.int32), jnp.asarray(L.col, jnp.int32), jnp.asarray(L.data, dtype))
+    neff = max(float(np.sum(wts > 0)), 1.0)
+    lam, nu = 1e-3, 2.0
+    ls = opts["linear_solver"]
+    dense = ls == "dense"
+    history, results = [], []
+    converged, message = False, "maximum number of iterations reached"
+    small = 0
+    cost = None
+    for it in range(1, opts["max_iterations"] + 1):
+        u, v = _nudge_corners(u, v)
+        bs = _boundary_sign(tables, face, u, v)
+        rel = 1.0 if cost is None else cost / max(cost_first, 1e-300)
+        tol = opts["cg_tol"] if opts["cg_tol"] is not None else float(
+            np.clip(np.sqrt(rel), 1e-10, 1e-2))
+        out = _schur_step(d, jnp.asarray(Xn, dtype), jnp.asarray(_pad(face, size), jnp.int32),
+                          jnp.asarray(_pad(u, size, 0.5), dtype), jnp.asarray(_pad(v, size, 0.5), dtype),
+                          pj, wj, jnp.asarray(_pad(bs, size), dtype), jnp.asarray(lam, dtype),
+                          jnp.asarray(min(opts["tangential_damping"], 10.0 * lam), dtype),
+                          jnp.asarray(beta, dtype), *lap, jnp.asarray(tol, dtype),
+                          num_vertices=V, cg_maxiter=int(opts["cg_max_iterations"]),
+                          dense=dense)
+        dX, duv, cost0, cost_lin, cg_it, cg_res, dist = out
+        dX = np.asarray(dX, np.float64)
+        duv = np.array(duv, np.float64)[:M]
+        cost0, cost_lin = float(cost0), float(cost_lin)
+        dist = np.asarray(dist, np.float64)[:M]
+        if cost is None:
+            cost_first = cost0
+            _record(ctx, history, dict(iteration=0, rms=_rms(wts, dist, neff) * scale,
+                                       max=float(dist[wts > 0].max()) * scale, cost=cost0,
+                                       **{"lambda": lam},
+                                       accepted=True, cg_iterations=0))
+        cost = cost0
+        if np.sqrt(cost0 / neff) <= opts["atol"]:
+            converged, message = True, "residual below atol"
+            break
+        # step, walk
+        n = np.hypot(duv[:, 0], duv[:, 1])
+        big = n > opts["max_uv_step"]
+        duv[big] *= (opts["max_uv_step"] / n[big])[:, None]
+        wk = walk(tables, face, u, v, duv[:, 0], duv[:, 1])
+        X1 = Xn + dX
+        loc = _Local(surface, jnp.asarray(X1, dtype), wk.face, wk.u, wk.v, pn)
+        dist1 = loc.dist
+        cost1 = float(np.sum(wts * dist1 ** 2)) + float(
+            _reg_cost(jnp.asarray(X1, dtype), jnp.asarray(beta, dtype), *lap))
+        pred = cost0 - cost_lin
+        rho = (cost0 - cost1) / pred if pred > 0 else -1.0
+        accepted = bool(rho > 1e-4 and cost1 < cost0)
+        if accepted:
+            decrease = cost0 - cost1
+            Xn, face, u, v = X1, wk.face, wk.u, wk.v
+            cost = cost1
+            lam = lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+            lam = max(lam, 1e-12)
+            nu = 2.0
+            small = small + 1 if decrease <= opts["ftol"] * cost1 else 0
+            shown = dist1
+        else:
+            lam *= nu
+            nu *= 2.0
+            shown = dist
+        results.append("accepted" if accepted else "rejected")
+        _record(ctx, history, dict(iteration=it, rms=_rms(wts, shown, neff) * scale,
+                                   max=float(shown[wts > 0].max()) * scale, cost=cost,
+                                   **{"lambda": lam}, accepted=accepted,
+                                   cg_iterations=int(cg_it), cg_residual=float(cg_res)))
+        if accepted and np.sqrt(cost / neff) <= opts["atol"]:
+            converged, message = True, "residual below atol"
+            break
+        if small >= 2:
+            converged, message = True, "relative decrease below ftol"
+            break
+        if lam > 1e12:
+            message = "damping exceeded 1e12 (no further progress)"
+            break
+    return Xn, face, u, v, history, converged, message, results
+
+
+# ----------------------------------------------------------------------------- alternating
+def _alternating(ctx, Xn, face, u, v):
+    surface, tables, pn, wts = ctx["surface"], ctx["tables"], ctx["pn"], ctx["wts"]
+    opts = ctx["options"]
+    dtype = ctx["dtype"]
+    V, L, beta, scale = ctx["V"], ctx["L"].tocsr(), ctx["beta"], ctx["scale"]
+    neff = max(float(np.sum(wts > 0)), 1.0)
+    LtL = (L.T @ L).tocsr()
+    Wd = scipy.sparse.diags(wts)
+    history, results = [], []
+    converged, message = False, "maximum number of iterations reached"
+    dist = _distances_host(ctx, Xn, face, u, v)
+    cost = float(np.sum(wts * dist ** 2)) + beta * float(np.sum((L @ Xn) ** 2))
+    _record(ctx, history, dict(iteration=0, rms=_rms(wts, dist, neff) * scale,
+                               max=float(dist[wts > 0].max()) * scale, cost=cost, accepted=True))
+    small = 0
+    for it in range(1, opts["max_iterations"] + 1):
+        W = surface.limit_stencils(face, u, v, order=0).position
+        A = (W.T @ Wd @ W + beta * LtL).tocsc()
+        diag = A.diagonal()
+        eps = 1e-10 * max(float(diag.mean()), 1e-300)
+        A = A + eps * scipy.sparse.identity(V, format="csc")
+        rhs = W.T @ (wts[:, None] * pn) + eps * Xn
+        Xn = scipy.sparse.linalg.splu(A).solve(rhs)
+        pr = project(surface, pn, jnp.asarray(Xn, dtype), init=(face, u, v), max_iterations=10,
+                     tol=1e-10, walk_tables_=tables)
+        face, u, v, dist = pr.face, pr.u, pr.v, pr.distance
+        new = float(np.sum(wts * dist ** 2)) + beta * float(np.sum((L @ Xn) ** 2))
+        small = small + 1 if cost - new <= opts["ftol"] * new else 0
+        cost = new
+        results.append("alternation")
+        _record(ctx, history, dict(iteration=it, rms=_rms(wts, dist, neff) * scale,
+                                   max=float(dist[wts > 0].max()) * scale, cost=cost, accepted=True))
+        if np.sqrt(cost / neff) <= opts["atol"]:
+            converged, message = True, "residual below atol"
+            break
+        if small >= 2:
+            converged, message = True, "relative decrease below ftol"
+            break
+    return Xn, face, u, v, history, converged, message, results
+
+
+# ----------------------------------------------------------------------------- optimistix
+@functools.partial(jax.jit, static_argnames=("steps", "lsmr_steps"))
+def _optx_solve(d, Xn, uvs, face, pts, wts, hscale, sqrt_beta, lap_r, lap_c, lap_v, steps,
+                lsmr_steps):
+    import lineax as lx
+    import optimistix as optx
+
+    V = Xn.shape[0]
+
+    def fn(y, args):
+        X, uv = y
+        vals, _ = evaluate_kernel(d, X, face, uv[:, 0] / hscale, uv[:, 1] / hscale, order=0)
+        r = (vals[:, 0] - pts) * wts[:, None]
+        reg = sqrt_beta * _seg(lap_v[:, None] * X[lap_c], lap_r, V)
+        return r, reg
+
+    solver = optx.LevenbergMarquardt(rtol=1e-12, atol=1e-14,
+                                     linear_solver=lx.LSMR(rtol=1e-8, atol=1e-8,
+                                                           max_steps=lsmr_steps))
+    sol = optx.least_squares(fn, solver, (Xn, uvs), max_steps=steps, throw=False)
+    r, reg = fn(sol.value, None)
+    return sol.value, sol.result._value, jnp.sqrt(jnp.sum(r * r, -1)), jnp.sum(reg * reg)
+
+
+def _lifted_optimistix(ctx, Xn, face, u, v):
+    import optimistix as optx
+
+    surface, tables, pn, wts = ctx["surface"], ctx["tables"], ctx["pn"], ctx["wts"]
+    opts = ctx["options"]
+    dtype = ctx["dtype"]
+    V, L, beta, scale = ctx["V"], ctx["L"], ctx["beta"], ctx["scale"]
+    M = pn.shape[0]
+    size = _bucket(M)
+    neff = max(float(np.sum(wts > 0)), 1.0)
+    d = surface._data
+    pj = jnp.asarray(_pad(pn, size), dtype)
+    wj = jnp.asarray(_pad(np.sqrt(wts), size), dtype)
+    lap = (jnp.asarray(L.row, jnp.int32), jnp.asarray(L.col, jnp.int32), jnp.asarray(L.data, dtype))
+    # (u, v) scaled so their Jacobian columns are about unit size (LM damping is lambda * I)
+    loc = _Local(surface, jnp.asarray(Xn, dtype), face, u, v, pn)
+    h = float(np.median(np.hypot(np.linalg.norm(loc.tu, axis=1), np.linalg.norm(loc.tv, axis=1))))
+    h = max(h, 1e-12)
+    history, results = [], []
+    dist = loc.dist
+    _record(ctx, history, dict(iteration=0, rms=_rms(wts, dist, neff) * scale,
+                               max=float(dist[wts > 0].max()) * scale,
+                               cost=float(np.sum(wts * dist ** 2)), accepted=True))
+    steps = int(opts["short_solve_steps"])
+    nsolves = max(1, -(-opts["max_iterations"] // steps))
+    names = {}
+    for k, item in getattr(optx.RESULTS, "_name_to_item", {}).items():
+        try:
+            names[int(item._value)] = k
+        except Exception:  # noqa: BLE001 - names are cosmetic
+            pass
+    converged, message = False, "maximum number of iterations reached"
+    cost_prev = None
+    lsmr_steps = int(max(10 * (3 * V + 2 * M), 1000))
+    for k in range(1, nsolves + 1):
+        f_pad = jnp.asarray(_pad(face, size), jnp.int32)
+        uvs = jnp.asarray(_pad(np.stack([u, v], 1), size, 0.5) * h, dtype)
+        (X1, uv1), code, dist, reg = _optx_solve(d, jnp.asarray(Xn, dtype), uvs, f_pad, pj, wj,
+                                                 jnp.asarray(h, dtype), jnp.asarray(np.sqrt(beta), dtype),
+                                                 *lap, steps=steps, lsmr_steps=lsmr_steps)
+        code = int(code)
+        results.append(names.get(code, str(code)))
+        uv1 = np.asarray(uv1, np.float64)[:M] / h
+        Xn = np.asarray(X1, np.float64)
+        wk = walk(tables, face, u, v, uv1[:, 0] - u, uv1[:, 1] - v)
+        face, u, v = wk.face, wk.u, wk.v
+        u, v = _nudge_corners(u, v)
+        dist = _distances_host(ctx, Xn, face, u, v)
+        cost = float(np.sum(wts * dist ** 2)) + float(reg)
+        _record(ctx, history, dict(iteration=k * steps, rms=_rms(wts, dist, neff) * scale,
+                                   max=float(dist[wts > 0].max()) * scale, cost=cost,
+                                   accepted=True, solver_result=results[-1]))
+        if np.sqrt(cost / neff) <= opts["atol"]:
+            converged, message = True, "residual below atol"
+            break
+        if cost_prev is not None and cost_prev - cost <= opts["ftol"] * cost:
+            converged, message = True, "relative decrease below ftol"
+            break
+        cost_prev = cost
+    return Xn, face, u, v, history, converged, message, results

@@ -1,0 +1,171 @@
+"""Fitting (issue 6): noise-free recovery of known cages, the baseline, the CLI and its errors."""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import ccjax
+from ccjax._cli_fit import main_fit
+from ccjax._fitting import fit
+from ccjax._project import project
+
+
+def notched_open_cube(k=4, seed=0):
+    """Bottomless cube (k x k quads per face) with notches at the bottom of its vertical edges:
+    open, one boundary loop with valence-2 corners and valence-4 boundary EVs, plus interior
+    valence-3 EVs; jittered (generic geometry)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples" / "fitting"))
+    from make_demosthenes_template import notched_open_cube as build
+
+    v, f = build(k)
+    v = v + 0.03 * np.random.default_rng(seed).normal(size=v.shape)
+    return ccjax.Cage(v, f)
+
+
+def jittered_cube(seed=0):
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
+                  [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)
+    f = [[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]]
+    c = ccjax.refine(ccjax.Cage(v, f), 1).cage  # 26 vertices: valence-3 EVs and regular ones
+    return c.with_vertices(c.vertices + 0.04 * np.random.default_rng(seed).normal(size=c.vertices.shape))
+
+
+def _samples(surface, M, seed, X=None):
+    rng = np.random.default_rng(seed)
+    f = rng.integers(0, surface.num_ptex, M)
+    u, v = rng.random(M), rng.random(M)
+    return np.asarray(surface.evaluate(f, u, v, order=0, control_points=X).position)
+
+
+def surface_distance(true_surface, X_fit, per_face=6):
+    """Max over a dense sampling of the fitted surface of the distance to the true one,
+    relative to the true surface's bounding-box diagonal."""
+    P = true_surface.num_ptex
+    g = (np.arange(per_face) + 0.5) / per_face
+    uu, vv = np.meshgrid(g, g)
+    f = np.repeat(np.arange(P), per_face ** 2)
+    u, v = np.tile(uu.ravel(), P), np.tile(vv.ravel(), P)
+    # include the edges (boundary curve) too
+    f = np.concatenate([f, np.repeat(np.arange(P), 4)])
+    u = np.concatenate([u, np.tile([0.0, 1.0, 0.5, 0.5], P)])
+    v = np.concatenate([v, np.tile([0.5, 0.5, 0.0, 1.0], P)])
+    fitted = np.asarray(true_surface.evaluate(f, u, v, order=0, control_points=X_fit).position)
+    truth = np.asarray(true_surface.evaluate(f, u, v, order=0).position)
+    diag = np.linalg.norm(np.ptp(truth, axis=0))
+    pr = project(true_surface, fitted)
+    return pr.distance.max() / diag
+
+
+@pytest.mark.parametrize("which", ["closed", "open"])
+def test_noise_free_recovery(which):
+    cage = jittered_cube() if which == "closed" else notched_open_cube()
+    s = ccjax.Surface(cage)
+    topo = s.topology
+    if which == "open":
+        bval = topo.vertex_valence[topo.vertex_boundary]
+        assert (bval == 2).any() and (bval == 4).any()
+    pts = _samples(s, 1000 if which == "closed" else 1500, seed=1)
+    diag = np.linalg.norm(np.ptp(pts, axis=0))
+    X0 = cage.vertices + 0.01 * diag * np.random.default_rng(2).normal(size=cage.vertices.shape)
+    res = fit(s, pts, control_points=X0, regularization=0.0, max_iterations=200)
+    assert res.converged, res.message
+    assert res.rms <= 1e-10 * diag
+    assert surface_distance(s, res.control_points) <= 1e-8
+    # the history is complete and monotone in the accepted steps
+    assert res.history[0]["iteration"] == 0 and res.history[-1]["rms"] < res.history[0]["rms"]
+    assert res.face.shape == (pts.shape[0],) and np.all((res.u >= 0) & (res.u <= 1))
+
+
+def test_alternating_baseline_and_options():
+    cage = jittered_cube()
+    s = ccjax.Surface(cage)
+    pts = _samples(s, 1000, seed=3)
+    diag = np.linalg.norm(np.ptp(pts, axis=0))
+    X0 = cage.vertices + 0.01 * diag * np.random.default_rng(4).normal(size=cage.vertices.shape)
+    res = fit(s, pts, control_points=X0, method="alternating", regularization=0.0,
+              max_iterations=5)
+    assert res.solver == "alternating" and len(res.history) == 6
+    assert res.rms < 0.5 * res.history[0]["rms"]
+    with pytest.raises(ValueError, match="method"):
+        fit(s, pts, method="newton")
+    with pytest.raises(ValueError, match="empty"):
+        fit(s, np.zeros((0, 3)))
+    with pytest.raises(ValueError, match="NaN"):
+        fit(s, np.full((5, 3), np.nan))
+    with pytest.raises(ValueError, match="regularization"):
+        fit(s, pts, regularization=-1.0)
+
+
+def _run(argv, capsys):
+    code = main_fit(["fit"] + [str(a) for a in argv])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_cli_demo_tiny(tmp_path, monkeypatch, capsys):
+    """`ccjax fit` with no inputs runs the built-in demo into a fresh directory each time."""
+    monkeypatch.chdir(tmp_path)
+    for _ in range(2):
+        code, out, err = _run(["--max-points", 400, "--iterations", 2, "--tessellation", 3],
+                              capsys)
+        assert code == 0, err
+        assert "iteration   1" in out and "RMS" in out and "max" in out and "time" in out
+    dirs = sorted(tmp_path.glob("ccjax_fit_demo_*"))
+    assert len(dirs) == 2
+    d = dirs[0]
+    names = {p.name for p in d.iterdir()}
+    assert names == {"demosthenes_fitted.obj", "demosthenes_fitted_limit.ply",
+                     "demosthenes_fitted_report.json", "demosthenes_fitted_convergence.png",
+                     "demosthenes_fitted_distance.png"}
+    rep = json.loads((d / "demosthenes_fitted_report.json").read_text())
+    assert rep["inputs"]["num_points"] == 400
+    assert rep["inputs"]["boundary_loops"] == 1
+    assert [e["iteration"] for e in rep["iterations"]][:2] == [0, 1]
+    assert rep["final"]["rms"] > 0 and "timings" in rep and "solver_results" in rep
+    fitted = ccjax.read_obj(d / "demosthenes_fitted.obj")
+    assert fitted.num_vertices == 189
+    import trimesh
+
+    mesh = trimesh.load(d / "demosthenes_fitted_limit.ply", process=False)
+    assert len(mesh.faces) == 172 * 2 * 2 * 2
+
+
+def test_cli_bad_inputs(tmp_path, capsys):
+    from ccjax._cli import builtin_cage
+
+    spot = builtin_cage("spot")
+    good = tmp_path / "pts.npy"
+    np.save(good, np.random.default_rng(0).random((50, 3)))
+    empty = tmp_path / "empty.npy"
+    np.save(empty, np.zeros((0, 3)))
+    nan = tmp_path / "nan.xyz"
+    nan.write_text("0 0 0\n1 nan 2\n")
+    wrong = tmp_path / "wrong.npy"
+    np.save(wrong, np.zeros((4, 2)))
+    garbage = tmp_path / "garbage.ply"
+    garbage.write_bytes(b"\x00\x01 this is not a ply file")
+    bad_cage = tmp_path / "bad.obj"
+    bad_cage.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 2 3\n")
+    exists = tmp_path / "out.obj"
+    exists.write_text("# already here\n")
+    cases = [
+        ([spot, tmp_path / "missing.npy", "-o", tmp_path / "a.obj"], "no such file"),
+        ([tmp_path / "missing.obj", good, "-o", tmp_path / "a.obj"], "missing.obj"),
+        ([spot, garbage, "-o", tmp_path / "a.obj"], "cannot read points"),
+        ([spot, empty, "-o", tmp_path / "a.obj"], "empty"),
+        ([spot, nan, "-o", tmp_path / "a.obj"], "NaN"),
+        ([spot, wrong, "-o", tmp_path / "a.obj"], "(M, 3)"),
+        ([bad_cage, good, "-o", tmp_path / "a.obj"], "face"),
+        ([spot, good, "-o", exists], "exists; pass --overwrite"),
+        ([spot, good, "-o", tmp_path / "nodir" / "a.obj"], "does not exist"),
+        ([spot], "give both"),
+    ]
+    for argv, words in cases:
+        code, out, err = _run(argv, capsys)
+        assert code == 2, (argv, err)
+        assert words in err, (argv, err)
+        assert "Traceback" not in err
+    assert exists.read_text() == "# already here\n"
