@@ -33,7 +33,6 @@ exact ray-triangle tests), keeps the nearer hit and reports the misses (``hit``
 False, displacement 0, ``misses`` count).
 """
 
-from __future__ import annotations
 
 import dataclasses
 import os

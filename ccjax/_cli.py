@@ -165,7 +165,9 @@ def main(argv=None) -> int:
     add_fit_parser(sub)
     add_app_parsers(sub)
 
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
+    args.argv = argv[1:]  # recorded in reports (ccjax fit)
     import jax
 
     jax.config.update("jax_enable_x64", True)

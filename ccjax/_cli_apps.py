@@ -13,7 +13,6 @@ Output formats:
 * ``project``: text, one line per input point: ``face u v distance Px Py Pz``.
 """
 
-from __future__ import annotations
 
 import argparse
 import errno
@@ -217,29 +216,3 @@ def add_app_parsers(sub) -> None:
     p.add_argument("-o", "--output", help="text output (default stdout)")
     _common(p)
     p.set_defaults(func=_cmd_project)
-
-
-def main(argv=None) -> int:
-    """Stand-alone entry point for the application subcommands (tests, until hooked into _cli)."""
-    parser = argparse.ArgumentParser(prog="ccjax")
-    sub = parser.add_subparsers(dest="command", required=True)
-    add_app_parsers(sub)
-    args = parser.parse_args(argv)
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
-    from ._cage import CageError
-
-    try:
-        return args.func(args)
-    except FileExistsError as exc:
-        print(f"ccjax: error: {exc.filename or exc} exists; pass --overwrite to replace it",
-              file=sys.stderr)
-        return 2
-    except (CageError, ValueError, OSError) as exc:
-        print(f"ccjax: error: {exc}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())

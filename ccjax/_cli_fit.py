@@ -28,7 +28,6 @@ The report (STEM_report.json) holds:
 * ``outputs``: the paths written.
 """
 
-from __future__ import annotations
 
 import argparse
 import json
@@ -274,7 +273,7 @@ def _plots(paths, result, pos, tris, tri_face, face_rms, bbox_diag, overwrite, t
         written.append(str(p))
     plt.close(fig)
 
-    fig = plt.figure(figsize=(11, 5))
+    fig = plt.figure(figsize=(12, 6.5))
     tri_val = face_rms[tri_face]
     vmax = np.nanpercentile(face_rms, 98) if np.isfinite(face_rms).any() else 1.0
     vmax = vmax if vmax > 0 else 1.0
@@ -293,7 +292,9 @@ def _plots(paths, result, pos, tris, tri_face, face_rms, bbox_diag, overwrite, t
         ax.set_ylim(c[1] - r, c[1] + r)
         ax.set_zlim(c[2] - r, c[2] + r)
         ax.view_init(elev=elev, azim=azim, vertical_axis="y")
+        ax.set_box_aspect((1, 1, 1), zoom=1.6)
         ax.set_axis_off()
+    fig.subplots_adjust(left=0.0, right=0.86, bottom=0.0, top=0.92, wspace=0.0)
     sm = plt.cm.ScalarMappable(cmap="viridis", norm=plt.Normalize(0, vmax))
     fig.colorbar(sm, ax=fig.axes, shrink=0.7, label="RMS distance of the data per ptex face")
     fig.suptitle(f"{title}: fitted limit surface coloured by distance to the data "

@@ -31,7 +31,6 @@ ptex face used around the vertex. Everywhere else (arbitrarily close to the vert
 included) the curvature is the true one, finite wherever P_u x P_v != 0.
 """
 
-from __future__ import annotations
 
 import dataclasses
 import jax

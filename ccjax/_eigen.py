@@ -37,7 +37,6 @@ by the pseudo-inverse where lambda_i is also an eigenvalue of S12 (checked
 consistent).
 """
 
-from __future__ import annotations
 
 import dataclasses
 import functools

@@ -30,7 +30,6 @@ the area, Willmore and thin-plate integrands of a curved surface are not, and
 converge spectrally in ``order``.
 """
 
-from __future__ import annotations
 
 import functools
 import math

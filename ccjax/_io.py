@@ -29,7 +29,6 @@ Every malformed file raises :class:`~ccjax._cage.CageError` whose message
 starts with ``"<path>, line <n>: "`` (1-based line) and says what is wrong.
 """
 
-from __future__ import annotations
 
 import errno
 import os

@@ -37,7 +37,6 @@ Evaluation runs in fixed-size padded chunks (``evaluate_chunked``) so the jitted
 kernel compiles for a handful of shapes only.
 """
 
-from __future__ import annotations
 
 import dataclasses
 import os

@@ -17,7 +17,6 @@ global arrays with ``jax.make_array_from_process_local_data`` and call
 device".
 """
 
-from __future__ import annotations
 
 import functools
 

@@ -104,7 +104,6 @@ result depends on the LAPACK build; A, Abar, P_k (rebuilt exactly from
 rebuilt S and S12). Storage is O(N^2) per valence.
 """
 
-from __future__ import annotations
 
 import dataclasses
 import functools

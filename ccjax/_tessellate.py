@@ -21,7 +21,6 @@ walking the ptex faces, i, then j. ``vertex_normals`` are the exact limit normal
 the diagonal of the face the vertex was taken from).
 """
 
-from __future__ import annotations
 
 import numpy as np
 

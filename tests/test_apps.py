@@ -400,7 +400,7 @@ def test_project_against_brute_force(open_surface):
 # ---------------------------------------------------------------------------- CLI
 
 def test_cli_apps(tmp_path, capsys):
-    from ccjax._cli_apps import main
+    from ccjax._cli import main
     import trimesh
 
     cage = tmp_path / "prism.obj"
