@@ -39,7 +39,6 @@ Library code never flips jax_enable_x64: the fit runs in the dtype of the
 cage's control points as JAX sees them (float64 with x64 enabled).
 """
 
-from __future__ import annotations
 
 import dataclasses
 import functools
