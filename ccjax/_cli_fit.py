@@ -264,14 +264,7 @@ def _plots(paths, result, pos, tris, tri_face, face_rms, bbox_diag, overwrite, t
         a.grid(True, which="both", alpha=0.3)
     fig.suptitle(f"{title}: {result.method}/{result.solver}, final RMS {result.rms:.3g}")
     fig.tight_layout()
-    for key, fig_ in (("convergence_plot", fig),):
-        p = paths[key]
-        if p.exists() and not overwrite:
-            raise FileExistsError(str(p))
-        fig_.savefig(p.with_name(p.name + ".tmp.png"), dpi=110)
-        os.replace(p.with_name(p.name + ".tmp.png"), p)
-        written.append(str(p))
-    plt.close(fig)
+    written.append(_save_figure(plt, fig, paths["convergence_plot"], overwrite))
 
     fig = plt.figure(figsize=(12, 6.5))
     tri_val = face_rms[tri_face]
@@ -299,14 +292,19 @@ def _plots(paths, result, pos, tris, tri_face, face_rms, bbox_diag, overwrite, t
     fig.colorbar(sm, ax=fig.axes, shrink=0.7, label="RMS distance of the data per ptex face")
     fig.suptitle(f"{title}: fitted limit surface coloured by distance to the data "
                  f"(bbox diagonal {bbox_diag:.3g})")
-    p = paths["distance_plot"]
-    if p.exists() and not overwrite:
-        raise FileExistsError(str(p))
-    fig.savefig(p.with_name(p.name + ".tmp.png"), dpi=110)
-    os.replace(p.with_name(p.name + ".tmp.png"), p)
-    written.append(str(p))
-    plt.close(fig)
+    written.append(_save_figure(plt, fig, paths["distance_plot"], overwrite))
     return written
+
+
+def _save_figure(plt, fig, path, overwrite):
+    """Write ``fig`` to ``path`` atomically (refusing an existing file), close it."""
+    if path.exists() and not overwrite:
+        raise FileExistsError(str(path))
+    tmp = path.with_name(path.name + ".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    os.replace(tmp, path)
+    plt.close(fig)
+    return str(path)
 
 
 # ----------------------------------------------------------------------------- the command
@@ -458,18 +456,3 @@ def _jsonable(e):
             v = v.item()
         out[k] = v
     return out
-
-
-def main_fit(argv=None) -> int:
-    """``ccjax fit`` as a stand-alone entry point (tests; the lead hooks add_fit_parser)."""
-    parser = argparse.ArgumentParser(prog="ccjax")
-    sub = parser.add_subparsers(dest="command", required=True)
-    add_fit_parser(sub)
-    argv = list(sys.argv[1:] if argv is None else argv)
-    args = parser.parse_args(argv)
-    args.argv = argv[1:]
-    return args.func(args)
-
-
-if __name__ == "__main__":
-    sys.exit(main_fit())

@@ -50,6 +50,7 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
+from ._checks import check_points
 from ._evaluate import all_points, evaluate_kernel, query_weights
 from ._project import _Local, _bucket, _pad, project
 from ._walk import walk, walk_tables
@@ -128,22 +129,6 @@ def laplacian(topo) -> scipy.sparse.csr_matrix:
     inv = np.where(deg > 0, 1.0 / np.maximum(deg, 1), 0.0)
     L = scipy.sparse.diags((deg > 0).astype(float)) - scipy.sparse.diags(inv) @ A
     return L.tocsr()
-
-
-def _check_points(points):
-    pts = np.asarray(points)
-    if pts.dtype == object or not np.issubdtype(pts.dtype, np.number):
-        raise ValueError("points must be a numeric (M, 3) array")
-    pts = pts.astype(np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"points must have shape (M, 3), got {pts.shape}")
-    if pts.shape[0] == 0:
-        raise ValueError("the point cloud is empty")
-    bad = ~np.all(np.isfinite(pts), axis=1)
-    if bad.any():
-        raise ValueError(f"{int(bad.sum())} points have NaN or infinite coordinates "
-                         f"(first: point {int(np.flatnonzero(bad)[0])})")
-    return pts
 
 
 def _boundary_sign(tables, face, u, v):
@@ -361,7 +346,7 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
         raise ValueError(f"linear_solver must be 'auto', 'cg' or 'dense', got {linear_solver!r}")
     if int(max_iterations) < 0:
         raise ValueError("max_iterations must be >= 0")
-    pts = _check_points(points)
+    pts = check_points(points)
     M = pts.shape[0]
     X0 = np.asarray(surface._check_control_points(control_points), np.float64)
     if not np.all(np.isfinite(X0)):

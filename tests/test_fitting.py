@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import ccjax
-from ccjax._cli_fit import main_fit
+from ccjax._cli import main
 from ccjax._fitting import fit
 from ccjax._project import project
 
@@ -100,7 +100,7 @@ def test_alternating_baseline_and_options():
 
 
 def _run(argv, capsys):
-    code = main_fit(["fit"] + [str(a) for a in argv])
+    code = main(["fit"] + [str(a) for a in argv])
     out = capsys.readouterr()
     return code, out.out, out.err
 
