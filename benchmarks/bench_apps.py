@@ -35,11 +35,7 @@ from ccjax._project import project  # noqa: E402
 from ccjax._scatter import AreaSampler, area_samples, stratified_samples  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(__file__))
-try:
-    from bench_evaluate import machine  # noqa: E402
-except Exception:  # pragma: no cover
-    def machine():
-        return f"{os.cpu_count()} cores, jax {jax.__version__}"
+from _machine import machine  # noqa: E402
 
 
 def timed(fn, repeats):

@@ -11,8 +11,6 @@ Run:  python benchmarks/bench_evaluate.py [--sizes 100000 1000000] [--repeats 5]
 """
 
 import argparse
-import os
-import platform
 import statistics
 import time
 
@@ -26,18 +24,7 @@ import numpy as np  # noqa: E402
 import ccjax  # noqa: E402
 from ccjax._cli import builtin_cage  # noqa: E402
 
-
-def machine():
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} cores, jax {jax.__version__} on {jax.devices()[0].platform}"
+from _machine import machine  # noqa: E402  (benchmarks/ is the script's folder)
 
 
 def naive_eval(surface, face, u, v):

@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -46,28 +45,11 @@ from ccjax._fastpath import FastEvaluator  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
+from _machine import machine  # noqa: E402
 from converged_limit import ConvergedLimit  # noqa: E402
 
 HARNESS = os.path.join(HERE, "opensubdiv", "osd_eval")
 SHAPES = os.path.join(HERE, "..", "..", "shared", "reference", "opensubdiv_shapes")
-
-
-def machine():
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    try:
-        load = os.getloadavg()[0]
-    except OSError:
-        load = float("nan")
-    return (f"{cpu}, {os.cpu_count()} cores, load average {load:.1f} at start; "
-            f"jax {jax.__version__} ({jax.devices()[0].platform}), OpenSubdiv 3.5.0 (Debian libosd-dev)")
 
 
 def faces_of(cage):
@@ -462,7 +444,7 @@ def main():
         print(text, flush=True)
         lines.append(text)
 
-    report(f"Machine: {machine()}\n")
+    report(f"Machine: {machine()}, OpenSubdiv 3.5.0 (Debian libosd-dev)\n")
     report(f"Command: `{' '.join(['python'] + sys.argv)}`\n")
     rng = np.random.default_rng(0)
     cages = load_cages(args.cages)
