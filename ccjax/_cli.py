@@ -26,11 +26,42 @@ def _resolve(path: str) -> str:
     return path
 
 
-def _cmd_info(args):
+def add_common_options(p, overwrite=False):
+    """Options every cage-reading subcommand takes."""
+    p.add_argument("--ignore-tags", action="store_true",
+                   help="skip OpenSubdiv 't' tag lines (creases, corners, holes) instead of refusing")
+    if overwrite:
+        p.add_argument("--overwrite", action="store_true", help="replace existing output files")
+
+
+def read_cage(path, args):
+    """The cage at ``path`` (or ``builtin:NAME``), honouring --ignore-tags."""
     from ._io import read_obj
+
+    return read_obj(_resolve(path), ignore_tags=args.ignore_tags)
+
+
+def check_output(path, overwrite):
+    """Refuse an existing output path unless --overwrite (exit 2 through main)."""
+    if path and os.path.exists(path) and not overwrite:
+        raise FileExistsError(errno.EEXIST, "output exists", path)
+
+
+def write_text(path, text):
+    """Write ``text`` to ``path`` atomically, or to stdout for None / '-'."""
+    if path in (None, "-"):
+        sys.stdout.write(text)
+        return
+    tmp = path + ".tmp"
+    with open(tmp, "w") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
+
+
+def _cmd_info(args):
     from ._topology import analyse
 
-    cage = read_obj(_resolve(args.cage), ignore_tags=args.ignore_tags)
+    cage = read_cage(args.cage, args)
     topo = analyse(cage)
     print(f"{args.cage}: {cage!r}")
     print(topo.summary())
@@ -48,10 +79,10 @@ def _cmd_info(args):
 
 
 def _cmd_refine(args):
-    from ._io import read_obj, write_obj
+    from ._io import write_obj
     from ._refine import refine
 
-    cage = read_obj(_resolve(args.cage), ignore_tags=args.ignore_tags)
+    cage = read_cage(args.cage, args)
     t0 = time.perf_counter()
     r = refine(cage, args.levels)
     dt = time.perf_counter() - t0
@@ -92,10 +123,9 @@ def _read_queries(path):
 def _cmd_eval(args):
     import numpy as np
 
-    from ._io import read_obj
     from ._surface import Surface
 
-    cage = read_obj(_resolve(args.cage), ignore_tags=args.ignore_tags)
+    cage = read_cage(args.cage, args)
     if args.queries is None:
         rng = np.random.default_rng(0)
         surface = Surface(cage)
@@ -105,8 +135,7 @@ def _cmd_eval(args):
     else:
         face, u, v = _read_queries(args.queries)
         surface = Surface(cage)
-    if args.output and os.path.exists(args.output) and not args.overwrite:
-        raise FileExistsError(errno.EEXIST, "output exists", args.output)
+    check_output(args.output, args.overwrite)
     out = surface.evaluate(face, u, v, order=args.order)
     cols = [out.position]
     if args.order >= 1:
@@ -116,14 +145,7 @@ def _cmd_eval(args):
     data = np.concatenate([np.asarray(c, np.float64) for c in cols], axis=1)
     lines = [f"{f} {uu:.17g} {vv:.17g} " + " ".join(f"{x:.17g}" for x in row)
              for f, uu, vv, row in zip(face, u, v, data)]
-    text = "\n".join(lines) + "\n"
-    if args.output:
-        tmp = args.output + ".tmp"
-        with open(tmp, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, args.output)
-    else:
-        sys.stdout.write(text)
+    write_text(args.output, "\n".join(lines) + "\n")
     return 0
 
 
@@ -132,9 +154,7 @@ def main(argv=None) -> int:
         prog="ccjax", description="Exact Catmull-Clark limit surfaces: evaluation, fitting and tools.")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    def common(p):
-        p.add_argument("--ignore-tags", action="store_true",
-                       help="skip OpenSubdiv 't' tag lines (creases, corners, holes) instead of refusing")
+    common = add_common_options
 
     p = sub.add_parser("info", help="validate a cage and print its topology")
     p.add_argument("cage", help="polygon OBJ file, or builtin:spot")

@@ -15,41 +15,18 @@ Output formats:
 
 
 import argparse
-import errno
 import os
 import sys
 
 import numpy as np
 
 from ._checks import check_points
+from ._cli import add_common_options, check_output as _check_out, read_cage
+from ._cli import write_text as _write_text
 
 
 def _common(p):
-    p.add_argument("--ignore-tags", action="store_true",
-                   help="skip OpenSubdiv 't' tag lines (creases, corners, holes) instead of refusing")
-    p.add_argument("--overwrite", action="store_true", help="replace existing output files")
-
-
-def _read_cage(path, args):
-    from ._cli import _resolve
-    from ._io import read_obj
-
-    return read_obj(_resolve(path), ignore_tags=args.ignore_tags)
-
-
-def _check_out(path, overwrite):
-    if path and os.path.exists(path) and not overwrite:
-        raise FileExistsError(errno.EEXIST, "output exists", path)
-
-
-def _write_text(path, text):
-    if path in (None, "-"):
-        sys.stdout.write(text)
-        return
-    tmp = path + ".tmp"
-    with open(tmp, "w") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
+    add_common_options(p, overwrite=True)
 
 
 def read_points(path) -> np.ndarray:
@@ -92,7 +69,7 @@ def _cmd_scatter(args):
         raise ValueError("give exactly one of --per-face N (N x N jittered samples per ptex face) "
                          "and --count N (area-uniform samples)")
     _check_out(args.output, args.overwrite)
-    surface = Surface(_read_cage(args.cage, args))
+    surface = Surface(read_cage(args.cage, args))
     if args.per_face is not None:
         s = stratified_samples(surface, args.per_face, seed=args.seed)
     else:
@@ -122,9 +99,9 @@ def _cmd_bake(args):
                          "and edited) and --mesh SCAN (a triangle mesh)")
     _check_out(args.output, args.overwrite)
     _check_out(args.png, args.overwrite)
-    base = Surface(_read_cage(args.base, args))
+    base = Surface(read_cage(args.base, args))
     if args.detail is not None:
-        b = bake_displacement(base, _read_cage(args.detail, args), args.res, levels=args.levels)
+        b = bake_displacement(base, read_cage(args.detail, args), args.res, levels=args.levels)
     else:
         import trimesh
 
@@ -151,7 +128,7 @@ def _cmd_tessellate(args):
     if ext not in (".obj", ".ply", ".glb"):
         raise ValueError(f"output must end in .obj, .ply or .glb, got {args.output!r}")
     _check_out(args.output, args.overwrite)
-    surface = Surface(_read_cage(args.cage, args))
+    surface = Surface(read_cage(args.cage, args))
     mesh = tessellate(surface, args.rate, curvature=args.curvature)
     export(mesh, args.output, overwrite=args.overwrite)
     print(f"{len(mesh.vertices)} vertices, {len(mesh.faces)} triangles "
@@ -167,7 +144,7 @@ def _cmd_project(args):
 
     _check_out(args.output, args.overwrite)
     pts = read_points(args.points)
-    surface = Surface(_read_cage(args.cage, args))
+    surface = Surface(read_cage(args.cage, args))
     pr = project(surface, pts)
     lines = [f"{f} {u:.17g} {v:.17g} {d:.17g} {p[0]:.17g} {p[1]:.17g} {p[2]:.17g}"
              for f, u, v, d, p in zip(pr.face, pr.u, pr.v, pr.distance, pr.position)]
