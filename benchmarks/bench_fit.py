@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_fit.py noise-floor [--points 100000] [--levels 2]
     .venv/bin/python benchmarks/bench_fit.py basin [--points 2000] [--seeds 4]
-    .venv/bin/python benchmarks/bench_fit.py boundary [--points 20000]
+    .venv/bin/python benchmarks/bench_fit.py boundary [--points 100000] [--boundary cover,edge]
     .venv/bin/python benchmarks/bench_fit.py solvers [--points 2000]
 
 noise-floor: Spot's cage refined ``--levels`` times (2: 2,882 control points) is the truth;
@@ -17,7 +17,8 @@ point coordinate for several p; success = final RMS <= 1e-7 of the diagonal. Lif
 alternating, success rate and median wall-clock time; writes benchmarks/fit_basin.png.
 
 boundary: the notched open cube (boundary corners and boundary EVs) refined once, noisy
-samples; distance of the fitted limit boundary curve to the true one vs sigma (target <= 2).
+area-uniform samples; distance of the fitted limit boundary curve to the true one vs sigma
+(target <= 2), for each ``--boundary`` model (default: "cover" and "edge", side by side).
 
 solvers: one small problem through the Schur solver and optimistix (LM + LSMR).
 Results are printed as JSON lines.
@@ -144,13 +145,23 @@ def boundary(args):
     cage = ccjax.refine(ccjax.Cage(v, f), 1).cage
     s = ccjax.Surface(cage)
     rng = np.random.default_rng(1)
-    clean = samples(s, args.points, rng)
+    # area-uniform samples, as a scanner gives (the edge model assumes a locally uniform density)
+    from ccjax._scatter import AreaSampler
+
+    smp = AreaSampler(s).sample(args.points, seed=1)
+    clean = np.asarray(s.evaluate(smp.face, smp.u, smp.v, order=0).position)
     diag = float(np.linalg.norm(np.ptp(clean, axis=0)))
     sigma = 1e-3 * diag
     pts = clean + rng.normal(scale=sigma, size=clean.shape)
     X0 = cage.vertices + rng.normal(scale=2 * sigma, size=cage.vertices.shape)
-    res = fit(s, pts, control_points=X0, regularization=0.0, max_iterations=args.iterations,
-              ftol=1e-7)
+    for model in args.boundary.split(","):
+        t0 = time.perf_counter()
+        res = fit(s, pts, control_points=X0, regularization=0.0, max_iterations=args.iterations,
+                  ftol=1e-7, boundary=model, verbose=args.verbose)
+        _boundary_report(s, res, args, cage, sigma, model, time.perf_counter() - t0)
+
+
+def _boundary_report(s, res, args, cage, sigma, model, wall):
     # boundary curves: dense samples of every boundary ptex edge, true vs fitted
     from ccjax._walk import ts_to_uv, walk_tables
 
@@ -169,7 +180,8 @@ def boundary(args):
     u2, v2 = ts_to_uv(E2, np.tile(dense_t, bp.size), 0 * P2)
     truth_dense = np.asarray(s.evaluate(P2, u2, v2, order=0).position)
     dist, _ = scipy.spatial.cKDTree(truth_dense).query(fitted)
-    emit(part="boundary", points=args.points, control_points=cage.num_vertices, sigma=sigma,
+    emit(part="boundary", boundary=model, points=args.points, control_points=cage.num_vertices,
+         sigma=sigma, wall_s=wall, iterations=res.history[-1]["iteration"],
          rms_over_sigma=res.rms / sigma, boundary_max_over_sigma=float(dist.max() / sigma),
          boundary_rms_over_sigma=float(np.sqrt(np.mean(dist ** 2)) / sigma),
          same_parameter_max_over_sigma=float(np.linalg.norm(fitted - truth, axis=1).max() / sigma),
@@ -201,9 +213,11 @@ def main():
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--seeds", type=int, default=4)
     ap.add_argument("--sizes", default="0.005,0.01,0.02,0.05,0.1")
+    ap.add_argument("--boundary", default="cover,edge",
+                    help="boundary models to compare (boundary part)")
     ap.add_argument("--verbose", action="store_true")
     args = ap.parse_args()
-    default_points = {"noise-floor": 100000, "basin": 2000, "boundary": 20000, "solvers": 2000}
+    default_points = {"noise-floor": 100000, "basin": 2000, "boundary": 100000, "solvers": 2000}
     if args.points is None:
         args.points = default_points[args.part]
     {"noise-floor": noise_floor, "basin": basin, "boundary": boundary, "solvers": solvers}[

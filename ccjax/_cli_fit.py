@@ -65,11 +65,19 @@ def add_fit_parser(subparsers):
     p.add_argument("--solver", choices=("schur", "optimistix"), default="schur",
                    help="lifted solver: schur (own Levenberg-Marquardt with the per-point "
                         "blocks eliminated, default) or optimistix (LevenbergMarquardt + LSMR)")
+    p.add_argument("--boundary", choices=("auto", "edge", "cover"), default="auto",
+                   help="open cages: edge (the fitted boundary follows the edge of the data, "
+                        "estimated from the points near it) or cover (the surface only has to "
+                        "cover the points); auto (default): edge for the schur solver")
+    p.add_argument("--continuation", default=None, metavar="auto|off|W",
+                   help="graduated regularisation: start at weight W and lower it 10x whenever "
+                        "progress stalls (irons out folds of the fit); auto: when the start "
+                        "is folded (default; the demo uses 1e-2)")
     p.add_argument("--regularization", type=float, default=None,
                    help="weight of the cage-Laplacian smoothness term (default 1e-3 for the "
                         "demo, 1e-4 otherwise; 0 for exact data)")
     p.add_argument("--iterations", type=int, default=None,
-                   help="maximum number of iterations (default 40)")
+                   help="maximum number of iterations (default 40; the demo 60)")
     p.add_argument("--samples", type=int, default=20000,
                    help="points sampled on a triangle mesh's surface (default 20000)")
     p.add_argument("--seed", type=int, default=0, help="random seed for sampling")
@@ -377,7 +385,22 @@ def _cmd_fit(args) -> int:
     reg = args.regularization
     if reg is None:
         reg = 1e-3 if demo else 1e-4
-    iters = 40 if args.iterations is None else args.iterations
+    iters = (60 if demo else 40) if args.iterations is None else args.iterations
+    cont = args.continuation
+    if cont is None:
+        # the demo's template is coarse and its fit folds over without graduated
+        # regularisation (measured: 17 % of the ptex faces folded, RMS 0.37 % of the diagonal,
+        # against 0.26 % with continuation from 1e-2)
+        cont = 1e-2 if demo else "auto"
+    elif cont == "auto":
+        pass
+    elif cont == "off":
+        cont = None
+    else:
+        try:
+            cont = float(cont)
+        except ValueError:
+            raise FitInputError(f"--continuation: expected auto, off or a number, got {cont!r}")
     if fitted is None:
         out_dir = _fresh_demo_dir()
         fitted = out_dir / "demosthenes_fitted.obj"
@@ -388,6 +411,7 @@ def _cmd_fit(args) -> int:
         print(f"ccjax fit: {points.shape[0]} points ({kind}) from {points_path}, "
               f"bbox diagonal {bbox:.4g}")
         print(f"ccjax fit: method {args.method}, solver {args.solver}, regularization {reg:g}, "
+              f"boundary {args.boundary}, continuation {'off' if cont is None else cont}, "
               f"at most {iters} iterations (the first ones include JAX compilation)")
 
     def progress(e):
@@ -396,7 +420,8 @@ def _cmd_fit(args) -> int:
                   f"time {e['time']:7.2f} s", flush=True)
 
     result = fit(surface, points, method=args.method, solver=args.solver, regularization=reg,
-                 max_iterations=iters, callback=progress)
+                 max_iterations=iters, boundary=args.boundary, continuation=cont,
+                 callback=progress)
     X = result.control_points
     d = result.distance
     final = dict(rms=result.rms, max=result.max_distance, mean=float(d.mean()),

@@ -31,6 +31,18 @@ Methods.
   the boundary, and a point on a boundary edge whose descent direction points
   off the surface keeps that coordinate fixed (an active bound), so the
   surface is never pulled past its edge by extrapolation.
+  Open cages (``boundary="edge"``, the default of the Schur solver): distances
+  alone let the boundary run on past the data's edge, so one row per boundary
+  window pulls the fitted boundary curve, along its in-plane conormal, to the
+  posterior mean of where the point density ends (``_fit_edge``); points beyond
+  the boundary then leave their in-plane offset to that row. Every row carries
+  a 3x3 weight G (cost |G r|^2, ``_row_metric``); boundary rows have fixed
+  parameters and no (u, v) block.
+  A starting surface that folds over (``folded_fraction``) is a local minimum
+  the data term does not leave (the folded sheet still passes through the
+  points): ``continuation`` starts from a strong Laplacian weight and lowers it
+  10x whenever progress stalls, with a global re-projection of the
+  correspondences (closest points from a dense sampling) every 10 iterations.
 * ``"alternating"``: the classic baseline. Closest points (``project``), then
   the linear least-squares solve for X with those correspondences fixed
   (limit stencils, one sparse factorisation for the three coordinates).
@@ -51,12 +63,14 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from ._checks import check_points
+from ._fit_edge import EdgeModel
 from ._evaluate import all_points, evaluate_kernel, query_weights
 from ._project import _Local, _bucket, _pad, project
 from ._walk import walk, walk_tables
 
 METHODS = ("lifted", "alternating")
 SOLVERS = ("schur", "optimistix")
+BOUNDARY_MODELS = ("auto", "edge", "cover")
 
 
 # ----------------------------------------------------------------------------- results
@@ -187,13 +201,56 @@ def _pcg(A, b, Minv, tol, maxiter):
     return x, it, jnp.sqrt(jnp.sum(r * r)) / jnp.where(bn > 0, bn, 1.0)
 
 
-@functools.partial(jax.jit, static_argnames=("num_vertices", "cg_maxiter", "dense"))
-def _schur_step(d, X, face, u, v, pts, wts, bsign, lam, mu_t, beta, lap_r, lap_c, lap_v, cg_tol,
-                num_vertices, cg_maxiter, dense=False):
+def _row_metric(T_raw, r_raw, bsign, metric, wts, lock, edge):
+    """Per-row 3x3 residual weights G (the cost of a row is |G r|^2) and the coordinates held
+    on an open-boundary edge.
+
+    Data rows: G = sqrt(weight) I; with the edge model (``edge``) a point beyond the open
+    boundary (its correspondence on a boundary edge, the point outside it in the surface's
+    plane) drops its residual's component along the outward conormal m (G = sqrt(w)(I - m m^T))
+    and keeps that coordinate on the edge: its in-plane offset belongs to the boundary term.
+    Boundary-term rows (``lock``): G = metric (sqrt(K) m m^T), both coordinates fixed.
+    """
+    dtype = T_raw.dtype
+    eye3 = jnp.eye(3, dtype=dtype)
+    beyond = jnp.zeros(bsign.shape, bool)
+    G = metric * wts[:, None, None]
+    if edge:
+        P = jnp.broadcast_to(eye3, G.shape)
+        cols = []
+        for c in (0, 1):
+            cross, along = T_raw[:, :, c], T_raw[:, :, 1 - c]
+            aa = jnp.maximum(jnp.sum(along * along, -1), 1e-300)
+            m = cross - along * (jnp.sum(along * cross, -1) / aa)[:, None]
+            m = m * (bsign[:, c] / jnp.maximum(jnp.linalg.norm(m, axis=-1), 1e-300))[:, None]
+            b = (bsign[:, c] != 0) & (jnp.sum(-r_raw * m, -1) > 0) & ~lock
+            P = P - b[:, None, None] * (m[:, :, None] * m[:, None, :])
+            cols.append(b)
+        beyond = jnp.stack(cols, -1)
+        G = jnp.einsum("mij,mjk->mik", G, P)
+    return G, beyond
+
+
+@functools.partial(jax.jit, static_argnames=("edge",))
+def _row_cost(d, X, face, u, v, pts, wts, bsign, metric, lock, edge):
+    """(rows,) weighted squared residuals |G r|^2 and raw distances |r| at (X, face, u, v)."""
+    vals, _ = evaluate_kernel(d, X, face, u, v, order=1)
+    r_raw = vals[:, 0] - pts
+    T_raw = jnp.stack([vals[:, 1], vals[:, 2]], -1)
+    G, _ = _row_metric(T_raw, r_raw, bsign, metric, wts, lock, edge)
+    r = jnp.einsum("mij,mj->mi", G, r_raw)
+    return jnp.sum(r * r, -1), jnp.sqrt(jnp.sum(r_raw * r_raw, -1))
+
+
+@functools.partial(jax.jit, static_argnames=("num_vertices", "cg_maxiter", "dense", "edge"))
+def _schur_step(d, X, face, u, v, pts, wts, bsign, metric, lock, lam, mu_t, beta, lap_r, lap_c,
+                lap_v, cg_tol, num_vertices, cg_maxiter, dense=False, edge=False):
     """One Levenberg-Marquardt step with the per-point (u, v) blocks eliminated.
 
-    Returns dX (V, 3), duv (M, 2), cost at the current state, cost of the linear model after
-    the step, CG iterations and relative residual, per-point distances |r_i|.
+    Rows: data points (residual S(face, u, v) - pts weighted by ``_row_metric``) and, with
+    ``lock``, boundary-term rows at fixed parameters. Returns dX (V, 3), duv (M, 2), cost at the
+    current state, cost of the linear model after the step, CG iterations and relative
+    residual, per-row distances |r_i|.
     """
     V = num_vertices
     dtype = X.dtype
@@ -201,12 +258,15 @@ def _schur_step(d, X, face, u, v, pts, wts, bsign, lam, mu_t, beta, lap_r, lap_c
     idx, w = jax.vmap(lambda f, a, b: query_weights(d, f, a, b, 1, dtype))(face, u, v)
     Pl = all_points(d, X)
     vals = jnp.einsum("mks,msc->mkc", w, Pl[idx])
-    r = (vals[:, 0] - pts) * wts[:, None]
-    T = jnp.stack([vals[:, 1], vals[:, 2]], -1) * wts[:, None, None]  # (M, 3, 2)
-    w0 = w[:, 0, :] * wts[:, None]  # (M, S)
+    r_raw = vals[:, 0] - pts
+    T_raw = jnp.stack([vals[:, 1], vals[:, 2]], -1)  # (M, 3, 2)
+    G, beyond = _row_metric(T_raw, r_raw, bsign, metric, wts, lock, edge)
+    r = jnp.einsum("mij,mj->mi", G, r_raw)
+    T = jnp.einsum("mij,mjk->mik", G, T_raw)
+    w0 = w[:, 0, :]  # (M, S)
     g = jnp.einsum("mci,mc->mi", T, r)
     # active bounds: a coordinate on an open-boundary edge whose descent points off the surface
-    fixed = (bsign * (-g)) > 0
+    fixed = ((bsign * (-g)) > 0) | beyond | lock[:, None]
     free = 1.0 - fixed.astype(dtype)
     T = T * free[:, None, :]
     A = jnp.einsum("mci,mcj->mij", T, T)
@@ -218,6 +278,9 @@ def _schur_step(d, X, face, u, v, pts, wts, bsign, lam, mu_t, beta, lap_r, lap_c
     Hinv = jnp.stack([jnp.stack([H[:, 1, 1], -H[:, 0, 1]], -1),
                       jnp.stack([-H[:, 1, 0], H[:, 0, 0]], -1)], -2) / det[:, None, None]
     Pi = jnp.eye(3, dtype=dtype) - jnp.einsum("mci,mij,mdj->mcd", T, Hinv, T)
+    GPG = jnp.einsum("mci,mcd,mdj->mij", G, Pi, G)  # G^T Pi G
+    # Marquardt scale of a row: its weight (data rows), |G|_F^2 (boundary-term rows)
+    cs = jnp.where(lock, jnp.sum(G * G, axis=(1, 2)), wts * wts)
 
     m_rows, m_cols, m_vals = d.m_rows, d.m_cols, d.m_vals.astype(dtype)
     flat_idx = idx.reshape(-1)
@@ -227,9 +290,10 @@ def _schur_step(d, X, face, u, v, pts, wts, bsign, lam, mu_t, beta, lap_r, lap_c
 
     def Jx(z):
         zl = all_points(d, z)
-        return jnp.einsum("ms,msc->mc", w0, zl[idx])
+        return jnp.einsum("mij,mj->mi", G, jnp.einsum("ms,msc->mc", w0, zl[idx]))
 
     def JxT(y):
+        y = jnp.einsum("mji,mj->mi", G, y)
         yl = _seg((w0[:, :, None] * y[:, None, :]).reshape(-1, 3), flat_idx, NP)
         return to_cage(yl)
 
@@ -240,11 +304,11 @@ def _schur_step(d, X, face, u, v, pts, wts, bsign, lam, mu_t, beta, lap_r, lap_c
         return _seg(lap_v[:, None] * z[lap_r], lap_c, V)
 
     # Marquardt scaling of the control points: c_k = sum_i w_ik^2 (cage space, approx.)
-    cl = _seg((w0 * w0).reshape(-1), flat_idx, NP)
+    cl = _seg((w0 * w0 * cs[:, None]).reshape(-1), flat_idx, NP)
     c = _seg(m_vals * m_vals * cl[m_rows], m_cols, V)
     c = c + 1e-3 * jnp.mean(c) + 1e-30
     lapdiag = _seg(lap_v * lap_v, lap_c, V)
-    Dl = _seg(((w0 * w0)[:, :, None, None] * Pi[:, None, :, :]).reshape(-1, 3, 3), flat_idx, NP)
+    Dl = _seg(((w0 * w0)[:, :, None, None] * GPG[:, None, :, :]).reshape(-1, 3, 3), flat_idx, NP)
     Dk = _seg((m_vals * m_vals)[:, None, None] * Dl[m_rows], m_cols, V)
     eye3 = jnp.eye(3, dtype=dtype)
     damp = lam * c
@@ -282,7 +346,6 @@ def _schur_step(d, X, face, u, v, pts, wts, bsign, lam, mu_t, beta, lap_r, lap_c
     cost0 = jnp.sum(r * r) + beta * jnp.sum(LX * LX)
     LX1 = LX + Lmv(dX)
     cost_lin = jnp.sum(rlin * rlin) + beta * jnp.sum(LX1 * LX1)
-    r_raw = vals[:, 0] - pts
     dist = jnp.sqrt(jnp.sum(r_raw * r_raw, -1))
     return dX, duv, cost0, cost_lin, cg_it, cg_res, dist
 
@@ -298,7 +361,9 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
         regularization: float = 1e-4, max_iterations: int = 50, ftol: float = 1e-9,
         atol: float = 1e-14, correspondences=None, weights=None, cg_tol: float | None = None,
         cg_max_iterations: int = 200, short_solve_steps: int = 5, max_uv_step: float = 0.5,
-        tangential_damping: float = 0.1, linear_solver: str = "auto", callback=None, verbose: bool = False) -> FitResult:
+        tangential_damping: float = 0.1, linear_solver: str = "auto", boundary: str = "auto",
+        boundary_samples: int = 4, continuation="auto", reproject_every=None, callback=None,
+        verbose: bool = False) -> FitResult:
     """Fit the control points of ``surface``'s cage to ``points`` (M, 3).
 
     Args:
@@ -330,6 +395,24 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
         linear_solver: the Schur system's solve: ``"cg"`` (matrix-free preconditioned
             conjugate gradients), ``"dense"`` (formed and Cholesky-factored; small cages) or
             ``"auto"`` (currently cg; dense is exact but slow to form, for tiny cages only).
+        boundary: open cages only. ``"edge"``: the fitted boundary follows the edge of the
+            data, estimated by maximum likelihood from the points near it (uniform density up
+            to the edge plus Gaussian noise; ``ccjax._fit_edge``); ``"cover"``: the surface
+            only has to cover the points, so its boundary may run on past the data's edge;
+            ``"auto"`` (default): ``"edge"`` for the lifted Schur solver, ``"cover"``
+            otherwise (the only model of the optimistix and alternating solvers).
+        boundary_samples: windows per boundary ptex edge for ``"edge"``.
+        continuation: graduated regularisation (schur solver): the fit starts with this
+            regularization weight (e.g. 0.1) and lowers it 10x whenever the fit stops making
+            progress, down to ``regularization``; smoothing irons out folds of a poor starting
+            surface, which the data term alone does not (a folded sheet still passes through
+            the points). ``"auto"`` (default): on, from 0.1, when the starting surface folds
+            over in more than 1 % of its ptex faces (``folded_fraction``), else off;
+            None: off.
+        reproject_every: every that many iterations, replace a point's correspondence by its
+            global closest point (dense samples, KD-tree, Newton; as at the start) where that
+            is closer. None (default): every 10 iterations when continuation is on, else never;
+            0: never.
         callback: called with every history entry (a dict). verbose: print them.
     """
     from ._surface import Surface
@@ -344,6 +427,24 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
         raise ValueError(f"regularization must be a finite number >= 0, got {regularization!r}")
     if linear_solver not in ("auto", "cg", "dense"):
         raise ValueError(f"linear_solver must be 'auto', 'cg' or 'dense', got {linear_solver!r}")
+    if isinstance(continuation, str):
+        if continuation != "auto":
+            raise ValueError(f"continuation must be 'auto', None or a number, got {continuation!r}")
+    elif continuation is not None and not (np.isfinite(continuation) and continuation >= 0):
+        raise ValueError(f"continuation must be a finite number >= 0, got {continuation!r}")
+    if reproject_every is not None and int(reproject_every) < 0:
+        raise ValueError("reproject_every must be >= 0")
+    if boundary not in BOUNDARY_MODELS:
+        raise ValueError(f"boundary must be one of {BOUNDARY_MODELS}, got {boundary!r}")
+    lifted_schur = method == "lifted" and solver == "schur"
+    if boundary == "edge" and not lifted_schur:
+        raise ValueError("boundary='edge' needs method='lifted' with solver='schur'")
+    if not lifted_schur and not (isinstance(continuation, str) or continuation is None):
+        raise ValueError("continuation needs method='lifted' with solver='schur'")
+    if not lifted_schur and reproject_every is not None:
+        raise ValueError("reproject_every needs method='lifted' with solver='schur'")
+    if int(boundary_samples) < 1:
+        raise ValueError("boundary_samples must be >= 1")
     if int(max_iterations) < 0:
         raise ValueError("max_iterations must be >= 0")
     pts = check_points(points)
@@ -361,7 +462,9 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
                    max_iterations=int(max_iterations), ftol=ftol, atol=atol, cg_tol=cg_tol,
                    cg_max_iterations=cg_max_iterations, short_solve_steps=short_solve_steps,
                    max_uv_step=max_uv_step, tangential_damping=tangential_damping,
-                   linear_solver=linear_solver)
+                   linear_solver=linear_solver, boundary=boundary,
+                   boundary_samples=int(boundary_samples), continuation=continuation,
+                   reproject_every=reproject_every)
     t_start = time.perf_counter()
     dtype = jnp.result_type(float)
     # normalise: centre of the points' bounding box at 0, diagonal 1
@@ -376,7 +479,8 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
     tables = walk_tables(topo)
     V = topo.num_vertices
     L = laplacian(topo).tocoo()
-    beta = float(regularization) * float(np.sum(wts > 0)) / max(np.count_nonzero(topo.vertex_kind), 1)
+    beta_unit = float(np.sum(wts > 0)) / max(np.count_nonzero(topo.vertex_kind), 1)
+    beta = float(regularization) * beta_unit
 
     # initial correspondences
     t0 = time.perf_counter()
@@ -393,9 +497,12 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
         v = np.clip(v.astype(np.float64), 0, 1)
     t_init = time.perf_counter() - t0
 
+    use_edge = (boundary in ("auto", "edge") and lifted_schur and bool(tables.boundary.any()))
+    options["boundary"] = "edge" if use_edge else "cover"
+    edge = EdgeModel(tables, topo, int(boundary_samples)) if use_edge else None
     ctx = dict(surface=surface, tables=tables, pn=pn, wts=wts, V=V, L=L, beta=beta,
-               t_start=t_start, callback=callback, verbose=verbose, options=options,
-               dtype=dtype, scale=scale)
+               beta_unit=beta_unit, t_start=t_start, callback=callback, verbose=verbose, options=options,
+               dtype=dtype, scale=scale, edge=edge)
     t0 = time.perf_counter()
     if method == "alternating":
         Xn, face, u, v, history, converged, message, results = _alternating(ctx, Xn, face, u, v)
@@ -449,38 +556,126 @@ def _distances_host(ctx, Xn, face, u, v):
     return loc.dist
 
 
+_CONTINUATION_START = 1e-1  # regularization weight of the first continuation stage
+_FOLDED_FRACTION = 0.01  # "auto" continuation: starting surface folded in > 1 % of ptex faces
+_STAGE_TOL = 1e-3  # a stage ends at an accepted step with relative decrease below this
+_REPROJECT_EVERY = 10  # global re-projection period (iterations) when continuation is on
+
+
+def folded_fraction(surface, X, n: int = 4) -> float:
+    """Fraction of ptex faces where the limit surface of control points X folds over.
+
+    The normals of an n x n grid of samples of every ptex face are compared with their grid
+    neighbours; a reversal (negative dot product) marks a fold line through the face (on a
+    smooth surface neighbouring normals at this spacing agree).
+    """
+    P = surface.num_ptex
+    g = (np.arange(n) + 0.5) / n
+    uu, vv = np.meshgrid(g, g, indexing="ij")
+    face = np.repeat(np.arange(P), n * n)
+    u = np.tile(uu.reshape(-1), P)
+    v = np.tile(vv.reshape(-1), P)
+    X = jnp.asarray(X, jnp.result_type(float))
+    N = _Local(surface, X, face, u, v, np.zeros((face.size, 3))).normal.reshape(P, n, n, 3)
+    d = np.minimum(np.sum(N[:, 1:] * N[:, :-1], -1).min(axis=(1, 2)),
+                   np.sum(N[:, :, 1:] * N[:, :, :-1], -1).min(axis=(1, 2)))
+    return float(np.mean(d < 0))
+
+
+def _global_reproject(ctx, Xn):
+    pr = project(ctx["surface"], ctx["pn"], jnp.asarray(Xn, ctx["dtype"]), max_iterations=20,
+                 tol=1e-10, walk_tables_=ctx["tables"])
+    return pr.face, pr.u, pr.v, pr.distance
+
+
 def _lifted_schur(ctx, Xn, face, u, v):
     surface, tables, pn, wts = ctx["surface"], ctx["tables"], ctx["pn"], ctx["wts"]
     opts = ctx["options"]
     dtype = ctx["dtype"]
     V, L, beta, scale = ctx["V"], ctx["L"], ctx["beta"], ctx["scale"]
     M = pn.shape[0]
-    size = _bucket(M)
     d = surface._data
-    pj = jnp.asarray(_pad(pn, size), dtype)
-    wj = jnp.asarray(_pad(np.sqrt(wts), size), dtype)  # residuals carry sqrt(weight)
+    edge = ctx["edge"]
+    sw = np.sqrt(wts)  # residuals carry sqrt(weight)
+    eye = np.broadcast_to(np.eye(3), (M, 3, 3))
+    layout = {}
+
+    def padded(a, fill=0, dt=dtype):
+        return jnp.asarray(_pad(a, layout["size"], fill), dt)
+
     lap = (jnp.asarray(L.row, jnp.int32), jnp.asarray(L.col, jnp.int32), jnp.asarray(L.data, dtype))
     neff = max(float(np.sum(wts > 0)), 1.0)
     lam, nu = 1e-3, 2.0
-    ls = opts["linear_solver"]
-    dense = ls == "dense"
+    # graduated regularisation (continuation): start with a strong smoothness weight, which
+    # irons out folds of the starting surface (a folded sheet still passes through the points,
+    # a local minimum the data term alone does not leave), and lower it 10x whenever the fit
+    # at the current weight stops making progress, down to the user's
+    beta_user = beta
+    alpha = opts["regularization"]
+    cont = opts["continuation"]
+    if isinstance(cont, str):
+        folded = folded_fraction(surface, Xn)
+        cont = _CONTINUATION_START if folded > _FOLDED_FRACTION else None
+        if ctx["verbose"]:
+            print(f"  starting surface folded in {100 * folded:.1f} % of its ptex faces: "
+                  f"continuation {'on' if cont else 'off'}", flush=True)
+    if cont is not None and float(cont) > alpha:
+        alpha = float(cont)
+    active = alpha > opts["regularization"]
+    beta = alpha * ctx["beta_unit"] if active else beta_user
+    k_re = opts["reproject_every"]
+    k_re = (_REPROJECT_EVERY if active else 0) if k_re is None else int(k_re)
+    dense = opts["linear_solver"] == "dense"
     history, results = [], []
     converged, message = False, "maximum number of iterations reached"
     small = 0
     cost = None
+    rows = last_info = None
+
+    def build(Xn, face, u, v, dist):
+        """Row arrays at the state (Xn, face, u, v): the M data points, then the boundary
+        term's rows (fixed parameters, re-estimated at every state; see _fit_edge)."""
+        if edge is not None:
+            ef, eu, ev, tg, mt, info = edge.rows(surface, jnp.asarray(Xn, dtype), pn, face, u, v,
+                                                 edge.noise(face, dist, wts))
+        else:
+            ef, eu, ev = np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
+            tg, mt, info = np.zeros((0, 3)), np.zeros((0, 3, 3)), None
+        J = ef.size
+        if layout.get("J") != J:  # a new row count: new padded arrays (and a compilation)
+            layout.update(J=J, size=_bucket(M + J))
+            layout["w"] = padded(np.concatenate([sw, np.ones(J)]))
+            layout["lock"] = padded(np.arange(M + J) >= M, False, bool)
+        r = dict(ef=ef, eu=eu, ev=ev, info=info,
+                 pts=padded(np.concatenate([pn, tg])),
+                 metric=padded(np.concatenate([eye, mt])))
+        return at_state(r, face, u, v)
+
+    def at_state(r, face, u, v):
+        """The rows with the data points' correspondences (face, u, v)."""
+        bs = np.concatenate([_boundary_sign(tables, face, u, v), np.zeros((r["ef"].size, 2))])
+        return dict(r, face=padded(np.concatenate([face, r["ef"]]), 0, jnp.int32),
+                    u=padded(np.concatenate([u, r["eu"]]), 0.5),
+                    v=padded(np.concatenate([v, r["ev"]]), 0.5), bsign=padded(bs))
+
+    def row_args(r):
+        return (r["face"], r["u"], r["v"], r["pts"], layout["w"], r["bsign"], r["metric"],
+                layout["lock"])
+
+    dist = _distances_host(ctx, Xn, face, u, v)
     for it in range(1, opts["max_iterations"] + 1):
         u, v = _nudge_corners(u, v)
-        bs = _boundary_sign(tables, face, u, v)
+        if rows is None:
+            rows = build(Xn, face, u, v, dist)
+            last_info = rows["info"]
         rel = 1.0 if cost is None else cost / max(cost_first, 1e-300)
         tol = opts["cg_tol"] if opts["cg_tol"] is not None else float(
             np.clip(np.sqrt(rel), 1e-10, 1e-2))
-        out = _schur_step(d, jnp.asarray(Xn, dtype), jnp.asarray(_pad(face, size), jnp.int32),
-                          jnp.asarray(_pad(u, size, 0.5), dtype), jnp.asarray(_pad(v, size, 0.5), dtype),
-                          pj, wj, jnp.asarray(_pad(bs, size), dtype), jnp.asarray(lam, dtype),
+        out = _schur_step(d, jnp.asarray(Xn, dtype), *row_args(rows), jnp.asarray(lam, dtype),
                           jnp.asarray(min(opts["tangential_damping"], 10.0 * lam), dtype),
                           jnp.asarray(beta, dtype), *lap, jnp.asarray(tol, dtype),
                           num_vertices=V, cg_maxiter=int(opts["cg_max_iterations"]),
-                          dense=dense)
+                          dense=dense, edge=edge is not None)
         dX, duv, cost0, cost_lin, cg_it, cg_res, dist = out
         dX = np.asarray(dX, np.float64)
         duv = np.array(duv, np.float64)[:M]
@@ -502,9 +697,10 @@ def _lifted_schur(ctx, Xn, face, u, v):
         duv[big] *= (opts["max_uv_step"] / n[big])[:, None]
         wk = walk(tables, face, u, v, duv[:, 0], duv[:, 1])
         X1 = Xn + dX
-        loc = _Local(surface, jnp.asarray(X1, dtype), wk.face, wk.u, wk.v, pn)
-        dist1 = loc.dist
-        cost1 = float(np.sum(wts * dist1 ** 2)) + float(
+        trial = at_state(rows, wk.face, wk.u, wk.v)
+        rc, dist1 = _row_cost(d, jnp.asarray(X1, dtype), *row_args(trial), edge=edge is not None)
+        dist1 = np.asarray(dist1, np.float64)[:M]
+        cost1 = float(jnp.sum(rc)) + float(
             _reg_cost(jnp.asarray(X1, dtype), jnp.asarray(beta, dtype), *lap))
         pred = cost0 - cost_lin
         rho = (cost0 - cost1) / pred if pred > 0 else -1.0
@@ -518,19 +714,47 @@ def _lifted_schur(ctx, Xn, face, u, v):
             nu = 2.0
             small = small + 1 if decrease <= opts["ftol"] * cost1 else 0
             shown = dist1
+            dist = dist1
+            rows = None  # the boundary rows follow the new state
+            if beta > beta_user and decrease <= _STAGE_TOL * cost1:
+                alpha = alpha / 10.0
+                if alpha <= max(opts["regularization"], 1e-7):
+                    alpha, beta = opts["regularization"], beta_user
+                else:
+                    beta = alpha * ctx["beta_unit"]
+                small = 0
+                if ctx["verbose"]:
+                    print(f"  continuation: regularization -> {alpha:.1e}", flush=True)
         else:
             lam *= nu
             nu *= 2.0
             shown = dist
         results.append("accepted" if accepted else "rejected")
-        _record(ctx, history, dict(iteration=it, rms=_rms(wts, shown, neff) * scale,
-                                   max=float(shown[wts > 0].max()) * scale, cost=cost,
-                                   **{"lambda": lam}, accepted=accepted,
-                                   cg_iterations=int(cg_it), cg_residual=float(cg_res)))
+        entry = dict(iteration=it, rms=_rms(wts, shown, neff) * scale,
+                     max=float(shown[wts > 0].max()) * scale, cost=cost,
+                     **{"lambda": lam}, accepted=accepted,
+                     cg_iterations=int(cg_it), cg_residual=float(cg_res))
+        if last_info is not None:
+            entry["boundary_windows"] = last_info["windows"]
+        _record(ctx, history, entry)
         if accepted and np.sqrt(cost / neff) <= opts["atol"]:
             converged, message = True, "residual below atol"
             break
-        if small >= 2:
+        if k_re > 0 and it % k_re == 0:
+            # global closest points for the current X (dense samples + KD-tree + Newton):
+            # a point takes them where they are closer, which can only lower the cost
+            nf, nu_, nv_, ndist = _global_reproject(ctx, Xn)
+            cur = _distances_host(ctx, Xn, face, u, v)
+            better = ndist < cur * (1 - 1e-9)
+            if better.any():
+                face, u, v = (np.where(better, a, b) for a, b in ((nf, face), (nu_, u), (nv_, v)))
+                dist = np.where(better, ndist, cur)
+                rows = None
+            if ctx["verbose"]:
+                print(f"  reprojection: {int(better.sum())} points moved, rms "
+                      f"{_rms(wts, cur, neff) * scale:.4e} -> {_rms(wts, dist, neff) * scale:.4e}",
+                      flush=True)
+        if small >= 2 and beta <= beta_user:
             converged, message = True, "relative decrease below ftol"
             break
         if lam > 1e12:
