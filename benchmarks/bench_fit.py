@@ -20,7 +20,8 @@ boundary: the notched open cube (boundary corners and boundary EVs) refined once
 area-uniform samples; distance of the fitted limit boundary curve to the true one vs sigma
 (target <= 2), for each ``--boundary`` model (default: "cover" and "edge", side by side).
 
-solvers: one small problem through the Schur solver and optimistix (LM + LSMR).
+solvers: one small problem through the Schur solver, optimistix LM + lineax.LSMR and optimistix
+LM + our lineax Schur-complement solver.
 Results are printed as JSON lines.
 """
 
@@ -193,7 +194,7 @@ def solvers(args):
     diag = float(np.linalg.norm(np.ptp(pts, axis=0)))
     X0 = cage.vertices + np.random.default_rng(5).normal(scale=0.01 * diag,
                                                          size=cage.vertices.shape)
-    for solver in ("schur", "optimistix"):
+    for solver in ("schur", "optimistix", "optimistix-schur"):
         for rep in range(2):
             t0 = time.perf_counter()
             res = fit(s, pts, control_points=X0, solver=solver, regularization=0.0,

@@ -128,13 +128,14 @@ class EdgeModel:
 
     @staticmethod
     def _frame(loc, edge):
-        """Outward conormal (unit) and depth |d S / d s| (orthogonal to the curve)."""
+        """Outward conormal (unit), depth |d S / d s| (orthogonal to the curve) and speed
+        |d S / d t| along the curve."""
         R = _TS[edge]
         dt = R[:, 0, 0, None] * loc.tu + R[:, 0, 1, None] * loc.tv
         ds = R[:, 1, 0, None] * loc.tu + R[:, 1, 1, None] * loc.tv
         cross = ds - dt * (np.sum(dt * ds, -1) / np.maximum(np.sum(dt * dt, -1), 1e-300))[:, None]
         depth = np.linalg.norm(cross, axis=1)
-        return -cross / np.maximum(depth, 1e-300)[:, None], depth
+        return -cross / np.maximum(depth, 1e-300)[:, None], depth, np.linalg.norm(dt, axis=1)
 
     def noise(self, face, dist, wts):
         """RMS distance of the points in faces away from the boundary (all points when fewer
@@ -155,14 +156,14 @@ class EdgeModel:
         """
         J = self.num_rows
         loc = _Local(surface, X, self.face, self.u, self.v, np.zeros((J, 3)))
-        m, depth = self._frame(loc, self.edge)
+        m, depth, speed = self._frame(loc, self.edge)
         D = 0.5 * depth
         win, edge, t = self.windows(face, u, v)
         sel = np.flatnonzero(win >= 0)
         # each point's in-plane offset from its own foot on the boundary curve
         fu, fv = ts_to_uv(edge[sel], t[sel], np.zeros(sel.size))
         foot = _Local(surface, X, face[sel], fu, fv, np.zeros((sel.size, 3)))
-        mi, _ = self._frame(foot, edge[sel])
+        mi, _, _ = self._frame(foot, edge[sel])
         x = np.sum((pts[sel] - foot.pos) * mi, -1)
         j = win[sel]
         keep = x > -D[j]
@@ -171,9 +172,7 @@ class EdgeModel:
         sigma = max(float(sigma), 1e-15)
         # points per unit depth of each window: its own count over D, or (fewer than 3 points)
         # the point density per area of its ptex edge's windows times its width along the curve
-        R = _TS[self.edge]
-        dt = R[:, 0, 0, None] * loc.tu + R[:, 0, 1, None] * loc.tv
-        width = np.linalg.norm(dt, axis=1) / self.n
+        width = speed / self.n
         edge_of = np.arange(J) // self.n
         rho = np.bincount(edge_of, cnt) / np.maximum(np.bincount(edge_of, width * D), 1e-300)
         a = np.where(cnt >= 3, cnt / np.maximum(D, 1e-300), rho[edge_of] * width)

@@ -64,12 +64,13 @@ import scipy.sparse.linalg
 
 from ._checks import check_points
 from ._fit_edge import EdgeModel
+from ._lineax_schur import SchurComplement
 from ._evaluate import all_points, evaluate_kernel, query_weights
 from ._project import _Local, _bucket, _pad, project
 from ._walk import walk, walk_tables
 
 METHODS = ("lifted", "alternating")
-SOLVERS = ("schur", "optimistix")
+SOLVERS = ("schur", "optimistix", "optimistix-schur")
 BOUNDARY_MODELS = ("auto", "edge", "cover")
 
 
@@ -374,8 +375,11 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
         method: ``"lifted"`` (control points and correspondences together, default) or
             ``"alternating"`` (closest point / linear solve baseline).
         solver: for the lifted method, ``"schur"`` (own Levenberg-Marquardt with the
-            per-point blocks eliminated and matrix-free CG, default) or ``"optimistix"``
-            (optimistix.LevenbergMarquardt with a lineax.LSMR inner solve).
+            per-point blocks eliminated and matrix-free CG, default), ``"optimistix"``
+            (optimistix.LevenbergMarquardt with a lineax.LSMR inner solve) or
+            ``"optimistix-schur"`` (optimistix.LevenbergMarquardt with our lineax solver
+            ``ccjax._lineax_schur.SchurComplement``: the per-point blocks eliminated, CG
+            on the control points).
         regularization: weight alpha >= 0 of the umbrella-Laplacian smoothness term
             (mean squared Laplacian of the normalised cage against the mean squared
             point distance). 0 for exact data.
@@ -513,7 +517,7 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
     else:
         Xn, face, u, v, history, converged, message, results = _lifted_optimistix(ctx, Xn, face,
                                                                                     u, v)
-        solver_used = "optimistix"
+        solver_used = solver
     t_solve = time.perf_counter() - t0
     # final warm-started projection: distances to the closest points of the fitted surface
     t0 = time.perf_counter()
@@ -806,9 +810,9 @@ def _alternating(ctx, Xn, face, u, v):
 
 
 # ----------------------------------------------------------------------------- optimistix
-@functools.partial(jax.jit, static_argnames=("steps", "lsmr_steps"))
+@functools.partial(jax.jit, static_argnames=("steps", "lsmr_steps", "linear"))
 def _optx_solve(d, Xn, uvs, face, pts, wts, hscale, sqrt_beta, lap_r, lap_c, lap_v, steps,
-                lsmr_steps):
+                lsmr_steps, linear="lsmr"):
     import lineax as lx
     import optimistix as optx
 
@@ -821,9 +825,11 @@ def _optx_solve(d, Xn, uvs, face, pts, wts, hscale, sqrt_beta, lap_r, lap_c, lap
         reg = sqrt_beta * _seg(lap_v[:, None] * X[lap_c], lap_r, V)
         return r, reg
 
-    solver = optx.LevenbergMarquardt(rtol=1e-12, atol=1e-14,
-                                     linear_solver=lx.LSMR(rtol=1e-8, atol=1e-8,
-                                                           max_steps=lsmr_steps))
+    if linear == "schur":
+        inner = SchurComplement(rtol=1e-10, atol=1e-14, max_steps=lsmr_steps)
+    else:
+        inner = lx.LSMR(rtol=1e-8, atol=1e-8, max_steps=lsmr_steps)
+    solver = optx.LevenbergMarquardt(rtol=1e-12, atol=1e-14, linear_solver=inner)
     sol = optx.least_squares(fn, solver, (Xn, uvs), max_steps=steps, throw=False)
     r, reg = fn(sol.value, None)
     return sol.value, sol.result._value, jnp.sqrt(jnp.sum(r * r, -1)), jnp.sum(reg * reg)
@@ -868,7 +874,8 @@ def _lifted_optimistix(ctx, Xn, face, u, v):
         uvs = jnp.asarray(_pad(np.stack([u, v], 1), size, 0.5) * h, dtype)
         (X1, uv1), code, dist, reg = _optx_solve(d, jnp.asarray(Xn, dtype), uvs, f_pad, pj, wj,
                                                  jnp.asarray(h, dtype), jnp.asarray(np.sqrt(beta), dtype),
-                                                 *lap, steps=steps, lsmr_steps=lsmr_steps)
+                                                 *lap, steps=steps, lsmr_steps=lsmr_steps,
+                                                 linear="schur" if opts["solver"] == "optimistix-schur" else "lsmr")
         code = int(code)
         results.append(names.get(code, str(code)))
         uv1 = np.asarray(uv1, np.float64)[:M] / h

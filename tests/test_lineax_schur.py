@@ -1,0 +1,42 @@
+"""The lineax Schur-complement solver (issue 6) against a dense least-squares solve."""
+
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+
+from ccjax._lineax_schur import SchurComplement
+
+
+def test_schur_complement_solves_the_damped_least_squares_problem():
+    rng = np.random.default_rng(0)
+    V, M, lam = 5, 9, 0.3
+    AX = jnp.asarray(rng.normal(size=(M, 3, V * 3)))  # point rows: all of X ...
+    AU = jnp.asarray(rng.normal(size=(M, 3, 2)))  # ... and only their own U[i]
+    L = jnp.asarray(rng.normal(size=(V * 3, V * 3)))  # another residual, X only
+
+    def damped(y):  # the operator optimistix's LevenbergMarquardt builds: [J; sqrt(lam) I]
+        X, U = y
+        r = AX @ X.reshape(-1) + jnp.einsum("mck,mk->mc", AU, U)
+        other = (L @ X.reshape(-1)).reshape(V, 3)
+        return (r, other), (jnp.sqrt(lam) * X, jnp.sqrt(lam) * U)
+
+    structure = (jax.ShapeDtypeStruct((V, 3), jnp.float64), jax.ShapeDtypeStruct((M, 2), jnp.float64))
+    op = lx.FunctionLinearOperator(damped, structure)
+    b = ((jnp.asarray(rng.normal(size=(M, 3))), jnp.asarray(rng.normal(size=(V, 3)))),
+         (jnp.asarray(rng.normal(size=(V, 3))), jnp.asarray(rng.normal(size=(M, 2)))))
+    sol = lx.linear_solve(op, b, SchurComplement(rtol=1e-13, atol=1e-15))
+    assert sol.result == lx.RESULTS.successful
+    # dense reference: the matrix of the operator, numpy's least squares
+    n = 3 * V + 2 * M
+    cols = []
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = 1.0
+        y = (jnp.asarray(e[:3 * V].reshape(V, 3)), jnp.asarray(e[3 * V:].reshape(M, 2)))
+        cols.append(np.concatenate([np.ravel(a) for a in jax.tree_util.tree_leaves(damped(y))]))
+    A = np.stack(cols, 1)
+    ref = np.linalg.lstsq(A, np.concatenate([np.ravel(a) for a in jax.tree_util.tree_leaves(b)]),
+                          rcond=None)[0]
+    got = np.concatenate([np.ravel(sol.value[0]), np.ravel(sol.value[1])])
+    assert np.max(np.abs(got - ref)) <= 1e-10 * np.max(np.abs(ref))
