@@ -62,9 +62,12 @@ def add_fit_parser(subparsers):
     p.add_argument("--method", choices=("lifted", "alternating"), default="lifted",
                    help="lifted (control points and correspondences together, default) or the "
                         "alternating closest-point baseline")
-    p.add_argument("--solver", choices=("schur", "optimistix"), default="schur",
+    p.add_argument("--solver", choices=("schur", "optimistix", "optimistix-schur"),
+                   default="schur",
                    help="lifted solver: schur (own Levenberg-Marquardt with the per-point "
-                        "blocks eliminated, default) or optimistix (LevenbergMarquardt + LSMR)")
+                        "blocks eliminated, default), optimistix (LevenbergMarquardt + LSMR) or "
+                        "optimistix-schur (LevenbergMarquardt + our Schur-complement lineax "
+                        "solver)")
     p.add_argument("--boundary", choices=("auto", "edge", "cover"), default="auto",
                    help="open cages: edge (the fitted boundary follows the edge of the data, "
                         "estimated from the points near it) or cover (the surface only has to "

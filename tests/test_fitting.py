@@ -162,6 +162,8 @@ def test_cli_bad_inputs(tmp_path, capsys):
         ([spot, good, "-o", exists], "exists; pass --overwrite"),
         ([spot, good, "-o", tmp_path / "nodir" / "a.obj"], "does not exist"),
         ([spot], "give both"),
+        ([spot, good, "-o", tmp_path / "a.obj", "--continuation", "sometimes"],
+         "--continuation: expected auto, off or a number"),
     ]
     for argv, words in cases:
         code, out, err = _run(argv, capsys)
