@@ -64,9 +64,8 @@ import scipy.sparse.linalg
 
 from ._checks import check_points
 from ._fit_edge import EdgeModel
-from ._lineax_schur import SchurComplement
 from ._evaluate import all_points, evaluate_kernel, query_weights
-from ._project import _Local, _bucket, _pad, project
+from ._project import _Local, _bucket, _pad, face_grid, project
 from ._walk import walk, walk_tables
 
 METHODS = ("lifted", "alternating")
@@ -515,8 +514,10 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
         Xn, face, u, v, history, converged, message, results = _lifted_schur(ctx, Xn, face, u, v)
         solver_used = "schur"
     else:
-        Xn, face, u, v, history, converged, message, results = _lifted_optimistix(ctx, Xn, face,
-                                                                                    u, v)
+        from ._fit_optimistix import lifted_optimistix
+
+        Xn, face, u, v, history, converged, message, results = lifted_optimistix(ctx, Xn, face,
+                                                                                   u, v)
         solver_used = solver
     t_solve = time.perf_counter() - t0
     # final warm-started projection: distances to the closest points of the fitted surface
@@ -574,11 +575,7 @@ def folded_fraction(surface, X, n: int = 4) -> float:
     smooth surface neighbouring normals at this spacing agree).
     """
     P = surface.num_ptex
-    g = (np.arange(n) + 0.5) / n
-    uu, vv = np.meshgrid(g, g, indexing="ij")
-    face = np.repeat(np.arange(P), n * n)
-    u = np.tile(uu.reshape(-1), P)
-    v = np.tile(vv.reshape(-1), P)
+    face, u, v = face_grid(P, n)
     X = jnp.asarray(X, jnp.result_type(float))
     N = _Local(surface, X, face, u, v, np.zeros((face.size, 3))).normal.reshape(P, n, n, 3)
     d = np.minimum(np.sum(N[:, 1:] * N[:, :-1], -1).min(axis=(1, 2)),
@@ -806,93 +803,4 @@ def _alternating(ctx, Xn, face, u, v):
         if small >= 2:
             converged, message = True, "relative decrease below ftol"
             break
-    return Xn, face, u, v, history, converged, message, results
-
-
-# ----------------------------------------------------------------------------- optimistix
-@functools.partial(jax.jit, static_argnames=("steps", "lsmr_steps", "linear"))
-def _optx_solve(d, Xn, uvs, face, pts, wts, hscale, sqrt_beta, lap_r, lap_c, lap_v, steps,
-                lsmr_steps, linear="lsmr"):
-    import lineax as lx
-    import optimistix as optx
-
-    V = Xn.shape[0]
-
-    def fn(y, args):
-        X, uv = y
-        vals, _ = evaluate_kernel(d, X, face, uv[:, 0] / hscale, uv[:, 1] / hscale, order=0)
-        r = (vals[:, 0] - pts) * wts[:, None]
-        reg = sqrt_beta * _seg(lap_v[:, None] * X[lap_c], lap_r, V)
-        return r, reg
-
-    if linear == "schur":
-        inner = SchurComplement(rtol=1e-10, atol=1e-14, max_steps=lsmr_steps)
-    else:
-        inner = lx.LSMR(rtol=1e-8, atol=1e-8, max_steps=lsmr_steps)
-    solver = optx.LevenbergMarquardt(rtol=1e-12, atol=1e-14, linear_solver=inner)
-    sol = optx.least_squares(fn, solver, (Xn, uvs), max_steps=steps, throw=False)
-    r, reg = fn(sol.value, None)
-    return sol.value, sol.result._value, jnp.sqrt(jnp.sum(r * r, -1)), jnp.sum(reg * reg)
-
-
-def _lifted_optimistix(ctx, Xn, face, u, v):
-    import optimistix as optx
-
-    surface, tables, pn, wts = ctx["surface"], ctx["tables"], ctx["pn"], ctx["wts"]
-    opts = ctx["options"]
-    dtype = ctx["dtype"]
-    V, L, beta, scale = ctx["V"], ctx["L"], ctx["beta"], ctx["scale"]
-    M = pn.shape[0]
-    size = _bucket(M)
-    neff = max(float(np.sum(wts > 0)), 1.0)
-    d = surface._data
-    pj = jnp.asarray(_pad(pn, size), dtype)
-    wj = jnp.asarray(_pad(np.sqrt(wts), size), dtype)
-    lap = (jnp.asarray(L.row, jnp.int32), jnp.asarray(L.col, jnp.int32), jnp.asarray(L.data, dtype))
-    # (u, v) scaled so their Jacobian columns are about unit size (LM damping is lambda * I)
-    loc = _Local(surface, jnp.asarray(Xn, dtype), face, u, v, pn)
-    h = float(np.median(np.hypot(np.linalg.norm(loc.tu, axis=1), np.linalg.norm(loc.tv, axis=1))))
-    h = max(h, 1e-12)
-    history, results = [], []
-    dist = loc.dist
-    _record(ctx, history, dict(iteration=0, rms=_rms(wts, dist, neff) * scale,
-                               max=float(dist[wts > 0].max()) * scale,
-                               cost=float(np.sum(wts * dist ** 2)), accepted=True))
-    steps = int(opts["short_solve_steps"])
-    nsolves = max(1, -(-opts["max_iterations"] // steps))
-    names = {}
-    for k, item in getattr(optx.RESULTS, "_name_to_item", {}).items():
-        try:
-            names[int(item._value)] = k
-        except Exception:  # noqa: BLE001 - names are cosmetic
-            pass
-    converged, message = False, "maximum number of iterations reached"
-    cost_prev = None
-    lsmr_steps = int(max(10 * (3 * V + 2 * M), 1000))
-    for k in range(1, nsolves + 1):
-        f_pad = jnp.asarray(_pad(face, size), jnp.int32)
-        uvs = jnp.asarray(_pad(np.stack([u, v], 1), size, 0.5) * h, dtype)
-        (X1, uv1), code, dist, reg = _optx_solve(d, jnp.asarray(Xn, dtype), uvs, f_pad, pj, wj,
-                                                 jnp.asarray(h, dtype), jnp.asarray(np.sqrt(beta), dtype),
-                                                 *lap, steps=steps, lsmr_steps=lsmr_steps,
-                                                 linear="schur" if opts["solver"] == "optimistix-schur" else "lsmr")
-        code = int(code)
-        results.append(names.get(code, str(code)))
-        uv1 = np.asarray(uv1, np.float64)[:M] / h
-        Xn = np.asarray(X1, np.float64)
-        wk = walk(tables, face, u, v, uv1[:, 0] - u, uv1[:, 1] - v)
-        face, u, v = wk.face, wk.u, wk.v
-        u, v = _nudge_corners(u, v)
-        dist = _distances_host(ctx, Xn, face, u, v)
-        cost = float(np.sum(wts * dist ** 2)) + float(reg)
-        _record(ctx, history, dict(iteration=k * steps, rms=_rms(wts, dist, neff) * scale,
-                                   max=float(dist[wts > 0].max()) * scale, cost=cost,
-                                   accepted=True, solver_result=results[-1]))
-        if np.sqrt(cost / neff) <= opts["atol"]:
-            converged, message = True, "residual below atol"
-            break
-        if cost_prev is not None and cost_prev - cost <= opts["ftol"] * cost:
-            converged, message = True, "relative decrease below ftol"
-            break
-        cost_prev = cost
     return Xn, face, u, v, history, converged, message, results

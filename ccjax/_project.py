@@ -116,16 +116,19 @@ class Projection:
     iterations: int
 
 
-def surface_samples(surface, X, per_face: int):
-    """Cell-centre samples of every ptex face: (face, u, v, position) NumPy arrays."""
-    P = surface.num_ptex
+def face_grid(num_ptex: int, per_face: int):
+    """Cell centres of a per_face x per_face grid on every ptex face: (face, u, v), face-major
+    with u the slower index (reshape to (num_ptex, per_face, per_face))."""
     g = (np.arange(per_face) + 0.5) / per_face
     uu, vv = np.meshgrid(g, g, indexing="ij")
-    face = np.repeat(np.arange(P), per_face * per_face)
-    u = np.tile(uu.reshape(-1), P)
-    v = np.tile(vv.reshape(-1), P)
-    pos = _positions(surface, X, face, u, v)
-    return face, u, v, pos
+    face = np.repeat(np.arange(num_ptex), per_face * per_face)
+    return face, np.tile(uu.reshape(-1), num_ptex), np.tile(vv.reshape(-1), num_ptex)
+
+
+def surface_samples(surface, X, per_face: int):
+    """Cell-centre samples of every ptex face: (face, u, v, position) NumPy arrays."""
+    face, u, v = face_grid(surface.num_ptex, per_face)
+    return face, u, v, _positions(surface, X, face, u, v)
 
 
 def _positions(surface, X, face, u, v):

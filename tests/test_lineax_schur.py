@@ -40,3 +40,26 @@ def test_schur_complement_solves_the_damped_least_squares_problem():
                           rcond=None)[0]
     got = np.concatenate([np.ravel(sol.value[0]), np.ravel(sol.value[1])])
     assert np.max(np.abs(got - ref)) <= 1e-10 * np.max(np.abs(ref))
+
+
+def test_optimistix_fits_with_either_inner_solver_agree():
+    """fit(solver="optimistix") (LSMR) and "optimistix-schur" take the same LM steps."""
+    import ccjax
+    from ccjax._fitting import fit
+
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
+                  [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)
+    f = [[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]]
+    cage = ccjax.refine(ccjax.Cage(v, f), 1).cage
+    s = ccjax.Surface(cage)
+    rng = np.random.default_rng(1)
+    pts = np.asarray(s.evaluate(rng.integers(0, s.num_ptex, 500), rng.random(500),
+                                rng.random(500), order=0).position)
+    X0 = cage.vertices + 0.01 * rng.normal(size=cage.vertices.shape)
+    res = {sv: fit(s, pts, control_points=X0, solver=sv, regularization=0.0, max_iterations=10)
+           for sv in ("optimistix", "optimistix-schur")}
+    a, b = res["optimistix"], res["optimistix-schur"]
+    assert b.solver == "optimistix-schur" and len(b.history) == len(a.history)
+    assert b.rms < 0.2 * b.history[0]["rms"]
+    assert abs(a.rms - b.rms) <= 1e-4 * b.rms
+    assert np.max(np.abs(a.control_points - b.control_points)) <= 1e-6
