@@ -148,18 +148,19 @@ class EdgeModel:
             return 0.0
         return float(np.sqrt(np.sum(wts[sel] * dist[sel] ** 2) / np.sum(wts[sel])))
 
-    def rows(self, surface, X, pts, face, u, v, sigma, grid: int = 256):
+    def rows(self, surface, X, pts, face, u, v, sigma, wts=None, grid: int = 256):
         """The boundary term's rows at the current state (one per window).
 
-        Returns face, u, v (the windows' samples on the boundary curve), targets (J, 3),
-        metrics sqrt(K) m m^T (J, 3, 3) and a summary dict.
+        Points of zero weight (``wts``) do not count. Returns face, u, v (the windows' samples
+        on the boundary curve), targets (J, 3), metrics sqrt(K) m m^T (J, 3, 3) and a summary
+        dict.
         """
         J = self.num_rows
         loc = _Local(surface, X, self.face, self.u, self.v, np.zeros((J, 3)))
         m, depth, speed = self._frame(loc, self.edge)
         D = 0.5 * depth
         win, edge, t = self.windows(face, u, v)
-        sel = np.flatnonzero(win >= 0)
+        sel = np.flatnonzero((win >= 0) & (True if wts is None else wts > 0))
         # each point's in-plane offset from its own foot on the boundary curve
         fu, fv = ts_to_uv(edge[sel], t[sel], np.zeros(sel.size))
         foot = _Local(surface, X, face[sel], fu, fv, np.zeros((sel.size, 3)))

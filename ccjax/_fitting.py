@@ -638,7 +638,7 @@ def _lifted_schur(ctx, Xn, face, u, v):
         term's rows (fixed parameters, re-estimated at every state; see _fit_edge)."""
         if edge is not None:
             ef, eu, ev, tg, mt, info = edge.rows(surface, jnp.asarray(Xn, dtype), pn, face, u, v,
-                                                 edge.noise(face, dist, wts))
+                                                 edge.noise(face, dist, wts), wts)
         else:
             ef, eu, ev = np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
             tg, mt, info = np.zeros((0, 3)), np.zeros((0, 3, 3)), None

@@ -144,3 +144,24 @@ def test_fit_option_errors():
     for kw, words in cases:
         with pytest.raises(ValueError, match=words):
             fit(s, pts, **kw)
+
+
+def test_edge_windows_skip_zero_weight_points():
+    import jax.numpy as jnp
+
+    from ccjax._fit_edge import EdgeModel
+
+    cage = _sheet(2)
+    s = ccjax.Surface(cage)
+    rng = np.random.default_rng(3)
+    f, u, v = rng.integers(0, s.num_ptex, 400), rng.random(400), rng.random(400)
+    pts = np.asarray(s.evaluate(f, u, v, order=0).position)
+    E = EdgeModel(walk_tables(s.topology), s.topology)
+    X = jnp.asarray(cage.vertices)
+    counted = E.rows(s, X, pts, f, u, v, 1e-3, wts=np.ones(400))[-1]["points"]
+    assert counted > 0
+    w = np.ones(400)
+    w[:200] = 0.0
+    half = E.rows(s, X, pts, f, u, v, 1e-3, wts=w)[-1]["points"]
+    assert 0 < half < counted
+    assert E.rows(s, X, pts, f, u, v, 1e-3, wts=np.zeros(400))[-1]["points"] == 0
