@@ -151,9 +151,9 @@ class EdgeModel:
     def rows(self, surface, X, pts, face, u, v, sigma, wts=None, grid: int = 256):
         """The boundary term's rows at the current state (one per window).
 
-        Points of zero weight (``wts``) do not count. Returns face, u, v (the windows' samples
-        on the boundary curve), targets (J, 3), metrics sqrt(K) m m^T (J, 3, 3) and a summary
-        dict.
+        Points of zero weight (``wts``) do not count. Returns targets (J, 3) and metrics
+        sqrt(K) m m^T (J, 3, 3) of the rows at the windows' samples (``face``, ``u``, ``v``) and
+        a summary dict.
         """
         J = self.num_rows
         loc = _Local(surface, X, self.face, self.u, self.v, np.zeros((J, 3)))
@@ -185,4 +185,4 @@ class EdgeModel:
         metric = np.sqrt(K)[:, None, None] * (m[:, :, None] * m[:, None, :])
         info = dict(windows=int(ok.sum()), points=int(cnt[ok].sum()),
                     mean_offset=float(np.mean(e[ok]) / sigma) if ok.any() else 0.0)
-        return self.face, self.u, self.v, targets, metric, info
+        return targets, metric, info

@@ -48,17 +48,13 @@ def _optx_solve(d, Xn, uvs, face, pts, wts, hscale, sqrt_beta, lap_r, lap_c, lap
 def lifted_optimistix(ctx, Xn, face, u, v):
     import optimistix as optx
 
-    surface, tables, pn, wts = ctx["surface"], ctx["tables"], ctx["pn"], ctx["wts"]
-    opts = ctx["options"]
-    dtype = ctx["dtype"]
-    V, L, beta, scale = ctx["V"], ctx["L"], ctx["beta"], ctx["scale"]
+    surface, tables, pn, wts, opts = ctx.surface, ctx.tables, ctx.pn, ctx.wts, ctx.options
+    dtype, V, beta, scale, neff, lap = ctx.dtype, ctx.V, ctx.beta, ctx.scale, ctx.neff, ctx.lap
     M = pn.shape[0]
     size = _bucket(M)
-    neff = max(float(np.sum(wts > 0)), 1.0)
     d = surface._data
     pj = jnp.asarray(_pad(pn, size), dtype)
     wj = jnp.asarray(_pad(np.sqrt(wts), size), dtype)
-    lap = (jnp.asarray(L.row, jnp.int32), jnp.asarray(L.col, jnp.int32), jnp.asarray(L.data, dtype))
     # (u, v) scaled so their Jacobian columns are about unit size (LM damping is lambda * I)
     loc = _Local(surface, jnp.asarray(Xn, dtype), face, u, v, pn)
     h = float(np.median(np.hypot(np.linalg.norm(loc.tu, axis=1), np.linalg.norm(loc.tv, axis=1))))

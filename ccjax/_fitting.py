@@ -121,6 +121,43 @@ class FitResult:
         return Surface(self.cage)
 
 
+@dataclasses.dataclass
+class _Problem:
+    """What every solver of ``fit`` shares: the normalised problem and the run's options.
+
+    pn: (M, 3) points in normalised coordinates (bounding-box centre 0, diagonal ``scale``
+    -> 1); wts: (M,) weights; L: (V, V) Laplacian (COO); beta = regularization * beta_unit;
+    edge: the boundary term (``EdgeModel``) or None."""
+
+    surface: object
+    tables: object
+    pn: np.ndarray
+    wts: np.ndarray
+    V: int
+    L: scipy.sparse.coo_matrix
+    beta: float
+    beta_unit: float
+    t_start: float
+    callback: object
+    verbose: bool
+    options: dict
+    dtype: object
+    scale: float
+    edge: object
+
+    @functools.cached_property
+    def neff(self) -> float:
+        """Number of points with positive weight (at least 1)."""
+        return max(float(np.sum(self.wts > 0)), 1.0)
+
+    @functools.cached_property
+    def lap(self):
+        """The Laplacian as device arrays (rows, cols, values)."""
+        L = self.L
+        return (jnp.asarray(L.row, jnp.int32), jnp.asarray(L.col, jnp.int32),
+                jnp.asarray(L.data, self.dtype))
+
+
 # ----------------------------------------------------------------------------- helpers
 def laplacian(topo) -> scipy.sparse.csr_matrix:
     """(V, V) umbrella Laplacian L X = X - mean of neighbours; boundary vertices use their
@@ -503,9 +540,9 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
     use_edge = (boundary in ("auto", "edge") and lifted_schur and bool(tables.boundary.any()))
     options["boundary"] = "edge" if use_edge else "cover"
     edge = EdgeModel(tables, topo, int(boundary_samples)) if use_edge else None
-    ctx = dict(surface=surface, tables=tables, pn=pn, wts=wts, V=V, L=L, beta=beta,
-               beta_unit=beta_unit, t_start=t_start, callback=callback, verbose=verbose, options=options,
-               dtype=dtype, scale=scale, edge=edge)
+    ctx = _Problem(surface=surface, tables=tables, pn=pn, wts=wts, V=V, L=L, beta=beta,
+                   beta_unit=beta_unit, t_start=t_start, callback=callback, verbose=verbose,
+                   options=options, dtype=dtype, scale=scale, edge=edge)
     t0 = time.perf_counter()
     if method == "alternating":
         Xn, face, u, v, history, converged, message, results = _alternating(ctx, Xn, face, u, v)
@@ -542,11 +579,11 @@ def _rms(wts, dist, neff):
 
 
 def _record(ctx, history, entry):
-    entry["time"] = time.perf_counter() - ctx["t_start"]
+    entry["time"] = time.perf_counter() - ctx.t_start
     history.append(entry)
-    if ctx["callback"] is not None:
-        ctx["callback"](dict(entry))
-    if ctx["verbose"]:
+    if ctx.callback is not None:
+        ctx.callback(dict(entry))
+    if ctx.verbose:
         extra = ""
         if "lambda" in entry:
             extra += f"  lambda {entry['lambda']:.1e}"
@@ -557,7 +594,7 @@ def _record(ctx, history, entry):
 
 
 def _distances_host(ctx, Xn, face, u, v):
-    loc = _Local(ctx["surface"], jnp.asarray(Xn, ctx["dtype"]), face, u, v, ctx["pn"])
+    loc = _Local(ctx.surface, jnp.asarray(Xn, ctx.dtype), face, u, v, ctx.pn)
     return loc.dist
 
 
@@ -584,28 +621,34 @@ def folded_fraction(surface, X, n: int = 4) -> float:
 
 
 def _global_reproject(ctx, Xn):
-    pr = project(ctx["surface"], ctx["pn"], jnp.asarray(Xn, ctx["dtype"]), max_iterations=20,
-                 tol=1e-10, walk_tables_=ctx["tables"])
+    pr = project(ctx.surface, ctx.pn, jnp.asarray(Xn, ctx.dtype), max_iterations=20,
+                 tol=1e-10, walk_tables_=ctx.tables)
     return pr.face, pr.u, pr.v, pr.distance
 
 
 def _lifted_schur(ctx, Xn, face, u, v):
-    surface, tables, pn, wts = ctx["surface"], ctx["tables"], ctx["pn"], ctx["wts"]
-    opts = ctx["options"]
-    dtype = ctx["dtype"]
-    V, L, beta, scale = ctx["V"], ctx["L"], ctx["beta"], ctx["scale"]
+    surface, tables, pn, wts, opts = ctx.surface, ctx.tables, ctx.pn, ctx.wts, ctx.options
+    dtype, V, beta, scale, neff, lap = ctx.dtype, ctx.V, ctx.beta, ctx.scale, ctx.neff, ctx.lap
     M = pn.shape[0]
     d = surface._data
-    edge = ctx["edge"]
-    sw = np.sqrt(wts)  # residuals carry sqrt(weight)
-    eye = np.broadcast_to(np.eye(3), (M, 3, 3))
-    layout = {}
+    edge = ctx.edge
+    # rows: the M data points, then the boundary term's J rows (fixed parameters on the
+    # boundary curve, targets and weights re-estimated at every accepted state; _fit_edge)
+    if edge is not None:
+        ef, eu, ev = edge.face, edge.u, edge.v
+    else:
+        ef, eu, ev = np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
+    J = ef.size
+    size = _bucket(M + J)
 
     def padded(a, fill=0, dt=dtype):
-        return jnp.asarray(_pad(a, layout["size"], fill), dt)
+        return jnp.asarray(_pad(a, size, fill), dt)
 
-    lap = (jnp.asarray(L.row, jnp.int32), jnp.asarray(L.col, jnp.int32), jnp.asarray(L.data, dtype))
-    neff = max(float(np.sum(wts > 0)), 1.0)
+    w_rows = padded(np.concatenate([np.sqrt(wts), np.ones(J)]))  # residuals carry sqrt(weight)
+    lock = padded(np.arange(M + J) >= M, False, bool)
+    pts0 = padded(np.concatenate([pn, np.zeros((J, 3))]))
+    metric0 = padded(np.concatenate([np.broadcast_to(np.eye(3), (M, 3, 3)), np.zeros((J, 3, 3))]))
+
     lam, nu = 1e-3, 2.0
     # graduated regularisation (continuation): start with a strong smoothness weight, which
     # irons out folds of the starting surface (a folded sheet still passes through the points,
@@ -617,13 +660,13 @@ def _lifted_schur(ctx, Xn, face, u, v):
     if isinstance(cont, str):
         folded = folded_fraction(surface, Xn)
         cont = _CONTINUATION_START if folded > _FOLDED_FRACTION else None
-        if ctx["verbose"]:
+        if ctx.verbose:
             print(f"  starting surface folded in {100 * folded:.1f} % of its ptex faces: "
                   f"continuation {'on' if cont else 'off'}", flush=True)
     if cont is not None and float(cont) > alpha:
         alpha = float(cont)
     active = alpha > opts["regularization"]
-    beta = alpha * ctx["beta_unit"] if active else beta_user
+    beta = alpha * ctx.beta_unit if active else beta_user
     k_re = opts["reproject_every"]
     k_re = (_REPROJECT_EVERY if active else 0) if k_re is None else int(k_re)
     dense = opts["linear_solver"] == "dense"
@@ -634,34 +677,24 @@ def _lifted_schur(ctx, Xn, face, u, v):
     rows = last_info = None
 
     def build(Xn, face, u, v, dist):
-        """Row arrays at the state (Xn, face, u, v): the M data points, then the boundary
-        term's rows (fixed parameters, re-estimated at every state; see _fit_edge)."""
+        """Row arrays at the state (Xn, face, u, v)."""
+        r = dict(pts=pts0, metric=metric0, info=None)
         if edge is not None:
-            ef, eu, ev, tg, mt, info = edge.rows(surface, jnp.asarray(Xn, dtype), pn, face, u, v,
-                                                 edge.noise(face, dist, wts), wts)
-        else:
-            ef, eu, ev = np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
-            tg, mt, info = np.zeros((0, 3)), np.zeros((0, 3, 3)), None
-        J = ef.size
-        if layout.get("J") != J:  # a new row count: new padded arrays (and a compilation)
-            layout.update(J=J, size=_bucket(M + J))
-            layout["w"] = padded(np.concatenate([sw, np.ones(J)]))
-            layout["lock"] = padded(np.arange(M + J) >= M, False, bool)
-        r = dict(ef=ef, eu=eu, ev=ev, info=info,
-                 pts=padded(np.concatenate([pn, tg])),
-                 metric=padded(np.concatenate([eye, mt])))
+            tg, mt, r["info"] = edge.rows(surface, jnp.asarray(Xn, dtype), pn, face, u, v,
+                                          edge.noise(face, dist, wts), wts)
+            r["pts"] = pts0.at[M:M + J].set(jnp.asarray(tg, dtype))
+            r["metric"] = metric0.at[M:M + J].set(jnp.asarray(mt, dtype))
         return at_state(r, face, u, v)
 
     def at_state(r, face, u, v):
         """The rows with the data points' correspondences (face, u, v)."""
-        bs = np.concatenate([_boundary_sign(tables, face, u, v), np.zeros((r["ef"].size, 2))])
-        return dict(r, face=padded(np.concatenate([face, r["ef"]]), 0, jnp.int32),
-                    u=padded(np.concatenate([u, r["eu"]]), 0.5),
-                    v=padded(np.concatenate([v, r["ev"]]), 0.5), bsign=padded(bs))
+        bs = np.concatenate([_boundary_sign(tables, face, u, v), np.zeros((J, 2))])
+        return dict(r, face=padded(np.concatenate([face, ef]), 0, jnp.int32),
+                    u=padded(np.concatenate([u, eu]), 0.5),
+                    v=padded(np.concatenate([v, ev]), 0.5), bsign=padded(bs))
 
     def row_args(r):
-        return (r["face"], r["u"], r["v"], r["pts"], layout["w"], r["bsign"], r["metric"],
-                layout["lock"])
+        return (r["face"], r["u"], r["v"], r["pts"], w_rows, r["bsign"], r["metric"], lock)
 
     dist = _distances_host(ctx, Xn, face, u, v)
     for it in range(1, opts["max_iterations"] + 1):
@@ -722,9 +755,9 @@ def _lifted_schur(ctx, Xn, face, u, v):
                 if alpha <= max(opts["regularization"], 1e-7):
                     alpha, beta = opts["regularization"], beta_user
                 else:
-                    beta = alpha * ctx["beta_unit"]
+                    beta = alpha * ctx.beta_unit
                 small = 0
-                if ctx["verbose"]:
+                if ctx.verbose:
                     print(f"  continuation: regularization -> {alpha:.1e}", flush=True)
         else:
             lam *= nu
@@ -751,7 +784,7 @@ def _lifted_schur(ctx, Xn, face, u, v):
                 face, u, v = (np.where(better, a, b) for a, b in ((nf, face), (nu_, u), (nv_, v)))
                 dist = np.where(better, ndist, cur)
                 rows = None
-            if ctx["verbose"]:
+            if ctx.verbose:
                 print(f"  reprojection: {int(better.sum())} points moved, rms "
                       f"{_rms(wts, cur, neff) * scale:.4e} -> {_rms(wts, dist, neff) * scale:.4e}",
                       flush=True)
@@ -766,11 +799,9 @@ def _lifted_schur(ctx, Xn, face, u, v):
 
 # ----------------------------------------------------------------------------- alternating
 def _alternating(ctx, Xn, face, u, v):
-    surface, tables, pn, wts = ctx["surface"], ctx["tables"], ctx["pn"], ctx["wts"]
-    opts = ctx["options"]
-    dtype = ctx["dtype"]
-    V, L, beta, scale = ctx["V"], ctx["L"].tocsr(), ctx["beta"], ctx["scale"]
-    neff = max(float(np.sum(wts > 0)), 1.0)
+    surface, tables, pn, wts, opts = ctx.surface, ctx.tables, ctx.pn, ctx.wts, ctx.options
+    dtype, V, beta, scale, neff = ctx.dtype, ctx.V, ctx.beta, ctx.scale, ctx.neff
+    L = ctx.L.tocsr()
     LtL = (L.T @ L).tocsr()
     Wd = scipy.sparse.diags(wts)
     history, results = [], []
