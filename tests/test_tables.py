@@ -51,21 +51,25 @@ def patch_eval(grid, u, v):
             np.einsum("i,j,ijc->c", bu, dbv, P))
 
 
+def _subpatch(u, v):
+    """Level n (floor(-log2 max(u, v)) + 1, as an integer), sub-patch k and its (tu, tv)."""
+    f, e = np.frexp(max(u, v))
+    n = (1 - e if f == 0.5 else -e) + 1
+    s = 2.0 ** (n - 1)
+    uu, vv = s * u, s * v
+    if uu >= 0.5 > vv:
+        return n, 1, 2 * uu - 1, 2 * vv
+    if uu >= 0.5 and vv >= 0.5:
+        return n, 2, 2 * uu - 1, 2 * vv - 1
+    return n, 3, 2 * uu, 2 * vv - 1
+
+
 def eigen_eval(t, C0, u, v):
     """The eigenbasis formula of DESIGN.md / _tables' docstring: position, d/du, d/dv."""
     Chat = t.Tinv @ C0
     if u == 0 and v == 0:
         return Chat[0], None, None
-    f, e = np.frexp(max(u, v))
-    n = (1 - e if f == 0.5 else -e) + 1  # floor(-log2 max(u, v)) + 1, as an integer
-    s = 2.0 ** (n - 1)
-    uu, vv = s * u, s * v
-    if uu >= 0.5 > vv:
-        k, tu, tv = 1, 2 * uu - 1, 2 * vv
-    elif uu >= 0.5 and vv >= 0.5:
-        k, tu, tv = 2, 2 * uu - 1, 2 * vv - 1
-    else:
-        k, tu, tv = 3, 2 * uu, 2 * vv - 1
+    n, k, tu, tv = _subpatch(u, v)
     coef = J_power_apply(t, Chat, n - 1)
     bu, dbu = bspline_basis(tu)
     bv, dbv = bspline_basis(tv)
@@ -168,16 +172,7 @@ def test_regular_boundary_f1_by_mirror_is_bspline():
 
 def direct_eval(cfg, C0, u, v):
     """Subdivide n - 1 times with A, pick sub-patch k with P_k Abar, evaluate the B-spline."""
-    f, e = np.frexp(max(u, v))
-    n = (1 - e if f == 0.5 else -e) + 1
-    s = 2.0 ** (n - 1)
-    uu, vv = s * u, s * v
-    if uu >= 0.5 > vv:
-        k, tu, tv = 1, 2 * uu - 1, 2 * vv
-    elif uu >= 0.5 and vv >= 0.5:
-        k, tu, tv = 2, 2 * uu - 1, 2 * vv - 1
-    else:
-        k, tu, tv = 3, 2 * uu, 2 * vv - 1
+    n, k, tu, tv = _subpatch(u, v)
     C = C0
     for _ in range(n - 1):
         C = cfg.A @ C
