@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._evaluate import evaluate_kernel
+from ._eval import evaluate as evaluate_kernel
 from ._scatter import ev_corners
 
 EV_OFFSET = 2.0 ** -16
@@ -160,7 +160,7 @@ def curvature(surface, face, u, v, control_points=None) -> Curvature:
     evc = jnp.asarray(ev_corner_table(surface))
     traced = any(isinstance(a, jax.core.Tracer) for a in (face, u, v, X))
     if traced:
-        return curvature_jit(surface._data, X, evc, face, jnp.asarray(u, X.dtype),
+        return curvature_jit(surface._engine, X, evc, face, jnp.asarray(u, X.dtype),
                              jnp.asarray(v, X.dtype))
     from ._scatter import CHUNK, _bucket
 
@@ -175,7 +175,7 @@ def curvature(surface, face, u, v, control_points=None) -> Curvature:
         pv = np.full(size, 0.5)
         pu[:] = 0.5
         pf[: e - s0], pu[: e - s0], pv[: e - s0] = f[s0:e], uu[s0:e], vv[s0:e]
-        c = curvature_jit(surface._data, X, evc, jnp.asarray(pf), jnp.asarray(pu, X.dtype),
+        c = curvature_jit(surface._engine, X, evc, jnp.asarray(pf), jnp.asarray(pu, X.dtype),
                           jnp.asarray(pv, X.dtype))
         parts.append(jax.tree_util.tree_map(lambda a: np.asarray(a)[: e - s0], c))
     if len(parts) == 1:

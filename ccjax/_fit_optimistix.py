@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._evaluate import evaluate_kernel
+from ._eval import evaluate as evaluate_kernel
 from ._fitting import _distances_host, _nudge_corners, _record, _rms, _seg
 from ._lineax_schur import SchurComplement
 from ._project import _Local, _bucket, _pad
@@ -52,7 +52,7 @@ def lifted_optimistix(ctx, Xn, face, u, v):
     dtype, V, beta, scale, neff, lap = ctx.dtype, ctx.V, ctx.beta, ctx.scale, ctx.neff, ctx.lap
     M = pn.shape[0]
     size = _bucket(M)
-    d = surface._data
+    d = surface._engine
     pj = jnp.asarray(_pad(pn, size), dtype)
     wj = jnp.asarray(_pad(np.sqrt(wts), size), dtype)
     # (u, v) scaled so their Jacobian columns are about unit size (LM damping is lambda * I)

@@ -64,7 +64,7 @@ import scipy.sparse.linalg
 
 from ._checks import check_points
 from ._fit_edge import EdgeModel
-from ._evaluate import all_points, evaluate_kernel, query_weights
+from ._eval import evaluate as evaluate_kernel, points as all_points, query_weights
 from ._project import _Local, _bucket, _pad, face_grid, project
 from ._walk import walk, walk_tables
 
@@ -292,7 +292,7 @@ def _schur_step(d, X, face, u, v, pts, wts, bsign, metric, lock, lam, mu_t, beta
     V = num_vertices
     dtype = X.dtype
     NP = d.num_points
-    idx, w = jax.vmap(lambda f, a, b: query_weights(d, f, a, b, 1, dtype))(face, u, v)
+    idx, w = query_weights(d, face, u, v, 1, dtype)
     Pl = all_points(d, X)
     vals = jnp.einsum("mks,msc->mkc", w, Pl[idx])
     r_raw = vals[:, 0] - pts
@@ -630,7 +630,7 @@ def _lifted_schur(ctx, Xn, face, u, v):
     surface, tables, pn, wts, opts = ctx.surface, ctx.tables, ctx.pn, ctx.wts, ctx.options
     dtype, V, beta, scale, neff, lap = ctx.dtype, ctx.V, ctx.beta, ctx.scale, ctx.neff, ctx.lap
     M = pn.shape[0]
-    d = surface._data
+    d = surface._engine
     edge = ctx.edge
     # rows: the M data points, then the boundary term's J rows (fixed parameters on the
     # boundary curve, targets and weights re-estimated at every accepted state; _fit_edge)

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.spatial
 
-from ._evaluate import evaluate_kernel
+from ._eval import evaluate as evaluate_kernel
 from ._walk import walk, walk_tables
 
 
@@ -59,7 +59,7 @@ class _Local:
     def __init__(self, surface, X, face, u, v, pts):
         n = face.size
         size = _bucket(n)
-        out = _local_kernel(surface._data, X, jnp.asarray(_pad(face, size), jnp.int32),
+        out = _local_kernel(surface._engine, X, jnp.asarray(_pad(face, size), jnp.int32),
                             jnp.asarray(_pad(u, size), X.dtype), jnp.asarray(_pad(v, size), X.dtype),
                             jnp.asarray(_pad(pts, size), X.dtype))
         self.pos, self.tu, self.tv, self.normal, self.hr = (np.array(a[:n], np.float64) for a in out)

@@ -44,7 +44,7 @@ import os
 import jax.numpy as jnp
 import numpy as np
 
-from ._evaluate import evaluate_jit
+from ._eval import evaluate_jit
 
 #: Queries per jitted call; smaller batches are padded to 1024 * 4^k.
 CHUNK = 65536
@@ -103,7 +103,7 @@ def evaluate_chunked(surface, X, face, u, v, order: int = 1):
         uu = np.zeros(size)
         vv = np.zeros(size)
         f[: e - s], uu[: e - s], vv[: e - s] = face[s:e], u[s:e], v[s:e]
-        out, nrm = evaluate_jit(surface._data, X, jnp.asarray(f), jnp.asarray(uu, dt),
+        out, nrm = evaluate_jit(surface._engine, X, jnp.asarray(f), jnp.asarray(uu, dt),
                                 jnp.asarray(vv, dt), order=order)
         vals[s:e] = np.asarray(out)[: e - s]
         normal[s:e] = np.asarray(nrm)[: e - s]

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from ._evaluate import evaluate_kernel
+from ._eval import evaluate as evaluate_kernel
 from ._surface import _pack
 
 
@@ -56,7 +56,7 @@ def evaluate_sharded_arrays(surface, X, face, u, v, order=1, mesh=None):
     Returns (vals (Q, nd, 3), normal (Q, 3)) sharded along "q". No checks, no padding.
     """
     mesh = query_mesh() if mesh is None else mesh
-    return _sharded_fn(mesh, int(order))(surface._data, X, face, u, v)
+    return _sharded_fn(mesh, int(order))(surface._engine, X, face, u, v)
 
 
 def evaluate_sharded(surface, face, u, v, order: int = 1, control_points=None, devices=None,
@@ -79,7 +79,7 @@ def evaluate_sharded(surface, face, u, v, order: int = 1, control_points=None, d
     rep = NamedSharding(mesh, P())
     face, u, v = (jax.device_put(a, q) for a in (face, u, v))
     X = jax.device_put(X, rep)
-    data = jax.device_put(surface._data, rep)
+    data = jax.device_put(surface._engine, rep)
     vals, normal = _sharded_fn(mesh, int(order))(data, X, face, u, v)
     if pad:
         vals, normal = vals[:Q], normal[:Q]

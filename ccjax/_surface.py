@@ -1,5 +1,8 @@
 """``ccjax.Surface``: the exact limit surface of a cage, evaluated in JAX."""
 
+import functools
+import hashlib
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -7,7 +10,9 @@ import numpy as np
 import scipy.sparse
 
 from ._cage import Cage, CageError
-from ._evaluate import evaluate_jit, surface_data, weights_jit
+from ._eval import build_engine_data
+from ._eval import engine as _engine
+from ._evaluate import surface_data
 from ._patches import PatchPlan
 from ._topology import analyse
 
@@ -41,39 +46,122 @@ def _pack(vals, normal, order):
     return LimitEvaluation(**kw)
 
 
-class LimitStencils:
-    """Sparse limit stencils: weights over the cage vertices at fixed queries.
+_FIELDS = ("position", "du", "dv", "duu", "duv", "dvv")
 
-    ``position``, ``du``, ... are scipy.sparse.csr_matrix of shape (Q, V), so
-    ``stencils.position @ X`` evaluates the limit positions for control
-    points X (V, 3); ``apply(X)`` does all of them. Weights of the position
-    sum to 1 per query, those of the derivatives to 0.
+
+class LimitStencils:
+    """Limit stencils: the limit surface at fixed queries as a linear map of the cage vertices.
+
+    ``apply(X)`` evaluates the stored queries for control points X (V, 3) through the
+    engine (the same decomposition as ``Surface.evaluate``: setup costs nothing but the
+    checks, and each new X one grid build plus one kernel call). The weights themselves,
+    ``position``, ``du``, ... as scipy.sparse.csr_matrix of shape (Q, V) (so
+    ``stencils.position @ X`` is the limit position), are formed on first access, in
+    chunks; the weights of the position sum to 1 per query, those of the derivatives to 0.
     """
 
-    def __init__(self, mats, order):
-        names = ["position", "du", "dv", "duu", "duv", "dvv"][: (1, 3, 6)[order]]
+    CHUNK = 65536
+
+    def __init__(self, surface, face, u, v, order):
+        self.surface = surface
         self.order = order
-        self.matrices = dict(zip(names, mats))
-        for k, m in self.matrices.items():
-            setattr(self, k, m)
-        for k in ["du", "dv", "duu", "duv", "dvv"]:
-            if k not in self.matrices:
-                setattr(self, k, None)
+        self.face, self.u, self.v = face, u, v
+        self.names = _FIELDS[: (1, 3, 6)[order]]
+        self._mats = None
+
+    @property
+    def num_queries(self) -> int:
+        return int(self.face.shape[0])
 
     def apply(self, X) -> dict:
-        """{name: (Q, 3) array} for control points X (V, 3) (NumPy)."""
-        return {k: m @ np.asarray(X) for k, m in self.matrices.items()}
+        """{name: (Q, 3) NumPy array} for control points X (V, 3)."""
+        s = self.surface
+        X = s._check_control_points(X)
+        vals, _ = s._run(X, self.face, self.u, self.v, self.order)
+        vals = np.asarray(vals)
+        return {k: vals[:, i] for i, k in enumerate(self.names)}
 
+    @property
+    def matrices(self) -> dict:
+        """{name: csr_matrix (Q, V)} (built on first access)."""
+        if self._mats is None:
+            s = self.surface
+            dtype = jnp.result_type(float)
+            M = s.plan.M
+            parts = {k: [] for k in self.names}
+            Q = self.num_queries
+            for a in range(0, Q, self.CHUNK):
+                b = min(Q, a + self.CHUNK)
+                n = b - a
+                B = _bucket(n)
+                f, uu, vv = (jnp.pad(x[a:b], (0, B - n)) for x in (self.face, self.u, self.v))
+                idx, w = _weights_jit(s._engine, f, uu.astype(dtype), vv.astype(dtype),
+                                      order=self.order, dtype=dtype)
+                idx = np.asarray(idx)[:n]
+                w = np.asarray(w, np.float64)[:n]
+                rows = np.repeat(np.arange(n), idx.shape[1])
+                for k, name in enumerate(self.names):
+                    local = scipy.sparse.csr_matrix((w[:, k, :].reshape(-1), (rows, idx.reshape(-1))),
+                                                    shape=(n, M.shape[0]))
+                    parts[name].append((local @ M).tocsr())
+            self._mats = {k: scipy.sparse.vstack(v).tocsr() if v else
+                          scipy.sparse.csr_matrix((0, M.shape[1])) for k, v in parts.items()}
+        return self._mats
 
-# Concrete (not traced) batches at least this large go through ccjax._fastpath: every query
-# as one bicubic evaluation against per-(patch, level, sub-patch) grids built once per call,
-# the few queries within 2^-12 of an extraordinary vertex through the exact kernel. Same
-# numbers to round-off; traced calls (jit, grad, vmap) always use the exact kernel.
-FAST_PATH_MIN_QUERIES = 16384
+    def __getattr__(self, name):
+        if name in _FIELDS:
+            if name not in self.names:
+                return None
+            return self.matrices[name]
+        raise AttributeError(name)
 
 
 def _is_concrete(*xs):
     return not any(isinstance(x, jax.core.Tracer) for x in xs)
+
+
+def _device(tree):
+    return jax.tree_util.tree_map(lambda a: jnp.asarray(a) if isinstance(a, np.ndarray) else a, tree)
+
+
+class _Static:
+    """The static (aux) part of a Surface: compares and hashes by a digest of the topology
+    (and the backend), so that jit reuses one executable for every Surface of one topology.
+    The host objects it carries (cage, topology, plan) are for host-side code only: inside a
+    jitted function they may belong to another Surface of the same topology."""
+
+    def __init__(self, digest, backend, cage, topology, plan):
+        self.key = (digest, backend)
+        self.backend = backend
+        self.cage, self.topology, self.plan = cage, topology, plan
+
+    def __eq__(self, other):
+        return isinstance(other, _Static) and self.key == other.key
+
+    def __hash__(self):
+        return hash(self.key)
+
+
+def topology_digest(cage: Cage) -> str:
+    """sha256 of the cage's connectivity (vertex count, face offsets, face vertices)."""
+    h = hashlib.sha256()
+    h.update(np.int64(cage.num_vertices).tobytes())
+    h.update(np.ascontiguousarray(cage.face_offsets, np.int64).tobytes())
+    h.update(np.ascontiguousarray(cage.face_vertices, np.int64).tobytes())
+    return h.hexdigest()
+
+
+def _bucket(n: int) -> int:
+    """Padded batch size for concrete calls: few distinct shapes, at most 25 % padding."""
+    if n <= 256:
+        return 256
+    step = 1 << max(int(n - 1).bit_length() - 3, 0)
+    return -(-n // step) * step
+
+
+@functools.partial(jax.jit, static_argnames=("order", "dtype"))
+def _weights_jit(engine, face, u, v, order, dtype):
+    return _engine.query_weights(engine, face, u, v, order, dtype)
 
 
 @jax.tree_util.register_pytree_node_class
@@ -82,33 +170,57 @@ class Surface:
 
     ``Surface(cage)`` validates the cage and analyses it once on the host:
     topology, the exact patch of every ptex face (refining where needed) and
-    the eigenbasis tables it uses. ``evaluate`` then runs one jitted, vmapped
-    kernel; with ``control_points=X`` it is a pure function of X, u and v that
+    the eigenbasis tables it uses. ``evaluate`` then runs one jitted kernel (the engine,
+    ``ccjax._eval``); with ``control_points=X`` it is a pure function of X, u and v that
     jax.jit / grad / jacfwd / vmap go through.
 
-    A Surface is a pytree whose leaves are its device arrays: pass it as an
-    argument to your own jitted functions (``jax.jit(f)(surface, X)``) rather
-    than closing over it, so the tables are not baked into the executable.
+    A Surface is a pytree whose leaves are its device arrays (tables and the cage's
+    vertices): pass it as an argument to your own jitted functions
+    (``jax.jit(f)(surface, X)``) rather than closing over it, so the tables are not baked
+    into the executable. Its static part compares by a digest of the topology, so a new
+    Surface of the same connectivity reuses the compiled executable.
+
+    backend: 'native' (the C++ kernel, CPU), 'xla' (pure JAX: GPU, or where the extension
+    is absent) or None: the environment variable CCJAX_BACKEND, else native where it is
+    built and the default device is a CPU, else xla (``ccjax.backend_info()``).
     """
 
     def tree_flatten(self):
-        return (self._data,), (self.cage, self.topology, self.plan)
+        return (self._engine, self._X0, self._legacy), self._static
 
     @classmethod
     def tree_unflatten(cls, aux, children):
         obj = object.__new__(cls)
-        obj.cage, obj.topology, obj.plan = aux
-        (obj._data,) = children
+        obj._static = aux
+        obj._engine, obj._X0, obj._legacy = children
         return obj
 
-    def __init__(self, cage: Cage):
+    def __init__(self, cage: Cage, backend: str | None = None):
         if not isinstance(cage, Cage):
             raise CageError(f"Surface expects a ccjax.Cage, got {type(cage).__name__}")
-        self.cage = cage
-        self.topology = analyse(cage)
-        self.plan = PatchPlan(cage, self.topology)
-        self._data = jax.tree_util.tree_map(
-            lambda a: jnp.asarray(a) if isinstance(a, np.ndarray) else a, surface_data(self.plan))
+        from ._eval import native
+
+        backend = native.resolve_backend(backend)
+        topology = analyse(cage)
+        plan = PatchPlan(cage, topology)
+        self._static = _Static(topology_digest(cage), backend, cage, topology, plan)
+        self._engine = _device(build_engine_data(plan, backend=backend))
+        self._X0 = jnp.asarray(cage.vertices)
+        self._legacy = None
+
+    cage = property(lambda self: self._static.cage, doc="the ccjax.Cage (host side)")
+    topology = property(lambda self: self._static.topology, doc="its Topology (host side)")
+    plan = property(lambda self: self._static.plan, doc="its PatchPlan (host side)")
+    backend = property(lambda self: self._static.backend,
+                       doc="the kernel this Surface runs: 'native' or 'xla'")
+
+    @property
+    def _data(self):
+        """The per-query eigen layout (``_evaluate.SurfaceData``) that the ring integrator
+        (``_integrals``) uses; built on first use. Call it outside jit first."""
+        if self._legacy is None:
+            self._legacy = _device(surface_data(self.plan))
+        return self._legacy
 
     @property
     def num_ptex(self) -> int:
@@ -124,7 +236,7 @@ class Surface:
     # -- checks ----------------------------------------------------------------------
     def _check_control_points(self, X):
         if X is None:
-            return jnp.asarray(self.cage.vertices)
+            return self._X0
         shape = tuple(np.shape(X))
         if shape != (self.num_vertices, 3):
             raise ValueError(f"control_points must have shape ({self.num_vertices}, 3) "
@@ -135,25 +247,30 @@ class Surface:
         return X
 
     def _check_queries(self, face, u, v, strict=True):
-        face = jnp.asarray(face)
-        if not jnp.issubdtype(face.dtype, jnp.integer):
-            if _is_concrete(face) and np.all(np.asarray(face) == np.round(np.asarray(face))):
-                face = face.astype(jnp.int32)
-            else:
-                raise ValueError(f"face must hold integer ptex ids, got dtype {face.dtype}")
-        u = jnp.asarray(u)
-        v = jnp.asarray(v)
-        if face.ndim != 1 or u.shape != face.shape or v.shape != face.shape:
-            raise ValueError(f"face, u and v must be 1-D arrays of one length, got shapes "
-                             f"{face.shape}, {u.shape}, {v.shape}")
+        """Checked (face int32, u, v): concrete queries are checked in their own dtype
+        (float64 / int64 as given) before any cast, traced ones through equinox.error_if."""
         P = self.num_ptex
         if _is_concrete(face, u, v):
             fn, un, vn = np.asarray(face), np.asarray(u), np.asarray(v)
+            if fn.ndim != 1 or un.shape != fn.shape or vn.shape != fn.shape:
+                raise ValueError(f"face, u and v must be 1-D arrays of one length, got shapes "
+                                 f"{fn.shape}, {un.shape}, {vn.shape}")
+            if fn.dtype == bool or not (np.issubdtype(fn.dtype, np.integer)
+                                        or np.issubdtype(fn.dtype, np.floating)):
+                raise ValueError(f"face must hold integer ptex ids, got dtype {fn.dtype}")
+            if np.issubdtype(fn.dtype, np.floating):
+                bad = np.flatnonzero(~np.isfinite(fn) | (fn != np.round(fn)))
+                if bad.size:
+                    raise ValueError(f"query {bad[0]}: face id {fn[bad[0]]!r} is not an integer "
+                                     f"({bad.size} such queries)")
             bad = np.flatnonzero((fn < 0) | (fn >= P))
             if bad.size:
                 raise ValueError(f"query {bad[0]}: face id {fn[bad[0]]} is out of range 0..{P - 1}"
                                  f" ({bad.size} such queries)")
             for name, a in (("u", un), ("v", vn)):
+                if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)) \
+                        or a.dtype == bool:
+                    raise ValueError(f"{name} must hold real numbers, got dtype {a.dtype}")
                 bad = np.flatnonzero(~np.isfinite(a))
                 if bad.size:
                     raise ValueError(f"query {bad[0]}: {name} = {a[bad[0]]} is not finite "
@@ -161,18 +278,37 @@ class Surface:
                 if strict:
                     bad = np.flatnonzero((a < 0) | (a > 1))
                     if bad.size:
-                        raise ValueError(f"query {bad[0]}: {name} = {a[bad[0]]!r} is outside [0, 1] "
-                                         f"({bad.size} such queries)")
-        else:
-            face = eqx.error_if(face, (face < 0) | (face >= P), f"face id out of range 0..{P - 1}")
-            u = eqx.error_if(u, ~jnp.isfinite(u), "u is not finite")
-            v = eqx.error_if(v, ~jnp.isfinite(v), "v is not finite")
-            if strict:
-                u = eqx.error_if(u, (u < 0) | (u > 1), "u is outside [0, 1]")
-                v = eqx.error_if(v, (v < 0) | (v > 1), "v is outside [0, 1]")
+                        raise ValueError(f"query {bad[0]}: {name} = {float(a[bad[0]])!r} is outside "
+                                         f"[0, 1] ({bad.size} such queries)")
+            return jnp.asarray(fn.astype(np.int32)), jnp.asarray(un), jnp.asarray(vn)
+        face, u, v = jnp.asarray(face), jnp.asarray(u), jnp.asarray(v)
+        if face.ndim != 1 or u.shape != face.shape or v.shape != face.shape:
+            raise ValueError(f"face, u and v must be 1-D arrays of one length, got shapes "
+                             f"{face.shape}, {u.shape}, {v.shape}")
+        if not jnp.issubdtype(face.dtype, jnp.integer):
+            raise ValueError(f"face must hold integer ptex ids, got dtype {face.dtype}")
+        face = eqx.error_if(face, (face < 0) | (face >= P), f"face id out of range 0..{P - 1}")
+        u = eqx.error_if(u, ~jnp.isfinite(u), "u is not finite")
+        v = eqx.error_if(v, ~jnp.isfinite(v), "v is not finite")
+        if strict:
+            u = eqx.error_if(u, (u < 0) | (u > 1), "u is outside [0, 1]")
+            v = eqx.error_if(v, (v < 0) | (v > 1), "v is outside [0, 1]")
         return face.astype(jnp.int32), u, v
 
     # -- evaluation --------------------------------------------------------------------
+    def _run(self, X, face, u, v, order):
+        """The engine at checked queries; concrete batches padded to a few sizes."""
+        Q = int(face.shape[0])
+        u = u.astype(X.dtype)
+        v = v.astype(X.dtype)
+        if _is_concrete(X, face, u, v) and Q:
+            B = _bucket(Q)
+            if B != Q:
+                face, u, v = (jnp.pad(a, (0, B - Q)) for a in (face, u, v))
+            vals, normal = _engine.evaluate_jit(self._engine, X, face, u, v, order=order)
+            return vals[:Q], normal[:Q]
+        return _engine.evaluate_jit(self._engine, X, face, u, v, order=order)
+
     def evaluate(self, face, u, v, order: int = 1, control_points=None) -> LimitEvaluation:
         """Limit positions (and derivatives for order 1, 2) at ptex (face, u, v).
 
@@ -185,20 +321,7 @@ class Surface:
             raise ValueError(f"order must be 0, 1 or 2, got {order!r}")
         X = self._check_control_points(control_points)
         face, u, v = self._check_queries(face, u, v, strict=True)
-        if face.shape[0] >= FAST_PATH_MIN_QUERIES and _is_concrete(X, face, u, v):
-            return self._fast().evaluate(face, u, v, order=order, control_points=X)
-        vals, normal = evaluate_jit(self._data, X, face, u.astype(X.dtype), v.astype(X.dtype),
-                                    order=order)
-        return _pack(vals, normal, order)
-
-    def _fast(self):
-        """The fast evaluator for large concrete batches (ccjax._fastpath), built once."""
-        fast = getattr(self, "_fast_evaluator", None)
-        if fast is None:
-            from ._fastpath import FastEvaluator
-
-            fast = self._fast_evaluator = FastEvaluator(self)
-        return fast
+        return _pack(*self._run(X, face, u, v, order), order)
 
     def _evaluate_unchecked(self, face, u, v, order: int = 1, control_points=None):
         """Like evaluate, but (u, v) may lie outside [0, 1]^2 (the patch is extrapolated).
@@ -207,9 +330,7 @@ class Surface:
         """
         X = self._check_control_points(control_points)
         face = jnp.asarray(face, jnp.int32)
-        vals, normal = evaluate_jit(self._data, X, face, jnp.asarray(u, X.dtype),
-                                    jnp.asarray(v, X.dtype), order=order)
-        return _pack(vals, normal, order)
+        return _pack(*self._run(X, face, jnp.asarray(u), jnp.asarray(v), order), order)
 
     def project(self, points, control_points=None, **kw):
         """Closest points on the limit surface (see ``ccjax.project``)."""
@@ -247,16 +368,4 @@ class Surface:
             raise ValueError(f"order must be 0, 1 or 2, got {order!r}")
         face, u, v = self._check_queries(np.asarray(face), np.asarray(u, np.float64),
                                          np.asarray(v, np.float64))
-        dtype = jnp.result_type(float)
-        idx, w = weights_jit(self._data, face, u.astype(dtype), v.astype(dtype), order=order,
-                             dtype=dtype)
-        idx = np.asarray(idx)
-        w = np.asarray(w, np.float64)
-        Q, nd, S = w.shape
-        rows = np.repeat(np.arange(Q), S)
-        mats = []
-        for k in range(nd):
-            local = scipy.sparse.csr_matrix((w[:, k, :].reshape(-1), (rows, idx.reshape(-1))),
-                                            shape=(Q, self.plan.M.shape[0]))
-            mats.append((local @ self.plan.M).tocsr())
-        return LimitStencils(mats, order)
+        return LimitStencils(self, face, u, v, order)

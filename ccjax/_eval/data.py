@@ -1,0 +1,170 @@
+"""Host-side packing of a ``PatchPlan`` into the engine's device arrays.
+
+Every query that is not within 2^-L of an extraordinary vertex is one bicubic B-spline
+evaluation against a 4x4 control grid (48 numbers):
+
+* a REGULAR leaf: its own 16 control points (rows of the plan's sparse matrix M);
+* an EIGEN leaf at level n <= L, sub-patch k: the grid  G_k J^(n-1) T^-1 (C0 - C0[0]),
+  with the lambda = 1 term kept out (the grid holds s - limit point, so derivatives lose
+  no digits near the vertex); the limit point is added to the position separately.
+
+The K-column matrix  S_(n,k) = G_k J^(n-1) T^-1  (16 x K per level and sub-patch) depends
+on the configuration only; it is formed here once, in float64, per configuration and
+without padding to the largest valence of the cage (so one vertex of valence 1000 costs
+its own K = 2008 columns, not 2008 columns for every patch). Eigen leaves are grouped by
+configuration; a group's grids are one matrix product with its leaves' C0.
+"""
+
+import equinox as eqx
+import jax
+import numpy as np
+
+from .._evaluate import limit_normal_weights
+from .._patches import EIGEN, REGULAR
+
+#: levels of precomputed eigen grids; a query deeper than this (a fraction ~4^-L of an
+#: eigen leaf) is evaluated by the exact eigen expansion inside the same jitted graph.
+LEVELS = 12
+
+
+class ConfigGroup(eqx.Module):
+    """The eigen leaves of one configuration (kind, valence, face index), K points each.
+
+    Its level stencils are the slice [sbase, sbase + L 48 K) of ``EngineData.stencil_flat``
+    (rows ((n - 1) 3 + k) 16 + p, K columns, applied to C0 - C0[0]); its T^-1 the slice
+    [tbase, tbase + K^2) of ``tinv_flat``.
+    """
+
+    idx: jax.Array  # (E_c, K) int32 rows of the plan's points (M)
+    t0: jax.Array  # (K,) row 0 of T^-1: limit point = t0 . (C0 - C0[0]) + C0[0]
+    tn: jax.Array  # (S, K) rows of T^-1 that the limit normal at the vertex needs
+    wn: jax.Array  # (S, S) antisymmetric weights of those rows (see limit_normal_weights)
+    K: int = eqx.field(static=True)
+    sbase: int = eqx.field(static=True)
+    tbase: int = eqx.field(static=True)
+
+
+class EngineData(eqx.Module):
+    """Device arrays of one Surface (pytree leaves) and its static shape facts."""
+
+    m_rows: jax.Array  # (nnz,) int32   M as COO: points = M @ X
+    m_cols: jax.Array  # (nnz,) int32
+    m_vals: jax.Array  # (nnz,) float64
+    reg_idx: jax.Array  # (R, 16) int32
+    groups: tuple  # of ConfigGroup, one per eigen configuration
+    cell_f: jax.Array  # (P * g * g, 6): leaf frame A (4), b (2) of every lookup cell
+    cell_i: jax.Array  # (P * g * g, 2) int32: kind, index in its class (eigen: sorted by config)
+    stencil_flat: jax.Array  # level stencils of every configuration, flat (see ConfigGroup)
+    tinv_flat: jax.Array  # T^-1 of every configuration, flat
+    cfg_sbase: jax.Array  # (C,) int32 offset of configuration c in stencil_flat
+    cfg_tbase: jax.Array  # (C,) int32 offset of configuration c in tinv_flat
+    cfg_K: jax.Array  # (C,) int32 K of configuration c
+    coef: jax.Array  # (C, 3, 16, Kmax) G_k per configuration, zero-padded (deep queries)
+    lam: jax.Array  # (C, Kmax) eigenvalues, zero-padded
+    jordan: jax.Array  # (C,) r of the 2x2 Jordan block, -1 if none
+    eig_cfg: jax.Array  # (E,) configuration of every eigen leaf (sorted order)
+    chat_base: jax.Array  # (E,) int32 offset of the leaf's K rows in the flat Chat0 array
+    num_points: int = eqx.field(static=True)
+    grid: int = eqx.field(static=True)
+    levels: int = eqx.field(static=True)
+    num_regular: int = eqx.field(static=True)  # R (>= 1: padded)
+    num_eigen: int = eqx.field(static=True)  # E (0: no eigen leaves)
+    kmax: int = eqx.field(static=True)
+    backend: str = eqx.field(static=True, default="xla")  # kernel: 'xla' or 'native'
+
+    @property
+    def num_ptex(self) -> int:
+        return self.cell_f.shape[0] // (self.grid * self.grid)
+
+
+def level_stencils(table, L: int) -> np.ndarray:
+    """(L, 3, 16, K) float64: S_(n,k) = G_k J^(n-1) T^-1 with the lambda = 1 term removed."""
+    K = table.K
+    lam = np.asarray(table.eigenvalues, np.float64)
+    r = int(table.jordan)
+    Tinv = np.asarray(table.Tinv, np.float64)
+    G = np.asarray(table.G, np.float64)  # (3, 16, K)
+    out = np.empty((L, 3, 16, K))
+    for n in range(1, L + 1):
+        Jn = np.diag(lam ** (n - 1))
+        if r >= 0 and n >= 2:
+            Jn[r, r + 1] = (n - 1) * lam[r] ** (n - 2)
+        Jn[0, :] = 0.0
+        Jn[:, 0] = 0.0
+        # (G_k Jn) T^-1, contracted over K once per level: O(L K^2) per configuration
+        out[n - 1] = (G.reshape(48, K) @ Jn @ Tinv).reshape(3, 16, K)
+    return out
+
+
+def _normal_rows(table):
+    W = limit_normal_weights(table)
+    S = np.flatnonzero(np.any(W != 0, axis=1))
+    if S.size == 0:
+        S = np.array([1 if table.K > 1 else 0])
+    return np.asarray(table.Tinv)[S], W[np.ix_(S, S)]
+
+
+def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> EngineData:
+    """Pack a PatchPlan (NumPy) into EngineData (NumPy leaves; jnp conversion by the caller)."""
+    L = int(levels)
+    M = plan.M.tocoo()
+    kind = np.asarray(plan.leaf_kind)
+    index = np.asarray(plan.leaf_index).copy()
+    E = int(np.count_nonzero(kind == EIGEN))
+    eig_cfg = np.asarray(plan.eig_cfg, np.int32).reshape(-1)
+    order = np.argsort(eig_cfg, kind="stable")  # eigen leaves grouped by configuration
+    rank = np.empty(E, np.int64)
+    rank[order] = np.arange(E)
+    is_e = kind == EIGEN
+    index[is_e] = rank[index[is_e]]
+    cfg_sorted = eig_cfg[order]
+    groups = []
+    chat_base = np.zeros(max(E, 1), np.int32)
+    C = max(len(plan.tables), 1)
+    cfg_sbase = np.zeros(C, np.int32)
+    cfg_tbase = np.zeros(C, np.int32)
+    cfg_K = np.ones(C, np.int32)
+    stencils, tinvs = [np.zeros(0)], [np.zeros(0)]
+    base = sbase = tbase = 0
+    for c, t in enumerate(plan.tables):
+        K = t.K
+        cfg_sbase[c], cfg_tbase[c], cfg_K[c] = sbase, tbase, K
+        stencils.append(level_stencils(t, L).reshape(-1))
+        tinvs.append(np.asarray(t.Tinv, np.float64).reshape(-1))
+        members = order[cfg_sorted == c]
+        if members.size:
+            tn, wn = _normal_rows(t)
+            groups.append(ConfigGroup(
+                idx=np.asarray(plan.eig_idx[members, :K], np.int32),
+                t0=np.asarray(t.Tinv[0], np.float64), tn=np.asarray(tn, np.float64),
+                wn=np.asarray(wn, np.float64), K=int(K), sbase=int(sbase), tbase=int(tbase)))
+            e0 = np.flatnonzero(cfg_sorted == c)
+            chat_base[e0] = base + K * np.arange(e0.size)
+            base += K * e0.size
+        sbase += L * 48 * K
+        tbase += K * K
+    # configurations are numbered in first-use order and every one has a leaf, so the
+    # groups follow the sorted leaf order
+    K = max([t.K for t in plan.tables], default=1)
+    coef = np.zeros((C, 3, 16, K))
+    lam = np.zeros((C, K))
+    jordan = np.full(C, -1, np.int32)
+    for c, t in enumerate(plan.tables):
+        coef[c, :, :, :t.K] = t.G
+        lam[c, :t.K] = t.eigenvalues
+        jordan[c] = t.jordan
+    lookup = np.asarray(plan.lookup).reshape(-1)
+    cell_f = np.concatenate([np.asarray(plan.leaf_A).reshape(-1, 4), np.asarray(plan.leaf_b)],
+                            axis=1)[lookup]
+    cell_i = np.stack([kind, index], axis=1).astype(np.int32)[lookup]
+    reg_idx = plan.reg_idx if plan.reg_idx.size else np.zeros((1, 16), np.int32)
+    assert not (kind == REGULAR).any() or plan.reg_idx.shape[0] == np.count_nonzero(kind == REGULAR)
+    return EngineData(
+        m_rows=np.asarray(M.row, np.int32), m_cols=np.asarray(M.col, np.int32),
+        m_vals=np.asarray(M.data, np.float64), reg_idx=np.asarray(reg_idx, np.int32),
+        groups=tuple(groups), stencil_flat=np.concatenate(stencils),
+        tinv_flat=np.concatenate(tinvs), cfg_sbase=cfg_sbase, cfg_tbase=cfg_tbase, cfg_K=cfg_K,
+        cell_f=cell_f.astype(np.float64), cell_i=cell_i, coef=coef, lam=lam,
+        jordan=jordan, eig_cfg=(cfg_sorted if E else np.zeros(1, np.int32)).astype(np.int32),
+        chat_base=chat_base, num_points=int(plan.M.shape[0]), grid=int(plan.lookup.shape[1]),
+        levels=L, num_regular=int(reg_idx.shape[0]), num_eigen=E, kmax=int(K), backend=backend)

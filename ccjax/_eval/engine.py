@@ -1,0 +1,291 @@
+"""The engine: control points -> grids -> kernel -> deep queries -> normals, in one graph.
+
+``evaluate(ed, X, face, u, v, order)`` is the one internal entry: pure JAX, traceable,
+differentiable in X and (u, v), vmappable; every public evaluation (``Surface.evaluate``,
+projection, curvature, scatter, tessellation, baking, fitting, the sharded path) calls
+it, concrete or traced.
+
+Queries deeper than level L in an eigen leaf (within 2^-L of an extraordinary vertex but
+not at it) are compacted into a fixed-size buffer (``jnp.nonzero(size=B)``) and evaluated
+by the exact eigen expansion; when more than B are deep, ``lax.switch`` evaluates all
+queries exactly, in chunks of B (same numbers). Under ``vmap`` with a batched predicate
+the switch becomes a select and every branch runs (correct, slower).
+"""
+
+import jax
+import jax.numpy as jnp
+
+from .._bspline import patch_weights
+from .._evaluate import _chain, _eigen_coefficients
+from . import kernel as _k
+from .data import EngineData
+
+
+def points(ed: EngineData, X):
+    """(num_points, 3): every leaf control point (cage, refined and phantom points) = M X."""
+    vals = ed.m_vals.astype(X.dtype)
+    return jax.ops.segment_sum(vals[:, None] * X[ed.m_cols], ed.m_rows,
+                               num_segments=ed.num_points)
+
+
+def _group_points(ed, P):
+    """Per configuration group: (C0 - C0[0] (E_c, K, 3), C0[0] (E_c, 3))."""
+    out = []
+    for g in ed.groups:
+        C0 = P[g.idx]
+        out.append((C0 - C0[:, :1, :], C0[:, 0, :]))
+    return out
+
+
+def _stencil(ed, g, dtype):
+    L = ed.levels
+    return jax.lax.slice(ed.stencil_flat, (g.sbase,), (g.sbase + L * 48 * g.K,)) \
+        .reshape(L * 48, g.K).astype(dtype)
+
+
+def _tinv(ed, g, dtype):
+    return jax.lax.slice(ed.tinv_flat, (g.tbase,), (g.tbase + g.K * g.K,)) \
+        .reshape(g.K, g.K).astype(dtype)
+
+
+def build_grids(ed: EngineData, X):
+    """(grids (R + 3 E L, 48), limit points (max(E, 1), 3), per-group centred C0) for X."""
+    dtype = X.dtype
+    P = points(ed, X)
+    parts = [P[ed.reg_idx].reshape(ed.num_regular, 48)]
+    lps = []
+    gp = _group_points(ed, P)
+    for g, (D, ref) in zip(ed.groups, gp):
+        S = _stencil(ed, g, dtype)
+        parts.append(jnp.einsum("qi,eic->eqc", S, D).reshape(-1, 48))
+        lps.append(jnp.einsum("i,eic->ec", g.t0.astype(dtype), D) + ref)
+    lp = jnp.concatenate(lps, axis=0) if lps else jnp.zeros((1, 3), dtype)
+    return jnp.concatenate(parts, axis=0), lp, gp
+
+
+def limit_points(ed: EngineData, X):
+    """(E, 3) limit point of the extraordinary vertex of every eigen leaf (sorted order)."""
+    return build_grids(ed, X)[1]
+
+
+def _vertex_normals(ed, gp, dtype):
+    """(E, 3) unnormalised limit normal at the vertex of every eigen leaf (leaf frame)."""
+    out = []
+    for g, (D, _) in zip(ed.groups, gp):
+        ch = jnp.einsum("si,eic->esc", g.tn.astype(dtype), D)
+        wc = jnp.einsum("st,etc->esc", g.wn.astype(dtype), ch)
+        out.append(jnp.sum(jnp.cross(ch, wc), axis=1))
+    return jnp.concatenate(out, axis=0)
+
+
+def _chat_flat(ed, gp, dtype):
+    """Chat0 = T^-1 C0 of every eigen leaf, flat (sum E_c K_c, 3) (see chat_base)."""
+    out = []
+    for g, (D, ref) in zip(ed.groups, gp):
+        ch = jnp.einsum("ij,ejc->eic", _tinv(ed, g, dtype), D)
+        out.append(ch.at[:, 0, :].add(ref).reshape(-1, 3))
+    return jnp.concatenate(out, axis=0)
+
+
+def _exact(ed, chat, face, u, v, order):
+    """(B, nd, 3) exact eigen-expansion values of eigen-leaf queries (any depth)."""
+    dtype = chat.dtype
+    kind, li, A, x0, x1 = _k.frame(ed.cell_f, ed.cell_i, face, u, v, ed.grid)
+    K = ed.kmax
+    last = chat.shape[0] - 1
+
+    def one(li, A, x0, x1):
+        c, _ = _eigen_coefficients(ed, li, jnp.stack([x0, x1]), order, dtype)
+        rows = jnp.minimum(ed.chat_base[li] + jnp.arange(K), last)
+        return _chain(c @ chat[rows], A.reshape(2, 2), order)
+
+    return jax.vmap(one)(jnp.where(kind == 1, li, 0), A, x0, x1)
+
+
+def deep_buffer(Q: int) -> int:
+    """Size of the deep-query buffer for a batch of Q queries."""
+    return int(min(Q, max(32, Q // 128)))
+
+
+def _patch_deep(deep, out, exact):
+    """Replace the entries of ``out`` (arrays with leading axis Q) where ``deep`` by
+    ``exact(sel)`` (sel: (B,) query indices), through a buffer of deep_buffer(Q) queries, or
+    for all queries in chunks when more are deep (lax.switch: one branch runs)."""
+    Q = deep.shape[0]
+    B = deep_buffer(Q)
+    count = jnp.sum(deep.astype(jnp.int32))
+
+    def none(out):
+        return out
+
+    def some(out):
+        idx = jnp.nonzero(deep, size=B, fill_value=Q)[0]
+        sub = exact(jnp.minimum(idx, Q - 1))
+        return jax.tree_util.tree_map(lambda o, s: o.at[idx].set(s, mode="drop"), out, sub)
+
+    def many(out):
+        nb = -(-Q // B)
+        sel = jnp.minimum(jnp.arange(nb * B), Q - 1).reshape(nb, B)
+        sub = jax.lax.map(exact, sel)
+        sub = jax.tree_util.tree_map(lambda s: s.reshape(nb * B, *s.shape[2:])[:Q], sub)
+        return jax.tree_util.tree_map(
+            lambda o, s: jnp.where(deep.reshape((Q,) + (1,) * (o.ndim - 1)), s, o), out, sub)
+
+    branch = jnp.where(count == 0, 0, jnp.where(count <= B, 1, 2))
+    return jax.lax.switch(branch, (none, some, many), out)
+
+
+def _fix_deep(ed, X, gp, vals, flag, face, u, v, order):
+    def exact(sel):
+        chat = _chat_flat(ed, gp, X.dtype)
+        return _exact(ed, chat, face[sel], u[sel], v[sel], order)
+
+    return _patch_deep(flag == 1, vals, exact)
+
+
+def unit_normals(du, dv):
+    """du x dv normalised, scale-free (each tangent scaled by its largest entry first);
+    zero where du x dv is zero."""
+
+    def unit_inf(a):
+        m = jnp.max(jnp.abs(a), axis=-1, keepdims=True)
+        ok = m > 0
+        return jnp.where(ok, a / jnp.where(ok, m, 1.0), 0.0)
+
+    n = jnp.cross(unit_inf(du), unit_inf(dv))
+    return _normalise(n)
+
+
+def _normalise(n):
+    nn = jnp.sum(n * n, axis=-1, keepdims=True)
+    ok = nn > 0
+    return jnp.where(ok, n / jnp.sqrt(jnp.where(ok, nn, 1.0)), 0.0)
+
+
+def _at_vertex_normals(ed, gp, normal, flag, face, u, v, dtype):
+    def fix(normal):
+        _, li, A, _, _ = _k.frame(ed.cell_f, ed.cell_i, face, u, v, ed.grid)
+        vn = _vertex_normals(ed, gp, dtype)
+        vn = vn / jnp.maximum(jnp.max(jnp.abs(vn), axis=-1, keepdims=True), jnp.finfo(dtype).tiny)
+        sign = jnp.sign(A[:, 0] * A[:, 3] - A[:, 1] * A[:, 2])
+        nv = _normalise(sign[:, None] * vn[jnp.where(flag == 2, li, 0)])
+        return jnp.where((flag == 2)[:, None], nv, normal)
+
+    return jax.lax.cond(jnp.any(flag == 2), fix, lambda n: n, normal)
+
+
+def _kernel_fn(backend):
+    if backend == "native":
+        from . import native
+
+        return native.grid_kernel
+    if backend == "xla":
+        return _k.grid_kernel
+    raise ValueError(f"backend must be 'xla' or 'native', got {backend!r}")
+
+
+def evaluate(ed: EngineData, X, face, u, v, order: int, backend: str | None = None):
+    """(vals (Q, nd, 3), normal (Q, 3)) at ptex queries for control points X (V, 3).
+
+    vals rows: position; du, dv (order >= 1); duu, duv, dvv (order 2), in the dtype of X.
+    normal: unit du x dv (zeros for order 0); at an extraordinary vertex the limit normal.
+    No checks: face must be in range; (u, v) outside [0, 1]^2 extrapolate the border leaf.
+    backend: the kernel ('xla' or 'native'); default the one the data was built for.
+    """
+    backend = ed.backend if backend is None else backend
+    dtype = X.dtype
+    face = jnp.asarray(face, jnp.int32)
+    u = jnp.asarray(u, dtype)
+    v = jnp.asarray(v, dtype)
+    grids, lp, gp = build_grids(ed, X)
+    vals, flag = _kernel_fn(backend)(ed.cell_f, ed.cell_i, grids, lp, face, u, v, grid=ed.grid,
+                                     levels=ed.levels, num_regular=ed.num_regular, order=order)
+    if ed.num_eigen:
+        vals = _fix_deep(ed, X, gp, vals, flag, face, u, v, order)
+    if order == 0:
+        return vals, jnp.zeros((face.shape[0], 3), dtype)
+    normal = unit_normals(vals[:, 1], vals[:, 2])
+    if ed.num_eigen:
+        normal = _at_vertex_normals(ed, gp, normal, flag, face, u, v, dtype)
+    return vals, normal
+
+
+evaluate_jit = jax.jit(evaluate, static_argnames=("order", "backend"))
+
+
+def query_weights(ed: EngineData, face, u, v, order: int, dtype):
+    """Per-query weights over the plan's points: (idx (Q, S) int32, w (Q, nd, S)), S = max(16, Kmax).
+
+    vals = einsum('qks,qsc->qkc', w, points(ed, X)[idx]) equals ``evaluate``'s vals.
+    Regular leaves: the bicubic weights; eigen leaves: b(t) S_(n,k) from the level
+    stencils plus the limit point's weights, or b(t) G_k J^(n-1) T^-1 deeper than level L
+    (through the deep-query buffer, as in ``evaluate``).
+    """
+    face = jnp.asarray(face, jnp.int32)
+    u = jnp.asarray(u, dtype)
+    v = jnp.asarray(v, dtype)
+    kind, li, A, x0, x1 = _k.frame(ed.cell_f, ed.cell_i, face, u, v, ed.grid)
+    K = ed.kmax
+    S = max(16, K)
+    L = ed.levels
+    cap = _k.n_cap(dtype)
+    nd = (1, 3, 6)[order]
+    has_e = ed.num_eigen > 0
+    flat_idx = (jnp.concatenate([g.idx.reshape(-1) for g in ed.groups]) if has_e
+                else jnp.zeros(1, jnp.int32))
+    col = jnp.arange(S)
+
+    def config(li):
+        cfg = ed.eig_cfg[li]
+        Kc = ed.cfg_K[cfg]
+        return cfg, Kc, col < Kc, jnp.minimum(col, Kc - 1)
+
+    def one(kind, li, A, x0, x1):
+        is_e = kind == 1
+        wr = jnp.pad(patch_weights(x0, x1, order).astype(dtype), ((0, 0), (0, S - 16)))
+        ir = jnp.pad(ed.reg_idx[jnp.where(is_e, 0, li)], (0, S - 16))
+        if not has_e:
+            return ir, wr, jnp.zeros((), bool)
+        el = jnp.where(is_e, li, 0)
+        cfg, Kc, valid, colc = config(el)
+        m = jnp.maximum(x0, x1)
+        near = ~(m >= 2.0 ** (-L))
+        at_v = ~(m >= 2.0 ** (1 - cap))
+        n = jnp.clip(_k.level_of(jnp.where(near, 1.0, m)), 1, L)
+        scale = _k.pow2(n - 1, dtype)
+        us, vs = x0 * scale, x1 * scale
+        hu, hv = us >= 0.5, vs >= 0.5
+        k = jnp.where(hu & ~hv, 0, jnp.where(hu & hv, 1, 2))
+        s = jnp.where(hu, 2.0 * us - 1.0, 2.0 * us)
+        t = jnp.where(hv, 2.0 * vs - 1.0, 2.0 * vs)
+        b = patch_weights(s, t, order).astype(dtype)  # (nd, 16)
+        rows = ed.cfg_sbase[cfg] + (((n - 1) * 3 + k) * 16 + jnp.arange(16))[:, None] * Kc + colc
+        St = jnp.where(valid, ed.stencil_flat[rows].astype(dtype), 0.0)  # (16, S)
+        powers = jnp.array([0, 1, 1, 2, 2, 2][:nd])
+        dsc = jnp.where(powers == 0, 1.0, jnp.where(powers == 1, 2.0 * scale, 4.0 * scale * scale))
+        wg = (b @ St) * dsc[:, None] * (~near).astype(dtype)  # (nd, S), over C0 - C0[0]
+        t0 = jnp.where(valid, ed.tinv_flat[ed.cfg_tbase[cfg] + colc].astype(dtype), 0.0)
+        first = col == 0
+        pos = wg[0] + t0 + first * (1.0 - jnp.sum(wg[0]) - jnp.sum(t0))
+        der = wg[1:] - first[None, :] * jnp.sum(wg[1:], axis=1, keepdims=True)
+        we = jnp.concatenate([pos[None], der], axis=0)
+        ie = jnp.where(valid, flat_idx[jnp.minimum(ed.chat_base[el] + colc, flat_idx.shape[0] - 1)],
+                       0)
+        return (jnp.where(is_e, ie, ir), jnp.where(is_e, we, wr), is_e & near & ~at_v)
+
+    idx, w, deep = jax.vmap(one)(kind, li, A, x0, x1)
+    if has_e:
+        def exact(sel):  # c T^-1, c the eigen coefficients of the level-n expansion
+            def one_deep(el, x0, x1):
+                cfg, Kc, valid, colc = config(el)
+                c, _ = _eigen_coefficients(ed, el, jnp.stack([x0, x1]), order, dtype)
+                T = ed.tinv_flat[ed.cfg_tbase[cfg] + colc[:, None] * Kc + colc[None, :]]
+                T = jnp.where(valid[:, None] & valid[None, :], T.astype(dtype), 0.0)
+                return jnp.pad(c, ((0, 0), (0, S - K))) @ T
+
+            return jax.vmap(one_deep)(jnp.where(kind[sel] == 1, li[sel], 0), x0[sel], x1[sel])
+
+        w = _patch_deep(deep, w, exact)
+    Am = A.reshape(-1, 2, 2)
+    w = jax.vmap(lambda w, a: _chain(w, a, order))(w, Am)
+    return idx, w

@@ -1,0 +1,159 @@
+"""The grid kernel (pure XLA): every query as one bicubic evaluation against a 4x4 grid.
+
+``grid_kernel(cell_f, cell_i, grids, lp, face, u, v, grid, levels, num_regular, order)``
+returns ``vals`` (Q, nd, 3) (position; then du, dv; then duu, duv, dvv, in the user's ptex
+(u, v)) and ``flag`` (Q,) int32:
+
+* 0: evaluated;
+* 1: DEEP: an eigen leaf's query with 2^(1 - n_cap) <= max(x) < 2^-L (x the leaf frame), to
+  be re-evaluated by the exact eigen expansion; the kernel returns the limit point and zero
+  derivatives there;
+* 2: AT THE VERTEX (max(x) < 2^(1 - n_cap), n_cap = 500 in float64, 60 in float32): the
+  limit point, zero parametric derivatives (DESIGN.md section 2). Negative leaf coordinates
+  (extrapolation past the vertex, fitting's lifted steps only) count as at the vertex.
+
+The native kernel (``ccjax._eval.native``) computes the same numbers in C++; this function
+is its specification, the GPU path and the fallback.
+
+Layouts: a grid row holds 48 numbers [j (v), i (u), coordinate], i, j in 0..3 (the
+B-spline grid order of ``_bspline``); regular grids are rows 0..R-1, the eigen grid of
+(sorted) eigen leaf e, level n, sub-patch k is row R + (e L + n - 1) 3 + k (k = 0, 1, 2 for
+the paper's sub-patches 1, 2, 3). Cells: ``cell_f[(face g + i) g + j]`` = (A00, A01, A10,
+A11, b0, b1) of the leaf covering ptex cell (i, j) of the face's g x g lookup grid,
+``cell_i`` = (kind, index in its class).
+"""
+
+import jax
+import jax.numpy as jnp
+
+from .._bspline import cubic_basis
+
+BLOCK = 4096  # queries per block: the block's intermediates stay in cache
+
+
+def n_cap(dtype) -> int:
+    """Deepest level evaluated; below 2^(1 - n_cap) a query is 'at the vertex'."""
+    return 500 if jnp.dtype(dtype) == jnp.float64 else 60
+
+
+def pow2(e, dtype):
+    """2.0 ** e for small non-negative integers e, from the exponent bits (jnp.ldexp lowers to
+    pow on CPU, which is slow)."""
+    if jnp.dtype(dtype) == jnp.float64:
+        return jax.lax.bitcast_convert_type((e.astype(jnp.int64) + 1023) << 52, jnp.float64)
+    return jax.lax.bitcast_convert_type((e.astype(jnp.int32) + 127) << 23, jnp.float32)
+
+
+def level_of(m):
+    """Integer n = floor(-log2 m) + 1 for m in (0, 2)."""
+    mant, e = jnp.frexp(m)
+    return 1 - e + (mant == 0.5).astype(e.dtype)
+
+
+def frame(cell_f, cell_i, face, u, v, grid):
+    """(kind, index, A (Q, 4), x0, x1) of every query: its leaf and leaf-frame coordinates."""
+    g = grid
+    i = jnp.clip(jnp.floor(u * g).astype(jnp.int32), 0, g - 1)
+    j = jnp.clip(jnp.floor(v * g).astype(jnp.int32), 0, g - 1)
+    cell = (face * g + i) * g + j
+    ci = cell_i[cell]
+    cf = cell_f[cell].astype(u.dtype)
+    x0 = cf[:, 0] * u + cf[:, 1] * v + cf[:, 4]
+    x1 = cf[:, 2] * u + cf[:, 3] * v + cf[:, 5]
+    return ci[:, 0], ci[:, 1], cf[:, :4], x0, x1
+
+
+def _block(cell_f, cell_i, grids, lp, face, u, v, grid, levels, num_regular, order):
+    """Outputs (list of (C,) arrays: P, [Du, Dv, [Duu, Duv, Dvv]] x 3 coordinates) and flag.
+
+    XLA's CPU backend emits one loop per output and recomputes a fused producer in every
+    consumer, so the work is split in stages whose results are materialised
+    (optimization_barrier): frame -> gathered grid rows -> basis -> u-contraction ->
+    v-contraction + chain rule.
+    """
+    dtype = grids.dtype
+    C = face.shape[0]
+    L = levels
+    kind, li, A, x0, x1 = frame(cell_f, cell_i, face, u, v, grid)
+    a00, a01, a10, a11 = A[:, 0], A[:, 1], A[:, 2], A[:, 3]
+    is_e = kind == 1
+    m = jnp.maximum(x0, x1)
+    near = is_e & ~(m >= 2.0 ** (-L))  # NaN-safe: m < 2^-L or not a number
+    at_v = is_e & ~(m >= 2.0 ** (1 - n_cap(dtype)))
+    flag = jnp.where(at_v, 2, jnp.where(near, 1, 0)).astype(jnp.int32)
+    n = jnp.clip(level_of(jnp.where(near | ~is_e, 1.0, m)), 1, L)
+    scale = pow2(n - 1, dtype)
+    us = x0 * scale
+    vs = x1 * scale
+    hu = us >= 0.5
+    hv = vs >= 0.5
+    k = jnp.where(hu & ~hv, 0, jnp.where(hu & hv, 1, 2))
+    s = jnp.where(is_e, jnp.where(hu, 2.0 * us - 1.0, 2.0 * us), x0)
+    t = jnp.where(is_e, jnp.where(hv, 2.0 * vs - 1.0, 2.0 * vs), x1)
+    gid = jnp.where(is_e, num_regular + (li * L + (n - 1)) * 3 + k, li)
+    ds = jnp.where(is_e, 2.0 * scale, 1.0)  # d(leaf frame)/d(sub-patch frame)
+    keep = (~near).astype(dtype)  # zero grid contribution at / near the vertex
+    offp = jnp.where(is_e[:, None], lp[jnp.where(is_e, li, 0)], 0.0).astype(dtype)
+    fr = jnp.stack([s, t, ds * keep, a00, a01, a10, a11, keep], axis=1)
+    fr, gid, offp = jax.lax.optimization_barrier((fr, gid, offp))
+    s, t, ds, a00, a01, a10, a11, keep = (fr[:, q] for q in range(8))
+    Gq = jax.lax.optimization_barrier(grids[gid])  # (C, 48)
+    bu = jax.lax.optimization_barrier(jnp.stack(cubic_basis(s, order), axis=1))  # (C, nu, 4)
+    bv = jax.lax.optimization_barrier(jnp.stack(cubic_basis(t, order), axis=1))
+    nu = order + 1
+    G4 = Gq.reshape(C, 4, 4, 3)
+    r = [[[bu[:, du, 0] * G4[:, jv, 0, c] + bu[:, du, 1] * G4[:, jv, 1, c]
+           + bu[:, du, 2] * G4[:, jv, 2, c] + bu[:, du, 3] * G4[:, jv, 3, c]
+           for c in range(3)] for jv in range(4)] for du in range(nu)]
+    r = jax.lax.optimization_barrier(r)
+
+    def vc(dv, du, c):
+        return (bv[:, dv, 0] * r[du][0][c] + bv[:, dv, 1] * r[du][1][c]
+                + bv[:, dv, 2] * r[du][2][c] + bv[:, dv, 3] * r[du][3][c])
+
+    outs = [vc(0, 0, c) * keep + offp[:, c] for c in range(3)]
+    if order >= 1:
+        xu = [vc(0, 1, c) * ds for c in range(3)]
+        xv = [vc(1, 0, c) * ds for c in range(3)]
+        outs += [a00 * xu[c] + a10 * xv[c] for c in range(3)]
+        outs += [a01 * xu[c] + a11 * xv[c] for c in range(3)]
+    if order >= 2:
+        ds2 = ds * ds
+        xx = [vc(0, 2, c) * ds2 for c in range(3)]
+        xy = [vc(1, 1, c) * ds2 for c in range(3)]
+        yy = [vc(2, 0, c) * ds2 for c in range(3)]
+        Am = ((a00, a01), (a10, a11))
+
+        def h(p, e, c):
+            return (Am[0][p] * Am[0][e] * xx[c] + (Am[0][p] * Am[1][e] + Am[1][p] * Am[0][e]) * xy[c]
+                    + Am[1][p] * Am[1][e] * yy[c])
+
+        outs += [h(0, 0, c) for c in range(3)] + [h(0, 1, c) for c in range(3)] + \
+            [h(1, 1, c) for c in range(3)]
+    return outs, flag
+
+
+def grid_kernel(cell_f, cell_i, grids, lp, face, u, v, *, grid: int, levels: int,
+                num_regular: int, order: int, block: int = BLOCK):
+    """(vals (Q, nd, 3), flag (Q,) int32); see the module docstring."""
+    Q = face.shape[0]
+    nd = (1, 3, 6)[order]
+    u = u.astype(grids.dtype)
+    v = v.astype(grids.dtype)
+    args = dict(grid=grid, levels=levels, num_regular=num_regular, order=order)
+    if Q <= block:
+        outs, flag = _block(cell_f, cell_i, grids, lp, face, u, v, **args)
+    else:
+        nb = -(-Q // block)
+        pad = nb * block - Q
+
+        def padr(a):
+            return jnp.pad(a, (0, pad)).reshape(nb, block)
+
+        outs, flag = jax.lax.map(
+            lambda xs: _block(cell_f, cell_i, grids, lp, *xs, **args),
+            (padr(face), padr(u), padr(v)))
+        outs = [o.reshape(-1)[:Q] for o in outs]
+        flag = flag.reshape(-1)[:Q]
+    vals = jnp.stack(outs, axis=-1).reshape(Q, nd, 3)
+    return vals, flag
