@@ -103,36 +103,38 @@ def _exact(ed, chat, face, u, v, order):
 
 
 def deep_buffer(Q: int) -> int:
-    """Size of the deep-query buffer for a batch of Q queries."""
+    """Queries per chunk of the deep-query pass for a batch of Q queries."""
     return int(min(Q, max(32, Q // 128)))
 
 
 def _patch_deep(deep, out, exact):
     """Replace the entries of ``out`` (arrays with leading axis Q) where ``deep`` by
-    ``exact(sel)`` (sel: (B,) query indices), through a buffer of deep_buffer(Q) queries, or
-    for all queries in chunks when more are deep (lax.switch: one branch runs)."""
+    ``exact(sel)`` (sel: (B,) query indices).
+
+    The deep queries are compacted (``jnp.nonzero(size=Q)``) and visited in chunks of
+    B = deep_buffer(Q) by a scan whose body evaluates a chunk only when it holds deep
+    queries (``lax.cond``): one copy of the exact code in the graph, no work when no query
+    is deep, reverse-mode differentiable.
+    """
     Q = deep.shape[0]
     B = deep_buffer(Q)
+    nb = -(-Q // B)
     count = jnp.sum(deep.astype(jnp.int32))
+    idx = jnp.nonzero(deep, size=nb * B, fill_value=Q)[0].reshape(nb, B)
+    proto = jax.eval_shape(exact, jnp.zeros(B, jnp.int32))
 
-    def none(out):
-        return out
+    def body(carry, xs):
+        c, sel = xs
+        sub = jax.lax.cond(c * B < count, exact,
+                           lambda _: jax.tree_util.tree_map(lambda p: jnp.zeros(p.shape, p.dtype),
+                                                            proto),
+                           jnp.minimum(sel, Q - 1))
+        return carry, sub
 
-    def some(out):
-        idx = jnp.nonzero(deep, size=B, fill_value=Q)[0]
-        sub = exact(jnp.minimum(idx, Q - 1))
-        return jax.tree_util.tree_map(lambda o, s: o.at[idx].set(s, mode="drop"), out, sub)
-
-    def many(out):
-        nb = -(-Q // B)
-        sel = jnp.minimum(jnp.arange(nb * B), Q - 1).reshape(nb, B)
-        sub = jax.lax.map(exact, sel)
-        sub = jax.tree_util.tree_map(lambda s: s.reshape(nb * B, *s.shape[2:])[:Q], sub)
-        return jax.tree_util.tree_map(
-            lambda o, s: jnp.where(deep.reshape((Q,) + (1,) * (o.ndim - 1)), s, o), out, sub)
-
-    branch = jnp.where(count == 0, 0, jnp.where(count <= B, 1, 2))
-    return jax.lax.switch(branch, (none, some, many), out)
+    _, sub = jax.lax.scan(body, None, (jnp.arange(nb), idx))
+    flat = idx.reshape(-1)
+    return jax.tree_util.tree_map(
+        lambda o, s: o.at[flat].set(s.reshape((nb * B,) + s.shape[2:]), mode="drop"), out, sub)
 
 
 def _fix_deep(ed, X, gp, vals, flag, face, u, v, order):
