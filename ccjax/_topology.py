@@ -8,6 +8,7 @@ half-edge from ``face_vertices[c]`` to ``face_vertices[corner_next[c]]``.
 
 import dataclasses
 import enum
+import functools
 
 import numpy as np
 import scipy.sparse
@@ -28,6 +29,17 @@ def _ids(a, limit=10):
     a = np.asarray(a).reshape(-1).tolist()
     more = f" (and {len(a) - limit} more)" if len(a) > limit else ""
     return f"{a[:limit]}{more}"
+
+
+def _cached(method):
+    """A derived array computed once per Topology and handed out read-only (a Topology is
+    immutable: frozen, and nothing writes into its arrays)."""
+    @functools.wraps(method)
+    def compute(self):
+        a = method(self)
+        a.setflags(write=False)
+        return a
+    return functools.cached_property(compute)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -74,38 +86,38 @@ class Topology:
     def num_ptex(self) -> int:
         return int(self.ptex_offsets[-1])
 
-    @property
+    @_cached
     def face_sizes(self) -> np.ndarray:
         return np.diff(self.face_offsets)
 
-    @property
+    @_cached
     def edge_faces(self) -> np.ndarray:
         """(E, 2) faces on either side of every edge (second -1 on boundary)."""
         ec = self.edge_corners
         return np.where(ec >= 0, self.corner_face[np.maximum(ec, 0)], -1)
 
-    @property
+    @_cached
     def face_neighbor(self) -> np.ndarray:
         """(C,) the face across the edge of corner c, -1 on the boundary."""
         t = self.corner_twin
         return np.where(t >= 0, self.corner_face[np.maximum(t, 0)], -1)
 
-    @property
+    @_cached
     def face_neighbor_edge(self) -> np.ndarray:
         """(C,) index (0..n-1) of the shared edge inside the neighbouring face, -1 on boundary."""
         t = self.corner_twin
         return np.where(t >= 0, self.corner_index[np.maximum(t, 0)], -1)
 
-    @property
+    @_cached
     def unused_vertices(self) -> np.ndarray:
         return np.flatnonzero(self.vertex_kind == VertexKind.UNUSED)
 
-    @property
+    @_cached
     def ptex_face(self) -> np.ndarray:
         """(P,) the cage face of every ptex face."""
         return np.repeat(np.arange(self.num_faces), np.diff(self.ptex_offsets))
 
-    @property
+    @_cached
     def ptex_subface(self) -> np.ndarray:
         """(P,) the sub-face (corner) index within its face; 0 for quads."""
         return np.arange(self.num_ptex) - self.ptex_offsets[self.ptex_face]
