@@ -79,6 +79,14 @@ def test_plan_equals_the_reference_builder(name, cage):
     assert_same_plan(PatchPlan(cage, topo), plan_reference.PatchPlan(cage, topo))
 
 
+def test_only_the_faces_around_the_irregular_ones_are_refined():
+    """A big grid with a few n-gons: the refined levels cover a few hundred faces, not the cage."""
+    cage = grid_with_evs(60)
+    plan = PatchPlan(cage)
+    assert len(plan.levels) == 3  # the hexagons' corner sub-faces are refined once more
+    assert 0 < plan.levels[1].topo.num_faces < cage.num_faces
+
+
 def test_interior_valence2_is_refused_as_before():
     c = cages.interior_valence2()
     cage = Cage(c.vertices, c.faces)
