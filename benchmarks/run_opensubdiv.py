@@ -11,9 +11,10 @@ What it does (see benchmarks/README.md, "OpenSubdiv comparison"):
    sharp-corner option at valence-2 corners (catmark_gregory_test6);
 2. throughput: for each cage and batch size, alternating rounds of the harness
    (single-threaded Far: PatchMap::FindPatch + PatchTable::EvaluateBasis + the weighted
-   sum, level 10, Gregory end caps) and ccjax (current Surface.evaluate, the prototype
-   fast path ccjax/_fastpath.py in float64 and float32, and the stencil mode), the median
-   of the rounds, compile / setup times apart;
+   sum, level 10, Gregory end caps) and ccjax (Surface.evaluate with each backend, native
+   and xla, float64 and float32; the same call under jax.jit with traced control points;
+   jit(value_and_grad) of a sum of squares w.r.t. the control points; the stencil mode with
+   new control points), the median of the rounds, compile / setup times apart;
 3. accuracy vs a converged reference (benchmarks/converged_limit.py) for random points
    and points near extraordinary vertices, ccjax and OpenSubdiv at levels 2, 4, 10;
 4. plots benchmarks/opensubdiv_throughput.png and benchmarks/opensubdiv_accuracy.png and a
@@ -41,7 +42,6 @@ import scipy.sparse  # noqa: E402
 
 import ccjax  # noqa: E402
 from ccjax._cli import builtin_cage  # noqa: E402
-from ccjax._fastpath import FastEvaluator  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
@@ -102,6 +102,13 @@ def load_cages(which):
                                  ccjax.read_obj(path, ignore_tags=True))
         else:
             print(f"skipping gregory6: {path} not found")
+    if "car" in which:
+        path = os.path.join(SHAPES, "catmark_car.obj")
+        if os.path.exists(path):
+            cages["car"] = ("catmark_car, tags stripped (1,575 quads, 350 EVs)",
+                            ccjax.read_obj(path, ignore_tags=True))
+        else:
+            print(f"skipping car: {path} not found")
     if "spot2" in which:
         cages["spot2"] = ("Spot refined twice", ccjax.refine(spot, 2).cage)
     return cages
@@ -241,46 +248,58 @@ def timed(fn):
     return time.perf_counter() - t0
 
 
+def _backends():
+    from ccjax._eval import native
+
+    return ["native", "xla"] if native.available() else ["xla"]
+
+
+def _loss(surface, X, f, u, v):
+    e = surface.evaluate(f, u, v, order=1, control_points=X)
+    return jnp.sum(e.position ** 2) + jnp.sum(e.du ** 2) + jnp.sum(e.dv ** 2)
+
+
+_traced = jax.jit(lambda s, X, f, u, v: s.evaluate(f, u, v, order=1, control_points=X).du)
+_vg = jax.jit(jax.value_and_grad(_loss, argnums=1))
+
+
 def throughput(key, title, cage, sizes, rounds, tmp, rng, report, results):
+    """Every ccjax mode and OpenSubdiv on the same queries, alternating rounds, medians."""
     obj = os.path.join(tmp, f"{key}.obj")
     write_obj(obj, cage)
-    t0 = time.perf_counter()
-    s = ccjax.Surface(cage)
-    t_surface = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    fe = FastEvaluator(s)
-    t_fast = time.perf_counter() - t0
+    surfaces, t_surface = {}, {}
+    for b in _backends():
+        t0 = time.perf_counter()
+        surfaces[b] = ccjax.Surface(cage, backend=b)
+        t_surface[b] = time.perf_counter() - t0
+    s0 = surfaces[_backends()[-1]]
     X64 = jnp.asarray(cage.vertices, jnp.float64)
     X32 = X64.astype(jnp.float32)
     rows = []
     for Q in sizes:
-        face = rng.integers(0, s.num_ptex, Q).astype(np.int32)
+        face = rng.integers(0, s0.num_ptex, Q).astype(np.int32)
         u = rng.random(Q)
         v = rng.random(Q)
-        u32, v32 = u.astype(np.float32), v.astype(np.float32)
+        fj, uj, vj = jnp.asarray(face), jnp.asarray(u), jnp.asarray(v)
+        u32, v32 = uj.astype(jnp.float32), vj.astype(jnp.float32)
         qf = os.path.join(tmp, f"q_{key}_{Q}.bin")
         write_queries(qf, face, u, v)
-        T64 = fe.tables(X64)  # the per-control-points tables (like OpenSubdiv's refined +
-        T32 = fe.tables(X32)  # local points); their build is timed apart ("tables")
-        modes = {
-            "fast f64 P": lambda: fe.evaluate(face, u, v, order=0, control_points=X64, tables=T64).position,
-            "fast f64 P+D1": lambda: fe.evaluate(face, u, v, order=1, control_points=X64, tables=T64).du,
-            "fast f64 P+D1 incl. tables": lambda: fe.evaluate(face, u, v, order=1, control_points=X64).du,
-            "fast f32 P": lambda: fe.evaluate(face, u32, v32, order=0, control_points=X32, tables=T32).position,
-            "fast f32 P+D1": lambda: fe.evaluate(face, u32, v32, order=1, control_points=X32, tables=T32).du,
-            "current f64 P+D1": lambda: s.evaluate(face, u, v, order=1, control_points=X64).du,
-            "tables f64": lambda: fe.tables(X64),
-        }
+        modes = {}
+        for b, s in surfaces.items():
+            modes.update({
+                f"{b} f64 P": lambda s=s: s.evaluate(fj, uj, vj, order=0, control_points=X64).position,
+                f"{b} f64 P+D1": lambda s=s: s.evaluate(fj, uj, vj, order=1, control_points=X64).du,
+                f"{b} f32 P+D1": lambda s=s: s.evaluate(fj, u32, v32, order=1, control_points=X32).du,
+                f"{b} jit traced X f64 P+D1": lambda s=s: _traced(s, X64, fj, uj, vj),
+                f"{b} jit value_and_grad f64 P+D1": lambda s=s: _vg(s, X64, fj, uj, vj),
+            })
         compile_s = {k: timed(fn) for k, fn in modes.items()}
         # stencil mode: fixed queries, new control points each time
         t0 = time.perf_counter()
-        st = s.limit_stencils(face, u, v, order=1)
-        stacked = scipy.sparse.vstack([st.position, st.du, st.dv]).tocsr()
+        st = s0.limit_stencils(face, u, v, order=1)
         t_stencil_setup = time.perf_counter() - t0
-        nnz = stacked.nnz / (3 * Q)
         times = {k: [] for k in modes}
-        times.update({"osd P": [], "osd P+D1": [], "osd points": [], "stencil P+D1": [],
-                      "stencil stacked P+D1": []})
+        times.update({"osd P": [], "osd P+D1": [], "osd points": [], "stencil P+D1": []})
         osd_info = None
         for r in range(rounds):
             osd_info = json.loads(osd(obj, ["--queries", qf, "--time", 1]))
@@ -288,37 +307,36 @@ def throughput(key, title, cage, sizes, rounds, tmp, rng, report, results):
             times["osd P+D1"].append(osd_info["order1_s"][0])
             times["osd points"].append(osd_info["setup_points_s"])
             for k, fn in modes.items():
-                if k.startswith("current") and Q >= 1_000_000 and r >= 1:
-                    continue  # ~4 s a call: one round is enough
                 times[k].append(timed(fn))
             Xn = np.asarray(cage.vertices) + 1e-3 * rng.standard_normal(cage.vertices.shape)
             times["stencil P+D1"].append(timed(lambda: st.apply(Xn)["dv"]))
-            times["stencil stacked P+D1"].append(timed(lambda: stacked @ Xn))
         med = {k: statistics.median(t) for k, t in times.items() if t}
         osd_rate = Q / med["osd P+D1"]
         osd_rate0 = Q / med["osd P"]
         osd_new_pts = Q / (med["osd P+D1"] + med["osd points"])
         res = dict(Q=Q, med=med, compile={k: compile_s[k] - med[k] for k in modes},
-                   osd_setup=osd_info["setup_topology_s"], stencil_setup=t_stencil_setup, nnz=nnz)
+                   osd_setup=osd_info["setup_topology_s"], stencil_setup=t_stencil_setup)
         results.setdefault(key, []).append(res)
-        for k in ["fast f64 P", "fast f64 P+D1", "fast f64 P+D1 incl. tables", "fast f32 P",
-                  "fast f32 P+D1", "current f64 P+D1"]:
+        for k in modes:
             ref_rate = osd_rate0 if k.endswith(" P") else osd_rate
+            note = f"compile {max(res['compile'][k], 0):.2f} s"
+            if "traced" in k or "value_and_grad" in k:
+                conc = med[k.split()[0] + " f64 P+D1"]
+                note += f"; {med[k] / conc:.2f}x the concrete call"
             rows.append(f"| {Q:,} | ccjax {k} | {Q / med[k] / 1e6:.2f} | {Q / med[k] / ref_rate:.2f}x | "
-                        f"compile {max(res['compile'][k], 0):.2f} s |")
-        rows.append(f"| {Q:,} | OpenSubdiv P | {osd_rate0 / 1e6:.2f} | 1 | setup {osd_info['setup_topology_s']:.3f} s; "
-                    f"ccjax tables for new X {med['tables f64'] * 1e3:.1f} ms |")
+                        f"{note} |")
+        rows.append(f"| {Q:,} | OpenSubdiv P | {osd_rate0 / 1e6:.2f} | 1 | setup "
+                    f"{osd_info['setup_topology_s']:.3f} s |")
         rows.append(f"| {Q:,} | OpenSubdiv P+D1 | {osd_rate / 1e6:.2f} | 1 | |")
-        for k in ["stencil P+D1", "stencil stacked P+D1"]:
-            rows.append(f"| {Q:,} | ccjax {k} (new X) | {Q / med[k] / 1e6:.2f} | {Q / med[k] / osd_rate:.2f}x "
-                        f"per-query / {Q / med[k] / osd_new_pts:.2f}x with refinement | setup "
-                        f"{t_stencil_setup:.2f} s, {nnz:.1f} nnz/row |")
-        rows.append(f"| {Q:,} | OpenSubdiv new X: refine + local points + P+D1 | {osd_new_pts / 1e6:.2f} | | "
+        rows.append(f"| {Q:,} | ccjax stencils P+D1 (new X) | {Q / med['stencil P+D1'] / 1e6:.2f} | "
+                    f"{osd_new_pts and Q / med['stencil P+D1'] / osd_new_pts:.2f}x OpenSubdiv's new X | "
+                    f"setup {t_stencil_setup:.2f} s |")
+        rows.append(f"| {Q:,} | OpenSubdiv new X: refine + local points + P+D1 | {osd_new_pts / 1e6:.2f} | 1 | "
                     f"refine + local points {med['osd points'] * 1e3:.2f} ms |")
         print(f"[{key} Q={Q}] " + ", ".join(f"{k} {Q / m / 1e6:.2f} M/s" for k, m in med.items()
                                             if k != "osd points"), flush=True)
-    report(f"### {title}: {cage.num_faces} faces, {s.num_ptex} ptex faces; ccjax Surface() {t_surface:.2f} s, "
-           f"fast-path setup {t_fast:.2f} s\n")
+    setup = ", ".join(f"{b} {t:.2f} s" for b, t in t_surface.items())
+    report(f"### {title}: {cage.num_faces} faces, {s0.num_ptex} ptex faces; ccjax Surface() {setup}\n")
     report("| queries | evaluator | M points/s | vs OpenSubdiv (same queries, same run) | notes |\n"
            "|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
 
@@ -343,9 +361,7 @@ def accuracy(key, title, cage, n, tmp, rng, report, acc_data):
     P, Du, Dv, steps = ref.evaluate_many(face, u, v)
     t_ref = time.perf_counter() - t0
     e = s.evaluate(face, u, v, order=1)
-    fe = FastEvaluator(s).evaluate(face, u, v, order=1)
-    evals = {"ccjax": np.stack([np.asarray(e.position), np.asarray(e.du), np.asarray(e.dv)], 1),
-             "ccjax fast path": np.stack([np.asarray(fe.position), np.asarray(fe.du), np.asarray(fe.dv)], 1)}
+    evals = {"ccjax": np.stack([np.asarray(e.position), np.asarray(e.du), np.asarray(e.dv)], 1)}
     for lev in (2, 4, 10):
         evals[f"OpenSubdiv level {lev}"] = osd_eval(obj, tmp, face, u, v, level=lev, order=1)
         c = evals[f"OpenSubdiv level {lev}"].copy()
@@ -386,13 +402,16 @@ def plots(results, acc_data, titles):
         for ax, key in zip(axes[0], keys):
             rs = results[key]
             Qs = [r["Q"] for r in rs]
-            for k, style in (("osd P+D1", "k-o"), ("osd P", "k--o"), ("fast f64 P+D1", "b-s"),
-                             ("fast f64 P", "b--s"), ("fast f32 P+D1", "c-^"),
-                             ("fast f64 P+D1 incl. tables", "b:s"),
-                             ("current f64 P+D1", "r-v"), ("stencil stacked P+D1", "g-d")):
+            for k, style in (("osd P+D1", "k-o"), ("osd P", "k--o"), ("native f64 P+D1", "b-s"),
+                             ("native f32 P+D1", "c-^"), ("native jit traced X f64 P+D1", "b:s"),
+                             ("xla f64 P+D1", "r-v"), ("xla jit traced X f64 P+D1", "r:v"),
+                             ("native jit value_and_grad f64 P+D1", "m-x"),
+                             ("xla jit value_and_grad f64 P+D1", "m:x"), ("stencil P+D1", "g-d")):
+                if k not in rs[0]["med"]:
+                    continue
                 ax.plot(Qs, [r["Q"] / r["med"][k] for r in rs], style,
-                        label=k.replace("osd", "OpenSubdiv").replace("fast", "ccjax fast path")
-                        .replace("current", "ccjax Surface.evaluate").replace("stencil stacked", "ccjax stencils"))
+                        label=k.replace("osd", "OpenSubdiv").replace("native", "ccjax native")
+                        .replace("xla", "ccjax xla").replace("stencil", "ccjax stencils (new X)"))
             ax.set_xscale("log")
             ax.set_yscale("log")
             ax.set_xlabel("queries per batch")
@@ -428,7 +447,7 @@ def plots(results, acc_data, titles):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cages", nargs="+", default=["spot", "gregory6", "spot2"])
+    ap.add_argument("--cages", nargs="+", default=["car", "spot", "spot2", "gregory6"])
     ap.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000, 1_000_000])
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--accuracy", type=int, default=400, help="points per set (0: skip)")

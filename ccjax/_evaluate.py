@@ -1,4 +1,6 @@
-"""The jitted limit-surface kernel: per query, weights over a leaf's control points.
+"""The per-query eigen kernel: the engine's deep-query math, the ring integrator's layout,
+and (``evaluate_kernel``) a second formulation of the evaluator that the tests compare the
+engine against.
 
 Every query (ptex face, u, v) finds its leaf in the patch plan's lookup grid,
 maps (u, v) into the leaf frame x = A (u, v) + b, and computes the weights of
@@ -173,27 +175,6 @@ def _orientation(A):
     return jnp.sign(A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0])
 
 
-def query_weights(d: SurfaceData, face, u, v, order: int, dtype):
-    """Weights of one query over its leaf's control points (rows of M).
-
-    Returns (idx (S,), w (nd, S)) with S = max(16, Kmax).
-    """
-    kind, li, A, x = locate(d, face, u, v, dtype)
-    S = max(16, d.kmax)
-    ridx = jnp.pad(d.reg_idx[jnp.where(kind == 0, li, 0)], (0, S - 16))
-    wr = jnp.pad(patch_weights(x[0], x[1], order).astype(dtype), ((0, 0), (0, S - 16)))
-    eidx = jnp.where(kind == 1, li, 0)
-    c, _ = _eigen_coefficients(d, eidx, x, order, dtype)
-    cfg = d.eig_cfg[eidx]
-    pad = S - d.kmax
-    we = jnp.pad(c @ d.tinv[cfg].astype(dtype), ((0, 0), (0, pad)))
-    iidx = jnp.pad(d.eig_idx[eidx], (0, pad))
-    is_e = kind == 1
-    w = jnp.where(is_e, we, wr)
-    idx = jnp.where(is_e, iidx, ridx)
-    return idx, _chain(w, A, order)
-
-
 def eigen_coordinates(d: SurfaceData, P):
     """(E, Kmax, 3) Chat0 = T^-1 C0 of every eigen patch.
 
@@ -297,17 +278,3 @@ def evaluate_kernel(d: SurfaceData, X, face, u, v, order: int):
         return vals, jnp.where(is_e & at_vertex, nv, n)
 
     return jax.vmap(one)(face, u.astype(dtype), v.astype(dtype))
-
-
-evaluate_jit = jax.jit(evaluate_kernel, static_argnames=("order",))
-
-
-def weights_kernel(d: SurfaceData, face, u, v, order: int, dtype):
-    """Per-query (idx, w) for limit stencils."""
-    def one(f, uu, vv):
-        return query_weights(d, f, uu, vv, order, dtype)
-
-    return jax.vmap(one)(face, u.astype(dtype), v.astype(dtype))
-
-
-weights_jit = jax.jit(weights_kernel, static_argnames=("order", "dtype"))

@@ -102,12 +102,14 @@ def _exact(ed, chat, face, u, v, order):
     return jax.vmap(one)(jnp.where(kind == 1, li, 0), A, x0, x1)
 
 
-def deep_buffer(Q: int) -> int:
-    """Queries per chunk of the deep-query pass for a batch of Q queries."""
-    return int(min(Q, max(32, Q // 128)))
+def deep_buffer(Q: int, kmax: int = 16) -> int:
+    """Queries per chunk of the deep-query pass for a batch of Q queries: Q / 128, at least
+    32, and small enough that a chunk's K-wide coefficient rows (16 Kmax each) stay under
+    2^21 numbers (16 MB in float64) at high valence."""
+    return int(max(1, min(Q, max(32, Q // 128), max(16, 2 ** 21 // (16 * kmax)))))
 
 
-def _patch_deep(deep, out, exact):
+def _patch_deep(deep, out, exact, kmax):
     """Replace the entries of ``out`` (arrays with leading axis Q) where ``deep`` by
     ``exact(sel)`` (sel: (B,) query indices).
 
@@ -117,7 +119,7 @@ def _patch_deep(deep, out, exact):
     is deep, reverse-mode differentiable.
     """
     Q = deep.shape[0]
-    B = deep_buffer(Q)
+    B = deep_buffer(Q, kmax)
     nb = -(-Q // B)
     count = jnp.sum(deep.astype(jnp.int32))
     idx = jnp.nonzero(deep, size=nb * B, fill_value=Q)[0].reshape(nb, B)
@@ -142,7 +144,7 @@ def _fix_deep(ed, X, gp, vals, flag, face, u, v, order):
         chat = _chat_flat(ed, gp, X.dtype)
         return _exact(ed, chat, face[sel], u[sel], v[sel], order)
 
-    return _patch_deep(flag == 1, vals, exact)
+    return _patch_deep(flag == 1, vals, exact, ed.kmax)
 
 
 def unit_normals(du, dv):
@@ -287,7 +289,7 @@ def query_weights(ed: EngineData, face, u, v, order: int, dtype):
 
             return jax.vmap(one_deep)(jnp.where(kind[sel] == 1, li[sel], 0), x0[sel], x1[sel])
 
-        w = _patch_deep(deep, w, exact)
+        w = _patch_deep(deep, w, exact, ed.kmax)
     Am = A.reshape(-1, 2, 2)
     w = jax.vmap(lambda w, a: _chain(w, a, order))(w, Am)
     return idx, w
