@@ -1083,8 +1083,11 @@ def complete(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
     if len(jordan) > 1:
         raise ValueError("more than one Jordan block is not supported")
     if check:
-        Js = jordan_matrix(lam, jordan)
-        res_s = np.abs(cfg.S @ U0 - U0 @ Js).max() / max(1.0, np.abs(U0).max())
+        # S U0 - U0 J with S sparse and J applied as a column scaling: O(N^2), not O(N^3)
+        UJ = U0 * lam[None, :]
+        for r in jordan:
+            UJ[:, r + 1] += U0[:, r]
+        res_s = np.abs(_sparse(cfg.S) @ U0 - UJ).max() / max(1.0, np.abs(U0).max())
         res_w = np.abs(cfg.S12 @ W1 - W1 * mu[None, :]).max() / max(1.0, np.abs(W1).max())
         if not (res_s < 1e-10 and res_w < 1e-12) or lam[0] != 1.0 or np.any(U0[:, 0] != 1.0):
             raise ValueError(f"{kind} valence {valence}: the stored decomposition does not "
@@ -1102,7 +1105,8 @@ def complete(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
     Tinv = np.zeros((K, K))
     Tinv[:ns, :ns], Tinv[ns:, :ns], Tinv[ns:, ns:] = U0inv, L, W1inv
     ev = np.concatenate([lam, mu])
-    G = cfg.P @ (cfg.Abar @ T)  # (3, 16, K)
+    # G = P_k Abar T, contracted as (P_k Abar) T: 48 rows instead of K + m (O(K^2))
+    G = ((cfg.P.reshape(48, -1) @ cfg.Abar) @ T).reshape(3, 16, K)
     # decreasing eigenvalues over the whole of A; stable, so a Jordan pair stays adjacent
     order = np.argsort(-ev, kind="stable")
     r = -1

@@ -232,40 +232,41 @@ def limit_normal_weights(table, tol=1e-10):
     cross product of the tangents is dominated, as n grows, by the pairs of
     terms with the largest growth (lambda_s lambda_t, polynomial degree) whose
     weight a^u_s a^v_t - a^u_t a^v_s is non-zero: W keeps exactly those.
+    (Vectorised over all pairs of terms: O(K^2) NumPy, no Python loop.)
     """
     from ._bspline import patch_weights as _pw
 
     b = np.asarray(_pw(np.float64(0.5), np.float64(0.5), 1))
     yu = b[1] @ table.G[1]
     yv = b[2] @ table.G[1]
-    lam = table.eigenvalues
-    terms = [(i, lam[i], 0, yu[i], yv[i]) for i in range(1, table.K) if lam[i] != 0]
+    lam = np.asarray(table.eigenvalues)
+    K = table.K
+    # the terms: (index of Chat, lambda, polynomial degree, a^u, a^v)
+    idx = np.flatnonzero(lam[1:] != 0) + 1
+    t_i, t_l, t_p, t_u, t_v = idx, lam[idx], np.zeros(idx.size, np.int64), yu[idx], yv[idx]
     r = table.jordan
     if r >= 0 and lam[r] != 0:
-        terms.append((r + 1, lam[r], 1, yu[r] / lam[r], yv[r] / lam[r]))
+        t_i = np.append(t_i, r + 1)
+        t_l = np.append(t_l, lam[r])
+        t_p = np.append(t_p, 1)
+        t_u = np.append(t_u, yu[r] / lam[r])
+        t_v = np.append(t_v, yv[r] / lam[r])
     scale = max(np.max(np.abs(yu)), np.max(np.abs(yv)))
-    best = None
-    pairs = []
-    for a in range(len(terms)):
-        for c in range(a + 1, len(terms)):
-            i, li, pi, ui, vi = terms[a]
-            j, lj, pj, uj, vj = terms[c]
-            if i == j:
-                continue
-            w = ui * vj - uj * vi
-            if abs(w) <= tol * scale * scale:
-                continue
-            pairs.append((li * lj, pi + pj, i, j, w))
-    W = np.zeros((table.K, table.K))
-    if not pairs:
+    W = np.zeros((K, K))
+    a, c = np.triu_indices(t_i.size, k=1)  # pairs a < c, in the order of the terms
+    w = t_u[a] * t_v[c] - t_u[c] * t_v[a]
+    keep = (t_i[a] != t_i[c]) & (np.abs(w) > tol * scale * scale)
+    if not keep.any():
         return W
-    top = max(p[0] for p in pairs)
-    group = [p for p in pairs if p[0] >= top * (1 - 1e-9)]
-    deg = max(p[1] for p in group)
-    for g, dg, i, j, w in group:
-        if dg == deg:
-            W[i, j] += w
-            W[j, i] -= w
+    a, c, w = a[keep], c[keep], w[keep]
+    growth = t_l[a] * t_l[c]
+    deg = t_p[a] + t_p[c]
+    top = growth.max()
+    group = growth >= top * (1 - 1e-9)
+    sel = group & (deg == deg[group].max())
+    i, j = t_i[a[sel]], t_i[c[sel]]
+    np.add.at(W, (i, j), w[sel])
+    np.add.at(W, (j, i), -w[sel])
     return W / 2.0
 
 

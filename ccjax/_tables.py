@@ -4,8 +4,9 @@ NumPy only (no JAX). ``interior_table(N)`` and ``boundary_table(N, j)`` return
 an ``EigenTable``; the shipped file ``_data/eigentables_v1.npz`` covers
 interior valences 3..MAX_SHIPPED_INTERIOR and boundary valences
 2..MAX_SHIPPED_BOUNDARY, and higher valences are generated on the fly by
-``ccjax._eigen`` with the same code (cached per process; about 0.1 s for
-valence 100, a few seconds at 360). Every table is completed from the file by
+``ccjax._eigen`` with the same code (cached per process; beyond the shipped
+range S is decomposed by the structured O(N^2) route of ``ccjax._eigen``:
+about 0.1 s for valence 200, ~1 s at 1000). Every table is completed from the file by
 that code, once per process (``functools.lru_cache``).
 
 THE CONTRACT WITH THE EVALUATOR
@@ -303,6 +304,8 @@ def _valence_data(kind: str, valence: int):
     else:
         d = _eigen.valence_arrays(kind, valence)  # beyond the shipped range: generate
         lam, U0, jordan = d["lam"], d["U0"], d["jordan"]
+        if d.get("U0inv") is not None:  # the structured route's O(N^2) inverse
+            return lam, U0, jordan, d["U0inv"]
     try:
         U0inv = np.linalg.inv(U0)
     except np.linalg.LinAlgError:
