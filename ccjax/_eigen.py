@@ -576,10 +576,10 @@ def _finish(S, lam, U, Uinv, pairs, semisimple_ok):
         if pos[w] != r + 1:
             raise _StructureError("Jordan pair not adjacent after sorting")
         jordan.append(r)
-    # groups of equal eigenvalues: one snapped value, orthonormal vectors (checked)
+    # groups of equal eigenvalues: one snapped value, orthonormal vectors (checked). Distinct
+    # eigenvalues closer than _CLUSTER (high valences: the modes theta_j near 0 crowd together)
+    # are kept apart, as eig_decomposition keeps apart a close pair with independent vectors.
     gaps = np.abs(np.diff(lam))
-    if np.any((gaps >= _DEGENERATE) & (gaps < _CLUSTER)):
-        raise _StructureError("eigenvalues closer than 1e-6 but not equal")
     i = 0
     lam = lam.copy()
     in_pair = set(jordan) | {r + 1 for r in jordan}
@@ -652,21 +652,22 @@ def _interior_structured(S, N):
     i_s = np.arange(N)
     lam_list, cols = [], []
     freq = []  # frequency of every column (columns of distinct frequencies are orthogonal)
-    # frequency 0, with v0: B0 acts on (c, z) with the ring vector (c, z, z, ..., z)
+    # frequency 0, with v0: S restricted to the orthonormal basis (v0, (1, 0) tiled / sqrt(N),
+    # (0, 1) tiled / sqrt(N)) is B0 (balanced: the sqrt(N) factors on both sides)
     B0 = np.zeros((3, 3))
     B0[0, 0] = S[0, 0]
-    B0[0, 1:] = N * row0[0]
-    B0[1:, 0] = col0[0]
+    B0[0, 1:] = np.sqrt(N) * row0[0]
+    B0[1:, 0] = np.sqrt(N) * col0[0]
     B0[1:, 1:] = Sw[0].real
     mu0, V0 = np.linalg.eig(B0)
     if np.abs(mu0.imag).max() > 1e-12 or np.abs(np.diff(np.sort(mu0.real))).min() < _CLUSTER:
         raise _StructureError("frequency-0 block has complex or repeated eigenvalues")
+    V0 = V0.real / np.linalg.norm(V0.real, axis=0)  # unit columns in the orthonormal basis
     for a in range(3):
-        c, z = V0[0, a].real, V0[1:, a].real
-        u = np.concatenate([[c], np.tile(z, N)])
+        c, z = V0[0, a], V0[1:, a] / np.sqrt(N)
         freq.append(0)
         lam_list.append(mu0[a].real)
-        cols.append(u / np.linalg.norm(u))
+        cols.append(np.concatenate([[c], np.tile(z, N)]))
     # frequencies 1 .. floor(N/2)
     if W > 1:
         mu, Z = np.linalg.eig(Sw[1:])  # (W-1, 2), (W-1, 2, 2)
@@ -704,6 +705,11 @@ def _interior_structured(S, N):
     freq = np.array(freq)
     for wi in range(W):
         g = np.flatnonzero(freq == wi)
+        if wi == 0:  # U_g = Q0 V0 with Q0 the orthonormal basis above: rows V0^-1 Q0^T
+            V0inv = np.linalg.inv(V0)
+            Uinv[g] = np.concatenate(
+                [V0inv[:, :1], np.tile(V0inv[:, 1:] / np.sqrt(N), (1, N))], axis=1)
+            continue
         Q, Rg = np.linalg.qr(U[:, g])
         Uinv[g] = np.linalg.solve(Rg, Q.T)
     return _finish(S, lam, U, Uinv, pairs=(), semisimple_ok=True)
@@ -797,7 +803,8 @@ def _boundary_structured(S, N):
     used = set()  # S_II modes already placed (as part of a coincident pair)
 
     def add_I(d, t):
-        y = P @ t
+        sup = np.flatnonzero(t)  # one sine block: 1 or 2 coordinates
+        y = P[:, sup] @ t[sup]
         nrm = np.linalg.norm(y)
         u = np.zeros(n)
         u[Ii] = y / nrm
@@ -885,17 +892,28 @@ def _boundary_structured(S, N):
     if U.shape != (n, n) or len(btype) != 3:
         raise _StructureError("wrong number of modes")
     # U = [[X, 0], [Y, V]] (rows B / I, columns btype / itype), V = P C with C block diagonal
-    itype = np.array([c for c in range(n) if c not in set(btype)])
+    bset = set(btype)
+    itype = np.array([c for c in range(n) if c not in bset])
     bt = np.array(btype)
     if np.any(U[np.ix_(Bi, itype)] != 0):
         raise _StructureError("inner modes with a boundary part")
     Cm = np.stack([coef[c] for c in itype], axis=1)  # (nI, nI) P coordinates, block diagonal
     # invert C blockwise: group rows (P columns) by block
     Cinv = np.zeros((nI, nI))
+    block = np.empty(nI, np.int64)  # sine block of every P coordinate
+    block[ec], block[fc], block[lc] = np.arange(nb), np.arange(nb), nb
+    nzr, nzc = np.nonzero(Cm)
+    col_block = np.full(nI, -1)
+    col_block[nzc] = block[nzr]
+    if np.any(block[nzr] != col_block[nzc]):
+        raise _StructureError("inner modes are not block-diagonal in the sine basis")
     groups = [np.array([ec[jb], fc[jb]]) for jb in range(nb)] + [np.array([lc])]
-    for rows in groups:
-        cs = np.flatnonzero(np.any(Cm[rows] != 0, axis=0))
-        if len(cs) != len(rows) or np.any(Cm[np.setdiff1d(np.arange(nI), rows)][:, cs] != 0):
+    cols_of = [[] for _ in range(nb + 1)]
+    for c in range(nI):
+        cols_of[col_block[c]].append(c)
+    for b_, rows in enumerate(groups):
+        cs = np.array(cols_of[b_])
+        if len(cs) != len(rows):
             raise _StructureError("inner modes are not block-diagonal in the sine basis")
         Cinv[np.ix_(cs, rows)] = np.linalg.inv(Cm[np.ix_(rows, cs)])
     Vinv = np.asarray(_sparse(Cinv) @ P.T)  # (nI, nI)

@@ -73,9 +73,10 @@ def measure_valence(kind, N, arrays, faces=None, on_the_fly=False):
     on_the_fly: generate the valence's decomposition instead (timed), as the loader does
     beyond the shipped range."""
     t0 = time.perf_counter()
-    if on_the_fly:
+    U0inv = None
+    if on_the_fly:  # as the loader does: the structured route (and its U0^-1) beyond 50
         d = _eigen.valence_arrays(kind, N)
-        lam, U0, jordan = d["lam"], d["U0"], d["jordan"]
+        lam, U0, jordan, U0inv = d["lam"], d["U0"], d["jordan"], d["U0inv"]
     else:
         lam, U0, jordan = (arrays[_tables.key(kind, N, w)] for w in ("lam", "U0", "jordan"))
     t_decomp = time.perf_counter() - t0
@@ -87,7 +88,7 @@ def measure_valence(kind, N, arrays, faces=None, on_the_fly=False):
         cfg = _eigen.configuration(kind, N, j)
         t1 = time.perf_counter()
         mu, W1 = arrays[f"S12_{cfg.type}_mu"], arrays[f"S12_{cfg.type}_W1"]
-        table = _tables.make_table(kind, N, j, lam, U0, jordan, mu, W1)
+        table = _tables.make_table(kind, N, j, lam, U0, jordan, mu, W1, U0inv=U0inv)
         t_tables += time.perf_counter() - t1
         rows.append((j, cfg.K, table.jordan, *measure(table, cfg)))
     r = int(jordan[0]) if len(jordan) else -1

@@ -185,8 +185,15 @@ def write_report(args, shipped, beyond, ext, size, raw, checksum, t_gen, t_all, 
         "",
         "### High valences generated on the fly (a few faces each: 0, 1, middle, last)",
         "",
+        f"Beyond valence {_eigen.DENSE_MAX} (the shipped range) S is decomposed by the structured",
+        "route of `ccjax._eigen` (block-circulant DFT modes at interior vertices, sine modes",
+        "and the exact Jordan pair at boundary vertices; O(N^2)), not by `numpy.linalg.eig`;",
+        "the on-the-fly rows here and below are that route. Valences 200, 500 and 1000, with",
+        "the dense route timed for comparison: `precompute/HIGH_VALENCES.md`",
+        "(`python -m precompute.high`).",
+        "",
         "| kind | N | faces | K | Jordan r (lambda_r) | max rel. abs(A - T J T^-1) | "
-        "max_p<=60 rel. abs(A^p - T J^p T^-1) | max cond(T) | eig + repair (s) | "
+        "max_p<=60 rel. abs(A^p - T J^p T^-1) | max cond(T) | decomposition (s) | "
         "table per face (s) |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
