@@ -84,16 +84,15 @@ def level_stencils(table, L: int) -> np.ndarray:
     r = int(table.jordan)
     Tinv = np.asarray(table.Tinv, np.float64)
     G = np.asarray(table.G, np.float64)  # (3, 16, K)
-    out = np.empty((L, 3, 16, K))
-    for n in range(1, L + 1):
-        Jn = np.diag(lam ** (n - 1))
+    G48 = G.reshape(48, K)
+    GJ = np.empty((L, 48, K))
+    for n in range(1, L + 1):  # G_k J^(n-1): J is diagonal plus the Jordan entry (r, r+1)
+        GJ[n - 1] = G48 * lam ** (n - 1)
         if r >= 0 and n >= 2:
-            Jn[r, r + 1] = (n - 1) * lam[r] ** (n - 2)
-        Jn[0, :] = 0.0
-        Jn[:, 0] = 0.0
-        # (G_k Jn) T^-1, contracted over K once per level: O(L K^2) per configuration
-        out[n - 1] = (G.reshape(48, K) @ Jn @ Tinv).reshape(3, 16, K)
-    return out
+            GJ[n - 1, :, r + 1] += G48[:, r] * ((n - 1) * lam[r] ** (n - 2))
+    GJ[:, :, 0] = 0.0  # the lambda = 1 term (the limit point) is added apart
+    # one (L 48 x K) @ (K x K) product: O(L K^2) per configuration
+    return (GJ.reshape(L * 48, K) @ Tinv).reshape(L, 3, 16, K)
 
 
 def _normal_rows(table):
