@@ -26,3 +26,27 @@ from ._project import Projection as Projection, project as project
 from ._fitting import FitResult as FitResult, fit as fit
 
 __version__ = "0.1.0"
+
+
+def backend_info() -> dict:
+    """Which evaluation kernel runs: ``default`` ('native' or 'xla': what ``Surface(cage)``
+    picks now, honouring $CCJAX_BACKEND), ``native_built`` (whether the C++ extension is
+    installed), ``threads`` (threads per native kernel call, $CCJAX_NATIVE_THREADS or the
+    hardware concurrency; None without the extension), ``device`` (JAX's default backend)."""
+    import jax
+
+    from ._eval import native
+
+    try:
+        default = native.resolve_backend(None)
+    except ValueError as exc:  # CCJAX_BACKEND names a backend that is not available
+        default = f"invalid ({exc})"
+    return {"default": default, "native_built": native.available(),
+            "threads": native.num_threads(), "device": jax.default_backend()}
+
+
+def _backend_line() -> str:
+    info = backend_info()
+    built = (f"native built, {info['threads']} threads" if info["native_built"]
+             else "native not built")
+    return f"backend: {info['default']} ({built}; jax device {info['device']})"

@@ -59,8 +59,12 @@ def write_text(path, text):
 
 
 def _cmd_info(args):
+    from . import _backend_line
     from ._topology import analyse
 
+    if args.cage is None:
+        print(_backend_line())
+        return 0
     cage = read_cage(args.cage, args)
     topo = analyse(cage)
     print(f"{args.cage}: {cage!r}")
@@ -75,6 +79,7 @@ def _cmd_info(args):
             print(f"{label} valences: {hist}")
     if topo.unused_vertices.size:
         print(f"unused vertices: {topo.unused_vertices[:20].tolist()}")
+    print(_backend_line())
     return 0
 
 
@@ -149,15 +154,27 @@ def _cmd_eval(args):
     return 0
 
 
+class _VersionAction(argparse.Action):
+    def __call__(self, parser, namespace, values, option_string=None):
+        from . import __version__, _backend_line
+
+        print(f"ccjax {__version__}")
+        print(_backend_line())
+        parser.exit()
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog="ccjax", description="Exact Catmull-Clark limit surfaces: evaluation, fitting and tools.")
+    parser.add_argument("--version", action=_VersionAction, nargs=0,
+                        help="print the version and the active evaluation backend, and exit")
     sub = parser.add_subparsers(dest="command", required=True)
 
     common = add_common_options
 
-    p = sub.add_parser("info", help="validate a cage and print its topology")
-    p.add_argument("cage", help="polygon OBJ file, or builtin:spot")
+    p = sub.add_parser("info", help="validate a cage and print its topology (and the active "
+                       "evaluation backend); without a cage, the backend only")
+    p.add_argument("cage", nargs="?", help="polygon OBJ file, or builtin:spot")
     common(p)
     p.set_defaults(func=_cmd_info)
 
