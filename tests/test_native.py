@@ -1,0 +1,383 @@
+"""The native CPU kernel (ccjax._eval.native, C++ through jax.ffi) against its specification,
+the pure-XLA grid kernel: the kernels themselves (orders 0-2, float32 / float64, flags),
+the full ``evaluate`` (deep queries and normals included), jit, grad / jacfwd w.r.t. the
+control points and (u, v), second derivatives, vmap, the thread count and backend selection.
+
+Queries: random, at / near extraordinary vertices (u = v = 0, 1e-300, 2^-13, 2^-11 from every
+corner), on ptex and leaf-cell edges, and slightly outside [0, 1]^2 (extrapolated). Every cage's
+queries are padded to one size so that compiled functions are reused.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+import evalhelp as eh
+
+ccjax = pytest.importorskip("ccjax")
+jax = pytest.importorskip("jax")
+import jax.numpy as jnp  # noqa: E402
+
+from ccjax._eval import engine, evaluate, kernel, native  # noqa: E402
+
+pytestmark = pytest.mark.skipif(
+    not native.available(),
+    reason="the native kernel is not built in this installation (no C++ compiler at install "
+           "time, or CCJAX_NATIVE=OFF)")
+
+CAGES = ["cube", "iev5", "bfan2", "pentagon_flower"]
+Q = 512  # every query batch is padded to this size
+# Tolerances relative to each field's largest entry, in units of the dtype's epsilon, per
+# derivative order: second derivatives near extraordinary vertices carry the grids' round-off
+# amplified by up to 4^level (there both kernels are ~1e3 eps off a float64 evaluation; they
+# differ from each other by less).
+EPS_UNITS = (20, 50, 5000)
+TOL = {dt: tuple(c * float(jnp.finfo(dt).eps) for c in EPS_UNITS)
+       for dt in (jnp.float64, jnp.float32)}
+ROW_ORDER = (0, 1, 1, 2, 2, 2)
+
+
+@functools.lru_cache(maxsize=None)
+def surfaces(name):
+    """(xla Surface, native Surface, X (V, 3) float64) of a corpus cage."""
+    cage = eh.to_cage(eh.case(name))
+    return (ccjax.Surface(cage, backend="xla"), ccjax.Surface(cage, backend="native"),
+            np.asarray(cage.vertices, np.float64))
+
+
+@functools.lru_cache(maxsize=None)
+def queries(name, seed=0):
+    """(face, u, v) of Q queries: special ones first, then random ones."""
+    s = surfaces(name)[0]
+    rng = np.random.default_rng(seed)
+    P = s.num_ptex
+    f, u, v = [], [], []
+
+    def add(ff, uu, vv):
+        f.extend(np.atleast_1d(ff)), u.extend(np.atleast_1d(uu)), v.extend(np.atleast_1d(vv))
+
+    # at and near ptex corners (the extraordinary vertices sit at corners)
+    for face in rng.choice(P, min(P, 12), replace=False):
+        for cu, cv in ((0, 0), (1, 0), (0, 1), (1, 1)):
+            for d in (0.0, 1e-300, 2.0 ** -13, 2.0 ** -11):
+                add(face, abs(cu - d), abs(cv - d))
+    vp, vu, vv, _, _ = eh.vertex_corner_queries(name)  # exactly at every EV / n-gon centre
+    add(vp[:40], vu[:40], vv[:40])
+    g = s._engine.grid  # on ptex and leaf-cell edges (multiples of 1 / grid)
+    for _ in range(60):
+        e, t = rng.integers(0, g + 1) / g, rng.random()
+        add(rng.integers(P), *((e, t) if rng.random() < 0.5 else (t, e)))
+    for _ in range(30):  # slightly outside [0, 1]^2: extrapolated
+        add(rng.integers(P), rng.choice([-1e-3, 1 + 1e-3, rng.random()]),
+            rng.choice([-2e-4, 1 + 2e-4, rng.random()]))
+    n = Q - len(f)
+    assert n > 0
+    add(rng.integers(0, P, n), rng.random(n), rng.random(n))
+    return np.array(f, np.int32), np.array(u, np.float64), np.array(v, np.float64)
+
+
+def assert_close(a, b, dtype, what, order=2, tol=None):
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    assert a.shape == b.shape, what
+    assert np.array_equal(np.isfinite(a), np.isfinite(b)), f"{what}: non-finite entries differ"
+    scale = max(np.abs(a[np.isfinite(a)]).max(initial=0.0), 1e-300)
+    err = np.abs(np.where(np.isfinite(a), a - b, 0.0)).max(initial=0.0) / scale
+    tol = TOL[dtype][order] if tol is None else tol
+    assert err <= tol, f"{what}: relative error {err:.3g} > {tol:.3g}"
+
+
+# --------------------------------------------------------------------------- the kernels
+
+@functools.partial(jax.jit, static_argnames=("backend", "grid", "levels", "num_regular", "order"))
+def _kernel(backend, *args, **kw):
+    fn = native.grid_kernel if backend == "native" else kernel.grid_kernel
+    return fn(*args, **kw)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32], ids=["f64", "f32"])
+@pytest.mark.parametrize("name", CAGES)
+def test_kernel_matches_xla(name, dtype):
+    """grid_kernel native vs xla on the same grids: flags equal, values to round-off, orders
+    0, 1, 2 (the xla order-2 rows 0..nd hold its order-0 / order-1 outputs)."""
+    sx, _, X = surfaces(name)
+    ed = sx._engine
+    f, u, v = queries(name)
+    grids, lp, _ = engine.build_grids(ed, jnp.asarray(X, dtype))
+    args = (ed.cell_f, ed.cell_i, grids, lp, jnp.asarray(f), jnp.asarray(u, dtype),
+            jnp.asarray(v, dtype))
+    kw = dict(grid=ed.grid, levels=ed.levels, num_regular=ed.num_regular)
+    ref, ref_flag = _kernel("xla", *args, order=2, **kw)
+    ref_flag = np.asarray(ref_flag)
+    assert (ref_flag == 2).any() and (ref_flag == 0).any()
+    for order in (0, 1, 2):
+        vals, flag = _kernel("native", *args, order=order, **kw)
+        nd = (1, 3, 6)[order]
+        assert vals.dtype == dtype and vals.shape == (Q, nd, 3) and flag.dtype == jnp.int32
+        np.testing.assert_array_equal(np.asarray(flag), ref_flag)
+        for r in range(nd):
+            assert_close(ref[:, r], vals[:, r], dtype, f"{name} order {order} row {r}",
+                         ROW_ORDER[r])
+
+
+def test_kernel_deep_queries_flagged():
+    """A query between 2^(1 - n_cap) and 2^-L of an extraordinary vertex is flagged deep (1)
+    by both kernels, one below 2^(1 - n_cap) at the vertex (2); both return the limit point
+    with zero derivatives there; NaN queries are at the vertex."""
+    sx, _, X = surfaces("iev5")
+    ed = sx._engine
+    vp, vu, vv, _, who = eh.vertex_corner_queries("iev5")
+    i = int(np.flatnonzero(who >= 0)[0])
+    L = ed.levels
+    ds = [2.0 ** (-L - 3), 2.0 ** (-L - 30), 1e-140, 1e-200, 1e-300, 0.0]
+    f = np.full(len(ds) + 1, vp[i], np.int32)
+    u = np.array([abs(vu[i] - d) for d in ds] + [np.nan])
+    v = np.array([abs(vv[i] - d) for d in ds] + [0.5])
+    grids, lp, _ = engine.build_grids(ed, jnp.asarray(X))
+    args = (ed.cell_f, ed.cell_i, grids, lp, jnp.asarray(f), jnp.asarray(u), jnp.asarray(v))
+    kw = dict(grid=ed.grid, levels=ed.levels, num_regular=ed.num_regular, order=2)
+    a, fa = kernel.grid_kernel(*args, **kw)
+    b, fb = native.grid_kernel(*args, **kw)
+    np.testing.assert_array_equal(np.asarray(fb), np.asarray(fa))
+    np.testing.assert_array_equal(np.asarray(fb), [1, 1, 1, 2, 2, 2, 2])
+    np.testing.assert_allclose(np.asarray(b)[:6], np.asarray(a)[:6], rtol=0, atol=1e-13)
+    assert np.all(np.asarray(b)[:6, 1:] == 0.0)
+
+
+# --------------------------------------------------------------------------- evaluate
+
+def _kernel_args(name, dtype=jnp.float64, sl=slice(None)):
+    sx, _, X = surfaces(name)
+    ed = sx._engine
+    f, u, v = (a[sl] for a in queries(name))
+    grids, lp, _ = engine.build_grids(ed, jnp.asarray(X, dtype))
+    args = (ed.cell_f, ed.cell_i, grids, lp, jnp.asarray(f), jnp.asarray(u, dtype),
+            jnp.asarray(v, dtype))
+    return args, dict(grid=ed.grid, levels=ed.levels, num_regular=ed.num_regular)
+
+
+def _kernel_fn(backend, kw, order):
+    """(grids, lp, u, v) -> vals of one backend's kernel."""
+    fn = native.grid_kernel if backend == "native" else kernel.grid_kernel
+
+    def f(cell_f, cell_i, grids, lp, face, u, v):
+        return fn(cell_f, cell_i, grids, lp, face, u, v, order=order, **kw)[0]
+
+    return f
+
+
+def test_kernel_derivatives():
+    """The kernel's custom JVP against XLA's autodiff of its kernel: reverse mode w.r.t.
+    (grids, lp, u, v), the mixed derivative d/dgrids of d/du, and repeated (u, v)-derivatives
+    of the order-2 rows (up to 5th order against XLA; the 7th vanishes)."""
+    args, kw = _kernel_args("bfan2", sl=slice(0, 256))
+    diff = (2, 3, 5, 6)  # grids, lp, u, v
+    rng = np.random.default_rng(3)
+    tg = jnp.asarray(rng.standard_normal(args[2].shape))
+    ones = jnp.ones_like(args[5])
+    out = {}
+    for backend in ("xla", "native"):
+        k = _kernel_fn(backend, kw, 2)
+
+        def sumsq(*d):
+            a = list(args)
+            for i, x in zip(diff, d):
+                a[i] = x
+            return jnp.sum(k(*a) ** 2)
+
+        grads = jax.jit(jax.grad(sumsq, argnums=(0, 1, 2, 3)))(*(args[i] for i in diff))
+
+        def du(g, uu):  # d/du of k at (grids g, u uu), tangent 1 per query
+            a = list(args)
+            a[2] = g
+            return jax.jvp(lambda w: k(*a[:5], w, a[6]), (uu,), (ones,))[1]
+
+        mixed = jax.jit(lambda g, uu: jax.jvp(lambda gg: du(gg, uu), (g,), (tg,))[1])(args[2], args[5])
+
+        def nth(n):  # n-th derivative along (1, 1) in (u, v)
+            def f(uu, vv):
+                return k(*args[:5], uu, vv)
+            for _ in range(n):
+                f = (lambda f: lambda uu, vv: jax.jvp(f, (uu, vv), (ones, ones))[1])(f)
+            return jax.jit(f)(args[5], args[6])
+
+        out[backend] = list(grads) + [mixed] + [nth(n) for n in (1, 3)]
+        if backend == "native":  # order 5 + the row's order: (3, 3) is the last nonzero
+            d5 = np.abs(np.asarray(nth(5)))
+            assert d5[:, :3].max() > 0 and d5[:, 3:].max() == 0.0
+    for i, (a, b) in enumerate(zip(out["xla"], out["native"])):
+        # 3rd and higher derivatives: round-off amplified by ds^n = 2^(n level)
+        assert_close(a, b, jnp.float64, f"kernel derivative {i}", tol=1e-10 if i >= 5 else None)
+
+
+def test_kernel_vmap():
+    """vmap of the FFI kernel (expand_dims): batched grids, batched queries, both nested, and
+    batched along a non-leading axis, against a loop."""
+    args, kw = _kernel_args("iev5", sl=slice(0, 128))
+    k = jax.jit(_kernel_fn("native", kw, 2))
+    rng = np.random.default_rng(4)
+    G = args[2][None] * (1 + 0.01 * rng.standard_normal((3, 1, 1)))
+    U = jnp.clip(args[5][None] + 0.01 * rng.standard_normal((2, 1)), 0, 1)
+    a = list(args)
+
+    def with_(g, uu):
+        b = list(a)
+        b[2], b[5] = g, uu
+        return b
+
+    over_g = jax.vmap(lambda g: k(*with_(g, a[5])))(G)
+    both = jax.vmap(jax.vmap(lambda g, uu: k(*with_(g, uu)), in_axes=(0, None)),
+                    in_axes=(None, 0))(G, U)
+    over_u1 = jax.vmap(lambda uu: k(*with_(a[2], uu)), in_axes=1)(U.T)
+    for i in range(3):
+        np.testing.assert_array_equal(np.asarray(over_g[i]), np.asarray(k(*with_(G[i], a[5]))))
+        for j in range(2):
+            np.testing.assert_array_equal(np.asarray(both[j, i]), np.asarray(k(*with_(G[i], U[j]))))
+    for j in range(2):
+        np.testing.assert_array_equal(np.asarray(over_u1[j]), np.asarray(k(*with_(a[2], U[j]))))
+
+
+SLOW = pytest.mark.slow  # each costs two engine compilations (~10 s here)
+
+
+@pytest.mark.parametrize("name,order", [("iev5", 2), ("pentagon_flower", 1),
+                                        *(pytest.param(n, o, marks=SLOW) for n, o in (
+                                            ("cube", 2), ("iev5", 0), ("iev5", 1), ("bfan2", 2),
+                                            ("pentagon_flower", 0)))])
+def test_evaluate_matches_xla(name, order):
+    """engine.evaluate (jitted; deep queries and normals included) native vs xla, float64."""
+    sx, sn, X = surfaces(name)
+    f, u, v = queries(name)
+    a = engine.evaluate_jit(sx._engine, jnp.asarray(X), f, u, v, order=order)
+    b = engine.evaluate_jit(sn._engine, jnp.asarray(X), f, u, v, order=order)
+    for k, (x, y) in enumerate(zip(a, b)):
+        assert_close(x, y, jnp.float64, f"{name} order {order} output {k}")
+
+
+@SLOW
+def test_evaluate_float32_matches_xla():
+    sx, sn, X = surfaces("iev5")
+    f, u, v = queries("iev5")
+    X32 = jnp.asarray(X, jnp.float32)
+    a = engine.evaluate_jit(sx._engine, X32, f, u, v, order=2)
+    b = engine.evaluate_jit(sn._engine, X32, f, u, v, order=2)
+    assert b[0].dtype == jnp.float32
+    for r in range(6):
+        assert_close(a[0][:, r], b[0][:, r], jnp.float32, f"float32 row {r}", ROW_ORDER[r])
+
+
+@SLOW
+def test_surface_evaluate_and_eager():
+    """Surface.evaluate on the native backend; the native kernel also runs un-jitted."""
+    sx, sn, X = surfaces("pentagon_flower")
+    assert sn.backend == "native" and sx.backend == "xla"
+    f, u, v = queries("pentagon_flower")
+    inside = (u >= 0) & (u <= 1) & (v >= 0) & (v <= 1)
+    a = eh.evaluate_np(sx, f[inside], u[inside], v[inside], order=2)
+    b = eh.evaluate_np(sn, f[inside], u[inside], v[inside], order=2)
+    for k in a:
+        assert_close(a[k], b[k], jnp.float64, k)
+    args, kw = _kernel_args("pentagon_flower")
+    eager = native.grid_kernel(*args, order=1, **kw)
+    jitted = _kernel("native", *args, order=1, **kw)
+    np.testing.assert_array_equal(np.asarray(eager[0]), np.asarray(jitted[0]))
+
+
+# --------------------------------------------------------------------------- derivatives
+
+def _sumsq(s, X, f, u, v, order):
+    vals, normal = evaluate(s._engine, X, f, u, v, order)
+    return jnp.sum(vals ** 2) + jnp.sum(normal ** 2)
+
+
+_grad = jax.jit(jax.grad(_sumsq, argnums=(1, 3, 4)), static_argnames="order")
+
+
+@pytest.mark.parametrize("order", [1, pytest.param(2, marks=SLOW), pytest.param(0, marks=SLOW)])
+def test_grad_control_points_and_uv(order):
+    """grad w.r.t. X, u and v of a sum of squares of the outputs (normals included; for
+    order 2 the (u, v)-part needs 3rd derivatives), native vs xla."""
+    sx, sn, X = surfaces("iev5")
+    f, u, v = queries("iev5")
+    args = (jnp.asarray(X), f, jnp.asarray(u), jnp.asarray(v))
+    a = _grad(sx, *args, order=order)
+    b = _grad(sn, *args, order=order)
+    for w, x, y in zip(("X", "u", "v"), a, b):
+        assert np.all(np.isfinite(np.asarray(y)))
+        assert_close(x, y, jnp.float64, f"grad {w}")
+
+
+def test_jacfwd():
+    """jacfwd of positions w.r.t. (X, u) at the special queries, native vs xla."""
+    sx, sn, X = surfaces("bfan2")
+    f, u, v = (a[:64] for a in queries("bfan2"))
+
+    def fn(s, Xc, uu):
+        return evaluate(s._engine, Xc, f, uu, jnp.asarray(v), 0)[0]
+
+    J = jax.jit(jax.jacfwd(fn, argnums=(1, 2)))
+    for wrt, a, b in zip("Xu", J(sx, jnp.asarray(X), jnp.asarray(u)),
+                         J(sn, jnp.asarray(X), jnp.asarray(u))):
+        assert_close(a, b, jnp.float64, f"jacfwd w.r.t. {wrt}")
+
+
+def test_vmap_evaluate():
+    """Nested vmap over control points and queries, and vmap of grad, against loops."""
+    _, sn, X = surfaces("iev5")
+    f, u, v = (a[:128] for a in queries("iev5"))
+    rng = np.random.default_rng(5)
+    Xb = jnp.asarray(X[None] + 0.01 * rng.standard_normal((2,) + X.shape))
+    ub = jnp.asarray(np.clip(u[None] + 0.01 * rng.standard_normal((2, len(u))), 0, 1))
+
+    def fn(Xc, uu):
+        return evaluate(sn._engine, Xc, f, uu, jnp.asarray(v), 0)[0]
+
+    def loss(Xc):
+        return jnp.sum(fn(Xc, jnp.asarray(u)) ** 2)
+
+    one, g = jax.jit(fn), jax.jit(jax.grad(loss))
+    both = jax.jit(jax.vmap(jax.vmap(fn, in_axes=(0, None)), in_axes=(None, 0)))(Xb, ub)
+    gb = jax.jit(jax.vmap(jax.grad(loss)))(Xb)
+    for i in range(2):
+        assert_close(g(Xb[i]), gb[i], jnp.float64, "vmap of grad")
+        for j in range(2):
+            assert_close(one(Xb[i], ub[j]), both[j, i], jnp.float64, "nested vmap")
+
+
+# --------------------------------------------------------------------------- threads, selection
+
+def test_one_thread_same_numbers(monkeypatch):
+    """CCJAX_NATIVE_THREADS=1 gives the same numbers as all threads (read at every call)."""
+    _, sn, X = surfaces("iev5")
+    ed = sn._engine
+    rng = np.random.default_rng(2)
+    n = 20000  # several blocks
+    f = jnp.asarray(rng.integers(0, sn.num_ptex, n), jnp.int32)
+    u, v = jnp.asarray(rng.random(n)), jnp.asarray(rng.random(n))
+    grids, lp, _ = engine.build_grids(ed, jnp.asarray(X))
+    args = (ed.cell_f, ed.cell_i, grids, lp, f, u, v)
+    kw = dict(grid=ed.grid, levels=ed.levels, num_regular=ed.num_regular, order=2)
+    many = _kernel("native", *args, **kw)
+    monkeypatch.setenv("CCJAX_NATIVE_THREADS", "1")
+    assert native.num_threads() == 1
+    one = _kernel("native", *args, **kw)
+    for a, b in zip(many, one):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_backend_selection(monkeypatch):
+    cage = eh.to_cage(eh.case("iev5"))
+    monkeypatch.delenv("CCJAX_BACKEND", raising=False)
+    default = "native" if jax.default_backend() == "cpu" else "xla"
+    assert native.resolve_backend(None) == default
+    assert ccjax.backend_info()["default"] == default
+    monkeypatch.setenv("CCJAX_BACKEND", "xla")
+    assert ccjax.Surface(cage).backend == "xla"
+    assert ccjax.backend_info()["default"] == "xla"
+    assert ccjax.Surface(cage, backend="native").backend == "native"
+    with pytest.raises(ValueError, match="backend must be"):
+        ccjax.Surface(cage, backend="cuda")
+    info = ccjax.backend_info()
+    assert info["native_built"] is True and info["threads"] >= 1
