@@ -259,7 +259,9 @@ def _loss(surface, X, f, u, v):
     return jnp.sum(e.position ** 2) + jnp.sum(e.du ** 2) + jnp.sum(e.dv ** 2)
 
 
-_traced = jax.jit(lambda s, X, f, u, v: s.evaluate(f, u, v, order=1, control_points=X).du)
+# the whole LimitEvaluation (normals included), like the concrete call: returning one field
+# would let XLA drop the others
+_traced = jax.jit(lambda s, X, f, u, v: s.evaluate(f, u, v, order=1, control_points=X))
 _vg = jax.jit(jax.value_and_grad(_loss, argnums=1))
 
 

@@ -151,6 +151,14 @@ def topology_digest(cage: Cage) -> str:
     return h.hexdigest()
 
 
+PAD_BELOW = 65536
+
+
+@functools.partial(jax.jit, static_argnames=("order",))
+def _evaluate_packed(engine, X, face, u, v, order):
+    return _pack(*_engine.evaluate(engine, X, face, u, v, order), order)
+
+
 def _bucket(n: int) -> int:
     """Padded batch size for concrete calls: few distinct shapes, at most 25 % padding."""
     if n <= 256:
@@ -297,17 +305,25 @@ class Surface:
 
     # -- evaluation --------------------------------------------------------------------
     def _run(self, X, face, u, v, order):
-        """The engine at checked queries; concrete batches padded to a few sizes."""
+        """(vals, normal) of the engine at checked queries (see ``_evaluate``)."""
+        e = self._evaluate(X, face, u, v, order)
+        vals = jnp.stack([getattr(e, k) for k in _FIELDS[: (1, 3, 6)[order]]], axis=1)
+        return vals, (e.normal if order >= 1 else jnp.zeros_like(e.position))
+
+    def _evaluate(self, X, face, u, v, order) -> LimitEvaluation:
+        """The engine at checked queries, packed inside the jitted call. Concrete batches
+        below PAD_BELOW queries are padded to a few sizes (few compilations); larger ones
+        run at their own size (no copies)."""
         Q = int(face.shape[0])
-        u = u.astype(X.dtype)
-        v = v.astype(X.dtype)
-        if _is_concrete(X, face, u, v) and Q:
+        if _is_concrete(X, face, u, v) and 0 < Q < PAD_BELOW:
             B = _bucket(Q)
             if B != Q:
-                face, u, v = (jnp.pad(a, (0, B - Q)) for a in (face, u, v))
-            vals, normal = _engine.evaluate_jit(self._engine, X, face, u, v, order=order)
-            return vals[:Q], normal[:Q]
-        return _engine.evaluate_jit(self._engine, X, face, u, v, order=order)
+                face, u, v = (np.pad(np.asarray(a), (0, B - Q)) for a in (face, u, v))
+            e = _evaluate_packed(self._engine, X, face, jnp.asarray(u, X.dtype),
+                                 jnp.asarray(v, X.dtype), order=order)
+            return jax.tree_util.tree_map(lambda a: a[:Q], e) if B != Q else e
+        return _evaluate_packed(self._engine, X, face, jnp.asarray(u, X.dtype),
+                                jnp.asarray(v, X.dtype), order=order)
 
     def evaluate(self, face, u, v, order: int = 1, control_points=None) -> LimitEvaluation:
         """Limit positions (and derivatives for order 1, 2) at ptex (face, u, v).
@@ -321,7 +337,7 @@ class Surface:
             raise ValueError(f"order must be 0, 1 or 2, got {order!r}")
         X = self._check_control_points(control_points)
         face, u, v = self._check_queries(face, u, v, strict=True)
-        return _pack(*self._run(X, face, u, v, order), order)
+        return self._evaluate(X, face, u, v, order)
 
     def _evaluate_unchecked(self, face, u, v, order: int = 1, control_points=None):
         """Like evaluate, but (u, v) may lie outside [0, 1]^2 (the patch is extrapolated).
@@ -330,7 +346,7 @@ class Surface:
         """
         X = self._check_control_points(control_points)
         face = jnp.asarray(face, jnp.int32)
-        return _pack(*self._run(X, face, jnp.asarray(u), jnp.asarray(v), order), order)
+        return self._evaluate(X, face, jnp.asarray(u), jnp.asarray(v), order)
 
     def project(self, points, control_points=None, **kw):
         """Closest points on the limit surface (see ``ccjax.project``)."""

@@ -148,8 +148,9 @@ def test_gradients_finite_and_match_finite_differences():
     fd = (_loss(X + h * dX, s, f, u, v) - _loss(X - h * dX, s, f, u, v)) / (2 * h)
     assert abs(float(jnp.sum(g * dX)) - float(fd)) <= 1e-6 * max(1.0, abs(float(fd)))
     # jacfwd agrees with grad
-    jf = jax.jacfwd(_loss)(X, s, f[:64], u[:64], v[:64])
-    jr = jax.grad(_loss)(X, s, f[:64], u[:64], v[:64])
+    sel = np.r_[0:8, Q // 3:Q // 3 + 8, Q - 8:Q]  # deep, at the vertex, random
+    jf = jax.jacfwd(_loss)(X, s, f[sel], u[sel], v[sel])
+    jr = jax.grad(_loss)(X, s, f[sel], u[sel], v[sel])
     np.testing.assert_allclose(np.asarray(jf), np.asarray(jr), rtol=1e-10, atol=1e-12)
 
 
