@@ -143,6 +143,21 @@ def _regular_grid(topo: Topology, c0: int):
     return grid
 
 
+def _phantom_sources(i, j):
+    """The (boundary, inner) grid positions a missing point (i, j) of a 4x4 grid can be
+    extrapolated from, p = 2 p_boundary - p_inner, in the order they are tried."""
+    cand = []
+    if i == -1:
+        cand.append(((0, j), (1, j)))
+    if i == 2:
+        cand.append(((1, j), (0, j)))
+    if j == -1:
+        cand.append(((i, 0), (i, 1)))
+    if j == 2:
+        cand.append(((i, 1), (i, 0)))
+    return cand
+
+
 def _phantoms(grid):
     """Complete a 4x4 grid {pos: vertex} with phantom points.
 
@@ -156,15 +171,7 @@ def _phantoms(grid):
             if (i, j) in grid:
                 full[(i, j)] = ("v", grid[(i, j)])
                 continue
-            cand = []
-            if i == -1:
-                cand.append(((0, j), (1, j)))
-            if i == 2:
-                cand.append(((1, j), (0, j)))
-            if j == -1:
-                cand.append(((i, 0), (i, 1)))
-            if j == 2:
-                cand.append(((i, 1), (i, 0)))
+            cand = _phantom_sources(i, j)
             for pb, pi in cand:
                 if pb in grid and pi in grid:
                     full[(i, j)] = ("p", grid[pb], grid[pi])
@@ -255,15 +262,7 @@ def _phantom_grid(grid):
     inner = np.full_like(grid, -1)
     for i in (-1, 0, 1, 2):
         for j in (-1, 0, 1, 2):
-            cand = []
-            if i == -1:
-                cand.append(((0, j), (1, j)))
-            if i == 2:
-                cand.append(((1, j), (0, j)))
-            if j == -1:
-                cand.append(((i, 0), (i, 1)))
-            if j == 2:
-                cand.append(((i, 1), (i, 0)))
+            cand = _phantom_sources(i, j)
             k = kind[:, i + 1, j + 1]  # a view: written in place
             for (bi, bj), (ii, ij) in cand:
                 gb, gi = grid[:, bi + 1, bj + 1], grid[:, ii + 1, ij + 1]

@@ -115,14 +115,14 @@ def _patch_deep(deep, out, exact, kmax):
 
     The deep queries are compacted (``jnp.nonzero(size=Q)``) and visited in chunks of
     B = deep_buffer(Q) by a scan whose body evaluates a chunk only when it holds deep
-    queries (``lax.cond``): one copy of the exact code in the graph, no work when no query
-    is deep, reverse-mode differentiable.
+    queries (``lax.cond``), all of it under a ``lax.cond`` on any query being deep: one copy
+    of the exact code in the graph, no work when no query is deep, reverse-mode
+    differentiable.
     """
     Q = deep.shape[0]
     B = deep_buffer(Q, kmax)
     nb = -(-Q // B)
     count = jnp.sum(deep.astype(jnp.int32))
-    idx = jnp.nonzero(deep, size=nb * B, fill_value=Q)[0].reshape(nb, B)
     proto = jax.eval_shape(exact, jnp.zeros(B, jnp.int32))
 
     def body(carry, xs):
@@ -133,10 +133,14 @@ def _patch_deep(deep, out, exact, kmax):
                            jnp.minimum(sel, Q - 1))
         return carry, sub
 
-    _, sub = jax.lax.scan(body, None, (jnp.arange(nb), idx))
-    flat = idx.reshape(-1)
-    return jax.tree_util.tree_map(
-        lambda o, s: o.at[flat].set(s.reshape((nb * B,) + s.shape[2:]), mode="drop"), out, sub)
+    def visit(out):  # the compaction and the scan run only when some query is deep
+        idx = jnp.nonzero(deep, size=nb * B, fill_value=Q)[0].reshape(nb, B)
+        _, sub = jax.lax.scan(body, None, (jnp.arange(nb), idx))
+        flat = idx.reshape(-1)
+        return jax.tree_util.tree_map(
+            lambda o, s: o.at[flat].set(s.reshape((nb * B,) + s.shape[2:]), mode="drop"), out, sub)
+
+    return jax.lax.cond(count > 0, visit, lambda out: out, out)
 
 
 def _fix_deep(ed, X, gp, vals, flag, face, u, v, order):
