@@ -95,20 +95,17 @@ def load_cages(which):
     spot = ccjax.read_obj(builtin_cage("spot"))
     if "spot" in which:
         cages["spot"] = ("Spot", spot)
-    if "gregory6" in which:
-        path = os.path.join(SHAPES, "catmark_gregory_test6.obj")
+    for key, name, title in (
+            ("gregory6", "catmark_gregory_test6.obj",
+             "catmark_gregory_test6 (boundary EVs, valence-2 corners)"),
+            ("car", "catmark_car.obj", "catmark_car, tags stripped (1,575 quads, 350 EVs)")):
+        if key not in which:
+            continue
+        path = os.path.join(SHAPES, name)
         if os.path.exists(path):
-            cages["gregory6"] = ("catmark_gregory_test6 (boundary EVs, valence-2 corners)",
-                                 ccjax.read_obj(path, ignore_tags=True))
+            cages[key] = (title, ccjax.read_obj(path, ignore_tags=True))
         else:
-            print(f"skipping gregory6: {path} not found")
-    if "car" in which:
-        path = os.path.join(SHAPES, "catmark_car.obj")
-        if os.path.exists(path):
-            cages["car"] = ("catmark_car, tags stripped (1,575 quads, 350 EVs)",
-                            ccjax.read_obj(path, ignore_tags=True))
-        else:
-            print(f"skipping car: {path} not found")
+            print(f"skipping {key}: {path} not found")
     if "spot2" in which:
         cages["spot2"] = ("Spot refined twice", ccjax.refine(spot, 2).cage)
     return cages

@@ -77,9 +77,8 @@ class LimitStencils:
         """{name: (Q, 3) NumPy array} for control points X (V, 3)."""
         s = self.surface
         X = s._check_control_points(X)
-        vals, _ = s._run(X, self.face, self.u, self.v, self.order)
-        vals = np.asarray(vals)
-        return {k: vals[:, i] for i, k in enumerate(self.names)}
+        e = s._evaluate(X, self.face, self.u, self.v, self.order)
+        return {k: np.asarray(getattr(e, k)) for k in self.names}
 
     @property
     def matrices(self) -> dict:
@@ -304,12 +303,6 @@ class Surface:
         return face.astype(jnp.int32), u, v
 
     # -- evaluation --------------------------------------------------------------------
-    def _run(self, X, face, u, v, order):
-        """(vals, normal) of the engine at checked queries (see ``_evaluate``)."""
-        e = self._evaluate(X, face, u, v, order)
-        vals = jnp.stack([getattr(e, k) for k in _FIELDS[: (1, 3, 6)[order]]], axis=1)
-        return vals, (e.normal if order >= 1 else jnp.zeros_like(e.position))
-
     def _evaluate(self, X, face, u, v, order) -> LimitEvaluation:
         """The engine at checked queries, packed inside the jitted call. Concrete batches
         below PAD_BELOW queries are padded to a few sizes (few compilations); larger ones

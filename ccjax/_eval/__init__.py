@@ -12,7 +12,6 @@ Layers, bottom up:
 """
 
 from .data import EngineData, build_engine_data
-from .engine import evaluate, evaluate_jit, limit_points, points, query_weights
+from .engine import evaluate, evaluate_jit, points, query_weights
 
-__all__ = ["EngineData", "build_engine_data", "evaluate", "evaluate_jit", "limit_points", "points",
-           "query_weights"]
+__all__ = ["EngineData", "build_engine_data", "evaluate", "evaluate_jit", "points", "query_weights"]

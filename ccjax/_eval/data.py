@@ -72,10 +72,6 @@ class EngineData(eqx.Module):
     kmax: int = eqx.field(static=True)
     backend: str = eqx.field(static=True, default="xla")  # kernel: 'xla' or 'native'
 
-    @property
-    def num_ptex(self) -> int:
-        return self.cell_f.shape[0] // (self.grid * self.grid)
-
 
 def level_stencils(table, L: int) -> np.ndarray:
     """(L, 3, 16, K) float64: S_(n,k) = G_k J^(n-1) T^-1 with the lambda = 1 term removed."""

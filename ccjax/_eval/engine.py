@@ -63,11 +63,6 @@ def build_grids(ed: EngineData, X):
     return jnp.concatenate(parts, axis=0), lp, gp
 
 
-def limit_points(ed: EngineData, X):
-    """(E, 3) limit point of the extraordinary vertex of every eigen leaf (sorted order)."""
-    return build_grids(ed, X)[1]
-
-
 def _vertex_normals(ed, gp, dtype):
     """(E, 3) unnormalised limit normal at the vertex of every eigen leaf (leaf frame)."""
     out = []
@@ -259,13 +254,7 @@ def query_weights(ed: EngineData, face, u, v, order: int, dtype):
         m = jnp.maximum(x0, x1)
         near = ~(m >= 2.0 ** (-L))
         at_v = ~(m >= 2.0 ** (1 - cap))
-        n = jnp.clip(_k.level_of(jnp.where(near, 1.0, m)), 1, L)
-        scale = _k.pow2(n - 1, dtype)
-        us, vs = x0 * scale, x1 * scale
-        hu, hv = us >= 0.5, vs >= 0.5
-        k = jnp.where(hu & ~hv, 0, jnp.where(hu & hv, 1, 2))
-        s = jnp.where(hu, 2.0 * us - 1.0, 2.0 * us)
-        t = jnp.where(hv, 2.0 * vs - 1.0, 2.0 * vs)
+        n, scale, k, s, t = _k.subpatch(x0, x1, ~near, L, dtype)
         b = patch_weights(s, t, order).astype(dtype)  # (nd, 16)
         rows = ed.cfg_sbase[cfg] + (((n - 1) * 3 + k) * 16 + jnp.arange(16))[:, None] * Kc + colc
         St = jnp.where(valid, ed.stencil_flat[rows].astype(dtype), 0.0)  # (16, S)

@@ -50,6 +50,23 @@ def level_of(m):
     return 1 - e + (mant == 0.5).astype(e.dtype)
 
 
+def subpatch(x0, x1, use, levels, dtype):
+    """Level n (1..levels, from max(x0, x1) where ``use``, else 1), the scale 2^(n - 1), the
+    sub-patch k (0, 1, 2 for the paper's 1, 2, 3) and its parameters (s, t) of an eigen
+    leaf's frame coordinates."""
+    m = jnp.maximum(x0, x1)
+    n = jnp.clip(level_of(jnp.where(use, m, 1.0)), 1, levels)
+    scale = pow2(n - 1, dtype)
+    us = x0 * scale
+    vs = x1 * scale
+    hu = us >= 0.5
+    hv = vs >= 0.5
+    k = jnp.where(hu & ~hv, 0, jnp.where(hu & hv, 1, 2))
+    s = jnp.where(hu, 2.0 * us - 1.0, 2.0 * us)
+    t = jnp.where(hv, 2.0 * vs - 1.0, 2.0 * vs)
+    return n, scale, k, s, t
+
+
 def frame(cell_f, cell_i, face, u, v, grid):
     """(kind, index, A (Q, 4), x0, x1) of every query: its leaf and leaf-frame coordinates."""
     g = grid
@@ -81,15 +98,9 @@ def _block(cell_f, cell_i, grids, lp, face, u, v, grid, levels, num_regular, ord
     near = is_e & ~(m >= 2.0 ** (-L))  # NaN-safe: m < 2^-L or not a number
     at_v = is_e & ~(m >= 2.0 ** (1 - n_cap(dtype)))
     flag = jnp.where(at_v, 2, jnp.where(near, 1, 0)).astype(jnp.int32)
-    n = jnp.clip(level_of(jnp.where(near | ~is_e, 1.0, m)), 1, L)
-    scale = pow2(n - 1, dtype)
-    us = x0 * scale
-    vs = x1 * scale
-    hu = us >= 0.5
-    hv = vs >= 0.5
-    k = jnp.where(hu & ~hv, 0, jnp.where(hu & hv, 1, 2))
-    s = jnp.where(is_e, jnp.where(hu, 2.0 * us - 1.0, 2.0 * us), x0)
-    t = jnp.where(is_e, jnp.where(hv, 2.0 * vs - 1.0, 2.0 * vs), x1)
+    n, scale, k, se, te = subpatch(x0, x1, ~(near | ~is_e), L, dtype)
+    s = jnp.where(is_e, se, x0)
+    t = jnp.where(is_e, te, x1)
     gid = jnp.where(is_e, num_regular + (li * L + (n - 1)) * 3 + k, li)
     ds = jnp.where(is_e, 2.0 * scale, 1.0)  # d(leaf frame)/d(sub-patch frame)
     keep = (~near).astype(dtype)  # zero grid contribution at / near the vertex
