@@ -19,3 +19,21 @@ def check_points(pts, what="points"):
         raise ValueError(f"{what}: point {bad[0]} = {pts[bad[0]].tolist()} is not finite "
                          f"(NaN or infinite coordinates; {bad.size} such points)")
     return pts
+
+
+def safe_norm(a, axis=-1):
+    """Euclidean norm along ``axis`` without overflow or underflow (NumPy, float64):
+    each vector is divided by its largest |entry| before squaring."""
+    a = np.asarray(a, np.float64)
+    m = np.max(np.abs(a), axis=axis, keepdims=True)
+    ms = np.where(m > 0, m, 1.0)
+    return np.squeeze(m, axis) * np.sqrt(np.sum((a / ms) ** 2, axis=axis))
+
+
+def pow2_scale(*arrays) -> float:
+    """A power of two near the largest |entry| of the arrays (1.0 if all are zero): dividing
+    by it is exact in binary floating point and brings the data to O(1)."""
+    m = max((float(np.max(np.abs(a))) if np.size(a) else 0.0) for a in arrays)
+    if not (m > 0 and np.isfinite(m)):
+        return 1.0
+    return float(np.ldexp(1.0, int(np.frexp(m)[1])))

@@ -77,9 +77,17 @@ def _dot(a, b):
     return jnp.sum(a * b, axis=-1)
 
 
+def _length(a):
+    """|a| along the last axis without overflow or underflow (scaled by the largest entry)."""
+    m = jnp.max(jnp.abs(a), axis=-1)
+    ms = jnp.where(m > 0, m, 1.0)
+    return m * jnp.sqrt(jnp.sum((a / ms[..., None]) ** 2, axis=-1))
+
+
 def curvature_from_derivatives(du, dv, duu, duv, dvv, normal=None):
     """(k1, k2, H, K, d1, d2, n) from ptex derivatives (..., 3) (pure jnp; jit / grad safe)."""
-    s = jnp.maximum(jnp.linalg.norm(du, axis=-1), jnp.linalg.norm(dv, axis=-1))
+    # scale-free: divide by the largest tangent entry (no squares before the division)
+    s = jnp.maximum(jnp.max(jnp.abs(du), axis=-1), jnp.max(jnp.abs(dv), axis=-1))
     ok = s > 0
     s = jnp.where(ok, s, 1.0)[..., None]
     du, dv = du / s, dv / s
@@ -104,7 +112,7 @@ def curvature_from_derivatives(du, dv, duu, duv, dvv, normal=None):
     wb = jnp.stack([N - k1 * G, -(M - k1 * F)], -1)
     va = wa[..., :1] * du + wa[..., 1:] * dv
     vb = wb[..., :1] * du + wb[..., 1:] * dv
-    la, lb = jnp.linalg.norm(va, axis=-1), jnp.linalg.norm(vb, axis=-1)
+    la, lb = _length(va), _length(vb)
     vec = jnp.where((la >= lb)[..., None], va, vb)
     lv = jnp.maximum(la, lb)
     umbilic = (k1 - k2) <= 1e-10 * (jnp.abs(k1) + jnp.abs(k2)) + jnp.finfo(du.dtype).tiny

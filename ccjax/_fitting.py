@@ -62,7 +62,7 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
-from ._checks import check_points
+from ._checks import check_points, safe_norm
 from ._fit_edge import EdgeModel
 from ._eval import evaluate as evaluate_kernel, points as all_points, query_weights
 from ._project import _Local, _bucket, _pad, face_grid, project
@@ -498,6 +498,8 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
         wts = np.asarray(weights, np.float64).reshape(-1)
         if wts.shape != (M,) or not np.all(np.isfinite(wts)) or np.any(wts < 0):
             raise ValueError("weights must be M finite non-negative numbers")
+        if not np.any(wts > 0):
+            raise ValueError(f"weights are all zero: none of the {M} points would be fitted")
     options = dict(method=method, solver=solver, regularization=float(regularization),
                    max_iterations=int(max_iterations), ftol=ftol, atol=atol, cg_tol=cg_tol,
                    cg_max_iterations=cg_max_iterations, short_solve_steps=short_solve_steps,
@@ -510,9 +512,12 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
     # normalise: centre of the points' bounding box at 0, diagonal 1
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     centre = (lo + hi) / 2
-    scale = float(np.linalg.norm(hi - lo))
-    if scale <= 0:
+    scale = float(safe_norm(hi - lo))
+    if not scale > 0:
         scale = max(float(np.abs(pts).max()), 1.0)
+    if not np.isfinite(scale):  # a bounding box beyond float64's range (1e308)
+        raise ValueError(f"points span {hi - lo}: too large to fit in float64 (the bounding "
+                         f"box diagonal overflows); scale the data down")
     pn = (pts - centre) / scale
     Xn = (X0 - centre) / scale
     topo = surface.topology
@@ -565,7 +570,10 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
     dist = pr.distance * scale
     X = Xn * scale + centre
     sel = wts > 0
-    rms = float(np.sqrt(np.mean(dist[sel] ** 2))) if sel.any() else 0.0
+    rms = float(safe_norm(dist[sel]) / np.sqrt(sel.sum()))
+    if not (np.isfinite(rms) and np.all(np.isfinite(X))):
+        converged = False
+        message = f"failed: non-finite residual or control points (after: {message})"
     return FitResult(
         control_points=X, cage=surface.cage.with_vertices(X), face=pr.face, u=pr.u, v=pr.v,
         distance=dist, rms=rms, max_distance=float(dist[sel].max()) if sel.any() else 0.0,

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.spatial
 
+from ._checks import check_points, pow2_scale, safe_norm
 from ._eval import evaluate as evaluate_kernel
 from ._walk import walk, walk_tables
 
@@ -64,7 +65,7 @@ class _Local:
                             jnp.asarray(_pad(pts, size), X.dtype))
         self.pos, self.tu, self.tv, self.normal, self.hr = (np.array(a[:n], np.float64) for a in out)
         r = self.pos - pts
-        self.dist = np.sqrt(np.sum(r * r, -1))
+        self.dist = safe_norm(r)
         self.g = np.stack([np.sum(self.tu * r, -1), np.sum(self.tv * r, -1)], -1)
 
     def take(self, idx):
@@ -84,7 +85,8 @@ class _Local:
         c = np.sum(self.tv * self.tv, -1)
         fa, fb, fc = a + self.hr[:, 0], b + self.hr[:, 1], c + self.hr[:, 2]
         tr = a + c
-        pd = (fa > 0) & (fc > 0) & (fa * fc - fb * fb > 1e-10 * tr * tr)
+        with np.errstate(over="ignore", invalid="ignore"):  # far points: inf -> not pd
+            pd = (fa > 0) & (fc > 0) & (fa * fc - fb * fb > 1e-10 * tr * tr)
         ha = np.where(pd, fa, a) + mu * a + 1e-14 * tr
         hb = np.where(pd, fb, b)
         hc = np.where(pd, fc, c) + mu * c + 1e-14 * tr
@@ -144,7 +146,11 @@ def initial_correspondences(surface, X, points, per_face=None):
         per_face = int(np.clip(math.ceil(math.sqrt(4.0 * M / max(surface.num_ptex, 1))), 4, 10))
     sf, su, sv, spos = surface_samples(surface, X, per_face)
     tree = scipy.spatial.cKDTree(spos)
-    _, k = tree.query(points, workers=-1)
+    d, k = tree.query(points, workers=-1)
+    far = np.flatnonzero(~np.isfinite(d) | (k >= spos.shape[0]))
+    for i in far:  # the tree's squared distance overflowed: compare scaled distances
+        r = spos - points[i]
+        k[i] = int(np.argmin(safe_norm(r / pow2_scale(r))))
     return sf[k], su[k], sv[k]
 
 
@@ -159,12 +165,14 @@ def project(surface, points, control_points=None, *, init=None, samples_per_face
     of the control points. Never flips jax_enable_x64.
     """
     X = surface._check_control_points(control_points)
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"points must have shape (Q, 3), got {pts.shape}")
-    if not np.all(np.isfinite(pts)):
-        raise ValueError("points contain NaN or infinite coordinates")
-    Q = pts.shape[0]
+    pts = check_points(points)
+    # Solve the problem divided by a power of two near the cage's largest coordinate (exact
+    # in binary floating point), so tiny or huge cages (1e-150, 1e150) are O(1); distances
+    # are taken without squaring overflow (safe_norm), so far points (1e155) are fine too.
+    s = pow2_scale(np.asarray(X))
+    if s != 1.0:
+        pts = pts / s
+        X = X / jnp.asarray(s, X.dtype)
     tables = walk_tables_ if walk_tables_ is not None else walk_tables(surface.topology)
     if init is None:
         face, u, v = initial_correspondences(surface, X, pts, samples_per_face)
@@ -175,8 +183,8 @@ def project(surface, points, control_points=None, *, init=None, samples_per_face
     v = np.asarray(v, np.float64).copy()
     loc, face, u, v, conv, it = _newton_loop(surface, X, tables, pts, face, u, v, max_iterations,
                                              tol)
-    return Projection(face=face, u=u, v=v, position=loc.pos, normal=loc.normal, distance=loc.dist,
-                      converged=conv, iterations=it)
+    return Projection(face=face, u=u, v=v, position=loc.pos * s, normal=loc.normal,
+                      distance=loc.dist * s, converged=conv, iterations=it)
 
 
 def _newton_loop(surface, X, tables, pts, face, u, v, max_iterations, tol, max_step=0.5):

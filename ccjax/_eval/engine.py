@@ -67,6 +67,10 @@ def _vertex_normals(ed, gp, dtype):
     """(E, 3) unnormalised limit normal at the vertex of every eigen leaf (leaf frame)."""
     out = []
     for g, (D, _) in zip(ed.groups, gp):
+        # the normal's direction does not depend on the scale of D: divide each leaf by its
+        # largest entry, so the cross products neither overflow nor underflow
+        m = jax.lax.stop_gradient(jnp.max(jnp.abs(D), axis=(1, 2), keepdims=True))
+        D = D / jnp.where(m > 0, m, 1.0)
         ch = jnp.einsum("si,eic->esc", g.tn.astype(dtype), D)
         wc = jnp.einsum("st,etc->esc", g.wn.astype(dtype), ch)
         out.append(jnp.sum(jnp.cross(ch, wc), axis=1))
