@@ -37,3 +37,51 @@ def pow2_scale(*arrays) -> float:
     if not (m > 0 and np.isfinite(m)):
         return 1.0
     return float(np.ldexp(1.0, int(np.frexp(m)[1])))
+
+
+def _plain(x):
+    """A number as a user wrote it: 3, 1.5, inf (no numpy repr)."""
+    if isinstance(x, (np.integer, int)):
+        return str(int(x))
+    return repr(float(x)) if np.isfinite(x) else str(float(x))
+
+
+def check_queries(face, u, v, num_ptex: int, strict: bool = True):
+    """Concrete ptex queries checked in the caller's own dtype, before any narrowing cast:
+    (face int64, u float64, v float64) NumPy arrays, or ValueError naming the first bad query
+    (its index in the batch) and how many are bad.
+
+    face: integers (any integer dtype, or floats with integral values); bool, complex,
+    string and object arrays are refused. u, v: real numbers, finite, in [0, 1] (strict)."""
+    fn, un, vn = np.asarray(face), np.asarray(u), np.asarray(v)
+    if fn.ndim != 1 or un.shape != fn.shape or vn.shape != fn.shape:
+        raise ValueError(f"face, u and v must be 1-D arrays of one length, got shapes "
+                         f"{fn.shape}, {un.shape}, {vn.shape}")
+    if fn.dtype == bool or not (np.issubdtype(fn.dtype, np.integer)
+                                or np.issubdtype(fn.dtype, np.floating)):
+        raise ValueError(f"face must hold integer ptex ids, got dtype {fn.dtype}")
+    if np.issubdtype(fn.dtype, np.floating):
+        bad = np.flatnonzero(~np.isfinite(fn) | (fn != np.round(fn)))
+        if bad.size:
+            raise ValueError(f"query {bad[0]}: face id {_plain(fn[bad[0]])} is not an integer "
+                             f"({bad.size} such queries)")
+    bad = np.flatnonzero((fn < 0) | (fn >= num_ptex))
+    if bad.size:
+        raise ValueError(f"query {bad[0]}: face id {_plain(fn[bad[0]])} is out of range "
+                         f"0..{num_ptex - 1} ({bad.size} such queries)")
+    out = []
+    for name, a in (("u", un), ("v", vn)):
+        if a.dtype == bool or not (np.issubdtype(a.dtype, np.floating)
+                                   or np.issubdtype(a.dtype, np.integer)):
+            raise ValueError(f"{name} must hold real numbers, got dtype {a.dtype}")
+        bad = np.flatnonzero(~np.isfinite(a))
+        if bad.size:
+            raise ValueError(f"query {bad[0]}: {name} = {_plain(a[bad[0]])} is not finite "
+                             f"({bad.size} such queries)")
+        if strict:
+            bad = np.flatnonzero((a < 0) | (a > 1))
+            if bad.size:
+                raise ValueError(f"query {bad[0]}: {name} = {_plain(a[bad[0]])} is outside "
+                                 f"[0, 1] ({bad.size} such queries)")
+        out.append(a.astype(np.float64))
+    return fn.astype(np.int64), out[0], out[1]

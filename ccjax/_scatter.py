@@ -186,9 +186,7 @@ class Samples:
 def samples_at(surface, face, u, v, control_points=None) -> Samples:
     """A ``Samples`` at given ptex queries (checked like ``Surface.evaluate``)."""
     X = surface._check_control_points(control_points)
-    f, uu, vv = surface._check_queries(np.asarray(face), np.asarray(u, np.float64),
-                                       np.asarray(v, np.float64))
-    f, uu, vv = np.asarray(f), np.asarray(uu), np.asarray(vv)
+    f, uu, vv = surface._check_queries(face, u, v, host=True)
     vals, nrm = evaluate_chunked(surface, X, f, uu, vv, order=1)
     return _make_samples(f, uu, vv, vals, nrm)
 

@@ -10,6 +10,7 @@ import numpy as np
 import scipy.sparse
 
 from ._cage import Cage, CageError
+from ._checks import check_queries
 from ._eval import build_engine_data
 from ._eval import engine as _engine
 from ._evaluate import surface_data
@@ -253,40 +254,15 @@ class Surface:
             X = X.astype(jnp.result_type(float))
         return X
 
-    def _check_queries(self, face, u, v, strict=True):
+    def _check_queries(self, face, u, v, strict=True, host=False):
         """Checked (face int32, u, v): concrete queries are checked in their own dtype
-        (float64 / int64 as given) before any cast, traced ones through equinox.error_if."""
+        (float64 / int64 as given) before any cast (``_checks.check_queries``), traced ones
+        through equinox.error_if. host: return concrete queries as NumPy (int64, float64)."""
         P = self.num_ptex
         if _is_concrete(face, u, v):
-            fn, un, vn = np.asarray(face), np.asarray(u), np.asarray(v)
-            if fn.ndim != 1 or un.shape != fn.shape or vn.shape != fn.shape:
-                raise ValueError(f"face, u and v must be 1-D arrays of one length, got shapes "
-                                 f"{fn.shape}, {un.shape}, {vn.shape}")
-            if fn.dtype == bool or not (np.issubdtype(fn.dtype, np.integer)
-                                        or np.issubdtype(fn.dtype, np.floating)):
-                raise ValueError(f"face must hold integer ptex ids, got dtype {fn.dtype}")
-            if np.issubdtype(fn.dtype, np.floating):
-                bad = np.flatnonzero(~np.isfinite(fn) | (fn != np.round(fn)))
-                if bad.size:
-                    raise ValueError(f"query {bad[0]}: face id {fn[bad[0]]!r} is not an integer "
-                                     f"({bad.size} such queries)")
-            bad = np.flatnonzero((fn < 0) | (fn >= P))
-            if bad.size:
-                raise ValueError(f"query {bad[0]}: face id {fn[bad[0]]} is out of range 0..{P - 1}"
-                                 f" ({bad.size} such queries)")
-            for name, a in (("u", un), ("v", vn)):
-                if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)) \
-                        or a.dtype == bool:
-                    raise ValueError(f"{name} must hold real numbers, got dtype {a.dtype}")
-                bad = np.flatnonzero(~np.isfinite(a))
-                if bad.size:
-                    raise ValueError(f"query {bad[0]}: {name} = {a[bad[0]]} is not finite "
-                                     f"({bad.size} such queries)")
-                if strict:
-                    bad = np.flatnonzero((a < 0) | (a > 1))
-                    if bad.size:
-                        raise ValueError(f"query {bad[0]}: {name} = {float(a[bad[0]])!r} is outside "
-                                         f"[0, 1] ({bad.size} such queries)")
+            fn, un, vn = check_queries(face, u, v, P, strict)
+            if host:
+                return fn, un, vn
             return jnp.asarray(fn.astype(np.int32)), jnp.asarray(un), jnp.asarray(vn)
         face, u, v = jnp.asarray(face), jnp.asarray(u), jnp.asarray(v)
         if face.ndim != 1 or u.shape != face.shape or v.shape != face.shape:
@@ -375,6 +351,5 @@ class Surface:
         """Sparse weights over the cage vertices at fixed queries (see LimitStencils)."""
         if order not in (0, 1, 2):
             raise ValueError(f"order must be 0, 1 or 2, got {order!r}")
-        face, u, v = self._check_queries(np.asarray(face), np.asarray(u, np.float64),
-                                         np.asarray(v, np.float64))
+        face, u, v = self._check_queries(face, u, v, host=True)
         return LimitStencils(self, face, u, v, order)

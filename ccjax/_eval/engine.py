@@ -86,8 +86,78 @@ def _chat_flat(ed, gp, dtype):
     return jnp.concatenate(out, axis=0)
 
 
+def _unit_inf(a):
+    m = jax.lax.stop_gradient(jnp.max(jnp.abs(a)))
+    return a / jnp.where(m > 0, m, 1.0)
+
+
+def _eigen_normal_raw(a, b, ch):
+    """Unit du x dv of du = a . ch, dv = b . ch (a, b: (K,) leaf-frame derivative
+    coefficients of the eigen-coordinates ch (K, 3); a[0] = b[0] = 0).
+
+    Written as J12 (ch1 x ch2) + aL x bR + aR x bL + aR x bR, with aL, bL the parts on
+    the two leading eigen-coordinates and J12 = a1 b2 - a2 b1: the pair term that cancels
+    when du and dv are nearly (anti)parallel (at a boundary vertex of valence 2) is formed
+    from the coefficients, never as the difference of two rounded cross products. Every
+    input is scaled by its largest entry first (the direction does not depend on it).
+    """
+    a, b, ch = _unit_inf(a), _unit_inf(b), _unit_inf(ch)
+    aL = a[1] * ch[1] + a[2] * ch[2]
+    bL = b[1] * ch[1] + b[2] * ch[2]
+    aR = a[3:] @ ch[3:]
+    bR = b[3:] @ ch[3:]
+    j12 = a[1] * b[2] - a[2] * b[1]
+    m = (j12 * jnp.cross(ch[1], ch[2]) + jnp.cross(aL, bR) + jnp.cross(aR, bL)
+         + jnp.cross(aR, bR))
+    return _direction(_unit_inf(m))
+
+
+@jax.custom_vjp
+def _direction(m):
+    """m / |m| (0 for m = 0), whose pullback projects the cotangent with a triple product,
+    n x (ct x n) / |m|: no 1 - n_k^2 cancellation when the cotangent is nearly along n."""
+    return _direction_fwd(m)[0]
+
+
+def _direction_fwd(m):
+    r = jnp.sqrt(jnp.sum(m * m))
+    ok = r > 0
+    rs = jnp.where(ok, r, 1.0)
+    n = jnp.where(ok, m / rs, 0.0)
+    return n, (n, rs)
+
+
+def _direction_bwd(res, ct):
+    n, rs = res
+    return (jnp.cross(n, jnp.cross(ct, n)) / rs,)
+
+
+_direction.defvjp(_direction_fwd, _direction_bwd)
+
+
+@jax.custom_jvp
+def _eigen_normal(a, b, ch):
+    return _eigen_normal_raw(a, b, ch)
+
+
+@_eigen_normal.defjvp
+def _eigen_normal_jvp(primals, tangents):
+    """Forward mode through the normal's Jacobian rows taken in reverse mode: near an
+    extraordinary vertex du and dv's tangents are 2^n times du and dv, and their part
+    along the normal, which the normalisation removes, is formed before it is removed in
+    plain forward mode (an error of ~2^n eps); the pullback of a unit cotangent projects
+    first, so forward and reverse mode give the same numbers."""
+    n, pull = jax.vjp(_eigen_normal_raw, *primals)
+    eye = jnp.eye(3, dtype=n.dtype)
+    rows = jax.vmap(pull)(eye)  # each (3, ...) like a, b, ch
+    dn = sum(jnp.tensordot(r, t, axes=t.ndim) if t.ndim else r * t
+             for r, t in zip(rows, tangents))
+    return n, dn
+
+
 def _exact(ed, chat, face, u, v, order):
-    """(B, nd, 3) exact eigen-expansion values of eigen-leaf queries (any depth)."""
+    """Exact eigen-expansion values of eigen-leaf queries (any depth): (vals (B, nd, 3),
+    normal (B, 3) for order >= 1, else None)."""
     dtype = chat.dtype
     kind, li, A, x0, x1 = _k.frame(ed.cell_f, ed.cell_i, face, u, v, ed.grid)
     K = ed.kmax
@@ -96,7 +166,13 @@ def _exact(ed, chat, face, u, v, order):
     def one(li, A, x0, x1):
         c, _ = _eigen_coefficients(ed, li, jnp.stack([x0, x1]), order, dtype)
         rows = jnp.minimum(ed.chat_base[li] + jnp.arange(K), last)
-        return _chain(c @ chat[rows], A.reshape(2, 2), order)
+        ch = chat[rows]
+        vals = _chain(c @ ch, A.reshape(2, 2), order)
+        if order == 0:
+            return vals, None
+        ch = ch * (jnp.arange(K) < ed.cfg_K[ed.eig_cfg[li]])[:, None]  # this leaf's rows
+        sign = jnp.sign(A[0] * A[3] - A[1] * A[2])  # du x dv = det(A) (dx0 x dx1)
+        return vals, sign * _eigen_normal(c[1], c[2], ch)
 
     return jax.vmap(one)(jnp.where(kind == 1, li, 0), A, x0, x1)
 
@@ -142,12 +218,26 @@ def _patch_deep(deep, out, exact, kmax):
     return jax.lax.cond(count > 0, visit, lambda out: out, out)
 
 
-def _fix_deep(ed, X, gp, vals, flag, face, u, v, order):
+def _deep_flags(ed, flag, face, u, v):
+    """flag with the queries of boundary valence-2 leaves deeper than CORNER_LEVELS set to
+    1 (exact expansion: its normal does not cancel there; see data.CORNER_LEVELS)."""
+    if not ed.corners:
+        return flag
+    kind, li, _, x0, x1 = _k.frame(ed.cell_f, ed.cell_i, face, u, v, ed.grid)
+    below = jnp.maximum(x0, x1) < ed.cfg_deep[ed.eig_cfg[jnp.where(kind == 1, li, 0)]]
+    return jnp.where((flag == 0) & (kind == 1) & below, 1, flag)
+
+
+def _fix_deep(ed, X, gp, vals, normal, flag, face, u, v, order):
+    """(vals, normal) with the deep queries (flag 1) replaced by the exact expansion."""
     def exact(sel):
         chat = _chat_flat(ed, gp, X.dtype)
-        return _exact(ed, chat, face[sel], u[sel], v[sel], order)
+        out = _exact(ed, chat, face[sel], u[sel], v[sel], order)
+        return out if order else out[0]
 
-    return _patch_deep(flag == 1, vals, exact, ed.kmax)
+    if order == 0:
+        return _patch_deep(flag == 1, vals, exact, ed.kmax), normal
+    return _patch_deep(flag == 1, (vals, normal), exact, ed.kmax)
 
 
 def unit_normals(du, dv):
@@ -207,13 +297,13 @@ def evaluate(ed: EngineData, X, face, u, v, order: int, backend: str | None = No
     grids, lp, gp = build_grids(ed, X)
     vals, flag = _kernel_fn(backend)(ed.cell_f, ed.cell_i, grids, lp, face, u, v, grid=ed.grid,
                                      levels=ed.levels, num_regular=ed.num_regular, order=order)
+    normal = (unit_normals(vals[:, 1], vals[:, 2]) if order else
+              jnp.zeros((face.shape[0], 3), dtype))
     if ed.num_eigen:
-        vals = _fix_deep(ed, X, gp, vals, flag, face, u, v, order)
-    if order == 0:
-        return vals, jnp.zeros((face.shape[0], 3), dtype)
-    normal = unit_normals(vals[:, 1], vals[:, 2])
-    if ed.num_eigen:
-        normal = _at_vertex_normals(ed, gp, normal, flag, face, u, v, dtype)
+        flag = _deep_flags(ed, flag, face, u, v)
+        vals, normal = _fix_deep(ed, X, gp, vals, normal, flag, face, u, v, order)
+        if order:
+            normal = _at_vertex_normals(ed, gp, normal, flag, face, u, v, dtype)
     return vals, normal
 
 
