@@ -6,17 +6,26 @@ as face-varying UVs (``Cage.uvs`` / ``Cage.face_uvs``) and written back.
 
 What :func:`read_obj` understands
 ---------------------------------
-* ``v x y z [w]`` -- the first three numbers are the position; a fourth (w)
-  or extra colour components (``v x y z r g b``) are ignored.
-* ``vt u [v [w]]`` -- the first two numbers are kept (``v`` defaults to 0).
+* ``v x y z``, ``v x y z w`` or ``v x y z r g b`` (3, 4 or 6 numbers) -- the
+  first three are the position; the weight w or the vertex colour is ignored.
+  Any other count, or a token that is not a number, is refused.
+* ``vt u [v [w]]`` (1 to 3 numbers) -- the first two are kept (``v`` defaults
+  to 0).
+* Numbers are plain ASCII decimal or scientific notation (``-1``, ``.5``,
+  ``2.5e-3``); ``nan`` / ``inf`` are read only to be refused as non-finite.
+  What Python's ``float`` / ``int`` accept beyond that (``1_0``, non-ASCII
+  digits, surrounding Unicode spaces) is refused.  Tokens are separated by
+  spaces and tabs only.
 * ``f`` with corner tokens ``i``, ``i/t``, ``i//n`` or ``i/t/n``; indices are
   1-based, negative indices count back from the last ``v`` / ``vt`` defined
   before the face.  Positive indices may refer to vertices defined later in
   the file.  Normal indices are checked to be integers and otherwise ignored.
 * Silently skipped: comments (``#`` to the end of a line), blank lines,
   ``vn``, ``vp``, ``o``, ``g``, ``s``, ``usemtl``, ``mtllib``, ``l`` (polylines)
-  and ``p`` (points).  Lines ending with ``\\`` continue on the next line.
-  CRLF / CR line endings and a UTF-8 byte-order mark are fine.
+  and ``p`` (points).  Lines ending with ``\\`` continue on the next line (as
+  the OBJ specification says; errors name the first physical line).  Lines
+  end at ``\\n``, ``\\r\\n`` or ``\\r`` only (never at form feeds, U+2028 and
+  the other breaks of ``str.splitlines``); a UTF-8 byte-order mark is fine.
 * OpenSubdiv tag lines (``t crease ...``, ``t corner ...``, ``t hole ...``,
   ``t interpolateboundary ...``, ...) are refused, since sharpness, creases,
   corners and holes are not supported yet -- unless ``ignore_tags=True``, in
@@ -32,6 +41,7 @@ starts with ``"<path>, line <n>: "`` (1-based line) and says what is wrong.
 
 import errno
 import os
+import re
 import secrets
 import warnings
 from pathlib import Path
@@ -50,6 +60,21 @@ class _CageFileNotFoundError(CageError, FileNotFoundError):
     """A missing cage file: both a CageError and a FileNotFoundError."""
 
 
+# The only line breaks: str.splitlines would also break at \x0b, \x0c, \x1c-\x1e, \x85, U+2028...
+_LINE_BREAK = re.compile(r"\r\n|\r|\n")
+_LINE_BREAK_BYTES = re.compile(rb"\r\n|\r|\n")
+# Characters a 'v' / 'vt' / 'f' line may hold (keyword included); anything else is looked at
+# token by token (nan / inf are allowed there, to be refused as non-finite with their vertex).
+_PLAIN = {"v": re.compile(r"[^0-9+\-.eEv \t]"), "vt": re.compile(r"[^0-9+\-.eEvt \t]"),
+          "f": re.compile(r"[^0-9+\-/f \t]")}
+_FLOAT = re.compile(r"[+-]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?|nan|inf|infinity)",
+                    re.IGNORECASE)
+_INT = re.compile(r"[+-]?[0-9]+")
+# numbers a 'v' / 'vt' line may have, and what they are
+_COUNTS = {"v": ((3, 4, 6), "3 (x y z), 4 (x y z w) or 6 (x y z r g b)"),
+           "vt": ((1, 2, 3), "1 to 3 (u [v [w]])")}
+
+
 def _where(path, lineno):
     return f"{path}, line {lineno}"
 
@@ -59,7 +84,7 @@ def _numbered_lines(text):
 
     A continued statement gets the number of its first physical line.
     """
-    lines = text.splitlines()
+    lines = _LINE_BREAK.split(text)
     if "\\" not in text:
         return enumerate(lines, 1)
     out = []
@@ -69,7 +94,7 @@ def _numbered_lines(text):
         hash_at = line.find("#")
         if hash_at >= 0:
             line = line[:hash_at]
-        stripped = line.rstrip()
+        stripped = line.rstrip(" \t")
         if pending is None:
             start = no
             pending = ""
@@ -83,13 +108,44 @@ def _numbered_lines(text):
     return out
 
 
-def _bad_number(path, no, key, parts, numeric, what):
-    for tok in parts[1:numeric + 1] if numeric else parts[1:]:
-        try:
-            float(tok)
-        except ValueError:
+def _strange_character(path, no, key, line):
+    """CageError for a character outside printable ASCII on a 'v' / 'vt' / 'f' line, or None."""
+    for ch in line:
+        if not (" " <= ch <= "~" or ch == "\t"):
+            return CageError(f"{_where(path, no)}: unexpected character {ascii(ch)} in a "
+                             f"'{key}' statement (only ASCII numbers, spaces and tabs belong there)")
+    return None
+
+
+def _bad_number(path, no, key, parts, what):
+    """CageError for the first token of a 'v' / 'vt' line that is not a plain number, or None."""
+    for tok in parts[1:]:
+        if not _FLOAT.fullmatch(tok):
             return CageError(f"{_where(path, no)}: bad number {tok!r} in {what} ('{key}' statement)")
-    return CageError(f"{_where(path, no)}: bad number in {what} ('{key}' statement)")
+    return None
+
+
+def _numbers(path, no, key, line, parts, what):
+    """The numbers of a 'v' / 'vt' line, checked for syntax and count (CageError)."""
+    if _PLAIN[key].search(line):
+        err = _strange_character(path, no, key, line) or _bad_number(path, no, key, parts, what)
+        if err is not None:
+            raise err
+    try:
+        values = [float(tok) for tok in parts[1:]]
+    except ValueError:
+        raise _bad_number(path, no, key, parts, what) or CageError(
+            f"{_where(path, no)}: bad number in {what} ('{key}' statement)") from None
+    counts, words = _COUNTS[key]
+    if len(values) not in counts:
+        if key == "v" and len(values) < 3:
+            msg = f"a vertex needs 3 coordinates, this 'v' line has {len(values)}"
+        elif key == "vt" and not values:
+            msg = "a 'vt' line needs at least 1 coordinate"
+        else:
+            msg = f"a '{key}' line has {words} numbers, this one has {len(values)}"
+        raise CageError(f"{_where(path, no)}: {msg}")
+    return values
 
 
 def _face_token_error(path, no, parts):
@@ -101,12 +157,9 @@ def _face_token_error(path, no, parts):
         for kind, piece in zip(("vertex", "texture", "normal"), pieces):
             if kind == "vertex" and piece == "":
                 return CageError(f"{_where(path, no)}: face corner {tok!r} has no vertex index")
-            if piece != "":
-                try:
-                    int(piece)
-                except ValueError:
-                    return CageError(f"{_where(path, no)}: bad {kind} index {piece!r} "
-                                     f"in face corner {tok!r}")
+            if piece != "" and not _INT.fullmatch(piece):
+                return CageError(f"{_where(path, no)}: bad {kind} index {piece!r} "
+                                 f"in face corner {tok!r}")
     return CageError(f"{_where(path, no)}: bad face statement")
 
 
@@ -122,7 +175,7 @@ def _read_text(path):
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as e:
-        lineno = data.count(b"\n", 0, e.start) + 1
+        lineno = len(_LINE_BREAK_BYTES.findall(data, 0, e.start)) + 1
         raise CageError(f"{_where(path, lineno)}: the file is not valid UTF-8 text "
                         f"(byte {data[e.start]:#04x} at offset {e.start})") from None
 
@@ -149,9 +202,11 @@ def read_obj(path, *, ignore_tags: bool = False) -> Cage:
 
     Raises:
         CageError: on a missing / unreadable file (a missing one is also a
-            FileNotFoundError), non-UTF-8 bytes, a bad number, a ``v`` line
-            with fewer than 3 or a ``vt`` line with no coordinates, nan / inf
-            coordinates, a face with fewer than 3 corners or fewer than 3
+            FileNotFoundError), non-UTF-8 bytes, a bad number (anything but
+            plain ASCII decimal / scientific notation) or a character other
+            than printable ASCII and tabs on a ``v`` / ``vt`` / ``f`` line, a
+            ``v`` line with other than 3, 4 or 6 numbers or a ``vt`` line with
+            other than 1 to 3, nan / inf coordinates, a face with fewer than 3 corners or fewer than 3
             distinct vertices, a vertex / uv index of 0 or out of range
             (positive or negative), a malformed corner token, faces that mix
             corners with and without ``vt`` indices (within a face or between
@@ -190,6 +245,9 @@ def read_obj(path, *, ignore_tags: bool = False) -> Cage:
                 continue
             key = parts[0]
             if key == "f":
+                if _PLAIN["f"].search(line):
+                    raise (_strange_character(path, no, key, line)
+                           or _face_token_error(path, no, parts))
                 n = len(parts) - 1
                 if n < 3:
                     raise CageError(f"{_where(path, no)}: a face needs at least 3 corners, "
@@ -198,7 +256,7 @@ def read_obj(path, *, ignore_tags: bool = False) -> Cage:
                     split = [tok.split("/") for tok in parts[1:]]
                     for s in split:
                         if len(s) > 3 or s[0] == "" or (len(s) == 3 and s[2] != "" and not
-                                                        s[2].lstrip("+-").isdigit()):
+                                                        _INT.fullmatch(s[2])):
                             raise _face_token_error(path, no, parts)
                     has_vt = [len(s) > 1 and s[1] != "" for s in split]
                     vt_here = has_vt[0]
@@ -224,16 +282,15 @@ def read_obj(path, *, ignore_tags: bool = False) -> Cage:
                 face_nt.append(n_vt)
                 face_lines.append(no)
             elif key == "v":
-                if len(parts) < 4:
-                    raise CageError(f"{_where(path, no)}: a vertex needs 3 coordinates, "
-                                    f"this 'v' line has {len(parts) - 1}")
-                coords.extend(map(float, parts[1:4]))
+                if len(parts) == 4 and not _PLAIN["v"].search(line):  # the common case, fast
+                    coords.extend(map(float, parts[1:]))
+                else:
+                    coords.extend(_numbers(path, no, key, line, parts, "vertex coordinates")[:3])
                 n_v += 1
             elif key == "vt":
-                if len(parts) < 2:
-                    raise CageError(f"{_where(path, no)}: a 'vt' line needs at least 1 coordinate")
-                uv_coords.append(float(parts[1]))
-                uv_coords.append(float(parts[2]) if len(parts) > 2 else 0.0)
+                values = _numbers(path, no, key, line, parts, "texture coordinates")
+                uv_coords.append(values[0])
+                uv_coords.append(values[1] if len(values) > 1 else 0.0)
                 n_vt += 1
             elif key in _SILENT:
                 continue
@@ -251,10 +308,10 @@ def read_obj(path, *, ignore_tags: bool = False) -> Cage:
     except CageError:
         raise
     except ValueError:
-        if key == "v":
-            raise _bad_number(path, no, key, parts, 3, "vertex coordinates") from None
-        if key == "vt":
-            raise _bad_number(path, no, key, parts, 2, "texture coordinates") from None
+        if key in ("v", "vt"):
+            what = "vertex coordinates" if key == "v" else "texture coordinates"
+            raise (_bad_number(path, no, key, parts, what) or CageError(
+                f"{_where(path, no)}: bad number in {what} ('{key}' statement)")) from None
         raise _face_token_error(path, no, parts) from None
 
     if skipped:

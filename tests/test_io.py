@@ -282,6 +282,29 @@ MALFORMED = [
     (TRI + "vt 0 0\nf 1/1 2/x 3/1\n", 5, r"bad texture index 'x'"),
     (TRI + "f 1//n 2//1 3//1\n", 4, r"bad normal index 'n'"),
     (TRI + "f /1 2 3\n", 4, r"has no vertex index"),
+    # strict syntax (issue 14): what float() / int() accept beyond plain ASCII numbers
+    ("v 0 0 0\nv 1_0 0 0\nv 0 1 0\nf 1 2 3\n", 2, r"bad number '1_0' in vertex coordinates"),
+    ("v 0 0 0\nv \uff11 0 0\nv 0 1 0\nf 1 2 3\n", 2, r"unexpected character '\\uff11'"),
+    ("v 0 0 0\nv 0x1p3 0 0\nv 0 1 0\nf 1 2 3\n", 2, r"bad number '0x1p3'"),
+    (TRI + "f 1 1_0 3\n", 4, r"bad vertex index '1_0'"),
+    (TRI + "f 1 \uff12 3\n", 4, r"unexpected character '\\uff12'"),
+    (TRI + "vt 0 0\nf 1/1 2/1 3/1/+-1\n", 5, r"bad normal index '\+-1'"),
+    (TRI + "f 1 2 3\u20284\n", 4, r"unexpected character '\\u2028'"),
+    (TRI + "f 1 2 3\x0b4\n", 4, r"unexpected character '\\x0b'"),
+    ("v 0 0 0\x1c\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", 1, r"unexpected character '\\x1c'"),
+    # trailing garbage and wrong counts
+    ("v 0 0 0 GARBAGE\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", 1, r"bad number 'GARBAGE'"),
+    ("v 0 0 0 1 1\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", 1,
+     r"'v' line has 3 \(x y z\), 4 \(x y z w\) or 6 \(x y z r g b\) numbers, this one has 5"),
+    ("v 0 0 0 1 1 1 1\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", 1, r"this one has 7"),
+    (TRI + "vt 0 0 0 0\nf 1/1 2/1 3/1\n", 4, r"'vt' line has 1 to 3 .* this one has 4"),
+    (TRI + "vt 0 0 x\nf 1/1 2/1 3/1\n", 4, r"bad number 'x' in texture coordinates"),
+    (TRI + "f 1 2 3 GARBAGE\n", 4, r"bad vertex index 'GARBAGE'"),
+    # a continuation that runs into the next statement is refused, at its first line
+    ("v 0 0 0\nv 1 0 0 \\\nv 0 1 0\nf 1 2 3\n", 2, r"bad number 'v' in vertex coordinates"),
+    # nan / inf spelled any way Python knows are refused as non-finite, with their vertex
+    ("v 0 0 0\nv 1 0 0\nv 0 1 Infinity\nf 1 2 3\n", 3, r"vertex 3 has a non-finite coordinate"),
+    ("v 0 0 0\nv -NaN 0 0\nv 0 1 0\nf 1 2 3\n", 2, r"vertex 2 has a non-finite coordinate"),
 ]
 
 
@@ -307,10 +330,41 @@ def test_malformed_after_continuation(tmp_path):
         read_obj(path)
 
 
+def test_only_cr_lf_crlf_break_lines(tmp_path):
+    """Form feeds, U+2028, \\x85, \\x1e in comments are no line breaks (line numbers hold)."""
+    text = ("# a\x0cb\u2028c\x85d\x1ee\n"
+            "v 0 0 0\rv 1 0 0\r\nv 0 1 0 # \x0c\x0b\u2029\n"
+            "f 1 2 4\n")
+    path = write_text(tmp_path, text)
+    with pytest.raises(CageError, match=re.escape(f"{path}, line 5: vertex index 4")):
+        read_obj(path)
+    cage = read_obj(write_text(tmp_path, text.replace("f 1 2 4", "f 1 2 3"), "ok.obj"))
+    assert cage.num_vertices == 3 and cage.faces[0].tolist() == [0, 1, 2]
+
+
+def test_continuation_joins_lines_and_keeps_first_line_number(tmp_path):
+    text = "v 0 0 \\\n 0\nv 1 \\\n\\\n 0 0\nv 0 1 0\nf 1 \\\n 2 3\nf 1 \\\n 2 9\n"
+    path = write_text(tmp_path, text)
+    with pytest.raises(CageError, match=re.escape(f"{path}, line 9: vertex index 9")):
+        read_obj(path)
+    cage = read_obj(write_text(tmp_path, text[:text.index("f 1 \\\n 2 9")], "ok.obj"))
+    np.testing.assert_array_equal(cage.vertices, [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    assert cage.faces[0].tolist() == [0, 1, 2]
+
+
+def test_four_and_six_number_vertices_accepted(tmp_path):
+    cage = read_obj(write_text(tmp_path, "v 0 0 0 1\nv 1 0 0 .5 .5 .5\nv 0 1 0e0 1.\n"
+                                         "f +1 2 -1\n"))
+    np.testing.assert_array_equal(cage.vertices, [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
+
+
 def test_non_utf8(tmp_path):
     path = write_text(tmp_path, b"v 0 0 0\nv 1 0 0\n# caf\xe9\nv 0 1 0\nf 1 2 3\n")
     with pytest.raises(CageError, match=re.escape(f"{path}, line 3: ") + ".*not valid UTF-8"):
         read_obj(path)
+    cr = write_text(tmp_path, b"v 0 0 0\rv 1 0 0\r# caf\xe9\rv 0 1 0\rf 1 2 3\r", "cr.obj")
+    with pytest.raises(CageError, match=re.escape(f"{cr}, line 3: ") + ".*not valid UTF-8"):
+        read_obj(cr)
 
 
 def test_no_faces(tmp_path):
