@@ -422,3 +422,41 @@ def test_write_accepts_str_path_and_respects_umask(tmp_path):
     umask = os.umask(0)
     os.umask(umask)
     assert os.stat(path).st_mode & 0o777 == 0o666 & ~umask
+
+
+# ------------------------------------------------------------------ Cage arguments
+
+V5 = np.zeros((5, 3))
+
+
+@pytest.mark.parametrize("vertices, faces, kw, what", [
+    (V5, [[0, 1, 2], [0.5, 1, 4, 3]], {}, r"face 1: vertex id 0\.5 \(corner 0\) is not an integer"),
+    (V5, [[0, 1, np.nan]], {}, r"face 0: vertex id nan"),
+    (V5, [[0, 1, 1e300]], {}, r"face 0: vertex id 1e\+300"),
+    (V5, [np.array([True, False, True])], {}, r"face 0 vertex ids must be integers, got dtype bool"),
+    (V5, [["0", "1", "2"]], {}, r"face 0 vertex ids must be integers, got dtype <U1"),
+    (V5, None, dict(face_vertices=[0, 1, 2, 0, 1.5, 3], face_offsets=[0, 3, 6]),
+     r"face 1: face_vertices\[4\] = 1\.5 is not an integer id"),
+    (V5, None, dict(face_vertices=[0, 1, 2], face_offsets=[0, 2.5]), r"face_offsets\[1\] = 2\.5"),
+    (V5, None, dict(face_vertices=np.ones(3, bool), face_offsets=[0, 3]),
+     r"face_vertices must be integers, got dtype bool"),
+    (V5, [[0, 1, 2]], dict(uvs=[[0, 0]], face_uvs=[0, 0, 0.5]), r"face 0: face_uvs\[2\] = 0\.5"),
+    ([[0, 0, 0], [1, "x", 0], [0, 1, 0]], [[0, 1, 2]], {}, r"vertex 1 has 'x' \(str\), not a real"),
+    (np.array([["0", "0", "0"]] * 3), [[0, 1, 2]], {}, r"vertex 0 has '0' \(str\)"),
+    ([[0, 0, 0], [1, 1j, 0], [0, 1, 0]], [[0, 1, 2]], {}, r"vertex 1 has 1j \(complex\)"),
+    (V5.astype(complex), [[0, 1, 2]], {}, r"vertex 0 has 0j \(complex\)"),
+    (np.ones((3, 3), bool), [[0, 1, 2]], {}, r"vertex 0 has True \(bool\)"),
+    ([[0, 0, 0], [1, 0], [0, 1, 0]], [[0, 1, 2]], {}, r"vertices must be an array of real numbers"),
+    (V5, [[0, 1, 2]], dict(uvs=[["a", 0]], face_uvs=[0, 0, 0]), r"uvs: uv 0 has 'a'"),
+])
+def test_cage_refuses_non_integer_ids_and_non_real_coordinates(vertices, faces, kw, what):
+    with pytest.raises(CageError, match=what):
+        Cage(vertices, faces, **kw)
+
+
+def test_cage_accepts_integral_float_ids():
+    cage = Cage(V5, [np.array([0.0, 1.0, 4.0, 3.0]), np.array([0, 1, 2], np.uint8)])
+    assert cage.face_vertices.dtype == np.int64
+    assert cage.face_vertices.tolist() == [0, 1, 4, 3, 0, 1, 2]
+    flat = Cage.from_flat(V5, np.array([0.0, 1, 2]), np.array([0.0, 3.0]))
+    assert flat.face_offsets.dtype == np.int64 and flat.face_offsets.tolist() == [0, 3]
