@@ -20,7 +20,6 @@ import sys
 
 import numpy as np
 
-from ._checks import check_points
 from ._cli import add_common_options, check_output as _check_out, read_cage
 from ._cli import write_text as _write_text
 
@@ -30,33 +29,11 @@ def _common(p):
 
 
 def read_points(path) -> np.ndarray:
-    """(Q, 3) points from a text file (x y z per line, # comments) or a mesh/point cloud
-    that trimesh reads (.ply, .obj, .off, .stl: its vertices)."""
-    from ._cage import CageError
+    """(Q, 3) points of ``ccjax project``: ``ccjax._io.read_points`` (a mesh gives its
+    vertices); a bad file raises its PointFileError (a ValueError naming the file)."""
+    from ._io import read_points as read
 
-    ext = os.path.splitext(path)[1].lower()
-    if ext in (".ply", ".obj", ".off", ".stl", ".glb"):
-        import trimesh
-
-        geom = trimesh.load(path, process=False)
-        pts = np.asarray(getattr(geom, "vertices", np.zeros((0, 3))), np.float64)
-    else:
-        rows = []
-        with open(path, encoding="utf-8") as fh:
-            for lineno, line in enumerate(fh, 1):
-                line = line.split("#", 1)[0].strip()
-                if not line:
-                    continue
-                parts = line.replace(",", " ").split()
-                if len(parts) != 3:
-                    raise CageError(f"{path}, line {lineno}: expected 'x y z', got {line!r}")
-                try:
-                    rows.append([float(x) for x in parts])
-                except ValueError:
-                    raise CageError(f"{path}, line {lineno}: cannot parse {line!r} as 'x y z'") from None
-        pts = np.array(rows, np.float64).reshape(-1, 3)
-    check_points(pts, path)
-    return pts
+    return read(path)[0]
 
 
 # ---- scatter ---------------------------------------------------------------------------------
@@ -189,7 +166,8 @@ def add_app_parsers(sub) -> None:
 
     p = sub.add_parser("project", help="closest points on the limit surface")
     p.add_argument("cage")
-    p.add_argument("points", help="text file of 'x y z' lines, or a .ply/.obj/.off/.stl")
+    p.add_argument("points", help="text file of 'x y z' lines (.txt/.xyz/.csv), .npy, or a "
+                   ".ply/.obj/.off/.stl/.glb (its vertices)")
     p.add_argument("-o", "--output", help="text output (default stdout)")
     _common(p)
     p.set_defaults(func=_cmd_project)

@@ -3,10 +3,11 @@
     ccjax fit CAGE.obj POINTS -o FITTED.obj [--overwrite] [options]
     ccjax fit                                  # the built-in Demosthenes demo
 
-POINTS: .npy ((M, 3) float array), .xyz / .txt (whitespace columns, first three used),
-or anything trimesh loads (.ply, .obj, .stl, .off, ...): a point cloud is used as is, a
-triangle mesh's surface is sampled (``--samples``). Beside FITTED.obj it writes, named after
-its stem: STEM_limit.ply (the fitted limit surface tessellated, coloured by distance),
+POINTS (read by ``ccjax._io.read_points``, as ``ccjax project`` reads them): .npy ((M, 3)
+float array), .xyz / .txt / .csv (whitespace or comma columns, first three used), .ply
+(header checked against the data), or a mesh trimesh loads (.obj, .stl, .off, .glb): a
+point cloud is used as is, a triangle mesh's surface is sampled (``--samples``). Beside
+FITTED.obj it writes, named after its stem: STEM_limit.ply (the fitted limit surface tessellated, coloured by distance),
 STEM_report.json, STEM_convergence.png and STEM_distance.png.
 
 The report (STEM_report.json) holds:
@@ -108,60 +109,15 @@ def _resolve_cage(path):
 
 
 def load_points(path, samples=20000, seed=0):
-    """(M, 3) float64 points and a description. Raises FitInputError with a clear message."""
-    import numpy as np
+    """(M, 3) float64 points and a description: ``ccjax._io.read_points`` (a triangle mesh's
+    surface is sampled). A bad file raises its PointFileError (a ValueError naming the file)."""
+    from ._io import read_points
 
     if path in ("builtin:demosthenes", "builtin:demo"):
         path = str(DEMO_SCAN)
-    p = Path(path)
-    if not p.exists():
-        raise FitInputError(f"{path}: no such file")
-    if p.is_dir():
-        raise FitInputError(f"{path}: is a directory, not a point cloud")
-    ext = p.suffix.lower()
-    kind = "point cloud"
-    try:
-        if ext == ".npy":
-            a = np.load(p, allow_pickle=False)
-        elif ext in (".xyz", ".txt", ".csv", ".pts"):
-            a = np.loadtxt(p, delimiter="," if ext == ".csv" else None, ndmin=2, comments="#")
-            if a.shape[1] < 3:
-                raise FitInputError(f"{path}: expected at least 3 columns (x y z), got {a.shape[1]}")
-            a = a[:, :3]
-        else:
-            import trimesh
-
-            obj = trimesh.load(p, process=False)
-            if isinstance(obj, trimesh.Scene):
-                geoms = list(obj.geometry.values())
-                if not geoms:
-                    raise FitInputError(f"{path}: contains no geometry")
-                obj = trimesh.util.concatenate(geoms) if len(geoms) > 1 else geoms[0]
-            faces = getattr(obj, "faces", None)
-            if faces is not None and len(faces) > 0:
-                if samples <= 0:
-                    raise FitInputError("--samples must be positive")
-                a, _ = trimesh.sample.sample_surface(obj, int(samples), seed=seed)
-                kind = f"triangle mesh, {int(samples)} samples"
-            else:
-                a = np.asarray(obj.vertices)
-    except FitInputError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - any reader failure is a bad input
-        raise FitInputError(f"{path}: cannot read points ({type(exc).__name__}: {exc})") from None
-    a = np.asarray(a)
-    if a.dtype == object or not np.issubdtype(a.dtype, np.number):
-        raise FitInputError(f"{path}: points must be numbers, got dtype {a.dtype}")
-    if a.ndim != 2 or a.shape[1] != 3:
-        raise FitInputError(f"{path}: points must be an (M, 3) array, got shape {a.shape}")
-    if a.shape[0] == 0:
-        raise FitInputError(f"{path}: the point cloud is empty")
-    a = a.astype(np.float64)
-    bad = ~np.all(np.isfinite(a), axis=1)
-    if bad.any():
-        raise FitInputError(f"{path}: {int(bad.sum())} points have NaN or infinite coordinates "
-                            f"(first: point {int(np.flatnonzero(bad)[0])})")
-    return a, kind
+    if samples <= 0:
+        raise FitInputError("--samples must be positive")
+    return read_points(path, samples=samples, seed=seed)
 
 
 def _outputs(fitted: Path):

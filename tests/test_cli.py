@@ -246,3 +246,31 @@ def test_refine_writes_the_refined_cage(files, capsys):
     rc, _, err = run_cli(["refine", files["mixed"], "-o", out_path, "--levels", "1", "--overwrite"], capsys)
     assert rc == 0, err
     np.testing.assert_array_equal(ccjax.read_obj(out_path).vertices, ccjax.refine(coarse, 1).cage.vertices)
+
+
+# ----------------------------------------------------------------- point files (issue 14)
+
+CORRUPT_PLY = ("ply\nformat ascii 1.0\nelement vertex 6\nproperty float x\nproperty float y\n"
+               "property float z\nelement face 0\nproperty list uchar int vertex_indices\n"
+               "end_header\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n3 0 1 2\n3 0 2 3\n")
+
+
+@pytest.mark.parametrize("name, contents, what", [
+    ("corrupt.ply", CORRUPT_PLY, r"line 14: 'vertex' row 4 has 1 values more"),
+    ("garbage.ply", b"garbage\n", r"cannot read .* as a point set: not a PLY file"),
+    ("garbage.bin", bytes(range(256)), r"not a text point file"),
+    ("garbage.stl", bytes(range(256)), r"cannot read .* as a point set"),
+    ("nan.txt", "0 0 0\n0 nan 0\n", r"line 2: point 1 .* is not finite"),
+])
+@pytest.mark.parametrize("command", ["project", "fit"])
+def test_bad_point_files_are_one_line_errors(files, capsys, tmp_path, command, name, contents, what):
+    path = tmp_path / name
+    path.write_bytes(contents.encode() if isinstance(contents, str) else contents)
+    argv = [command, files["torus"], path]
+    if command == "fit":
+        argv += ["-o", tmp_path / "fitted.obj", "--no-plots", "--quiet"]
+    rc, out, err = run_cli(argv, capsys)
+    assert rc == 2, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert str(path) in err and re.search(what, err), err
+    assert out == ""

@@ -154,7 +154,7 @@ def test_cli_bad_inputs(tmp_path, capsys):
     cases = [
         ([spot, tmp_path / "missing.npy", "-o", tmp_path / "a.obj"], "no such file"),
         ([tmp_path / "missing.obj", good, "-o", tmp_path / "a.obj"], "missing.obj"),
-        ([spot, garbage, "-o", tmp_path / "a.obj"], "cannot read points"),
+        ([spot, garbage, "-o", tmp_path / "a.obj"], "as a point set"),
         ([spot, empty, "-o", tmp_path / "a.obj"], "empty"),
         ([spot, nan, "-o", tmp_path / "a.obj"], "NaN"),
         ([spot, wrong, "-o", tmp_path / "a.obj"], "(M, 3)"),

@@ -460,3 +460,123 @@ def test_cage_accepts_integral_float_ids():
     assert cage.face_vertices.tolist() == [0, 1, 4, 3, 0, 1, 2]
     flat = Cage.from_flat(V5, np.array([0.0, 1, 2]), np.array([0.0, 3.0]))
     assert flat.face_offsets.dtype == np.int64 and flat.face_offsets.tolist() == [0, 3]
+
+
+# ------------------------------------------------------------------- point files
+
+from ccjax._io import PointFileError, read_points  # noqa: E402
+
+QUAD_V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+
+
+def ply_header(fmt="ascii", nv=4, nf=2, extra=""):
+    return (f"ply\nformat {fmt} 1.0\ncomment test\nelement vertex {nv}\nproperty float x\n"
+            f"property float y\nproperty float z\n"
+            + (f"element face {nf}\nproperty list uchar int vertex_indices\n" if nf is not None
+               else "") + extra + "end_header\n")
+
+
+ASCII_DATA = "0 0 0\n1 0 0\n1 1 0\n0 1 0\n3 0 1 2\n3 0 2 3\n"
+
+
+def test_read_points_formats_agree(tmp_path):
+    np.save(tmp_path / "p.npy", QUAD_V)
+    np.savetxt(tmp_path / "p.txt", QUAD_V)
+    (tmp_path / "p.csv").write_text("\n".join(",".join(map(str, r)) for r in QUAD_V) + "\n")
+    (tmp_path / "p.xyz").write_text("# x y z nx ny nz\n"
+                                    + "".join(f"{x} {y} {z} 0 0 1\n" for x, y, z in QUAD_V))
+    write_text(tmp_path, ply_header() + ASCII_DATA, "a.ply")
+    dt = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
+    write_text(tmp_path, ply_header("binary_little_endian", nf=None).encode()
+               + np.array([tuple(r) for r in QUAD_V], dt).tobytes(), "b.ply")
+    big = np.dtype([("x", ">f8"), ("y", ">f8"), ("z", ">f8")])
+    write_text(tmp_path, ply_header("binary_big_endian", nf=None).replace("float", "double").encode()
+               + np.array([tuple(r) for r in QUAD_V], big).tobytes(), "c.ply")
+    for name in ("p.npy", "p.txt", "p.csv", "p.xyz", "a.ply", "b.ply", "c.ply"):
+        pts, kind = read_points(tmp_path / name)
+        np.testing.assert_array_equal(pts, QUAD_V, err_msg=name)
+        assert kind == "point cloud"
+    pts, kind = read_points(tmp_path / "a.ply", samples=50, seed=1)
+    assert kind == "triangle mesh, 50 samples" and pts.shape == (50, 3)
+    assert np.all((pts >= 0) & (pts <= 1)) and np.all(pts[:, 2] == 0)
+
+
+def test_read_points_binary_ply_with_faces(tmp_path):
+    import trimesh
+
+    mesh = trimesh.Trimesh(QUAD_V, [[0, 1, 2], [0, 2, 3]], process=False)
+    data = mesh.export(file_type="ply")
+    path = write_text(tmp_path, data, "m.ply")
+    np.testing.assert_array_equal(read_points(path)[0], QUAD_V)
+    assert read_points(path, samples=10)[1] == "triangle mesh, 10 samples"
+    short = write_text(tmp_path, data[:-20], "short.ply")
+    with pytest.raises(PointFileError, match=re.escape(str(short))):
+        read_points(short)
+    over = write_text(tmp_path, data.replace(b"element vertex 4", b"element vertex 9"), "over.ply")
+    with pytest.raises(PointFileError, match=re.escape(str(over)) + ".*9 vertex"):
+        read_points(over)
+    far = write_text(tmp_path, data.replace(b"element vertex 4", b"element vertex 2"), "far.ply")
+    with pytest.raises(PointFileError, match=re.escape(str(far))):
+        read_points(far)
+
+
+BAD_POINT_FILES = [
+    # (name, contents, regex after the path, or a whole-message regex starting with ^)
+    ("nan.txt", "0 0 0\n1 nan 0\n", r", line 2: point 1 = \[1\.0, nan, 0\.0\] is not finite"),
+    ("inf.csv", "# c\n0,0,0\n\n1,0,-inf\n", r", line 4: point 1 .* is not finite"),
+    ("two.txt", "0 0 0\n0 0\n", r", line 2: 2 numbers, but line 1 has 3"),
+    ("short.txt", "0 0\n", r", line 1: expected 'x y z' \(3 or more numbers\), got 2"),
+    ("junk.txt", "0 0 0\n0 0 0 GARBAGE\n", r", line 2: bad number 'GARBAGE'"),
+    ("under.txt", "0 0 1_0\n", r", line 1: bad number '1_0'"),
+    ("wide.txt", "0 0 \uff11\n", r", line 1: bad number '\\uff11'"),
+    ("ls.txt", "0 0 0\u20281 1 1\n", r", line 1: bad number"),
+    ("empty.txt", "# nothing\n", r": the point set is empty"),
+    ("latin1.txt", b"0 0 0\n# caf\xe9\n", r", line 2: not a text point file"),
+    ("garbage.bin", bytes(range(256)) * 4, r", line 3: not a text point file"),
+    ("garbage.ply", b"\x00\x01garbage", r"^cannot read .* as a point set: not a PLY file"),
+    ("nohead.ply", b"ply\nformat ascii 1.0\n0 0 0\n", r"^cannot read .* has no 'end_header' line"),
+    ("neg.ply", ply_header(nv=-4) + ASCII_DATA, r", line 4: bad element line"),
+    # the header's vertex count exceeds the data: face rows are no points
+    ("over.ply", ply_header(nv=6, nf=0) + ASCII_DATA, r", line 15: 'vertex' row 4 has 1 values more"),
+    ("overall.ply", ply_header(nv=9, nf=None) + ASCII_DATA[:24],
+     r": its PLY header \(line 4\) declares 9 'vertex' rows but the file ends after 4"),
+    ("under.ply", ply_header(nv=3, nf=2) + ASCII_DATA, r", line 14: 'face' row 0 has 2 values more"),
+    ("extra.ply", ply_header(nf=1) + ASCII_DATA, r", line 16: data beyond what the PLY header"),
+    ("range.ply", ply_header() + ASCII_DATA.replace("3 0 2 3", "3 0 2 4"),
+     r": face 1 uses vertex ids \[0, 2, 4\] outside 0..3"),
+    ("nanply.ply", ply_header() + ASCII_DATA.replace("1 1 0", "1 nan 0"),
+     r", line 13: point 2 .* is not finite"),
+    ("binshort.ply", ply_header("binary_little_endian", nf=None).encode() + bytes(47),
+     r": truncated PLY: its header declares 4 vertex, at least 48 bytes"),
+    ("binlong.ply", ply_header("binary_little_endian", nf=None).encode() + bytes(60),
+     r": its PLY header declares 4 vertex \(48 bytes of data\) but the file has 60"),
+    ("bad.npy", b"\x93NUMPY garbage", r"^cannot read .* as a point set"),
+    ("garbage.stl", bytes(range(256)), r"^cannot read .* as a point set: "),
+]
+
+
+@pytest.mark.parametrize("name, contents, what", BAD_POINT_FILES)
+def test_read_points_refuses_bad_files(tmp_path, name, contents, what):
+    path = write_text(tmp_path, contents, name)
+    with pytest.raises(PointFileError) as info:
+        read_points(path)
+    msg = str(info.value)
+    if what.startswith("^"):      # a whole-message pattern; the path is inside
+        assert str(path) in msg and re.search(what, msg), msg
+    else:                         # the message starts with the path
+        assert re.match(re.escape(str(path)) + what, msg), msg
+
+
+def test_read_points_npy_checks(tmp_path):
+    for name, a, what in [("shape.npy", np.zeros((4, 2)), r"shape \(4, 2\)"),
+                          ("bool.npy", np.zeros((4, 3), bool), r"dtype bool"),
+                          ("complex.npy", np.zeros((4, 3), complex), r"dtype complex128"),
+                          ("nan.npy", np.array([[0, 0, 0], [0, np.nan, 0]]), r"point 1 .* not finite"),
+                          ("obj.npy", np.array([[0, "a", 0]], object), r"not a \.npy array")]:
+        np.save(tmp_path / name, a)
+        with pytest.raises(PointFileError, match=re.escape(str(tmp_path / name)) + ".*" + what):
+            read_points(tmp_path / name)
+    with pytest.raises(PointFileError, match="no such file"):
+        read_points(tmp_path / "missing.npy")
+    with pytest.raises(PointFileError, match="is a directory"):
+        read_points(tmp_path)
