@@ -97,29 +97,41 @@ def _cmd_refine(args):
     return 0
 
 
-def _read_queries(path):
+def _read_queries(path, num_ptex):
+    """(face, u, v) arrays of a query file: one 'ptexface u v' a line, # comments; CageError
+    naming the file and 1-based line of a malformed or out-of-range query."""
     import numpy as np
 
     from ._cage import CageError
+    from ._io import _FLOAT, _INT, _LINE_BREAK, _decode
 
+    try:
+        data = open(path, "rb").read()
+    except IsADirectoryError:
+        raise CageError(f"{path}: is a directory, not a query file") from None
+    text = _decode(path, data, what="query file")
     faces, us, vs = [], [], []
-    with open(path, encoding="utf-8") as fh:
-        for lineno, line in enumerate(fh, 1):
-            line = line.split("#", 1)[0].strip()
-            if not line:
-                continue
-            parts = line.split()
-            if len(parts) != 3:
-                raise CageError(f"{path}, line {lineno}: expected 'ptexface u v', got {line!r}")
-            try:
-                f = int(parts[0])
-                u = float(parts[1])
-                v = float(parts[2])
-            except ValueError:
-                raise CageError(f"{path}, line {lineno}: cannot parse {line!r} as 'ptexface u v'") from None
-            faces.append(f)
-            us.append(u)
-            vs.append(v)
+    for lineno, line in enumerate(_LINE_BREAK.split(text), 1):
+        line = line.split("#", 1)[0].strip(" \t")
+        if not line:
+            continue
+        parts = [t for t in line.replace("\t", " ").split(" ") if t]
+        where = f"{path}, line {lineno}"
+        if len(parts) != 3:
+            raise CageError(f"{where}: expected 'ptexface u v', got {line!r}")
+        if not (_INT.fullmatch(parts[0]) and _FLOAT.fullmatch(parts[1])
+                and _FLOAT.fullmatch(parts[2])):
+            raise CageError(f"{where}: cannot parse {line!r} as 'ptexface u v' (an integer and "
+                            "two plain numbers)")
+        f, u, v = int(parts[0]), float(parts[1]), float(parts[2])
+        if not 0 <= f < num_ptex:
+            raise CageError(f"{where}: ptex face {f} is out of range 0..{num_ptex - 1}")
+        for name, x in (("u", u), ("v", v)):
+            if not 0.0 <= x <= 1.0:  # nan too
+                raise CageError(f"{where}: {name} = {x!r} is outside [0, 1]")
+        faces.append(f)
+        us.append(u)
+        vs.append(v)
     if not faces:
         raise CageError(f"{path}: no queries")
     return np.array(faces, np.int64), np.array(us), np.array(vs)
@@ -138,8 +150,8 @@ def _cmd_eval(args):
         u = rng.random(face.size)
         v = rng.random(face.size)
     else:
-        face, u, v = _read_queries(args.queries)
         surface = Surface(cage)
+        face, u, v = _read_queries(args.queries, surface.num_ptex)
     check_output(args.output, args.overwrite)
     out = surface.evaluate(face, u, v, order=args.order)
     cols = [out.position]

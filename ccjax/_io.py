@@ -546,13 +546,13 @@ def _trimesh_mesh(path):
     return vertices, None if faces is None else np.asarray(faces, np.int64).reshape(-1, 3)
 
 
-def _decode(path, data, start=0, base=0):
+def _decode(path, data, start=0, base=0, what="point file"):
     """Text of data[start:] (UTF-8, BOM dropped), or PointFileError naming the line."""
     try:
         return data[start:].decode("utf-8-sig")
     except UnicodeDecodeError as e:
         lineno = base + len(_LINE_BREAK_BYTES.findall(data, start, start + e.start)) + 1
-        raise PointFileError(f"{_where(path, lineno)}: not a text point file (byte "
+        raise PointFileError(f"{_where(path, lineno)}: not a text {what} (byte "
                              f"{data[start + e.start]:#04x} is not UTF-8 text)") from None
 
 

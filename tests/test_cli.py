@@ -183,6 +183,33 @@ def test_eval_out_of_range_query(files, capsys, text, index, word):
     assert word in err, err
 
 
+@pytest.mark.parametrize("line, what", [
+    ("1 1.5 0.5", "line 3: u = 1.5 is outside [0, 1]"),
+    ("1 0.5 -0.25", "line 3: v = -0.25 is outside [0, 1]"),
+    ("1 nan 0.5", "line 3: u = nan is outside [0, 1]"),
+    ("100000000000000000000 0.5 0.5", "line 3: ptex face 100000000000000000000 is out of range 0..29"),
+    ("-1 0.5 0.5", "line 3: ptex face -1 is out of range 0..29"),
+    ("1e20 0.5 0.5", "line 3: cannot parse '1e20 0.5 0.5'"),
+    ("1_0 0.5 0.5", "line 3: cannot parse"),
+    ("\uff11 0.5 0.5", "line 3: cannot parse"),
+    ("1 0.5 0.5\u20282 0.5 0.5", "line 3: expected 'ptexface u v'"),
+])
+def test_eval_query_errors_name_file_and_line(files, capsys, line, what):
+    q = files["dir"] / "bad_queries2.txt"
+    q.write_text(f"# header\x0c\n0 0.25 0.25\n{line}\n1 0.5 0.5\n", encoding="utf-8")
+    rc, out, err = run_cli(["eval", files["torus"], q], capsys)
+    assert rc == 2, err
+    assert err.startswith(f"ccjax: error: {q}, {what}") and len(err.splitlines()) == 1, err
+    assert out == ""
+
+
+def test_eval_query_file_not_utf8(files, capsys):
+    q = files["dir"] / "latin1_queries.txt"
+    q.write_bytes(b"0 0.5 0.5\r# caf\xe9\r1 0.5 0.5\n")
+    rc, out, err = run_cli(["eval", files["torus"], q], capsys)
+    assert rc == 2 and f"{q}, line 2: not a text query file" in err, err
+
+
 def test_eval_missing_files(files, capsys):
     rc, _, err = run_cli(["eval", files["dir"] / "nope.obj", files["q"]], capsys)
     assert rc == 2, err
