@@ -264,6 +264,10 @@ def key(kind: str, valence: int, what: str) -> str:
 @functools.lru_cache(maxsize=1)
 def _shipped() -> dict:
     arrays = read_table_file(TABLE_FILE)
+    for name in ("max_interior", "max_boundary"):
+        a = _get(arrays, name)
+        if a.shape != () or a.dtype.kind not in "iu":
+            raise _bad_field(name, f"must be one integer, got dtype {a.dtype} shape {a.shape}")
     if (int(arrays["max_interior"]), int(arrays["max_boundary"])) != \
             (MAX_SHIPPED_INTERIOR, MAX_SHIPPED_BOUNDARY):
         raise TableError(f"eigenbasis table file {TABLE_FILE} covers valences up to "
@@ -289,10 +293,48 @@ def is_shipped(kind: str, valence: int) -> bool:
     return valence <= (MAX_SHIPPED_INTERIOR if kind == "interior" else MAX_SHIPPED_BOUNDARY)
 
 
+def _bad_field(name: str, problem: str):
+    return TableError(f"eigenbasis table file {TABLE_FILE}: {name} {problem}; {_REGENERATE}")
+
+
+def _check_fields(prefix: str, values, vectors, jordan=None):
+    """Types, shapes and ranges of one stored decomposition (eigenvalues ``values`` (n,),
+    ``vectors`` (n, n), Jordan positions ``jordan``), so that a crafted file with a valid
+    checksum fails here with a TableError and not deep inside the completion."""
+    if jordan is None:
+        v_name, u_name = prefix + "mu", prefix + "W1"
+    else:
+        v_name, u_name = prefix + "lam", prefix + "U0"
+    for name, a, ndim in ((v_name, values, 1), (u_name, vectors, 2)):
+        if a.dtype.kind != "f":
+            raise _bad_field(name, f"has dtype {a.dtype}, expected float64")
+        if a.ndim != ndim or a.size == 0:
+            raise _bad_field(name, f"has shape {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise _bad_field(name, "holds nan / inf")
+    n = values.shape[0]
+    if vectors.shape != (n, n):
+        raise _bad_field(u_name, f"has shape {vectors.shape}, expected ({n}, {n}) to match {v_name}")
+    if jordan is None:
+        return
+    j_name = prefix + "jordan"
+    if jordan.dtype.kind not in "iu" or jordan.ndim != 1 or jordan.size > 1:
+        raise _bad_field(j_name, f"must be 0 or 1 integer, got dtype {jordan.dtype} shape "
+                         f"{jordan.shape}")
+    for r in jordan.tolist():
+        if not 0 < r < n - 1:
+            raise _bad_field(j_name, f"= {r} is out of range 1..{n - 2}")
+        if values[r] != values[r + 1]:
+            raise _bad_field(j_name, f"= {r} is no Jordan pair: {v_name}[{r}] != "
+                             f"{v_name}[{r + 1}]")
+
+
 @functools.lru_cache(maxsize=None)
 def _type_data(type_: str):
     arrays = _shipped()
-    return _get(arrays, f"S12_{type_}_mu"), _get(arrays, f"S12_{type_}_W1")
+    mu, W1 = _get(arrays, f"S12_{type_}_mu"), _get(arrays, f"S12_{type_}_W1")
+    _check_fields(f"S12_{type_}_", mu, W1)
+    return mu, W1
 
 
 @functools.lru_cache(maxsize=None)
@@ -301,6 +343,7 @@ def _valence_data(kind: str, valence: int):
     if is_shipped(kind, valence):
         arrays = _shipped()
         lam, U0, jordan = (_get(arrays, key(kind, valence, w)) for w in ("lam", "U0", "jordan"))
+        _check_fields(key(kind, valence, ""), lam, U0, jordan)
     else:
         d = _eigen.valence_arrays(kind, valence)  # beyond the shipped range: generate
         lam, U0, jordan = d["lam"], d["U0"], d["jordan"]

@@ -571,3 +571,34 @@ def test_mismatched_decomposition_is_refused():
     U0[:, [3, 4]] = U0[:, [4, 3]]
     with pytest.raises(_tables.TableError, match="does not decompose"):
         _tables.make_table("boundary", 6, 0, d["lam"], U0, d["jordan"], ty["mu"], ty["W1"])
+
+
+@pytest.mark.parametrize("name, value, what", [
+    ("boundary_006_jordan", np.array([999]), r"boundary_006_jordan = 999 is out of range 1\.\.10"),
+    ("boundary_006_jordan", np.array([-5]), r"boundary_006_jordan = -5 is out of range"),
+    ("boundary_006_jordan", np.array([3]), r"boundary_006_jordan = 3 is no Jordan pair"),
+    ("boundary_006_jordan", np.array([6.0]), r"boundary_006_jordan must be 0 or 1 integer"),
+    ("boundary_006_jordan", np.array([6, 6]), r"boundary_006_jordan must be 0 or 1 integer"),
+    ("boundary_006_lam", np.zeros(5), r"boundary_006_U0 has shape \(12, 12\), expected \(5, 5\)"),
+    ("boundary_006_lam", np.full(12, np.nan), r"boundary_006_lam holds nan"),
+    ("boundary_006_U0", np.zeros((12, 12), complex), r"boundary_006_U0 has dtype complex128"),
+    ("S12_f0_W1", np.zeros(3), r"S12_f0_W1 has shape \(3,\)"),
+    ("max_boundary", np.array([50]), r"max_boundary must be one integer"),
+])
+def test_crafted_table_with_valid_checksum_is_refused(tmp_path, monkeypatch, name, value, what):
+    """A tampered field whose checksum was recomputed fails with a TableError, not an IndexError."""
+    arrays = dict(_tables.read_table_file(_tables.TABLE_FILE))
+    arrays[name] = value
+    crafted = tmp_path / "crafted.npz"
+    _tables.write_table_file(crafted, arrays)
+    caches = (_tables._shipped, _tables._type_data, _tables._valence_data, _tables._table)
+    monkeypatch.setattr(_tables, "TABLE_FILE", str(crafted))
+    for c in caches:
+        c.cache_clear()
+    try:
+        with pytest.raises(_tables.TableError, match=what):
+            _tables.boundary_table(6, 0)
+    finally:
+        monkeypatch.undo()
+        for c in caches:
+            c.cache_clear()
