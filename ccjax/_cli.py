@@ -103,7 +103,7 @@ def _read_queries(path, num_ptex):
     import numpy as np
 
     from ._cage import CageError
-    from ._io import _FLOAT, _INT, _LINE_BREAK, _decode
+    from ._io import _FLOAT, _INT, _LINE_BREAK, _ascii_tokens, _decode
 
     try:
         data = open(path, "rb").read()
@@ -115,7 +115,7 @@ def _read_queries(path, num_ptex):
         line = line.split("#", 1)[0].strip(" \t")
         if not line:
             continue
-        parts = [t for t in line.replace("\t", " ").split(" ") if t]
+        parts = _ascii_tokens(line)
         where = f"{path}, line {lineno}"
         if len(parts) != 3:
             raise CageError(f"{where}: expected 'ptexface u v', got {line!r}")

@@ -22,18 +22,11 @@ import numpy as np
 
 from ._cli import add_common_options, check_output as _check_out, read_cage
 from ._cli import write_text as _write_text
+from ._io import read_points
 
 
 def _common(p):
     add_common_options(p, overwrite=True)
-
-
-def read_points(path) -> np.ndarray:
-    """(Q, 3) points of ``ccjax project``: ``ccjax._io.read_points`` (a mesh gives its
-    vertices); a bad file raises its PointFileError (a ValueError naming the file)."""
-    from ._io import read_points as read
-
-    return read(path)[0]
 
 
 # ---- scatter ---------------------------------------------------------------------------------
@@ -120,7 +113,7 @@ def _cmd_project(args):
     from ._surface import Surface
 
     _check_out(args.output, args.overwrite)
-    pts = read_points(args.points)
+    pts, _ = read_points(args.points)  # a mesh gives its vertices
     surface = Surface(read_cage(args.cage, args))
     pr = project(surface, pts)
     lines = [f"{f} {u:.17g} {v:.17g} {d:.17g} {p[0]:.17g} {p[1]:.17g} {p[2]:.17g}"

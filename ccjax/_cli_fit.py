@@ -7,8 +7,9 @@ POINTS (read by ``ccjax._io.read_points``, as ``ccjax project`` reads them): .np
 float array), .xyz / .txt / .csv (whitespace or comma columns, first three used), .ply
 (header checked against the data), or a mesh trimesh loads (.obj, .stl, .off, .glb): a
 point cloud is used as is, a triangle mesh's surface is sampled (``--samples``). Beside
-FITTED.obj it writes, named after its stem: STEM_limit.ply (the fitted limit surface tessellated, coloured by distance),
-STEM_report.json, STEM_convergence.png and STEM_distance.png.
+FITTED.obj it writes, named after its stem: STEM_limit.ply (the fitted limit surface
+tessellated, coloured by distance), STEM_report.json, STEM_convergence.png and
+STEM_distance.png.
 
 The report (STEM_report.json) holds:
 

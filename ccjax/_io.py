@@ -207,8 +207,8 @@ def read_obj(path, *, ignore_tags: bool = False) -> Cage:
             plain ASCII decimal / scientific notation) or a character other
             than printable ASCII and tabs on a ``v`` / ``vt`` / ``f`` line, a
             ``v`` line with other than 3, 4 or 6 numbers or a ``vt`` line with
-            other than 1 to 3, nan / inf coordinates, a face with fewer than 3 corners or fewer than 3
-            distinct vertices, a vertex / uv index of 0 or out of range
+            other than 1 to 3, nan / inf coordinates, a face with fewer than
+            3 corners or fewer than 3 distinct vertices, a vertex / uv index of 0 or out of range
             (positive or negative), a malformed corner token, faces that mix
             corners with and without ``vt`` indices (within a face or between
             faces), a ``t`` tag line (unless ``ignore_tags``), or a file with
@@ -492,7 +492,11 @@ def read_points(path, *, samples=None, seed=0):
     mesh = trimesh.Trimesh(vertices=pts, faces=faces, process=False)
     if not mesh.area > 0:
         raise PointFileError(f"{path}: the mesh has no surface area to sample")
-    sampled, _ = trimesh.sample.sample_surface(mesh, int(samples), seed=seed)
+    try:
+        sampled, _ = trimesh.sample.sample_surface(mesh, int(samples), seed=seed)
+    except Exception as exc:  # noqa: BLE001
+        raise PointFileError(f"cannot sample the surface of {path}: "
+                             f"{type(exc).__name__}: {exc}") from None
     return np.asarray(sampled, np.float64), f"triangle mesh, {int(samples)} samples"
 
 
@@ -556,6 +560,12 @@ def _decode(path, data, start=0, base=0, what="point file"):
                              f"{data[start + e.start]:#04x} is not UTF-8 text)") from None
 
 
+def _ascii_tokens(line):
+    """Tokens of a line split at spaces and tabs only (str.split would also split at U+2028,
+    \\x1c and the like, which then pass unnoticed)."""
+    return [t for t in line.replace("\t", " ").split(" ") if t]
+
+
 def _text_points(path, data):
     """(points, line of every point) of a text point file."""
     rows, where = [], []
@@ -564,7 +574,7 @@ def _text_points(path, data):
     for no, line in enumerate(_LINE_BREAK.split(_decode(path, data)), 1):
         if "#" in line:
             line = line[:line.index("#")]
-        parts = [t for t in line.replace(",", " ").replace("\t", " ").split(" ") if t]
+        parts = _ascii_tokens(line.replace(",", " "))
         if not parts:
             continue
         if _PLAIN_POINTS.search(line):  # nan / inf are read, to be refused with their line
@@ -686,7 +696,7 @@ def _ply_mesh(path, data):
 
 def _ply_ascii(path, data, elements, start, nhead):
     text = _decode(path, data, start, nhead)
-    rows = ((nhead + i, line.split()) for i, line in enumerate(_LINE_BREAK.split(text), 1))
+    rows = ((nhead + i, _ascii_tokens(line)) for i, line in enumerate(_LINE_BREAK.split(text), 1))
     rows = ((no, parts) for no, parts in rows if parts)
     vertices = lines = faces = None
     for name, n, props, header_line in elements:

@@ -544,6 +544,8 @@ BAD_POINT_FILES = [
     ("extra.ply", ply_header(nf=1) + ASCII_DATA, r", line 16: data beyond what the PLY header"),
     ("range.ply", ply_header() + ASCII_DATA.replace("3 0 2 3", "3 0 2 4"),
      r": face 1 uses vertex ids \[0, 2, 4\] outside 0..3"),
+    ("lsply.ply", ply_header() + ASCII_DATA.replace("1 1 0", "1 1\u20280"),
+     r", line 13: bad 'vertex' row 2"),
     ("nanply.ply", ply_header() + ASCII_DATA.replace("1 1 0", "1 nan 0"),
      r", line 13: point 2 .* is not finite"),
     ("binshort.ply", ply_header("binary_little_endian", nf=None).encode() + bytes(47),
