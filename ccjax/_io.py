@@ -23,7 +23,9 @@ What :func:`read_obj` understands
 * Silently skipped: comments (``#`` to the end of a line), blank lines,
   ``vn``, ``vp``, ``o``, ``g``, ``s``, ``usemtl``, ``mtllib``, ``l`` (polylines)
   and ``p`` (points).  Lines ending with ``\\`` continue on the next line (as
-  the OBJ specification says; errors name the first physical line).  Lines
+  the OBJ specification says; errors name the first physical line), but not
+  into a line that starts a ``v`` / ``vt`` / ``vn`` / ``vp`` / ``f`` / ``t``
+  statement (refused: the statement would be lost).  Lines
   end at ``\\n``, ``\\r\\n`` or ``\\r`` only (never at form feeds, U+2028 and
   the other breaks of ``str.splitlines``); a UTF-8 byte-order mark is fine.
 * OpenSubdiv tag lines (``t crease ...``, ``t corner ...``, ``t hole ...``,
@@ -80,10 +82,16 @@ def _where(path, lineno):
     return f"{path}, line {lineno}"
 
 
-def _numbered_lines(text):
+# statements a ``\\`` continuation must not run into (they would vanish into the line above)
+_NO_CONTINUATION_INTO = frozenset({"v", "vt", "vn", "vp", "f", "t"})
+
+
+def _numbered_lines(text, path=None):
     """(line number, line) pairs, comments stripped, ``\\`` continuations joined.
 
-    A continued statement gets the number of its first physical line.
+    A continued statement gets the number of its first physical line.  With ``path``, a
+    continuation into a line that starts a vertex / face / tag statement is refused
+    (CageError): that statement would silently become part of the line above.
     """
     lines = _LINE_BREAK.split(text)
     if "\\" not in text:
@@ -99,6 +107,12 @@ def _numbered_lines(text):
         if pending is None:
             start = no
             pending = ""
+        elif path is not None:
+            key = line.split(None, 1)[:1]
+            if key and key[0] in _NO_CONTINUATION_INTO:
+                raise CageError(f"{_where(path, no - 1)}: the '\\' at the end of this line "
+                                f"continues it into the '{key[0]}' statement of line {no}, "
+                                "which would be lost; remove the backslash")
         if stripped.endswith("\\"):
             pending += stripped[:-1] + " "
             continue
@@ -238,7 +252,7 @@ def read_obj(path, *, ignore_tags: bool = False) -> Cage:
     parts = ()
 
     try:
-        for no, line in _numbered_lines(text):
+        for no, line in _numbered_lines(text, path):
             if "#" in line:
                 line = line[:line.index("#")]
             parts = line.split()

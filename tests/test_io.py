@@ -300,8 +300,10 @@ MALFORMED = [
     (TRI + "vt 0 0 0 0\nf 1/1 2/1 3/1\n", 4, r"'vt' line has 1 to 3 .* this one has 4"),
     (TRI + "vt 0 0 x\nf 1/1 2/1 3/1\n", 4, r"bad number 'x' in texture coordinates"),
     (TRI + "f 1 2 3 GARBAGE\n", 4, r"bad vertex index 'GARBAGE'"),
-    # a continuation that runs into the next statement is refused, at its first line
-    ("v 0 0 0\nv 1 0 0 \\\nv 0 1 0\nf 1 2 3\n", 2, r"bad number 'v' in vertex coordinates"),
+    # a continuation that runs into the next statement is refused
+    ("v 0 0 0\nv 1 0 0 \\\nv 0 1 0\nf 1 2 3\n", 2, r"continues it into the 'v' statement of line 3"),
+    (TRI + "g group \\\nf 1 2 3\n", 4, r"continues it into the 'f' statement of line 5"),
+    (TRI + "f 1 2 3 \\\n\\\n  f 1 2 3\n", 5, r"continues it into the 'f' statement of line 6"),
     # nan / inf spelled any way Python knows are refused as non-finite, with their vertex
     ("v 0 0 0\nv 1 0 0\nv 0 1 Infinity\nf 1 2 3\n", 3, r"vertex 3 has a non-finite coordinate"),
     ("v 0 0 0\nv -NaN 0 0\nv 0 1 0\nf 1 2 3\n", 2, r"vertex 2 has a non-finite coordinate"),
