@@ -183,6 +183,33 @@ def test_eval_out_of_range_query(files, capsys, text, index, word):
     assert word in err, err
 
 
+@pytest.mark.parametrize("line, what", [
+    ("1 1.5 0.5", "line 3: u = 1.5 is outside [0, 1]"),
+    ("1 0.5 -0.25", "line 3: v = -0.25 is outside [0, 1]"),
+    ("1 nan 0.5", "line 3: u = nan is outside [0, 1]"),
+    ("100000000000000000000 0.5 0.5", "line 3: ptex face 100000000000000000000 is out of range 0..29"),
+    ("-1 0.5 0.5", "line 3: ptex face -1 is out of range 0..29"),
+    ("1e20 0.5 0.5", "line 3: cannot parse '1e20 0.5 0.5'"),
+    ("1_0 0.5 0.5", "line 3: cannot parse"),
+    ("\uff11 0.5 0.5", "line 3: cannot parse"),
+    ("1 0.5 0.5\u20282 0.5 0.5", "line 3: expected 'ptexface u v'"),
+])
+def test_eval_query_errors_name_file_and_line(files, capsys, line, what):
+    q = files["dir"] / "bad_queries2.txt"
+    q.write_text(f"# header\x0c\n0 0.25 0.25\n{line}\n1 0.5 0.5\n", encoding="utf-8")
+    rc, out, err = run_cli(["eval", files["torus"], q], capsys)
+    assert rc == 2, err
+    assert err.startswith(f"ccjax: error: {q}, {what}") and len(err.splitlines()) == 1, err
+    assert out == ""
+
+
+def test_eval_query_file_not_utf8(files, capsys):
+    q = files["dir"] / "latin1_queries.txt"
+    q.write_bytes(b"0 0.5 0.5\r# caf\xe9\r1 0.5 0.5\n")
+    rc, out, err = run_cli(["eval", files["torus"], q], capsys)
+    assert rc == 2 and f"{q}, line 2: not a text query file" in err, err
+
+
 def test_eval_missing_files(files, capsys):
     rc, _, err = run_cli(["eval", files["dir"] / "nope.obj", files["q"]], capsys)
     assert rc == 2, err
@@ -246,3 +273,31 @@ def test_refine_writes_the_refined_cage(files, capsys):
     rc, _, err = run_cli(["refine", files["mixed"], "-o", out_path, "--levels", "1", "--overwrite"], capsys)
     assert rc == 0, err
     np.testing.assert_array_equal(ccjax.read_obj(out_path).vertices, ccjax.refine(coarse, 1).cage.vertices)
+
+
+# ----------------------------------------------------------------- point files (issue 14)
+
+CORRUPT_PLY = ("ply\nformat ascii 1.0\nelement vertex 6\nproperty float x\nproperty float y\n"
+               "property float z\nelement face 0\nproperty list uchar int vertex_indices\n"
+               "end_header\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n3 0 1 2\n3 0 2 3\n")
+
+
+@pytest.mark.parametrize("name, contents, what", [
+    ("corrupt.ply", CORRUPT_PLY, r"line 14: 'vertex' row 4 has 1 values more"),
+    ("garbage.ply", b"garbage\n", r"cannot read .* as a point set: not a PLY file"),
+    ("garbage.bin", bytes(range(256)), r"not a text point file"),
+    ("garbage.stl", bytes(range(256)), r"cannot read .* as a point set"),
+    ("nan.txt", "0 0 0\n0 nan 0\n", r"line 2: point 1 .* is not finite"),
+])
+@pytest.mark.parametrize("command", ["project", "fit"])
+def test_bad_point_files_are_one_line_errors(files, capsys, tmp_path, command, name, contents, what):
+    path = tmp_path / name
+    path.write_bytes(contents.encode() if isinstance(contents, str) else contents)
+    argv = [command, files["torus"], path]
+    if command == "fit":
+        argv += ["-o", tmp_path / "fitted.obj", "--no-plots", "--quiet"]
+    rc, out, err = run_cli(argv, capsys)
+    assert rc == 2, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert str(path) in err and re.search(what, err), err
+    assert out == ""

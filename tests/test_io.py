@@ -282,6 +282,31 @@ MALFORMED = [
     (TRI + "vt 0 0\nf 1/1 2/x 3/1\n", 5, r"bad texture index 'x'"),
     (TRI + "f 1//n 2//1 3//1\n", 4, r"bad normal index 'n'"),
     (TRI + "f /1 2 3\n", 4, r"has no vertex index"),
+    # strict syntax (issue 14): what float() / int() accept beyond plain ASCII numbers
+    ("v 0 0 0\nv 1_0 0 0\nv 0 1 0\nf 1 2 3\n", 2, r"bad number '1_0' in vertex coordinates"),
+    ("v 0 0 0\nv \uff11 0 0\nv 0 1 0\nf 1 2 3\n", 2, r"unexpected character '\\uff11'"),
+    ("v 0 0 0\nv 0x1p3 0 0\nv 0 1 0\nf 1 2 3\n", 2, r"bad number '0x1p3'"),
+    (TRI + "f 1 1_0 3\n", 4, r"bad vertex index '1_0'"),
+    (TRI + "f 1 \uff12 3\n", 4, r"unexpected character '\\uff12'"),
+    (TRI + "vt 0 0\nf 1/1 2/1 3/1/+-1\n", 5, r"bad normal index '\+-1'"),
+    (TRI + "f 1 2 3\u20284\n", 4, r"unexpected character '\\u2028'"),
+    (TRI + "f 1 2 3\x0b4\n", 4, r"unexpected character '\\x0b'"),
+    ("v 0 0 0\x1c\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", 1, r"unexpected character '\\x1c'"),
+    # trailing garbage and wrong counts
+    ("v 0 0 0 GARBAGE\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", 1, r"bad number 'GARBAGE'"),
+    ("v 0 0 0 1 1\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", 1,
+     r"'v' line has 3 \(x y z\), 4 \(x y z w\) or 6 \(x y z r g b\) numbers, this one has 5"),
+    ("v 0 0 0 1 1 1 1\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", 1, r"this one has 7"),
+    (TRI + "vt 0 0 0 0\nf 1/1 2/1 3/1\n", 4, r"'vt' line has 1 to 3 .* this one has 4"),
+    (TRI + "vt 0 0 x\nf 1/1 2/1 3/1\n", 4, r"bad number 'x' in texture coordinates"),
+    (TRI + "f 1 2 3 GARBAGE\n", 4, r"bad vertex index 'GARBAGE'"),
+    # a continuation that runs into the next statement is refused
+    ("v 0 0 0\nv 1 0 0 \\\nv 0 1 0\nf 1 2 3\n", 2, r"continues it into the 'v' statement of line 3"),
+    (TRI + "g group \\\nf 1 2 3\n", 4, r"continues it into the 'f' statement of line 5"),
+    (TRI + "f 1 2 3 \\\n\\\n  f 1 2 3\n", 5, r"continues it into the 'f' statement of line 6"),
+    # nan / inf spelled any way Python knows are refused as non-finite, with their vertex
+    ("v 0 0 0\nv 1 0 0\nv 0 1 Infinity\nf 1 2 3\n", 3, r"vertex 3 has a non-finite coordinate"),
+    ("v 0 0 0\nv -NaN 0 0\nv 0 1 0\nf 1 2 3\n", 2, r"vertex 2 has a non-finite coordinate"),
 ]
 
 
@@ -307,10 +332,41 @@ def test_malformed_after_continuation(tmp_path):
         read_obj(path)
 
 
+def test_only_cr_lf_crlf_break_lines(tmp_path):
+    """Form feeds, U+2028, \\x85, \\x1e in comments are no line breaks (line numbers hold)."""
+    text = ("# a\x0cb\u2028c\x85d\x1ee\n"
+            "v 0 0 0\rv 1 0 0\r\nv 0 1 0 # \x0c\x0b\u2029\n"
+            "f 1 2 4\n")
+    path = write_text(tmp_path, text)
+    with pytest.raises(CageError, match=re.escape(f"{path}, line 5: vertex index 4")):
+        read_obj(path)
+    cage = read_obj(write_text(tmp_path, text.replace("f 1 2 4", "f 1 2 3"), "ok.obj"))
+    assert cage.num_vertices == 3 and cage.faces[0].tolist() == [0, 1, 2]
+
+
+def test_continuation_joins_lines_and_keeps_first_line_number(tmp_path):
+    text = "v 0 0 \\\n 0\nv 1 \\\n\\\n 0 0\nv 0 1 0\nf 1 \\\n 2 3\nf 1 \\\n 2 9\n"
+    path = write_text(tmp_path, text)
+    with pytest.raises(CageError, match=re.escape(f"{path}, line 9: vertex index 9")):
+        read_obj(path)
+    cage = read_obj(write_text(tmp_path, text[:text.index("f 1 \\\n 2 9")], "ok.obj"))
+    np.testing.assert_array_equal(cage.vertices, [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    assert cage.faces[0].tolist() == [0, 1, 2]
+
+
+def test_four_and_six_number_vertices_accepted(tmp_path):
+    cage = read_obj(write_text(tmp_path, "v 0 0 0 1\nv 1 0 0 .5 .5 .5\nv 0 1 0e0 1.\n"
+                                         "f +1 2 -1\n"))
+    np.testing.assert_array_equal(cage.vertices, [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
+
+
 def test_non_utf8(tmp_path):
     path = write_text(tmp_path, b"v 0 0 0\nv 1 0 0\n# caf\xe9\nv 0 1 0\nf 1 2 3\n")
     with pytest.raises(CageError, match=re.escape(f"{path}, line 3: ") + ".*not valid UTF-8"):
         read_obj(path)
+    cr = write_text(tmp_path, b"v 0 0 0\rv 1 0 0\r# caf\xe9\rv 0 1 0\rf 1 2 3\r", "cr.obj")
+    with pytest.raises(CageError, match=re.escape(f"{cr}, line 3: ") + ".*not valid UTF-8"):
+        read_obj(cr)
 
 
 def test_no_faces(tmp_path):
@@ -368,3 +424,163 @@ def test_write_accepts_str_path_and_respects_umask(tmp_path):
     umask = os.umask(0)
     os.umask(umask)
     assert os.stat(path).st_mode & 0o777 == 0o666 & ~umask
+
+
+# ------------------------------------------------------------------ Cage arguments
+
+V5 = np.zeros((5, 3))
+
+
+@pytest.mark.parametrize("vertices, faces, kw, what", [
+    (V5, [[0, 1, 2], [0.5, 1, 4, 3]], {}, r"face 1: vertex id 0\.5 \(corner 0\) is not an integer"),
+    (V5, [[0, 1, np.nan]], {}, r"face 0: vertex id nan"),
+    (V5, [[0, 1, 1e300]], {}, r"face 0: vertex id 1e\+300"),
+    (V5, [np.array([True, False, True])], {}, r"face 0 vertex ids must be integers, got dtype bool"),
+    (V5, [["0", "1", "2"]], {}, r"face 0 vertex ids must be integers, got dtype <U1"),
+    (V5, None, dict(face_vertices=[0, 1, 2, 0, 1.5, 3], face_offsets=[0, 3, 6]),
+     r"face 1: face_vertices\[4\] = 1\.5 is not an integer id"),
+    (V5, None, dict(face_vertices=[0, 1, 2], face_offsets=[0, 2.5]), r"face_offsets\[1\] = 2\.5"),
+    (V5, None, dict(face_vertices=np.ones(3, bool), face_offsets=[0, 3]),
+     r"face_vertices must be integers, got dtype bool"),
+    (V5, [[0, 1, 2]], dict(uvs=[[0, 0]], face_uvs=[0, 0, 0.5]), r"face 0: face_uvs\[2\] = 0\.5"),
+    ([[0, 0, 0], [1, "x", 0], [0, 1, 0]], [[0, 1, 2]], {}, r"vertex 1 has 'x' \(str\), not a real"),
+    (np.array([["0", "0", "0"]] * 3), [[0, 1, 2]], {}, r"vertex 0 has '0' \(str\)"),
+    ([[0, 0, 0], [1, 1j, 0], [0, 1, 0]], [[0, 1, 2]], {}, r"vertex 1 has 1j \(complex\)"),
+    (V5.astype(complex), [[0, 1, 2]], {}, r"vertex 0 has 0j \(complex\)"),
+    (np.ones((3, 3), bool), [[0, 1, 2]], {}, r"vertex 0 has True \(bool\)"),
+    ([[0, 0, 0], [1, 0], [0, 1, 0]], [[0, 1, 2]], {}, r"vertices must be an array of real numbers"),
+    (V5, [[0, 1, 2]], dict(uvs=[["a", 0]], face_uvs=[0, 0, 0]), r"uvs: uv 0 has 'a'"),
+])
+def test_cage_refuses_non_integer_ids_and_non_real_coordinates(vertices, faces, kw, what):
+    with pytest.raises(CageError, match=what):
+        Cage(vertices, faces, **kw)
+
+
+def test_cage_accepts_integral_float_ids():
+    cage = Cage(V5, [np.array([0.0, 1.0, 4.0, 3.0]), np.array([0, 1, 2], np.uint8)])
+    assert cage.face_vertices.dtype == np.int64
+    assert cage.face_vertices.tolist() == [0, 1, 4, 3, 0, 1, 2]
+    flat = Cage.from_flat(V5, np.array([0.0, 1, 2]), np.array([0.0, 3.0]))
+    assert flat.face_offsets.dtype == np.int64 and flat.face_offsets.tolist() == [0, 3]
+
+
+# ------------------------------------------------------------------- point files
+
+from ccjax._io import PointFileError, read_points  # noqa: E402
+
+QUAD_V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+
+
+def ply_header(fmt="ascii", nv=4, nf=2, extra=""):
+    return (f"ply\nformat {fmt} 1.0\ncomment test\nelement vertex {nv}\nproperty float x\n"
+            f"property float y\nproperty float z\n"
+            + (f"element face {nf}\nproperty list uchar int vertex_indices\n" if nf is not None
+               else "") + extra + "end_header\n")
+
+
+ASCII_DATA = "0 0 0\n1 0 0\n1 1 0\n0 1 0\n3 0 1 2\n3 0 2 3\n"
+
+
+def test_read_points_formats_agree(tmp_path):
+    np.save(tmp_path / "p.npy", QUAD_V)
+    np.savetxt(tmp_path / "p.txt", QUAD_V)
+    (tmp_path / "p.csv").write_text("\n".join(",".join(map(str, r)) for r in QUAD_V) + "\n")
+    (tmp_path / "p.xyz").write_text("# x y z nx ny nz\n"
+                                    + "".join(f"{x} {y} {z} 0 0 1\n" for x, y, z in QUAD_V))
+    write_text(tmp_path, ply_header() + ASCII_DATA, "a.ply")
+    dt = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
+    write_text(tmp_path, ply_header("binary_little_endian", nf=None).encode()
+               + np.array([tuple(r) for r in QUAD_V], dt).tobytes(), "b.ply")
+    big = np.dtype([("x", ">f8"), ("y", ">f8"), ("z", ">f8")])
+    write_text(tmp_path, ply_header("binary_big_endian", nf=None).replace("float", "double").encode()
+               + np.array([tuple(r) for r in QUAD_V], big).tobytes(), "c.ply")
+    for name in ("p.npy", "p.txt", "p.csv", "p.xyz", "a.ply", "b.ply", "c.ply"):
+        pts, kind = read_points(tmp_path / name)
+        np.testing.assert_array_equal(pts, QUAD_V, err_msg=name)
+        assert kind == "point cloud"
+    pts, kind = read_points(tmp_path / "a.ply", samples=50, seed=1)
+    assert kind == "triangle mesh, 50 samples" and pts.shape == (50, 3)
+    assert np.all((pts >= 0) & (pts <= 1)) and np.all(pts[:, 2] == 0)
+
+
+def test_read_points_binary_ply_with_faces(tmp_path):
+    import trimesh
+
+    mesh = trimesh.Trimesh(QUAD_V, [[0, 1, 2], [0, 2, 3]], process=False)
+    data = mesh.export(file_type="ply")
+    path = write_text(tmp_path, data, "m.ply")
+    np.testing.assert_array_equal(read_points(path)[0], QUAD_V)
+    assert read_points(path, samples=10)[1] == "triangle mesh, 10 samples"
+    short = write_text(tmp_path, data[:-20], "short.ply")
+    with pytest.raises(PointFileError, match=re.escape(str(short))):
+        read_points(short)
+    over = write_text(tmp_path, data.replace(b"element vertex 4", b"element vertex 9"), "over.ply")
+    with pytest.raises(PointFileError, match=re.escape(str(over)) + ".*9 vertex"):
+        read_points(over)
+    far = write_text(tmp_path, data.replace(b"element vertex 4", b"element vertex 2"), "far.ply")
+    with pytest.raises(PointFileError, match=re.escape(str(far))):
+        read_points(far)
+
+
+BAD_POINT_FILES = [
+    # (name, contents, regex after the path, or a whole-message regex starting with ^)
+    ("nan.txt", "0 0 0\n1 nan 0\n", r", line 2: point 1 = \[1\.0, nan, 0\.0\] is not finite"),
+    ("inf.csv", "# c\n0,0,0\n\n1,0,-inf\n", r", line 4: point 1 .* is not finite"),
+    ("two.txt", "0 0 0\n0 0\n", r", line 2: 2 numbers, but line 1 has 3"),
+    ("short.txt", "0 0\n", r", line 1: expected 'x y z' \(3 or more numbers\), got 2"),
+    ("junk.txt", "0 0 0\n0 0 0 GARBAGE\n", r", line 2: bad number 'GARBAGE'"),
+    ("under.txt", "0 0 1_0\n", r", line 1: bad number '1_0'"),
+    ("wide.txt", "0 0 \uff11\n", r", line 1: bad number '\\uff11'"),
+    ("ls.txt", "0 0 0\u20281 1 1\n", r", line 1: bad number"),
+    ("empty.txt", "# nothing\n", r": the point set is empty"),
+    ("latin1.txt", b"0 0 0\n# caf\xe9\n", r", line 2: not a text point file"),
+    ("garbage.bin", bytes(range(256)) * 4, r", line 3: not a text point file"),
+    ("garbage.ply", b"\x00\x01garbage", r"^cannot read .* as a point set: not a PLY file"),
+    ("nohead.ply", b"ply\nformat ascii 1.0\n0 0 0\n", r"^cannot read .* has no 'end_header' line"),
+    ("neg.ply", ply_header(nv=-4) + ASCII_DATA, r", line 4: bad element line"),
+    # the header's vertex count exceeds the data: face rows are no points
+    ("over.ply", ply_header(nv=6, nf=0) + ASCII_DATA, r", line 15: 'vertex' row 4 has 1 values more"),
+    ("overall.ply", ply_header(nv=9, nf=None) + ASCII_DATA[:24],
+     r": its PLY header \(line 4\) declares 9 'vertex' rows but the file ends after 4"),
+    ("under.ply", ply_header(nv=3, nf=2) + ASCII_DATA, r", line 14: 'face' row 0 has 2 values more"),
+    ("extra.ply", ply_header(nf=1) + ASCII_DATA, r", line 16: data beyond what the PLY header"),
+    ("range.ply", ply_header() + ASCII_DATA.replace("3 0 2 3", "3 0 2 4"),
+     r": face 1 uses vertex ids \[0, 2, 4\] outside 0..3"),
+    ("lsply.ply", ply_header() + ASCII_DATA.replace("1 1 0", "1 1\u20280"),
+     r", line 13: bad 'vertex' row 2"),
+    ("nanply.ply", ply_header() + ASCII_DATA.replace("1 1 0", "1 nan 0"),
+     r", line 13: point 2 .* is not finite"),
+    ("binshort.ply", ply_header("binary_little_endian", nf=None).encode() + bytes(47),
+     r": truncated PLY: its header declares 4 vertex, at least 48 bytes"),
+    ("binlong.ply", ply_header("binary_little_endian", nf=None).encode() + bytes(60),
+     r": its PLY header declares 4 vertex \(48 bytes of data\) but the file has 60"),
+    ("bad.npy", b"\x93NUMPY garbage", r"^cannot read .* as a point set"),
+    ("garbage.stl", bytes(range(256)), r"^cannot read .* as a point set: "),
+]
+
+
+@pytest.mark.parametrize("name, contents, what", BAD_POINT_FILES)
+def test_read_points_refuses_bad_files(tmp_path, name, contents, what):
+    path = write_text(tmp_path, contents, name)
+    with pytest.raises(PointFileError) as info:
+        read_points(path)
+    msg = str(info.value)
+    if what.startswith("^"):      # a whole-message pattern; the path is inside
+        assert str(path) in msg and re.search(what, msg), msg
+    else:                         # the message starts with the path
+        assert re.match(re.escape(str(path)) + what, msg), msg
+
+
+def test_read_points_npy_checks(tmp_path):
+    for name, a, what in [("shape.npy", np.zeros((4, 2)), r"shape \(4, 2\)"),
+                          ("bool.npy", np.zeros((4, 3), bool), r"dtype bool"),
+                          ("complex.npy", np.zeros((4, 3), complex), r"dtype complex128"),
+                          ("nan.npy", np.array([[0, 0, 0], [0, np.nan, 0]]), r"point 1 .* not finite"),
+                          ("obj.npy", np.array([[0, "a", 0]], object), r"not a \.npy array")]:
+        np.save(tmp_path / name, a)
+        with pytest.raises(PointFileError, match=re.escape(str(tmp_path / name)) + ".*" + what):
+            read_points(tmp_path / name)
+    with pytest.raises(PointFileError, match="no such file"):
+        read_points(tmp_path / "missing.npy")
+    with pytest.raises(PointFileError, match="is a directory"):
+        read_points(tmp_path)
