@@ -35,15 +35,16 @@ False, displacement 0, ``misses`` count).
 
 
 import dataclasses
-import os
 import struct
 import zlib
 
 import numpy as np
 
 from ._cage import Cage, CageError
+from ._checks import check_memory
+from ._files import check_output, write_atomic
 from ._refine import refine
-from ._scatter import check_memory, evaluate_chunked, tangent_frame
+from ._scatter import evaluate_chunked, tangent_frame
 
 FORMAT = "ccjax-vector-displacement-1"
 LAYOUT = ("array[p, i, j, c]: p = ptex face of the base cage, i = texel index along u, "
@@ -109,19 +110,17 @@ class Bake:
 
     def save(self, path: str, overwrite: bool = False) -> None:
         """One .npz (uncompressed), loadable with allow_pickle=False."""
-        if os.path.exists(path) and not overwrite:
-            import errno
+        def write(fh):
+            np.savez(fh, displacement=self.tangent, displacement_world=self.world, hit=self.hit,
+                     texel_u=self.texel_u, texel_v=self.texel_v, res=np.int64(self.res),
+                     levels=np.int64(self.levels), format=np.str_(FORMAT),
+                     layout=np.str_(LAYOUT), texel_centres=np.str_(CENTRES),
+                     tangent_frame=np.str_(FRAME),
+                     space=np.str_("'displacement': tangent space (t, b, n); "
+                                   "'displacement_world': world space (x, y, z)"),
+                     source=np.str_(self.source))
 
-            raise FileExistsError(errno.EEXIST, "output exists", path)
-        tmp = path + ".tmp.npz"
-        np.savez(tmp, displacement=self.tangent, displacement_world=self.world, hit=self.hit,
-                 texel_u=self.texel_u, texel_v=self.texel_v, res=np.int64(self.res),
-                 levels=np.int64(self.levels), format=np.str_(FORMAT), layout=np.str_(LAYOUT),
-                 texel_centres=np.str_(CENTRES), tangent_frame=np.str_(FRAME),
-                 space=np.str_("'displacement': tangent space (t, b, n); "
-                               "'displacement_world': world space (x, y, z)"),
-                 source=np.str_(self.source))
-        os.replace(tmp, path)
+        write_atomic(path, write, overwrite)
 
 
 def load_bake(path: str) -> dict:
@@ -339,8 +338,8 @@ def bake_to_mesh(base, mesh, res: int, max_distance=None, control_points=None) -
 # PNG atlas (no matplotlib needed)
 # ----------------------------------------------------------------------------------------------
 
-def _write_png(path, rgb):
-    """Write an (H, W, 3) uint8 array as a PNG (zlib, no dependencies)."""
+def _png_bytes(rgb) -> bytes:
+    """An (H, W, 3) uint8 array as a PNG file's bytes (zlib, no dependencies)."""
     h, w, _ = rgb.shape
     raw = b"".join(b"\x00" + rgb[y].tobytes() for y in range(h))
 
@@ -348,10 +347,8 @@ def _write_png(path, rgb):
         c = struct.pack(">I", len(data)) + tag + data
         return c + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
 
-    png = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
-           + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
-    with open(path, "wb") as fh:
-        fh.write(png)
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
 
 
 def atlas_image(displacement, hit=None, scale: int | None = None, gap: int = 1) -> np.ndarray:
@@ -382,12 +379,9 @@ def atlas_image(displacement, hit=None, scale: int | None = None, gap: int = 1) 
 
 def write_atlas_png(path: str, bake_or_displacement, overwrite: bool = False, **kw) -> None:
     """PNG atlas of a Bake's tangent-space displacement (or of a (P, res, res, 3) array)."""
-    if os.path.exists(path) and not overwrite:
-        import errno
-
-        raise FileExistsError(errno.EEXIST, "output exists", path)
+    check_output(path, overwrite)
     if isinstance(bake_or_displacement, Bake):
         img = atlas_image(bake_or_displacement.tangent, bake_or_displacement.hit, **kw)
     else:
         img = atlas_image(bake_or_displacement, **kw)
-    _write_png(path, img)
+    write_atomic(path, _png_bytes(img), overwrite)

@@ -1,5 +1,7 @@
 """Input checks shared by the library and the command line."""
 
+import os
+
 import numpy as np
 
 
@@ -19,3 +21,18 @@ def check_points(pts, what="points"):
         raise ValueError(f"{what}: point {bad[0]} = {pts[bad[0]].tolist()} is not finite "
                          f"(NaN or infinite coordinates; {bad.size} such points)")
     return pts
+
+
+def check_memory(count: int, bytes_per_item: int, what: str,
+                 hint: str = "ask for fewer, or split the request (e.g. by faces or seeds)") -> None:
+    """Refuse (ValueError) a request of ``count`` items of about ``bytes_per_item`` bytes each
+    that would not fit in half the available memory; the message gives both figures."""
+    need = int(count) * int(bytes_per_item)
+    try:
+        avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - non-POSIX
+        avail = 8 << 30
+    if need > avail // 2:
+        raise ValueError(
+            f"{count} {what} need about {need / 2**30:.1f} GiB ({bytes_per_item} bytes each), "
+            f"more than half of the {avail / 2**30:.1f} GiB of memory available; {hint}")

@@ -30,15 +30,13 @@ starts with ``"<path>, line <n>: "`` (1-based line) and says what is wrong.
 """
 
 
-import errno
-import os
-import secrets
 import warnings
 from pathlib import Path
 
 import numpy as np
 
 from ._cage import Cage, CageError
+from ._files import check_output, write_atomic
 
 __all__ = ["read_obj", "write_obj"]
 
@@ -374,20 +372,20 @@ def write_obj(path, cage: Cage, *, overwrite: bool = False, comment: str | None 
         comment: optional text written as ``#`` comment lines at the top
             (each line of it gets its own ``#``).
 
-    The file is written to a temporary file beside ``path`` and moved into
-    place (``os.replace``), so a failed write never leaves a half-written file
-    or destroys the old one.
+    The file is written by :func:`ccjax._files.write_atomic` (a temporary file
+    beside ``path`` moved into place), so a failed write never leaves a
+    half-written file or destroys the old one.
 
     Raises:
         FileExistsError: ``path`` exists and ``overwrite`` is False.
+        OSError: ``path`` is a directory, a symbolic link or a device (other than
+            ``/dev/null``, which discards), or its directory is missing or not
+            writable (all checked before the cage is formatted).
         CageError: the cage has nan / inf vertices or uvs (the file could not
             be read back).
-        OSError: the directory is missing or not writable, etc.
     """
     path = Path(path)
-    if not overwrite and os.path.lexists(path):
-        raise FileExistsError(errno.EEXIST, f"refusing to overwrite existing file {str(path)!r}; "
-                              "pass overwrite=True to replace it", str(path))
+    check_output(path, overwrite)
     vertices = np.asarray(cage.vertices, dtype=np.float64)
     bad = ~np.isfinite(vertices).all(axis=1)
     if bad.any():
@@ -422,40 +420,4 @@ def write_obj(path, cage: Cage, *, overwrite: bool = False, comment: str | None 
     out.append("")
     data = "\n".join(out).encode("utf-8")
 
-    _atomic_write(path, data, overwrite)
-
-
-def _atomic_write(path: Path, data: bytes, overwrite: bool):
-    directory = path.parent
-    while True:
-        tmp = directory / f".{path.name}.{secrets.token_hex(6)}.tmp"
-        try:
-            # mode 0o666 so the umask applies as for any new file
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-            break
-        except FileExistsError:
-            continue
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        if overwrite:
-            os.replace(tmp, path)
-        else:
-            # no-clobber publish: link() fails if path appeared meanwhile
-            try:
-                os.link(tmp, path)
-            except FileExistsError:
-                raise FileExistsError(f"refusing to overwrite existing file {str(path)!r}; "
-                                      "pass overwrite=True to replace it") from None
-            except OSError:
-                if os.path.lexists(path):
-                    raise FileExistsError(f"refusing to overwrite existing file "
-                                          f"{str(path)!r}; pass overwrite=True to replace it")
-                os.replace(tmp, path)
-    finally:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
+    write_atomic(path, data, overwrite)

@@ -27,7 +27,12 @@ import numpy as np
 import scipy.sparse
 
 from ._cage import Cage, CageError
+from ._checks import check_memory
 from ._topology import Topology, analyse
+
+#: Peak memory per face of a refined cage (matrix, topology and `ccjax refine`'s OBJ text
+#: included; measured about 1.8 KB on spot refined 6 times).
+_BYTES_PER_REFINED_FACE = 2048
 
 # d(fine u, v) / d(coarse u, v) for the quadrant child j of a quad, divided by 2.
 _ROT = np.array([[[1, 0], [0, 1]], [[0, 1], [-1, 0]], [[-1, 0], [0, -1]], [[0, -1], [1, 0]]],
@@ -197,6 +202,10 @@ def refine(cage: Cage, levels: int = 1) -> Refinement:
     """
     if not isinstance(levels, (int, np.integer)) or levels < 0:
         raise CageError(f"levels must be a non-negative integer, got {levels!r}")
+    if levels:
+        faces = int(np.asarray(cage.face_offsets)[-1]) * 4 ** (int(levels) - 1)
+        check_memory(faces, _BYTES_PER_REFINED_FACE, f"faces ({levels} levels of {cage!r})",
+                     hint="ask for fewer levels")
     current = cage
     total = scipy.sparse.identity(cage.num_vertices, format="csr")
     topos = []

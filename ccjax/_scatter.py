@@ -39,11 +39,11 @@ kernel compiles for a handful of shapes only.
 
 
 import dataclasses
-import os
 
 import jax.numpy as jnp
 import numpy as np
 
+from ._checks import check_memory
 from ._eval import evaluate_jit
 
 #: Queries per jitted call; smaller batches are padded to 1024 * 4^k.
@@ -67,20 +67,6 @@ def _bucket(n: int) -> int:
     while p < n and p < CHUNK:
         p *= 4
     return p
-
-
-def check_memory(count: int, bytes_per_item: int, what: str) -> None:
-    """Refuse a request whose results would not fit in half the available memory."""
-    need = int(count) * int(bytes_per_item)
-    try:
-        avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):  # pragma: no cover - non-POSIX
-        avail = 8 << 30
-    if need > avail // 2:
-        raise ValueError(
-            f"{count} {what} need about {need / 2**30:.1f} GiB for the results alone "
-            f"({bytes_per_item} bytes each), more than half of the {avail / 2**30:.1f} GiB of "
-            f"memory available; ask for fewer, or split the request (e.g. by faces or seeds)")
 
 
 def evaluate_chunked(surface, X, face, u, v, order: int = 1):

@@ -24,7 +24,9 @@ the diagonal of the face the vertex was taken from).
 
 import numpy as np
 
-from ._scatter import check_memory, evaluate_chunked
+from ._checks import check_memory
+from ._files import check_output, write_atomic
+from ._scatter import evaluate_chunked
 
 # key types
 _V, _E, _I, _C, _F = 0, 1, 2, 3, 4
@@ -164,22 +166,15 @@ def tessellate(surface, rate: int = 8, control_points=None, curvature: bool = Fa
 
 
 def export(mesh, path: str, overwrite: bool = False) -> None:
-    """Write a tessellation to .obj, .ply or .glb (by extension), refusing to overwrite."""
-    import errno
+    """Write a tessellation to .obj, .ply or .glb (by extension), refusing to overwrite
+    (the output policy of ``ccjax._files``)."""
     import os
 
     ext = os.path.splitext(path)[1].lower()
     if ext not in (".obj", ".ply", ".glb"):
         raise ValueError(f"output must end in .obj, .ply or .glb, got {path!r}")
-    if os.path.exists(path) and not overwrite:
-        raise FileExistsError(errno.EEXIST, "output exists", path)
+    check_output(path, overwrite)
     kw = {}
     if ext == ".obj":
         kw = dict(include_normals=True, digits=17)
-    data = mesh.export(file_type=ext[1:], **kw)
-    if isinstance(data, str):
-        data = data.encode()
-    tmp = path + ".tmp"
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-    os.replace(tmp, path)
+    write_atomic(path, mesh.export(file_type=ext[1:], **kw), overwrite)
