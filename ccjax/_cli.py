@@ -2,14 +2,18 @@
 
 The CLI prints float64 digits, so it enables x64 at start-up (the library
 itself never does).
+
+Outputs: every subcommand passes all its output paths to ``ccjax._files.check_outputs``
+right after parsing (before reading inputs), and writes them with
+``ccjax._files.write_atomic``; see ``ccjax._files`` for the policy.
 """
 
 import argparse
-import errno
-import os
 import sys
 import time
 from importlib import resources
+
+from ._files import check_outputs, write_atomic
 
 
 def builtin_cage(name: str) -> str:
@@ -41,21 +45,12 @@ def read_cage(path, args):
     return read_obj(_resolve(path), ignore_tags=args.ignore_tags)
 
 
-def check_output(path, overwrite):
-    """Refuse an existing output path unless --overwrite (exit 2 through main)."""
-    if path and os.path.exists(path) and not overwrite:
-        raise FileExistsError(errno.EEXIST, "output exists", path)
-
-
-def write_text(path, text):
-    """Write ``text`` to ``path`` atomically, or to stdout for None / '-'."""
+def write_text(path, text, overwrite):
+    """Write ``text`` to ``path`` atomically (``ccjax._files``), or to stdout for None / '-'."""
     if path in (None, "-"):
         sys.stdout.write(text)
         return
-    tmp = path + ".tmp"
-    with open(tmp, "w") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
+    write_atomic(path, text, overwrite)
 
 
 def _cmd_info(args):
@@ -87,6 +82,7 @@ def _cmd_refine(args):
     from ._io import write_obj
     from ._refine import refine
 
+    check_outputs([args.output], args.overwrite)
     cage = read_cage(args.cage, args)
     t0 = time.perf_counter()
     r = refine(cage, args.levels)
@@ -130,6 +126,7 @@ def _cmd_eval(args):
 
     from ._surface import Surface
 
+    check_outputs([args.output], args.overwrite)
     cage = read_cage(args.cage, args)
     if args.queries is None:
         rng = np.random.default_rng(0)
@@ -140,7 +137,6 @@ def _cmd_eval(args):
     else:
         face, u, v = _read_queries(args.queries)
         surface = Surface(cage)
-    check_output(args.output, args.overwrite)
     out = surface.evaluate(face, u, v, order=args.order)
     cols = [out.position]
     if args.order >= 1:
@@ -150,7 +146,7 @@ def _cmd_eval(args):
     data = np.concatenate([np.asarray(c, np.float64) for c in cols], axis=1)
     lines = [f"{f} {uu:.17g} {vv:.17g} " + " ".join(f"{x:.17g}" for x in row)
              for f, uu, vv, row in zip(face, u, v, data)]
-    write_text(args.output, "\n".join(lines) + "\n")
+    write_text(args.output, "\n".join(lines) + "\n", args.overwrite)
     return 0
 
 

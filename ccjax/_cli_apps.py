@@ -21,8 +21,8 @@ import sys
 import numpy as np
 
 from ._checks import check_points
-from ._cli import add_common_options, check_output as _check_out, read_cage
-from ._cli import write_text as _write_text
+from ._cli import add_common_options, read_cage, write_text
+from ._files import check_outputs, write_atomic
 
 
 def _common(p):
@@ -68,22 +68,21 @@ def _cmd_scatter(args):
     if (args.per_face is None) == (args.count is None):
         raise ValueError("give exactly one of --per-face N (N x N jittered samples per ptex face) "
                          "and --count N (area-uniform samples)")
-    _check_out(args.output, args.overwrite)
+    check_outputs([args.output], args.overwrite)
     surface = Surface(read_cage(args.cage, args))
     if args.per_face is not None:
         s = stratified_samples(surface, args.per_face, seed=args.seed)
     else:
         s = area_samples(surface, args.count, seed=args.seed)
     if args.output and args.output.endswith(".npz"):
-        tmp = args.output + ".tmp.npz"
-        np.savez(tmp, face=s.face, u=s.u, v=s.v, position=s.position, normal=s.normal,
-                 tangent=s.tangent, bitangent=s.bitangent, seed=np.int64(args.seed))
-        os.replace(tmp, args.output)
+        write_atomic(args.output, lambda fh: np.savez(
+            fh, face=s.face, u=s.u, v=s.v, position=s.position, normal=s.normal,
+            tangent=s.tangent, bitangent=s.bitangent, seed=np.int64(args.seed)), args.overwrite)
     else:
         data = np.concatenate([s.position, s.normal, s.tangent], axis=1)
         lines = [f"{f} {u:.17g} {v:.17g} " + " ".join(f"{x:.17g}" for x in row)
                  for f, u, v, row in zip(s.face, s.u, s.v, data)]
-        _write_text(args.output, "\n".join(lines) + "\n")
+        write_text(args.output, "\n".join(lines) + "\n", args.overwrite)
     print(f"{len(s)} samples on {surface.num_ptex} ptex faces (seed {args.seed})", file=sys.stderr)
     return 0
 
@@ -97,8 +96,7 @@ def _cmd_bake(args):
     if (args.detail is None) == (args.mesh is None):
         raise ValueError("give exactly one of DETAIL.obj (a detail cage: the base refined k times "
                          "and edited) and --mesh SCAN (a triangle mesh)")
-    _check_out(args.output, args.overwrite)
-    _check_out(args.png, args.overwrite)
+    check_outputs([args.output, args.png], args.overwrite)
     base = Surface(read_cage(args.base, args))
     if args.detail is not None:
         b = bake_displacement(base, read_cage(args.detail, args), args.res, levels=args.levels)
@@ -127,7 +125,7 @@ def _cmd_tessellate(args):
     ext = os.path.splitext(args.output)[1].lower()
     if ext not in (".obj", ".ply", ".glb"):
         raise ValueError(f"output must end in .obj, .ply or .glb, got {args.output!r}")
-    _check_out(args.output, args.overwrite)
+    check_outputs([args.output], args.overwrite)
     surface = Surface(read_cage(args.cage, args))
     mesh = tessellate(surface, args.rate, curvature=args.curvature)
     export(mesh, args.output, overwrite=args.overwrite)
@@ -142,13 +140,13 @@ def _cmd_project(args):
     from ._project import project
     from ._surface import Surface
 
-    _check_out(args.output, args.overwrite)
+    check_outputs([args.output], args.overwrite)
     pts = read_points(args.points)
     surface = Surface(read_cage(args.cage, args))
     pr = project(surface, pts)
     lines = [f"{f} {u:.17g} {v:.17g} {d:.17g} {p[0]:.17g} {p[1]:.17g} {p[2]:.17g}"
              for f, u, v, d, p in zip(pr.face, pr.u, pr.v, pr.distance, pr.position)]
-    _write_text(args.output, "\n".join(lines) + "\n")
+    write_text(args.output, "\n".join(lines) + "\n", args.overwrite)
     nc = int(np.count_nonzero(~np.asarray(pr.converged)))
     print(f"projected {pts.shape[0]} points; max distance {np.max(pr.distance):.6g}"
           + (f"; {nc} not converged" if nc else ""), file=sys.stderr)

@@ -31,14 +31,19 @@ The report (STEM_report.json) holds:
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
 
+from ._checks import check_memory
+from ._files import check_outputs, write_atomic
+
 SCANS = Path(__file__).resolve().parent / "_data" / "scans"
 DEMO_CAGE = SCANS / "demosthenes_template.obj"
 DEMO_SCAN = SCANS / "demosthenes-low-res.obj"
+#: Peak memory per grid point of STEM_limit.ply (evaluation and PLY export; measured about
+#: 470 bytes on spot).
+_BYTES_PER_GRID_POINT = 1024
 
 
 class FitInputError(Exception):
@@ -164,12 +169,15 @@ def load_points(path, samples=20000, seed=0):
     return a, kind
 
 
-def _outputs(fitted: Path):
+def _outputs(fitted: Path, plots: bool = True):
+    """{name: path} of every file ``ccjax fit -o FITTED`` writes."""
     stem = fitted.with_suffix("")
-    return {"cage": fitted, "limit_surface": Path(f"{stem}_limit.ply"),
-            "report": Path(f"{stem}_report.json"),
-            "convergence_plot": Path(f"{stem}_convergence.png"),
-            "distance_plot": Path(f"{stem}_distance.png")}
+    out = {"cage": fitted, "limit_surface": Path(f"{stem}_limit.ply"),
+           "report": Path(f"{stem}_report.json")}
+    if plots:
+        out.update(convergence_plot=Path(f"{stem}_convergence.png"),
+                   distance_plot=Path(f"{stem}_distance.png"))
+    return out
 
 
 def _fresh_demo_dir():
@@ -232,18 +240,7 @@ def _write_ply(path, pos, tris, colours, overwrite):
     import trimesh
 
     mesh = trimesh.Trimesh(vertices=pos, faces=tris, vertex_colors=colours, process=False)
-    data = mesh.export(file_type="ply")
-    _atomic(path, data, overwrite)
-
-
-def _atomic(path: Path, data, overwrite):
-    if path.exists() and not overwrite:
-        raise FileExistsError(str(path))
-    tmp = path.with_name(path.name + ".tmp")
-    mode = "wb" if isinstance(data, bytes) else "w"
-    with open(tmp, mode) as fh:
-        fh.write(data)
-    os.replace(tmp, path)
+    write_atomic(path, mesh.export(file_type="ply"), overwrite)
 
 
 def _plots(paths, result, pos, tris, tri_face, face_rms, bbox_diag, overwrite, title):
@@ -308,13 +305,11 @@ def _plots(paths, result, pos, tris, tri_face, face_rms, bbox_diag, overwrite, t
 
 
 def _save_figure(plt, fig, path, overwrite):
-    """Write ``fig`` to ``path`` atomically (refusing an existing file), close it."""
-    if path.exists() and not overwrite:
-        raise FileExistsError(str(path))
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    os.replace(tmp, path)
-    plt.close(fig)
+    """Write ``fig`` to ``path`` as a PNG atomically (refusing an existing file), close it."""
+    try:
+        write_atomic(path, lambda fh: fig.savefig(fh, format="png", dpi=110), overwrite)
+    finally:
+        plt.close(fig)
     return str(path)
 
 
@@ -368,17 +363,17 @@ def _cmd_fit(args) -> int:
         fitted = Path(args.output)
         if fitted.suffix.lower() != ".obj":
             raise FitInputError(f"{fitted}: the fitted cage is written as OBJ; name it *.obj")
-        if not fitted.parent.exists():
-            raise FitInputError(f"{fitted.parent}: output directory does not exist")
-    if fitted is not None and not args.overwrite:
-        for key, p in _outputs(fitted).items():
-            if p.exists():
-                raise FileExistsError(str(p))
+    if fitted is not None:  # every output, before any work
+        check_outputs(_outputs(fitted, plots=not args.no_plots).values(), args.overwrite)
 
     if not Path(cage_path).exists():
         raise FitInputError(f"{cage_path}: no such file")
     cage = read_obj(cage_path, ignore_tags=args.ignore_tags)
     surface = Surface(cage)  # validates (CageError names the offending ids)
+    n = args.tessellation
+    check_memory(surface.num_ptex * n * n, _BYTES_PER_GRID_POINT,
+                 f"grid points in the limit-surface PLY (--tessellation {n}: {n} x {n} on each "
+                 f"of {surface.num_ptex} ptex faces)", hint="lower --tessellation")
     samples = args.samples
     points, kind = load_points(points_path, samples=samples, seed=args.seed)
     n_input = points.shape[0]
@@ -407,7 +402,7 @@ def _cmd_fit(args) -> int:
     if fitted is None:
         out_dir = _fresh_demo_dir()
         fitted = out_dir / "demosthenes_fitted.obj"
-    paths = _outputs(fitted)
+    paths = _outputs(fitted, plots=not args.no_plots)
     bbox = float(np.linalg.norm(points.max(0) - points.min(0)))
     if not args.quiet:
         print(f"ccjax fit: {cage!r} ({surface.topology.summary()})")
@@ -468,7 +463,7 @@ def _cmd_fit(args) -> int:
         "timings": timings,
         "outputs": dict(written, report=str(paths["report"])),
     }
-    _atomic(paths["report"], json.dumps(report, indent=2) + "\n", args.overwrite)
+    write_atomic(paths["report"], json.dumps(report, indent=2) + "\n", args.overwrite)
     if not args.quiet:
         print(f"ccjax fit: final RMS {result.rms:.5g}, max {result.max_distance:.5g} "
               f"({final['rms_over_bbox_diagonal']:.3g} of the bbox diagonal); {result.message}")
