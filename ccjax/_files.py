@@ -57,6 +57,8 @@ def check_output(path, overwrite: bool = False) -> None:
     """Refuse ``path`` as an output (OutputError) before anything is written; see the module."""
     path = os.fspath(path)
     shown = repr(str(path))
+    if not path:
+        raise _NoDirectory(errno.ENOENT, "the output path is empty", path)
     if is_discard(path):
         return
     try:
