@@ -109,7 +109,8 @@ class Bake:
         return texel_grid(self.res)[1]
 
     def save(self, path: str, overwrite: bool = False) -> None:
-        """One .npz (uncompressed), loadable with allow_pickle=False."""
+        """One .npz (uncompressed), loadable with allow_pickle=False, written atomically
+        (``ccjax._files.write_atomic``: an existing file is refused unless ``overwrite``)."""
         def write(fh):
             np.savez(fh, displacement=self.tangent, displacement_world=self.world, hit=self.hit,
                      texel_u=self.texel_u, texel_v=self.texel_v, res=np.int64(self.res),

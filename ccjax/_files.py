@@ -95,10 +95,18 @@ def check_output(path, overwrite: bool = False) -> None:
 
 
 def check_outputs(paths, overwrite: bool = False) -> None:
-    """:func:`check_output` for every path (None and ``-``, standard output, skipped)."""
+    """:func:`check_output` for every path (None and ``-``, standard output, skipped); the
+    same file given twice is refused too (the second write would replace the first)."""
+    seen = {}
     for path in paths:
-        if path is not None and path != "-":
-            check_output(path, overwrite)
+        if path is None or path == "-":
+            continue
+        check_output(path, overwrite)
+        key = os.path.abspath(os.fspath(path))
+        if key in seen and not is_discard(key):
+            raise OutputError(errno.EINVAL, f"output {str(path)!r} is given twice (also as "
+                              f"{str(seen[key])!r})", os.fspath(path))
+        seen[key] = path
 
 
 def write_atomic(path, data, overwrite: bool = False) -> None:

@@ -244,6 +244,14 @@ def test_fit_checks_every_output_first(tmp_path, capsys, no_work, other):
     assert listing(tmp_path) == [f"fitted_{other}"]
 
 
+def test_same_output_twice(tmp_path, capsys, no_work):
+    _files.check_outputs([os.devnull, None, "-", os.devnull, "-"])
+    out = tmp_path / "b.npz"
+    rc, err = run_cli(["bake", "builtin:spot", "detail.obj", "-o", out, "--png",
+                       tmp_path / "." / "b.npz"], capsys)
+    assert rc == 2 and "given twice" in err, err
+
+
 def test_cli_devnull_is_a_discard_target(capsys):
     rc, err = run_cli(["refine", "builtin:spot", "-o", os.devnull], capsys)
     assert rc == 0, err
