@@ -129,7 +129,9 @@ def tessellate(surface, rate: int = 8, control_points=None, curvature: bool = Fa
                          f"of an n-gon spans half a cage edge), got {rate}")
     X = surface._check_control_points(control_points)
     approx = topo.num_ptex * (rate + 1) ** 2
-    check_memory(approx, 8 * 4 * 12, "tessellation grid points")
+    # peak about 500 bytes per grid point (measured: spot at rate 64, export included)
+    check_memory(approx, 512, f"tessellation grid points (rate {rate} on {topo.num_ptex} "
+                 "ptex faces)", hint="lower the rate")
     faces, us, vs, keys, cells, _ = _grid_keys(topo, rate)
     face = np.concatenate(faces)
     u = np.concatenate(us)

@@ -282,3 +282,14 @@ def test_fit_tessellation_refused_before_the_fit(tmp_path, capsys, monkeypatch):
     assert rc == 2, err
     assert "--tessellation 100000" in err and "252 ptex faces" in err and "GiB" in err, err
     assert listing(tmp_path) == []
+
+
+def test_tessellate_rate_refused_before_the_work(tmp_path, capsys, monkeypatch):
+    import ccjax._tessellate
+
+    monkeypatch.setattr(ccjax._tessellate, "_grid_keys", None)  # TypeError if called
+    rc, err = run_cli(["tessellate", "builtin:spot", "-o", tmp_path / "t.ply", "--rate", "2000"],
+                      capsys)
+    assert rc == 2, err
+    assert f"{252 * 2001 ** 2} tessellation grid points (rate 2000" in err and "GiB" in err, err
+    assert listing(tmp_path) == []
