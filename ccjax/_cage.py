@@ -13,8 +13,13 @@ class CageError(ValueError):
     """Raised for every invalid cage, malformed cage file or unsupported feature.
 
     The message names what is wrong and where (file and line, face / edge /
-    vertex ids).
+    vertex ids).  ``faces``: the 0-based ids of the faces the message names (the
+    topology checks set it), so that a caller can name their lines in a file.
     """
+
+    def __init__(self, *args, faces=()):
+        super().__init__(*args)
+        self.faces = tuple(int(f) for f in faces)
 
 
 def _is_real(dtype) -> bool:

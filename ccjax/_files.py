@@ -28,6 +28,10 @@ import os
 import secrets
 import stat
 
+#: how an existing-file refusal says to replace it (the command line rewrites it as
+#: ``pass --overwrite ...``)
+OVERWRITE_HINT = "pass overwrite=True to replace it"
+
 
 class OutputError(OSError):
     """An output path that cannot be written; ``str()`` is the message, which names the path."""
@@ -81,7 +85,7 @@ def check_output(path, overwrite: bool = False) -> None:
                               "to discard it", path)
         if not overwrite:
             raise _Exists(errno.EEXIST, f"refusing to overwrite existing file {shown}; "
-                          "pass overwrite=True to replace it", path)
+                          + OVERWRITE_HINT, path)
     directory = os.path.dirname(path) or "."
     if not os.path.isdir(directory):
         if os.path.lexists(directory):
@@ -155,7 +159,7 @@ def write_atomic(path, data, overwrite: bool = False) -> None:
 def _publish_new(tmp, path):
     """Move ``tmp`` to ``path`` unless ``path`` exists (link() fails if it appeared meanwhile)."""
     exists = _Exists(errno.EEXIST, f"refusing to overwrite existing file {str(path)!r}; "
-                     "pass overwrite=True to replace it", path)
+                     + OVERWRITE_HINT, path)
     try:
         os.link(tmp, path)
     except FileExistsError:

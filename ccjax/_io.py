@@ -31,7 +31,8 @@ What :func:`read_obj` understands
 * OpenSubdiv tag lines (``t crease ...``, ``t corner ...``, ``t hole ...``,
   ``t interpolateboundary ...``, ...) are refused, since sharpness, creases,
   corners and holes are not supported yet -- unless ``ignore_tags=True``, in
-  which case they are skipped without a warning.
+  which case they are skipped without a warning (:func:`read_obj_file` counts
+  them; the command line's ``--ignore-tags`` warns with the counts).
 * Any other statement (free-form geometry such as ``cstype`` / ``curv`` /
   ``surf``, display attributes, vendor extensions) is skipped with one
   :class:`UserWarning` per file listing the statements and where they are.
@@ -45,13 +46,14 @@ import io
 import re
 import warnings
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from ._cage import Cage, CageError
 from ._files import check_output, write_atomic
 
-__all__ = ["read_obj", "write_obj", "read_points", "PointFileError"]
+__all__ = ["read_obj", "read_obj_file", "ObjFile", "write_obj", "read_points", "PointFileError"]
 
 # Statements that carry nothing a Cage stores: skipped without a word.
 _SILENT = frozenset({"vn", "vp", "o", "g", "s", "usemtl", "mtllib", "l", "p"})
@@ -230,6 +232,26 @@ def read_obj(path, *, ignore_tags: bool = False) -> Cage:
     non-manifold test shapes have them) are read as written; whether the cage
     is usable is for the topology validation to say.
     """
+    return read_obj_file(path, ignore_tags=ignore_tags, _stacklevel=3).cage
+
+
+class ObjFile(NamedTuple):
+    """What :func:`read_obj_file` read: the cage and where its parts came from."""
+
+    cage: Cage
+    #: (F,) int64, the 1-based line of every face's ``f`` statement
+    face_lines: np.ndarray
+    #: {tag name: count} of the ``t`` lines skipped with ``ignore_tags`` (in file order)
+    dropped_tags: dict
+
+
+def read_obj_file(path, *, ignore_tags: bool = False, tag_hint: str = "pass ignore_tags=True",
+                  _stacklevel: int = 2) -> ObjFile:
+    """:func:`read_obj`, also returning the OBJ line of every face and the tags skipped.
+
+    tag_hint: how the refusal of a ``t`` line tells the caller to skip tags (the command
+    line says ``pass --ignore-tags``).
+    """
     text = _read_text(path)
 
     coords = []            # flat x, y, z, x, y, z, ...
@@ -243,6 +265,7 @@ def read_obj(path, *, ignore_tags: bool = False) -> Cage:
     face_has_vt = None     # decided by the first face
     first_face_line = 0
     skipped = {}           # keyword -> [count, first line]
+    dropped = {}           # tag name -> count (ignore_tags)
     n_v = 0
     n_vt = 0
     no = 0
@@ -308,12 +331,13 @@ def read_obj(path, *, ignore_tags: bool = False) -> Cage:
             elif key in _SILENT:
                 continue
             elif key == "t":
-                if ignore_tags:
-                    continue
                 tag = parts[1] if len(parts) > 1 else "(unnamed)"
+                if ignore_tags:
+                    dropped[tag] = dropped.get(tag, 0) + 1
+                    continue
                 raise CageError(
                     f"{_where(path, no)}: OpenSubdiv tag '{tag}' refused: sharpness / crease / "
-                    "corner / hole tags are not supported yet; pass ignore_tags=True to read "
+                    f"corner / hole tags are not supported yet; {tag_hint} to read "
                     "the cage without its tags (the surface then ignores them)")
             else:
                 entry = skipped.setdefault(key, [0, no])
@@ -330,7 +354,8 @@ def read_obj(path, *, ignore_tags: bool = False) -> Cage:
     if skipped:
         listed = ", ".join(f"'{k}' x{c} (first at line {first})"
                            for k, (c, first) in skipped.items())
-        warnings.warn(f"{path}: skipped unsupported OBJ statements: {listed}", stacklevel=2)
+        warnings.warn(f"{path}: skipped unsupported OBJ statements: {listed}",
+                      stacklevel=_stacklevel)
     if not face_sizes:
         extra = f" (skipped statements: {', '.join(skipped)})" if skipped else ""
         raise CageError(f"{path}: the file has no faces ('f' lines){extra}; "
@@ -360,7 +385,8 @@ def read_obj(path, *, ignore_tags: bool = False) -> Cage:
         face_uvs = _resolve(path, corner_t, sizes, face_nt, n_vt, face_lines,
                             "texture (vt)", "texture coordinates")
     _check_distinct(path, face_vertices, offsets, sizes, face_lines)
-    return Cage.from_flat(vertices, face_vertices, offsets, uvs=uvs, face_uvs=face_uvs)
+    cage = Cage.from_flat(vertices, face_vertices, offsets, uvs=uvs, face_uvs=face_uvs)
+    return ObjFile(cage, np.array(face_lines, np.int64), dropped)
 
 
 def _nth_statement_line(text, key, k):

@@ -175,11 +175,13 @@ def analyse(cage: Cage, *, check_coordinates: bool = True) -> Topology:
     if same.any():
         faces = np.unique(fkey[1:][same] // V)
         raise CageError(f"degenerate faces {_ids(faces)}: a vertex appears more than once "
-                        f"(face {faces[0]} = {fv[fo[faces[0]]:fo[faces[0] + 1]].tolist()})")
+                        f"(face {faces[0]} = {fv[fo[faces[0]]:fo[faces[0] + 1]].tolist()})",
+                        faces=faces[:10])
     sorted_face_vertices = fkey % V  # every face's vertices in increasing order
     rep = _repeated_faces(sorted_face_vertices, fo, fv)
     if rep is not None:
-        raise CageError(f"repeated faces: faces {rep[0]} and {rep[1]} use the same vertices")
+        raise CageError(f"repeated faces: faces {rep[0]} and {rep[1]} use the same vertices",
+                        faces=rep)
 
     # Edges: key on the unordered pair.
     lo = np.minimum(src, dst)
@@ -196,7 +198,7 @@ def analyse(cage: Cage, *, check_coordinates: bool = True) -> Topology:
         k = skey[starts[bad[0]]]
         faces = np.unique(corner_face[order[starts[bad[0]]:starts[bad[0]] + counts[bad[0]]]])
         raise CageError(f"non-manifold edges: {len(bad)} edges have more than two faces, e.g. edge "
-                        f"({k // V}, {k % V}) is shared by faces {_ids(faces)}")
+                        f"({k // V}, {k % V}) is shared by faces {_ids(faces)}", faces=faces[:10])
     first = order[starts]  # first corner (in corner order) of every edge group
     # Number edges by first appearance in corner order.
     by_first = np.argsort(first)
@@ -225,7 +227,8 @@ def analyse(cage: Cage, *, check_coordinates: bool = True) -> Topology:
         raise CageError(
             f"badly oriented faces: {len(e)} edges are traversed twice in the same direction, e.g. "
             f"edge ({edges[e[0], 0]}, {edges[e[0], 1]}) by faces {fa[0]} and {fb[0]}; "
-            f"faces must all be listed counter-clockwise (flip face {fb[0]}?)")
+            f"faces must all be listed counter-clockwise (flip face {fb[0]}?)",
+            faces=(fa[0], fb[0]))
     corner_twin = np.full(C, -1, dtype=np.int64)
     corner_twin[c0[pair]] = c1[pair]
     corner_twin[c1[pair]] = c0[pair]
@@ -243,7 +246,8 @@ def analyse(cage: Cage, *, check_coordinates: bool = True) -> Topology:
         bad = np.flatnonzero(comps_per_vertex > 1)
         faces = np.unique(corner_face[src == bad[0]])
         raise CageError(f"non-manifold vertices {_ids(bad)}: their faces form more than one fan "
-                        f"(a bow-tie), e.g. vertex {bad[0]} in faces {_ids(faces)}")
+                        f"(a bow-tie), e.g. vertex {bad[0]} in faces {_ids(faces)}",
+                        faces=faces[:10])
 
     # Valence and boundary flag.
     valence = np.bincount(edges.reshape(-1), minlength=V).astype(np.int64)

@@ -227,6 +227,24 @@ def test_tags_refused_and_ignored(tmp_path):
     assert cage.num_faces == 1
 
 
+def test_read_obj_file_lines_and_dropped_tags(tmp_path):
+    """read_obj_file: the same cage, the 1-based line of every face, the tags it skipped, and
+    the caller's words in the refusal (the CLI's ``pass --ignore-tags``)."""
+    from ccjax._io import read_obj_file
+
+    text = ("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n# faces\nf 1 2 3\n\nf 1 3 4\n"
+            "t crease 2/1/0 0 1 3.0\nt crease 2/1/0 1 2 3.0\nt corner 1/1/0 2 4.0\n")
+    path = write_text(tmp_path, text)
+    with pytest.raises(CageError, match=re.escape("line 9: OpenSubdiv tag 'crease'")
+                       + ".*not supported yet; pass --ignore-tags to read"):
+        read_obj_file(path, tag_hint="pass --ignore-tags")
+    obj = read_obj_file(path, ignore_tags=True)
+    assert obj.face_lines.tolist() == [6, 8]
+    assert obj.dropped_tags == {"crease": 2, "corner": 1}
+    np.testing.assert_array_equal(obj.cage.face_vertices, read_obj(path, ignore_tags=True).face_vertices)
+    assert read_obj_file(write_text(tmp_path, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")).dropped_tags == {}
+
+
 def test_opensubdiv_crease_file(tmp_path):
     path = need(OSD_SHAPES / "catmark_cube_creases0.obj")
     with pytest.raises(CageError, match=re.escape(f"{path}, line 56: OpenSubdiv tag 'crease'")):
