@@ -40,6 +40,7 @@ import zlib
 
 import numpy as np
 
+from . import _progress
 from ._cage import Cage, CageError
 from ._checks import check_memory
 from ._files import check_output, write_atomic
@@ -256,7 +257,9 @@ def _segment_hits(mesh, origins, dirs, reach, chunk=8192):
     tris = np.asarray(mesh.triangles, np.float64)
     Q = origins.shape[0]
     best = np.full(Q, np.inf)
+    progress = _progress.start("ray-cast", Q, "texels")
     for s0 in range(0, Q, chunk):
+        progress.update(s0)
         o = origins[s0:s0 + chunk]
         d = dirs[s0:s0 + chunk]
         a, b = o - reach * d, o + reach * d
@@ -292,6 +295,7 @@ def _segment_hits(mesh, origins, dirs, reach, chunk=8192):
         cur = best[sel]
         tt = t[first]
         best[sel] = np.where(np.abs(tt) < np.abs(cur), tt, cur)
+    progress.close()
     return best
 
 

@@ -43,6 +43,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
+from . import _progress
 from ._checks import check_memory
 from ._eval import evaluate_jit
 
@@ -82,6 +83,7 @@ def evaluate_chunked(surface, X, face, u, v, order: int = 1):
     vals = np.empty((Q, nd, 3), np.float64)
     normal = np.empty((Q, 3), np.float64)
     dt = X.dtype
+    progress = _progress.start("evaluated", Q)
     for s in range(0, Q, CHUNK):
         e = min(Q, s + CHUNK)
         size = _bucket(e - s)
@@ -93,6 +95,8 @@ def evaluate_chunked(surface, X, face, u, v, order: int = 1):
                                 jnp.asarray(vv, dt), order=order)
         vals[s:e] = np.asarray(out)[: e - s]
         normal[s:e] = np.asarray(nrm)[: e - s]
+        progress.update(e)
+    progress.close()
     return vals, normal
 
 
