@@ -1,7 +1,15 @@
 """The ``ccjax`` command line (also ``python -m ccjax``).
 
-The CLI prints float64 digits, so it enables x64 at start-up (the library
-itself never does).
+Start-up: this module and the parsers of ``_cli_apps`` / ``_cli_fit`` import only the
+standard library (and ``ccjax._files``), so ``--help`` and argument errors answer at once;
+JAX, NumPy and the engine are imported by the subcommand after parsing. The CLI prints
+float64 digits, so it enables x64 then (the library itself never does).
+
+Messages: every bad input exits with status 2 and one line on stderr,
+``ccjax SUBCOMMAND: error: message`` (argument errors included); warnings are one line
+too (``ccjax SUBCOMMAND: warning: ...``). Messages name CLI flags (``--overwrite``,
+``--ignore-tags``), and a topology error names the cage's file and the OBJ line of every
+face it names. Progress and status lines go to stderr; ``--quiet`` silences them.
 
 Outputs: every subcommand passes all its output paths to ``ccjax._files.check_outputs``
 right after parsing (before reading inputs), and writes them with
@@ -9,40 +17,158 @@ right after parsing (before reading inputs), and writes them with
 """
 
 import argparse
+import contextlib
+import os
 import sys
 import time
-from importlib import resources
+import warnings
+import weakref
 
-from ._files import check_outputs, write_atomic
+from ._files import OVERWRITE_HINT, OutputError, check_outputs, write_atomic
+
+_DATA = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_data")
+#: ``builtin:NAME`` cages, the same for every subcommand
+BUILTIN_CAGES = {"spot": "cages/spot.obj", "demosthenes": "scans/demosthenes_template.obj"}
+#: ``builtin:NAME`` point sets (``fit`` / ``project`` POINTS)
+BUILTIN_POINTS = {"demosthenes": "scans/demosthenes-low-res.obj"}
+_ALIASES = {"demo": "demosthenes"}
+#: the first jitted evaluation, as measured on a 2-core machine (XLA and native kernels alike)
+COMPILE_SECONDS = 10
+
+
+def _builtin(table, name, what):
+    rel = table.get(_ALIASES.get(name, name))
+    if rel is None:
+        raise ValueError(f"no built-in {what} named {name!r}; the built-in {what}s are "
+                         + ", ".join(f"builtin:{n}" for n in table))
+    return os.path.join(_DATA, rel)
 
 
 def builtin_cage(name: str) -> str:
-    """Path of a cage shipped with ccjax (``spot``)."""
-    path = resources.files("ccjax") / "_data" / "cages" / f"{name}.obj"
-    if not path.is_file():
-        raise SystemExit(f"ccjax: no built-in cage named {name!r}")
-    return str(path)
+    """Path of a cage shipped with ccjax (``BUILTIN_CAGES``); ValueError listing them for
+    another name."""
+    return _builtin(BUILTIN_CAGES, name, "cage")
 
 
-def _resolve(path: str) -> str:
+def resolve_cage(path: str) -> str:
+    """The file of a cage argument: ``builtin:NAME`` or a path."""
     if path.startswith("builtin:"):
         return builtin_cage(path.split(":", 1)[1])
     return path
 
 
+def resolve_points(path: str) -> str:
+    """The file of a POINTS argument: ``builtin:NAME`` (``BUILTIN_POINTS``) or a path."""
+    if path.startswith("builtin:"):
+        return _builtin(BUILTIN_POINTS, path.split(":", 1)[1], "point set")
+    return path
+
+
+_resolve = resolve_cage  # the old name
+
+
 def add_common_options(p, overwrite=False):
     """Options every cage-reading subcommand takes."""
     p.add_argument("--ignore-tags", action="store_true",
-                   help="skip OpenSubdiv 't' tag lines (creases, corners, holes) instead of refusing")
+                   help="skip OpenSubdiv 't' tag lines (creases, corners, holes) instead of "
+                        "refusing; a warning says how many were dropped")
+    p.add_argument("--quiet", action="store_true", help="no progress or status lines on stderr")
     if overwrite:
         p.add_argument("--overwrite", action="store_true", help="replace existing output files")
 
 
-def read_cage(path, args):
-    """The cage at ``path`` (or ``builtin:NAME``), honouring --ignore-tags."""
-    from ._io import read_obj
+# --------------------------------------------------------------------------- messages
+def _prog(args) -> str:
+    return f"ccjax {getattr(args, 'command', None) or ''}".rstrip()
 
-    return read_obj(_resolve(path), ignore_tags=args.ignore_tags)
+
+def note(args, line: str) -> None:
+    """A status line on stderr (``ccjax SUBCOMMAND: line``), unless --quiet."""
+    if not getattr(args, "quiet", False):
+        print(f"{_prog(args)}: {line}", file=sys.stderr, flush=True)
+
+
+def warn(args, line: str) -> None:
+    """A warning on stderr, --quiet or not."""
+    print(f"{_prog(args)}: warning: {_one_line(line)}", file=sys.stderr, flush=True)
+
+
+def compiling(args, what: str = "the evaluation kernel") -> None:
+    """The line before the first jitted evaluation of a long subcommand."""
+    note(args, f"compiling {what} (first call, ~{COMPILE_SECONDS} s) ...")
+
+
+def _one_line(msg) -> str:
+    return " / ".join(part.strip() for part in str(msg).splitlines() if part.strip())
+
+
+def _cli_message(exc) -> str:
+    """The one-line message of a refused input, in the CLI's words."""
+    if isinstance(exc, OSError) and not isinstance(exc, (OutputError, ValueError)) \
+            and exc.filename and exc.strerror:
+        msg = f"{exc.filename}: {exc.strerror}"
+    elif isinstance(exc, MemoryError):
+        msg = "out of memory" + (f" ({exc})" if str(exc) else "") + "; ask for less"
+    else:
+        msg = str(exc) or type(exc).__name__
+    return _one_line(msg.replace(OVERWRITE_HINT, "pass --overwrite to replace it"))
+
+
+# --------------------------------------------------------------------------- cages
+_SOURCES = weakref.WeakKeyDictionary()  # Cage -> (path as given, face_lines)
+
+
+def _tag_counts(dropped) -> str:
+    total = sum(dropped.values())
+    kinds = ", ".join(f"{n} {tag}" for tag, n in dropped.items())
+    return f"{kinds} tag{'s' if total != 1 else ''}"
+
+
+def read_cage(path, args):
+    """The cage at ``path`` (or ``builtin:NAME``), honouring --ignore-tags (with a warning
+    counting what was dropped); topology errors of it raised inside ``naming(cage)`` name
+    the file."""
+    from ._io import read_obj_file
+
+    obj = read_obj_file(resolve_cage(path), ignore_tags=args.ignore_tags,
+                        tag_hint="pass --ignore-tags")
+    if obj.dropped_tags:
+        warn(args, f"--ignore-tags dropped {_tag_counts(obj.dropped_tags)} from {path}; "
+                   "the surface is the untagged one")
+    _SOURCES[obj.cage] = (str(path), obj.face_lines)
+    return obj.cage
+
+
+def _located(exc, path, face_lines) -> str:
+    msg = f"{path}: {exc}"
+    faces = [f for f in getattr(exc, "faces", ()) if 0 <= f < len(face_lines)]
+    if faces:
+        msg += "; " + ", ".join(f"face {f} is line {int(face_lines[f])}" for f in faces) + \
+            " (ids are 0-based)"
+    return msg
+
+
+@contextlib.contextmanager
+def naming(cage):
+    """Inside: a CageError about ``cage`` (a topology error) is re-raised naming its file
+    (read by ``read_cage``) and the OBJ lines of the faces it names."""
+    from ._cage import CageError
+
+    try:
+        yield
+    except CageError as exc:
+        src = _SOURCES.get(cage)
+        if src is None or str(exc).startswith(src[0]):
+            raise
+        raise CageError(_located(exc, *src), faces=exc.faces) from exc
+
+
+def surface_of(cage):
+    """``Surface(cage)``, its topology errors naming the cage's file."""
+    from ._surface import Surface
+
+    with naming(cage):
+        return Surface(cage)
 
 
 def write_text(path, text, overwrite):
@@ -61,7 +187,8 @@ def _cmd_info(args):
         print(_backend_line())
         return 0
     cage = read_cage(args.cage, args)
-    topo = analyse(cage)
+    with naming(cage):
+        topo = analyse(cage)
     print(f"{args.cage}: {cage!r}")
     print(topo.summary())
     import numpy as np
@@ -82,14 +209,17 @@ def _cmd_refine(args):
     from ._io import write_obj
     from ._refine import refine
 
+    if args.levels < 0:
+        raise ValueError(f"--levels must be >= 0, got {args.levels}")
     check_outputs([args.output], args.overwrite)
     cage = read_cage(args.cage, args)
     t0 = time.perf_counter()
-    r = refine(cage, args.levels)
+    with naming(cage):
+        r = refine(cage, args.levels)
     dt = time.perf_counter() - t0
     write_obj(args.output, r.cage, overwrite=args.overwrite,
               comment=f"ccjax refine: {args.levels} Catmull-Clark level(s) of {args.cage}")
-    print(f"{cage!r} -> {r.cage!r} in {dt:.2f} s, written to {args.output}", file=sys.stderr)
+    note(args, f"{cage!r} -> {r.cage!r} in {dt:.2f} s, written to {args.output}")
     return 0
 
 
@@ -133,22 +263,24 @@ def _read_queries(path, num_ptex):
     return np.array(faces, np.int64), np.array(us), np.array(vs)
 
 
+#: eval prints the compiling line from this many queries on
+EVAL_MANY = 1000
+
+
 def _cmd_eval(args):
     import numpy as np
 
-    from ._surface import Surface
-
     check_outputs([args.output], args.overwrite)
-    cage = read_cage(args.cage, args)
+    surface = surface_of(read_cage(args.cage, args))
     if args.queries is None:
         rng = np.random.default_rng(0)
-        surface = Surface(cage)
         face = np.arange(min(5, surface.num_ptex))
         u = rng.random(face.size)
         v = rng.random(face.size)
     else:
-        surface = Surface(cage)
         face, u, v = _read_queries(args.queries, surface.num_ptex)
+    if face.size >= EVAL_MANY:
+        compiling(args)
     out = surface.evaluate(face, u, v, order=args.order)
     cols = [out.position]
     if args.order >= 1:
@@ -171,59 +303,95 @@ class _VersionAction(argparse.Action):
         parser.exit()
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="ccjax", description="Exact Catmull-Clark limit surfaces: evaluation, fitting and tools.")
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``ccjax SUBCOMMAND: error: message (see --help)``."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {_one_line(message)} (see '{self.prog} --help')\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``ccjax`` parser with every subcommand; imports nothing heavy (no JAX, no NumPy)."""
+    from ._cli_apps import add_app_parsers
+    from ._cli_fit import add_fit_parser
+
+    parser = _Parser(
+        prog="ccjax", description="Exact Catmull-Clark limit surfaces: evaluation, fitting and "
+        "tools. CAGE arguments are polygon OBJ files or builtin:NAME ("
+        + ", ".join(BUILTIN_CAGES) + ").")
     parser.add_argument("--version", action=_VersionAction, nargs=0,
                         help="print the version and the active evaluation backend, and exit")
-    sub = parser.add_subparsers(dest="command", required=True)
-
-    common = add_common_options
+    sub = parser.add_subparsers(dest="command", required=True, metavar="SUBCOMMAND")
+    cage_help = "polygon OBJ file, or builtin:NAME (" + ", ".join(BUILTIN_CAGES) + ")"
 
     p = sub.add_parser("info", help="validate a cage and print its topology (and the active "
                        "evaluation backend); without a cage, the backend only")
-    p.add_argument("cage", nargs="?", help="polygon OBJ file, or builtin:spot")
-    common(p)
+    p.add_argument("cage", nargs="?", help=cage_help)
+    add_common_options(p)
     p.set_defaults(func=_cmd_info)
 
     p = sub.add_parser("refine", help="exact Catmull-Clark refinement (edge-only boundary rule)")
-    p.add_argument("cage")
+    p.add_argument("cage", help=cage_help)
     p.add_argument("-o", "--output", required=True)
     p.add_argument("--levels", type=int, default=1)
-    p.add_argument("--overwrite", action="store_true")
-    common(p)
+    add_common_options(p, overwrite=True)
     p.set_defaults(func=_cmd_refine)
 
     p = sub.add_parser("eval", help="evaluate the exact limit surface at (ptexface, u, v) queries")
-    p.add_argument("cage")
+    p.add_argument("cage", help=cage_help)
     p.add_argument("queries", nargs="?", help="text file of 'ptexface u v' lines (# comments); "
                    "without it, 5 random points of the first faces")
     p.add_argument("--order", type=int, choices=(0, 1, 2), default=1)
     p.add_argument("-o", "--output")
-    p.add_argument("--overwrite", action="store_true")
-    common(p)
+    add_common_options(p, overwrite=True)
     p.set_defaults(func=_cmd_eval)
 
-    from ._cli_apps import add_app_parsers
-    from ._cli_fit import add_fit_parser
+    add_fit_parser(sub, cage_help)
+    add_app_parsers(sub, cage_help)
+    return parser
 
-    add_fit_parser(sub)
-    add_app_parsers(sub)
 
-    argv = list(sys.argv[1:] if argv is None else argv)
-    args = parser.parse_args(argv)
-    args.argv = argv[1:]  # recorded in reports (ccjax fit)
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
+def _input_errors():
+    """The exceptions that mean a bad input (or environment), printed as one line."""
     from ._cage import CageError
+    from ._io import PointFileError
+    from ._tables import TableError
 
-    try:
-        return args.func(args)
-    except FileExistsError as exc:
-        print(f"ccjax: error: {exc.filename or exc} exists; pass --overwrite to replace it",
-              file=sys.stderr)
-        return 2
-    except (CageError, ValueError, OSError) as exc:
-        print(f"ccjax: error: {exc}", file=sys.stderr)
-        return 2
+    return (CageError, PointFileError, TableError, ValueError, OSError, MemoryError)
+
+
+def main(argv=None) -> int:
+    """Run ``ccjax argv``; returns the exit status (2, one line on stderr, for a bad input)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(argv)
+    args.argv = argv[1:]  # recorded in reports (ccjax fit)
+    prog = _prog(args)
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"{prog}: warning: {_one_line(message)}", file=sys.stderr, flush=True)
+
+    def sink(line):
+        print(f"{prog}: {line}", file=sys.stderr, flush=True)
+
+    with warnings.catch_warnings():
+        warnings.showwarning = show
+        try:
+            import jax
+
+            jax.config.update("jax_enable_x64", True)
+            from . import _progress
+
+            with _progress.reporting(None if getattr(args, "quiet", False) else sink):
+                return args.func(args)
+        except BrokenPipeError:  # stdout closed early (ccjax ... | head): not an error to report
+            with contextlib.suppress(OSError, ValueError):
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return 141
+        except KeyboardInterrupt:
+            print(f"{prog}: interrupted", file=sys.stderr)
+            return 130
+        except Exception as exc:
+            if not isinstance(exc, _input_errors()):
+                raise  # a bug: the traceback is wanted
+            print(f"{prog}: error: {_cli_message(exc)}", file=sys.stderr, flush=True)
+            return 2

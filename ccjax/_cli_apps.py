@@ -2,7 +2,8 @@
 
 ``add_app_parsers(subparsers)`` adds them to the main parser of ``ccjax._cli``; every
 subcommand sets ``func`` (called with the parsed args, returns the exit status) and
-reads cages through ``ccjax._cli._resolve`` (so ``builtin:spot`` works).
+reads cages through ``ccjax._cli.read_cage`` (so ``builtin:NAME`` works). Building the
+parsers imports nothing heavy; each handler imports NumPy and the engine itself.
 
 Output formats:
 
@@ -14,32 +15,37 @@ Output formats:
 """
 
 
-import argparse
 import os
-import sys
 
-import numpy as np
-
-from ._cli import add_common_options, read_cage, write_text
+from ._cli import (add_common_options, compiling, naming, note, read_cage, resolve_points,
+                   surface_of, write_text)
 from ._files import check_outputs, write_atomic
-from ._io import read_points
 
 
 def _common(p):
     add_common_options(p, overwrite=True)
 
 
+def read_points(path, **kw):
+    """``ccjax._io.read_points`` of a POINTS argument (``builtin:NAME`` too)."""
+    from ._io import read_points
+
+    return read_points(resolve_points(path), **kw)
+
+
 # ---- scatter ---------------------------------------------------------------------------------
 
 def _cmd_scatter(args):
+    import numpy as np
+
     from ._scatter import area_samples, stratified_samples
-    from ._surface import Surface
 
     if (args.per_face is None) == (args.count is None):
         raise ValueError("give exactly one of --per-face N (N x N jittered samples per ptex face) "
                          "and --count N (area-uniform samples)")
     check_outputs([args.output], args.overwrite)
-    surface = Surface(read_cage(args.cage, args))
+    surface = surface_of(read_cage(args.cage, args))
+    compiling(args)
     if args.per_face is not None:
         s = stratified_samples(surface, args.per_face, seed=args.seed)
     else:
@@ -53,27 +59,34 @@ def _cmd_scatter(args):
         lines = [f"{f} {u:.17g} {v:.17g} " + " ".join(f"{x:.17g}" for x in row)
                  for f, u, v, row in zip(s.face, s.u, s.v, data)]
         write_text(args.output, "\n".join(lines) + "\n", args.overwrite)
-    print(f"{len(s)} samples on {surface.num_ptex} ptex faces (seed {args.seed})", file=sys.stderr)
+    note(args, f"{len(s)} samples on {surface.num_ptex} ptex faces (seed {args.seed})")
     return 0
 
 
 # ---- bake ------------------------------------------------------------------------------------
 
 def _cmd_bake(args):
+    import numpy as np
+
     from ._bake import bake_displacement, bake_to_mesh, write_atlas_png
-    from ._surface import Surface
+    from ._topology import analyse
 
     if (args.detail is None) == (args.mesh is None):
         raise ValueError("give exactly one of DETAIL.obj (a detail cage: the base refined k times "
                          "and edited) and --mesh SCAN (a triangle mesh)")
     check_outputs([args.output, args.png], args.overwrite)
-    base = Surface(read_cage(args.base, args))
+    base = surface_of(read_cage(args.base, args))
     if args.detail is not None:
-        b = bake_displacement(base, read_cage(args.detail, args), args.res, levels=args.levels)
+        detail = read_cage(args.detail, args)
+        with naming(detail):
+            analyse(detail)  # its topology errors name its file
+        compiling(args)
+        b = bake_displacement(base, detail, args.res, levels=args.levels)
     else:
         import trimesh
 
-        mesh = trimesh.load(args.mesh, force="mesh", process=False)
+        mesh = trimesh.load(resolve_points(args.mesh), force="mesh", process=False)
+        compiling(args)
         b = bake_to_mesh(base, mesh, args.res, max_distance=args.max_distance)
     b.save(args.output, overwrite=args.overwrite)
     if args.png:
@@ -82,51 +95,53 @@ def _cmd_bake(args):
            f"max |d| = {np.abs(b.world).max():.3g}")
     if args.mesh is not None:
         msg += f"; {b.misses} texel(s) missed the mesh"
-    print(msg, file=sys.stderr)
+    note(args, msg)
     return 0
 
 
 # ---- tessellate ------------------------------------------------------------------------------
 
 def _cmd_tessellate(args):
-    from ._surface import Surface
     from ._tessellate import export, tessellate
 
     ext = os.path.splitext(args.output)[1].lower()
     if ext not in (".obj", ".ply", ".glb"):
         raise ValueError(f"output must end in .obj, .ply or .glb, got {args.output!r}")
     check_outputs([args.output], args.overwrite)
-    surface = Surface(read_cage(args.cage, args))
+    surface = surface_of(read_cage(args.cage, args))
+    compiling(args)
     mesh = tessellate(surface, args.rate, curvature=args.curvature)
     export(mesh, args.output, overwrite=args.overwrite)
-    print(f"{len(mesh.vertices)} vertices, {len(mesh.faces)} triangles "
-          f"(watertight: {mesh.is_watertight}) written to {args.output}", file=sys.stderr)
+    note(args, f"{len(mesh.vertices)} vertices, {len(mesh.faces)} triangles "
+               f"(watertight: {mesh.is_watertight}) written to {args.output}")
     return 0
 
 
 # ---- project ---------------------------------------------------------------------------------
 
 def _cmd_project(args):
+    import numpy as np
+
     from ._project import project
-    from ._surface import Surface
 
     check_outputs([args.output], args.overwrite)
     pts, _ = read_points(args.points)  # a mesh gives its vertices
-    surface = Surface(read_cage(args.cage, args))
+    surface = surface_of(read_cage(args.cage, args))
+    compiling(args, "the projection")
     pr = project(surface, pts)
     lines = [f"{f} {u:.17g} {v:.17g} {d:.17g} {p[0]:.17g} {p[1]:.17g} {p[2]:.17g}"
              for f, u, v, d, p in zip(pr.face, pr.u, pr.v, pr.distance, pr.position)]
     write_text(args.output, "\n".join(lines) + "\n", args.overwrite)
     nc = int(np.count_nonzero(~np.asarray(pr.converged)))
-    print(f"projected {pts.shape[0]} points; max distance {np.max(pr.distance):.6g}"
-          + (f"; {nc} not converged" if nc else ""), file=sys.stderr)
+    note(args, f"projected {pts.shape[0]} points; max distance {np.max(pr.distance):.6g}"
+               + (f"; {nc} not converged" if nc else ""))
     return 0
 
 
-def add_app_parsers(sub) -> None:
+def add_app_parsers(sub, cage_help="polygon OBJ file, or builtin:NAME") -> None:
     """Add the scatter, bake, tessellate and project subcommands to ``sub`` (add_subparsers)."""
     p = sub.add_parser("scatter", help="jittered stratified or area-uniform samples ('hairs')")
-    p.add_argument("cage", help="polygon OBJ file, or builtin:spot")
+    p.add_argument("cage", help=cage_help)
     p.add_argument("--per-face", type=int, help="N: N x N jittered stratified samples per ptex face")
     p.add_argument("--count", type=int, help="N area-uniform samples over the whole surface")
     p.add_argument("--seed", type=int, default=0)
@@ -135,7 +150,7 @@ def add_app_parsers(sub) -> None:
     p.set_defaults(func=_cmd_scatter)
 
     p = sub.add_parser("bake", help="vector displacements of a detail cage (or a mesh) over a base")
-    p.add_argument("base", help="base cage B (OBJ)")
+    p.add_argument("base", help="base cage B: " + cage_help)
     p.add_argument("detail", nargs="?", help="detail cage D: B refined k times, then edited")
     p.add_argument("--mesh", help="bake against this triangle mesh (e.g. a scan) along B's normals")
     p.add_argument("--max-distance", type=float, help="with --mesh: ray reach each way "
@@ -148,7 +163,7 @@ def add_app_parsers(sub) -> None:
     p.set_defaults(func=_cmd_bake)
 
     p = sub.add_parser("tessellate", help="triangle mesh of the limit surface (.obj/.ply/.glb)")
-    p.add_argument("cage")
+    p.add_argument("cage", help=cage_help)
     p.add_argument("-o", "--output", required=True)
     p.add_argument("--rate", type=int, default=8, help="segments per cage edge (even with n-gons)")
     p.add_argument("--curvature", action="store_true", help="add per-vertex curvature (ply/glb)")
@@ -156,9 +171,9 @@ def add_app_parsers(sub) -> None:
     p.set_defaults(func=_cmd_tessellate)
 
     p = sub.add_parser("project", help="closest points on the limit surface")
-    p.add_argument("cage")
+    p.add_argument("cage", help=cage_help)
     p.add_argument("points", help="text file of 'x y z' lines (.txt/.xyz/.csv), .npy, or a "
-                   ".ply/.obj/.off/.stl/.glb (its vertices)")
+                   ".ply/.obj/.off/.stl/.glb (its vertices), or builtin:demosthenes")
     p.add_argument("-o", "--output", help="text output (default stdout)")
     _common(p)
     p.set_defaults(func=_cmd_project)

@@ -37,7 +37,6 @@ import sys
 import time
 from pathlib import Path
 
-from ._checks import check_memory
 from ._files import check_outputs, write_atomic
 
 SCANS = Path(__file__).resolve().parent / "_data" / "scans"
@@ -48,11 +47,11 @@ DEMO_SCAN = SCANS / "demosthenes-low-res.obj"
 _BYTES_PER_GRID_POINT = 1024
 
 
-class FitInputError(Exception):
-    """A bad input for ``ccjax fit``: printed as one line, exit code 2."""
+class FitInputError(ValueError):
+    """A bad input for ``ccjax fit``: printed as one line, exit code 2 (``ccjax._cli.main``)."""
 
 
-def add_fit_parser(subparsers):
+def add_fit_parser(subparsers, cage_help="polygon OBJ file, or builtin:NAME"):
     """Add the ``fit`` sub-command to an argparse ``subparsers`` object."""
     p = subparsers.add_parser(
         "fit", help="fit a cage to a point cloud / triangle mesh (no arguments: built-in demo)",
@@ -60,8 +59,7 @@ def add_fit_parser(subparsers):
                     "surface fits POINTS. With no arguments, runs the built-in demo (the "
                     "Demosthenes scan, CC BY 4.0 ryanfb / odedstein-meshes) into a fresh "
                     "directory ./ccjax_fit_demo_YYYYmmdd-HHMMSS/.")
-    p.add_argument("cage", nargs="?", help="polygon OBJ cage (the starting control points), "
-                   "or builtin:spot / builtin:demosthenes")
+    p.add_argument("cage", nargs="?", help="the starting control points: " + cage_help)
     p.add_argument("points", nargs="?", help="point cloud (.npy, .xyz, .ply, ...) or triangle "
                    "mesh (sampled), or builtin:demosthenes")
     p.add_argument("-o", "--output", help="fitted cage OBJ (other outputs go beside it)")
@@ -104,23 +102,14 @@ def add_fit_parser(subparsers):
 
 
 # ----------------------------------------------------------------------------- inputs
-def _resolve_cage(path):
-    if path in ("builtin:demosthenes", "builtin:demo"):
-        return str(DEMO_CAGE)
-    if path.startswith("builtin:"):
-        from ._cli import builtin_cage
-
-        return builtin_cage(path.split(":", 1)[1])
-    return path
-
-
 def load_points(path, samples=20000, seed=0):
     """(M, 3) float64 points and a description: ``ccjax._io.read_points`` (a triangle mesh's
-    surface is sampled). A bad file raises its PointFileError (a ValueError naming the file)."""
+    surface is sampled; ``builtin:NAME`` too). A bad file raises its PointFileError (a
+    ValueError naming the file)."""
+    from ._cli import resolve_points
     from ._io import read_points
 
-    if path in ("builtin:demosthenes", "builtin:demo"):
-        path = str(DEMO_SCAN)
+    path = resolve_points(path)
     if samples <= 0:
         raise FitInputError("--samples must be positive")
     return read_points(path, samples=samples, seed=seed)
@@ -272,22 +261,8 @@ def _save_figure(plt, fig, path, overwrite):
 
 # ----------------------------------------------------------------------------- the command
 def cmd_fit(args) -> int:
-    """Run ``ccjax fit``; every bad input is one line on stderr and exit code 2."""
-    try:
-        return _cmd_fit(args)
-    except FitInputError as exc:
-        print(f"ccjax fit: error: {exc}", file=sys.stderr)
-        return 2
-    except FileExistsError as exc:
-        name = exc.filename or (exc.args[0] if exc.args else exc)
-        print(f"ccjax fit: error: {name} exists; pass --overwrite to replace it", file=sys.stderr)
-        return 2
-    except (ValueError, OSError) as exc:  # CageError is a ValueError
-        print(f"ccjax fit: error: {exc}", file=sys.stderr)
-        return 2
-
-
-def _cmd_fit(args) -> int:
+    """Run ``ccjax fit``; a bad input raises (FitInputError, CageError, OSError...), which
+    ``ccjax._cli.main`` prints as one line with exit code 2."""
     import jax
 
     jax.config.update("jax_enable_x64", True)  # the CLI works in float64 (the library never flips it)
@@ -295,9 +270,9 @@ def _cmd_fit(args) -> int:
 
     import ccjax
 
+    from . import _cli
+    from ._checks import check_memory
     from ._fitting import fit
-    from ._io import read_obj
-    from ._surface import Surface
 
     t_total = time.perf_counter()
     demo = args.cage is None and args.points is None
@@ -309,8 +284,9 @@ def _cmd_fit(args) -> int:
         raise FitInputError("--max-points must be positive")
     if args.tessellation < 2:
         raise FitInputError("--tessellation must be at least 2")
-    cage_path = str(DEMO_CAGE) if demo else _resolve_cage(args.cage)
-    points_path = str(DEMO_SCAN) if demo else args.points
+    cage_arg = "builtin:demosthenes" if demo else args.cage
+    cage_path = _cli.resolve_cage(cage_arg)
+    points_path = str(DEMO_SCAN) if demo else _cli.resolve_points(args.points)
     if demo and args.output is None:
         out_dir = None  # created after the inputs are read
         fitted = None
@@ -325,8 +301,8 @@ def _cmd_fit(args) -> int:
 
     if not Path(cage_path).exists():
         raise FitInputError(f"{cage_path}: no such file")
-    cage = read_obj(cage_path, ignore_tags=args.ignore_tags)
-    surface = Surface(cage)  # validates (CageError names the offending ids)
+    cage = _cli.read_cage(cage_arg, args)
+    surface = _cli.surface_of(cage)  # validates (CageError names the file and offending ids)
     n = args.tessellation
     check_memory(surface.num_ptex * n * n, _BYTES_PER_GRID_POINT,
                  f"grid points in the limit-surface PLY (--tessellation {n}: {n} x {n} on each "
@@ -368,6 +344,7 @@ def _cmd_fit(args) -> int:
         print(f"ccjax fit: method {args.method}, solver {args.solver}, regularization {reg:g}, "
               f"boundary {args.boundary}, continuation {'off' if cont is None else cont}, "
               f"at most {iters} iterations (the first ones include JAX compilation)")
+    _cli.compiling(args, "the fit")
 
     def progress(e):
         if not args.quiet:

@@ -199,7 +199,7 @@ def test_eval_query_errors_name_file_and_line(files, capsys, line, what):
     q.write_text(f"# header\x0c\n0 0.25 0.25\n{line}\n1 0.5 0.5\n", encoding="utf-8")
     rc, out, err = run_cli(["eval", files["torus"], q], capsys)
     assert rc == 2, err
-    assert err.startswith(f"ccjax: error: {q}, {what}") and len(err.splitlines()) == 1, err
+    assert err.startswith(f"ccjax eval: error: {q}, {what}") and len(err.splitlines()) == 1, err
     assert out == ""
 
 
@@ -301,3 +301,203 @@ def test_bad_point_files_are_one_line_errors(files, capsys, tmp_path, command, n
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert str(path) in err and re.search(what, err), err
     assert out == ""
+
+
+# ----------------------------------------------------------------- start-up and messages (issue 15)
+
+ENV = {**os.environ, "JAX_PLATFORMS": "cpu"}
+
+
+def test_help_is_fast_subprocess():
+    """`ccjax --help` and `ccjax SUBCOMMAND --help` import no JAX: well under a second (< 2 s
+    wall with the interpreter's own start-up, on a loaded machine)."""
+    import time
+
+    for argv in (["--help"], ["fit", "--help"], ["tessellate", "--help"]):
+        t0 = time.perf_counter()
+        p = subprocess.run([sys.executable, "-m", "ccjax", *argv], capture_output=True,
+                           text=True, timeout=60, cwd=str(REPO), env=ENV)
+        dt = time.perf_counter() - t0
+        assert p.returncode == 0, p.stderr
+        assert "usage: ccjax" in p.stdout and p.stderr == ""
+        assert dt < 2.0, f"ccjax {' '.join(argv)} took {dt:.2f} s"
+
+
+def test_parser_imports_no_jax_subprocess():
+    """Building the whole parser (every subcommand) imports neither JAX nor NumPy; run in a
+    fresh interpreter so that other tests' imports do not interfere."""
+    code = ("import sys\n"
+            "from ccjax._cli import build_parser\n"
+            "build_parser().parse_args(['eval', 'x.obj'])\n"
+            "heavy = [m for m in ('jax', 'numpy', 'scipy', 'trimesh') if m in sys.modules]\n"
+            "assert not heavy, heavy\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                       cwd=str(REPO), env=ENV)
+    assert p.returncode == 0, p.stderr
+
+
+def test_argument_error_is_one_line_subprocess():
+    p = subprocess.run([sys.executable, "-m", "ccjax", "eval", "x.obj", "--order", "5"],
+                       capture_output=True, text=True, timeout=60, cwd=str(REPO), env=ENV)
+    assert p.returncode == 2
+    assert p.stderr == ("ccjax eval: error: argument --order: invalid choice: 5 (choose from 0, "
+                        "1, 2) (see 'ccjax eval --help')\n"), p.stderr
+
+
+def test_missing_subcommand(capsys):
+    rc, out, err = run_cli([], capsys)
+    assert rc == 2 and out == ""
+    assert err == ("ccjax: error: the following arguments are required: SUBCOMMAND "
+                   "(see 'ccjax --help')\n"), err
+
+
+TAGGED = ("# a quad with tags\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n"
+          "t crease 2/1/0 0 1 2.0\nt crease 2/1/0 1 2 2.0\nt corner 1/1/0 0 3.0\n")
+
+
+def test_tag_refusal_names_the_flag(tmp_path, capsys):
+    path = tmp_path / "tagged.obj"
+    path.write_text(TAGGED)
+    rc, out, err = run_cli(["info", path], capsys)
+    assert rc == 2 and out == ""
+    assert err == (f"ccjax info: error: {path}, line 7: OpenSubdiv tag 'crease' refused: "
+                   "sharpness / crease / corner / hole tags are not supported yet; pass "
+                   "--ignore-tags to read the cage without its tags (the surface then ignores "
+                   "them)\n"), err
+
+
+def test_ignore_tags_warns_with_counts(tmp_path, capsys):
+    path = tmp_path / "tagged.obj"
+    path.write_text(TAGGED)
+    rc, out, err = run_cli(["info", path, "--ignore-tags"], capsys)
+    assert rc == 0, err
+    assert err == (f"ccjax info: warning: --ignore-tags dropped 2 crease, 1 corner tags from "
+                   f"{path}; the surface is the untagged one\n"), err
+    assert "Cage(4 vertices, 1 faces" in out
+
+
+def test_existing_output_names_the_flag(tmp_path, capsys):
+    out_path = tmp_path / "refined.obj"
+    out_path.write_text("precious\n")
+    rc, out, err = run_cli(["refine", "builtin:spot", "-o", out_path], capsys)
+    assert rc == 2 and out_path.read_text() == "precious\n"
+    assert err == (f"ccjax refine: error: refusing to overwrite existing file '{out_path}'; "
+                   "pass --overwrite to replace it\n"), err
+
+
+# two quads sharing the edge 2-5; the second listed clockwise
+FLIPPED = ("# flipped\nv 0 0 0\nv 1 0 0\nv 2 0 0\nv 0 1 0\nv 1 1 0\nv 2 1 0\n\n"
+           "f 1 2 5 4\n# the bad one\nf 5 6 3 2\n")
+
+
+@pytest.mark.parametrize("command", ["info", "eval", "refine"])
+def test_topology_error_names_file_and_lines(tmp_path, capsys, command):
+    path = tmp_path / "flipped.obj"
+    path.write_text(FLIPPED)
+    with pytest.raises(ccjax.CageError) as raised:
+        ccjax.analyse(ccjax.read_obj(path))
+    assert raised.value.faces == (0, 1)
+    argv = [command, path] + (["-o", tmp_path / "r.obj"] if command == "refine" else [])
+    rc, out, err = run_cli(argv, capsys)
+    assert rc == 2 and out == ""
+    assert err == (f"ccjax {command}: error: {path}: {raised.value}; face 0 is line 9, face 1 is "
+                   "line 11 (ids are 0-based)\n"), err
+    assert "badly oriented faces" in err
+
+
+@pytest.mark.parametrize("argv", [["info", "builtin:nope"], ["eval", "builtin:nope"],
+                                  ["tessellate", "builtin:nope", "-o", "OUT.ply"],
+                                  ["fit", "builtin:nope", "builtin:demosthenes", "-o", "OUT.obj"]])
+def test_unknown_builtin_lists_the_names(tmp_path, capsys, argv):
+    argv = [str(tmp_path / a) if a.startswith("OUT") else a for a in argv]
+    rc, out, err = run_cli(argv, capsys)
+    assert rc == 2 and out == ""
+    assert err == (f"ccjax {argv[0]}: error: no built-in cage named 'nope'; the built-in cages "
+                   "are builtin:spot, builtin:demosthenes\n"), err
+
+
+def test_unknown_builtin_points(tmp_path, capsys):
+    rc, out, err = run_cli(["project", "builtin:spot", "builtin:spot"], capsys)
+    assert rc == 2
+    assert err == ("ccjax project: error: no built-in point set named 'spot'; the built-in point "
+                   "sets are builtin:demosthenes\n"), err
+
+
+def test_every_builtin_works_in_info(capsys):
+    for name in _cli.BUILTIN_CAGES:
+        rc, out, err = run_cli(["info", f"builtin:{name}"], capsys)
+        assert rc == 0 and err == "", err
+        assert out.startswith(f"builtin:{name}: Cage(")
+
+
+@pytest.mark.parametrize("exc, line", [
+    (MemoryError(), "out of memory; ask for less"),
+    (OSError(2, "No such file or directory", "pts.txt"), "pts.txt: No such file or directory"),
+    ("TableError", "eigenbasis tables broken"),
+    ("PointFileError", "pts.txt, line 3: bad"),
+    (ccjax.CageError("bad cage\nsecond line"), "bad cage / second line"),
+])
+def test_input_errors_are_one_line(capsys, monkeypatch, exc, line):
+    from ccjax._io import PointFileError
+    from ccjax._tables import TableError
+
+    if exc == "TableError":
+        exc = TableError("eigenbasis tables broken")
+    elif exc == "PointFileError":
+        exc = PointFileError("pts.txt, line 3: bad")
+
+    def fail(args):
+        raise exc
+
+    monkeypatch.setattr(_cli, "_cmd_info", fail)
+    rc, out, err = run_cli(["info"], capsys)
+    assert rc == 2 and err == f"ccjax info: error: {line}\n", err
+
+
+def test_bugs_keep_their_traceback(capsys, monkeypatch):
+    def fail(args):
+        raise RuntimeError("a bug")
+
+    monkeypatch.setattr(_cli, "_cmd_info", fail)
+    with pytest.raises(RuntimeError, match="a bug"):
+        _cli.main(["info"])
+
+
+def test_compiling_line_and_quiet(tmp_path, capsys, monkeypatch):
+    """tessellate says it is compiling before the first evaluation; --quiet silences status
+    lines (the work is replaced by a stub: this test is about the messages)."""
+    import ccjax._tessellate
+
+    class Mesh:
+        vertices = faces = range(3)
+        is_watertight = True
+
+    monkeypatch.setattr(ccjax._tessellate, "tessellate", lambda *a, **k: Mesh())
+    monkeypatch.setattr(ccjax._tessellate, "export", lambda *a, **k: None)
+    out_path = tmp_path / "t.ply"
+    rc, out, err = run_cli(["tessellate", "builtin:spot", "-o", out_path], capsys)
+    assert rc == 0, err
+    assert err == (f"ccjax tessellate: compiling the evaluation kernel (first call, "
+                   f"~{_cli.COMPILE_SECONDS} s) ...\n"
+                   f"ccjax tessellate: 3 vertices, 3 triangles (watertight: True) written to "
+                   f"{out_path}\n"), err
+    rc, out, err = run_cli(["tessellate", "builtin:spot", "-o", out_path, "--quiet"], capsys)
+    assert rc == 0 and err == "" and out == "", err
+
+
+def test_progress_lines():
+    from ccjax import _progress
+
+    lines = []
+    assert isinstance(_progress.start("evaluated", 10), _progress._Silent)  # no sink: silent
+    with _progress.reporting(lines.append, every=0.0):
+        p = _progress.start("evaluated", 300000)
+        p.update(100000)   # the first chunk (compilation): no rate yet, it sets its origin
+        p.update(200000)
+        p.update(300000)   # the end: no line, close() sums up
+        p.close()
+    assert len(lines) == 3, lines
+    assert lines[0] == "evaluated 100000 / 300000 points (33 %)", lines
+    assert re.fullmatch(r"evaluated 200000 / 300000 points \(67 %\), [0-9.]+[kM]? points/s, "
+                        r"ETA \d+ s", lines[1]), lines
+    assert re.fullmatch(r"evaluated 300000 points in [0-9.]+ s", lines[2]), lines

@@ -159,7 +159,7 @@ def test_cli_bad_inputs(tmp_path, capsys):
         ([spot, nan, "-o", tmp_path / "a.obj"], "NaN"),
         ([spot, wrong, "-o", tmp_path / "a.obj"], "(M, 3)"),
         ([bad_cage, good, "-o", tmp_path / "a.obj"], "face"),
-        ([spot, good, "-o", exists], "exists; pass --overwrite"),
+        ([spot, good, "-o", exists], "; pass --overwrite to replace it"),
         ([spot, good, "-o", tmp_path / "nodir" / "a.obj"], "does not exist"),
         ([spot], "give both"),
         ([spot, good, "-o", tmp_path / "a.obj", "--continuation", "sometimes"],
