@@ -64,9 +64,6 @@ def resolve_points(path: str) -> str:
     return path
 
 
-_resolve = resolve_cage  # the old name
-
-
 def add_common_options(p, overwrite=False):
     """Options every cage-reading subcommand takes."""
     p.add_argument("--ignore-tags", action="store_true",

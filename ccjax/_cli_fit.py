@@ -39,9 +39,6 @@ from pathlib import Path
 
 from ._files import check_outputs, write_atomic
 
-SCANS = Path(__file__).resolve().parent / "_data" / "scans"
-DEMO_CAGE = SCANS / "demosthenes_template.obj"
-DEMO_SCAN = SCANS / "demosthenes-low-res.obj"
 #: Peak memory per grid point of STEM_limit.ply (evaluation and PLY export; measured about
 #: 470 bytes on spot).
 _BYTES_PER_GRID_POINT = 1024
@@ -286,7 +283,8 @@ def cmd_fit(args) -> int:
         raise FitInputError("--tessellation must be at least 2")
     cage_arg = "builtin:demosthenes" if demo else args.cage
     cage_path = _cli.resolve_cage(cage_arg)
-    points_path = str(DEMO_SCAN) if demo else _cli.resolve_points(args.points)
+    # the demo's inputs are the built-ins (ccjax._cli.BUILTIN_CAGES / BUILTIN_POINTS)
+    points_path = _cli.resolve_points("builtin:demosthenes" if demo else args.points)
     if demo and args.output is None:
         out_dir = None  # created after the inputs are read
         fitted = None

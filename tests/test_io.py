@@ -241,8 +241,10 @@ def test_read_obj_file_lines_and_dropped_tags(tmp_path):
     obj = read_obj_file(path, ignore_tags=True)
     assert obj.face_lines.tolist() == [6, 8]
     assert obj.dropped_tags == {"crease": 2, "corner": 1}
-    np.testing.assert_array_equal(obj.cage.face_vertices, read_obj(path, ignore_tags=True).face_vertices)
-    assert read_obj_file(write_text(tmp_path, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")).dropped_tags == {}
+    np.testing.assert_array_equal(obj.cage.face_vertices,
+                                  read_obj(path, ignore_tags=True).face_vertices)
+    plain = write_text(tmp_path, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    assert read_obj_file(plain).dropped_tags == {}
 
 
 def test_opensubdiv_crease_file(tmp_path):
