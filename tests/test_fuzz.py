@@ -5,7 +5,7 @@
   agree on both sides of every interior edge, tangent planes match, evaluation commutes
   with the affine map, values and gradients (w.r.t. X and u) are finite, at and near
   extraordinary vertices too;
-* mutated OBJ and PLY files: each loads, or raises the reader's error naming the file
+* 250 mutated OBJ and 250 mutated PLY files: each loads, or raises the reader's error naming the file
   (and, for OBJ, the line), never another exception;
 * query arrays of many dtypes and edge values, x64 on and off: each is refused with a
   ValueError or evaluates to the float64 answer of the same numbers.
@@ -209,13 +209,19 @@ def _mutate(text, ops):
 
 MUTATIONS = st.lists(st.tuples(st.integers(0, 3), st.integers(0, 10 ** 6),
                                st.sampled_from(PIECES)), min_size=1, max_size=4)
+MUTATED = settings(max_examples=250, deadline=None, derandomize=True, database=None)
 
 
-@settings(max_examples=300, deadline=None, derandomize=True, database=None)
+def _mutated_file(tmp_path_factory, name, text, ops):
+    path = tmp_path_factory.mktemp("fuzz") / name
+    path.write_bytes(_mutate(text, ops).encode("utf-8", "surrogatepass"))
+    return path
+
+
+@MUTATED
 @given(ops=MUTATIONS)
 def test_mutated_obj_loads_or_names_file_and_line(tmp_path_factory, ops):
-    path = tmp_path_factory.mktemp("obj") / "m.obj"
-    path.write_bytes(_mutate(GOOD_OBJ, ops).encode("utf-8", "surrogatepass"))
+    path = _mutated_file(tmp_path_factory, "m.obj", GOOD_OBJ, ops)
     try:
         cage = ccjax.read_obj(path)
     except ccjax.CageError as e:
@@ -227,11 +233,10 @@ def test_mutated_obj_loads_or_names_file_and_line(tmp_path_factory, ops):
     assert cage.face_vertices.min() >= 0 and cage.face_vertices.max() < cage.num_vertices
 
 
-@settings(max_examples=200, deadline=None, derandomize=True, database=None)
+@MUTATED
 @given(ops=MUTATIONS)
 def test_mutated_ply_loads_or_names_file(tmp_path_factory, ops):
-    path = tmp_path_factory.mktemp("ply") / "m.ply"
-    path.write_bytes(_mutate(GOOD_PLY, ops).encode("utf-8", "surrogatepass"))
+    path = _mutated_file(tmp_path_factory, "m.ply", GOOD_PLY, ops)
     try:
         pts, _ = read_points(path)
     except ValueError as e:
