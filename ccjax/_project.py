@@ -80,23 +80,25 @@ class _Local:
 
     def step(self, mu):
         """Damped Newton step (Gauss-Newton where the Hessian is not positive definite)."""
-        a = np.sum(self.tu * self.tu, -1)
-        b = np.sum(self.tu * self.tv, -1)
-        c = np.sum(self.tv * self.tv, -1)
-        fa, fb, fc = a + self.hr[:, 0], b + self.hr[:, 1], c + self.hr[:, 2]
-        tr = a + c
-        with np.errstate(over="ignore", invalid="ignore"):  # far points: inf -> not pd
+        # far points (1e300) overflow the products: such a point takes no step
+        with np.errstate(over="ignore", invalid="ignore"):
+            a = np.sum(self.tu * self.tu, -1)
+            b = np.sum(self.tu * self.tv, -1)
+            c = np.sum(self.tv * self.tv, -1)
+            fa, fb, fc = a + self.hr[:, 0], b + self.hr[:, 1], c + self.hr[:, 2]
+            tr = a + c
             pd = (fa > 0) & (fc > 0) & (fa * fc - fb * fb > 1e-10 * tr * tr)
-        ha = np.where(pd, fa, a) + mu * a + 1e-14 * tr
-        hb = np.where(pd, fb, b)
-        hc = np.where(pd, fc, c) + mu * c + 1e-14 * tr
-        det = ha * hc - hb * hb
-        ok = det > 0
-        det = np.where(ok, det, 1.0)
-        g = self.g
-        du = np.where(ok, -(hc * g[:, 0] - hb * g[:, 1]) / det, 0.0)
-        dv = np.where(ok, -(ha * g[:, 1] - hb * g[:, 0]) / det, 0.0)
-        return du, dv
+            ha = np.where(pd, fa, a) + mu * a + 1e-14 * tr
+            hb = np.where(pd, fb, b)
+            hc = np.where(pd, fc, c) + mu * c + 1e-14 * tr
+            det = ha * hc - hb * hb
+            ok = det > 0
+            det = np.where(ok, det, 1.0)
+            g = self.g
+            du = np.where(ok, -(hc * g[:, 0] - hb * g[:, 1]) / det, 0.0)
+            dv = np.where(ok, -(ha * g[:, 1] - hb * g[:, 0]) / det, 0.0)
+            fin = np.isfinite(du) & np.isfinite(dv)
+            return np.where(fin, du, 0.0), np.where(fin, dv, 0.0)
 
 
 @dataclasses.dataclass
