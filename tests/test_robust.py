@@ -250,3 +250,23 @@ def test_fit_never_reports_success_with_non_finite_results():
     assert not (r.converged and not np.isfinite(r.rms))
     with pytest.raises(ValueError, match="all zero"):
         ccjax.fit(s, np.arange(15.0).reshape(5, 3), weights=np.zeros(5), max_iterations=1)
+
+
+def test_fit_reports_failure_on_non_finite_residual(monkeypatch):
+    """If the final distances are not finite, fit says "failed" and converged is False
+    (it said "residual below atol" with NaN rms and NaN control points before)."""
+    import ccjax._fitting as F
+
+    s = eh.surface("capped_prism")
+    X = np.asarray(eh.case("capped_prism").vertices, np.float64)
+    real = F.project
+
+    def final_nan(surface, pts, X, init=None, **kw):
+        pr = real(surface, pts, X, init=init, **kw)
+        if init is not None:  # the final warm-started projection
+            pr.distance = np.full_like(pr.distance, np.nan)
+        return pr
+
+    monkeypatch.setattr(F, "project", final_nan)
+    r = ccjax.fit(s, X * 1.01, max_iterations=1)
+    assert not r.converged and r.message.startswith("failed: non-finite"), r.message
