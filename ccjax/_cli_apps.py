@@ -83,9 +83,9 @@ def _cmd_bake(args):
         compiling(args)
         b = bake_displacement(base, detail, args.res, levels=args.levels)
     else:
-        import trimesh
+        from ._io import read_mesh
 
-        mesh = trimesh.load(resolve_points(args.mesh), force="mesh", process=False)
+        mesh = read_mesh(resolve_points(args.mesh))  # checked: one line naming the file
         compiling(args)
         b = bake_to_mesh(base, mesh, args.res, max_distance=args.max_distance)
     b.save(args.output, overwrite=args.overwrite)

@@ -490,6 +490,28 @@ def read_points(path, *, samples=None, seed=0):
         coordinates.
     """
     path = str(path)
+    pts, faces = _read_checked(path)
+    if samples is None or faces is None or not faces.size:
+        return pts, "point cloud"
+    if samples <= 0:
+        raise PointFileError(f"{path}: the number of surface samples must be positive, "
+                             f"got {samples}")
+    import trimesh
+
+    mesh = trimesh.Trimesh(vertices=pts, faces=faces, process=False)
+    if not mesh.area > 0:
+        raise PointFileError(f"{path}: the mesh has no surface area to sample")
+    try:
+        sampled, _ = trimesh.sample.sample_surface(mesh, int(samples), seed=seed)
+    except Exception as exc:  # noqa: BLE001
+        raise PointFileError(f"cannot sample the surface of {path}: "
+                             f"{type(exc).__name__}: {exc}") from None
+    return np.asarray(sampled, np.float64), f"triangle mesh, {int(samples)} samples"
+
+
+def _read_checked(path):
+    """(points (M, 3) float64, faces (F, k) int or None) of a point or mesh file, checked
+    as ``read_points`` describes."""
     p = Path(path)
     if not p.exists():
         raise PointFileError(f"{path}: no such file")
@@ -520,22 +542,24 @@ def read_points(path, *, samples=None, seed=0):
         if bad.size:
             raise PointFileError(f"{path}: face {int(bad[0])} uses vertex ids "
                                  f"{faces[bad[0]].tolist()} outside 0..{len(pts) - 1}")
-    if samples is None or faces is None or not faces.size:
-        return pts, "point cloud"
-    if samples <= 0:
-        raise PointFileError(f"{path}: the number of surface samples must be positive, "
-                             f"got {samples}")
+    return pts, faces
+
+
+def read_mesh(path):
+    """A triangle mesh file (.ply, .obj, .off, .stl, ...) as a ``trimesh.Trimesh``, checked
+    like ``read_points`` (header against data, finite vertices, face ids in range);
+    PointFileError naming the file if it holds no triangles."""
+    path = str(path)
+    pts, faces = _read_checked(path)
+    if faces is None or not np.asarray(faces).size:
+        raise PointFileError(f"{path}: holds no faces; a triangle mesh is needed here")
+    faces = np.asarray(faces)
+    if faces.ndim != 2 or faces.shape[1] != 3:
+        raise PointFileError(f"{path}: faces must be triangles, got rows of "
+                             f"{faces.shape[1] if faces.ndim == 2 else 'mixed'} ids")
     import trimesh
 
-    mesh = trimesh.Trimesh(vertices=pts, faces=faces, process=False)
-    if not mesh.area > 0:
-        raise PointFileError(f"{path}: the mesh has no surface area to sample")
-    try:
-        sampled, _ = trimesh.sample.sample_surface(mesh, int(samples), seed=seed)
-    except Exception as exc:  # noqa: BLE001
-        raise PointFileError(f"cannot sample the surface of {path}: "
-                             f"{type(exc).__name__}: {exc}") from None
-    return np.asarray(sampled, np.float64), f"triangle mesh, {int(samples)} samples"
+    return trimesh.Trimesh(vertices=pts, faces=faces, process=False)
 
 
 def _trimesh_formats():

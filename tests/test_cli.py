@@ -289,13 +289,15 @@ CORRUPT_PLY = ("ply\nformat ascii 1.0\nelement vertex 6\nproperty float x\nprope
     ("garbage.stl", bytes(range(256)), r"cannot read .* as a point set"),
     ("nan.txt", "0 0 0\n0 nan 0\n", r"line 2: point 1 .* is not finite"),
 ])
-@pytest.mark.parametrize("command", ["project", "fit"])
+@pytest.mark.parametrize("command", ["project", "fit", "bake"])
 def test_bad_point_files_are_one_line_errors(files, capsys, tmp_path, command, name, contents, what):
     path = tmp_path / name
     path.write_bytes(contents.encode() if isinstance(contents, str) else contents)
     argv = [command, files["torus"], path]
     if command == "fit":
         argv += ["-o", tmp_path / "fitted.obj", "--no-plots", "--quiet"]
+    if command == "bake":  # bake --mesh reads the same way (read_mesh)
+        argv = [command, files["torus"], "--mesh", path, "-o", tmp_path / "b.npz"]
     rc, out, err = run_cli(argv, capsys)
     assert rc == 2, err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
@@ -501,3 +503,12 @@ def test_progress_lines():
     assert re.fullmatch(r"evaluated 200000 / 300000 points \(67 %\), [0-9.]+[kM]? points/s, "
                         r"ETA \d+ s", lines[1]), lines
     assert re.fullmatch(r"evaluated 300000 points in [0-9.]+ s", lines[2]), lines
+
+
+def test_bake_mesh_needs_faces(files, capsys, tmp_path):
+    path = tmp_path / "cloud.txt"
+    path.write_text("0 0 0\n1 0 0\n0 1 0\n")
+    rc, out, err = run_cli(["bake", files["torus"], "--mesh", path, "-o", tmp_path / "b.npz"],
+                           capsys)
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert f"{path}: holds no faces; a triangle mesh is needed here" in err, err
