@@ -168,6 +168,15 @@ def surface_of(cage):
         return Surface(cage)
 
 
+def table_text(columns, lines):
+    """A text table: a ``# col col ...`` header line naming the columns, then the rows."""
+    return "# " + " ".join(columns) + "\n" + "".join(line + "\n" for line in lines)
+
+
+def xyz(name):
+    return [f"{name}_{c}" for c in "xyz"]
+
+
 def write_text(path, text, overwrite):
     """Write ``text`` to ``path`` atomically (``ccjax._files``), or to stdout for None / '-'."""
     if path in (None, "-"):
@@ -287,7 +296,9 @@ def _cmd_eval(args):
     data = np.concatenate([np.asarray(c, np.float64) for c in cols], axis=1)
     lines = [f"{f} {uu:.17g} {vv:.17g} " + " ".join(f"{x:.17g}" for x in row)
              for f, uu, vv, row in zip(face, u, v, data)]
-    write_text(args.output, "\n".join(lines) + "\n", args.overwrite)
+    names = ["face", "u", "v"] + [c for n in ("position", "du", "dv", "duu", "duv", "dvv")
+                                  [:(1, 3, 6)[args.order]] for c in xyz(n)]
+    write_text(args.output, table_text(names, lines), args.overwrite)
     return 0
 
 

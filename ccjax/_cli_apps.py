@@ -18,7 +18,7 @@ Output formats:
 import os
 
 from ._cli import (add_common_options, compiling, naming, note, read_cage, resolve_points,
-                   surface_of, write_text)
+                   surface_of, table_text, write_text, xyz)
 from ._files import check_outputs, write_atomic
 
 
@@ -58,7 +58,8 @@ def _cmd_scatter(args):
         data = np.concatenate([s.position, s.normal, s.tangent], axis=1)
         lines = [f"{f} {u:.17g} {v:.17g} " + " ".join(f"{x:.17g}" for x in row)
                  for f, u, v, row in zip(s.face, s.u, s.v, data)]
-        write_text(args.output, "\n".join(lines) + "\n", args.overwrite)
+        names = ["face", "u", "v", *xyz("position"), *xyz("normal"), *xyz("tangent")]
+        write_text(args.output, table_text(names, lines), args.overwrite)
     note(args, f"{len(s)} samples on {surface.num_ptex} ptex faces (seed {args.seed})")
     return 0
 
@@ -131,7 +132,8 @@ def _cmd_project(args):
     pr = project(surface, pts)
     lines = [f"{f} {u:.17g} {v:.17g} {d:.17g} {p[0]:.17g} {p[1]:.17g} {p[2]:.17g}"
              for f, u, v, d, p in zip(pr.face, pr.u, pr.v, pr.distance, pr.position)]
-    write_text(args.output, "\n".join(lines) + "\n", args.overwrite)
+    names = ["face", "u", "v", "distance", *xyz("position")]
+    write_text(args.output, table_text(names, lines), args.overwrite)
     nc = int(np.count_nonzero(~np.asarray(pr.converged)))
     note(args, f"projected {pts.shape[0]} points; max distance {np.max(pr.distance):.6g}"
                + (f"; {nc} not converged" if nc else ""))

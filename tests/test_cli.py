@@ -78,7 +78,11 @@ QUERIES_MIXED = (np.array([0, 1, 2, 5, 9, 12, 18]), np.array([0, 1, 0.5, 0, 1, 0
 
 
 def parse_eval(text, order):
-    rows = [line.split() for line in text.splitlines() if line.strip()]
+    header, *body = text.splitlines()
+    names = ["face", "u", "v"] + [f"{n}_{c}" for n in ("position", "du", "dv", "duu", "duv",
+                                                       "dvv")[:(1, 3, 6)[order]] for c in "xyz"]
+    assert header == "# " + " ".join(names), header  # the columns are named
+    rows = [line.split() for line in body if line.strip()]
     ncol = 3 + 3 * (1, 3, 6)[order]
     assert all(len(r) == ncol for r in rows), f"expected {ncol} columns: {rows[:2]}"
     face = np.array([int(r[0]) for r in rows])
@@ -106,7 +110,7 @@ def test_eval_matches_surface(files, capsys, order):
     np.testing.assert_array_equal(v, QUERIES[2])
     np.testing.assert_array_equal(vals, expected_eval(files["torus"], QUERIES, order))
     # 17 significant digits
-    first = out.splitlines()[0].split()
+    first = out.splitlines()[1].split()
     assert any(len(re.sub(r"[-.]|e.*", "", x).lstrip("0")) == 17 for x in first[3:]), first
 
 
