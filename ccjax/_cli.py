@@ -32,8 +32,9 @@ BUILTIN_CAGES = {"spot": "cages/spot.obj", "demosthenes": "scans/demosthenes_tem
 #: ``builtin:NAME`` point sets (``fit`` / ``project`` POINTS)
 BUILTIN_POINTS = {"demosthenes": "scans/demosthenes-low-res.obj"}
 _ALIASES = {"demo": "demosthenes"}
-#: the first jitted evaluation, as measured on a 2-core machine (XLA and native kernels alike)
-COMPILE_SECONDS = 10
+#: the first jitted evaluation, as measured on the 2-core development machine: 5 s
+#: (``tessellate builtin:spot``) to 26 s (the fit demo's first iteration)
+COMPILE_SECONDS = "5-30 s"
 
 
 def _builtin(table, name, what):
@@ -92,7 +93,7 @@ def warn(args, line: str) -> None:
 
 def compiling(args, what: str = "the evaluation kernel") -> None:
     """The line before the first jitted evaluation of a long subcommand."""
-    note(args, f"compiling {what} (first call, ~{COMPILE_SECONDS} s) ...")
+    note(args, f"compiling {what} (first call, {COMPILE_SECONDS} on a 2-core CPU) ...")
 
 
 def _one_line(msg) -> str:

@@ -7,11 +7,15 @@ parsers imports nothing heavy; each handler imports NumPy and the engine itself.
 
 Output formats:
 
-* ``scatter``: ``.npz`` (face, u, v, position, normal, tangent, bitangent arrays) or
-  text (one line per sample: ``face u v Px Py Pz Nx Ny Nz Tx Ty Tz``, ``%.17g``).
+* ``scatter``: ``.npz`` (face, u, v, position, normal, tangent, bitangent arrays), ``.ply``
+  (binary point cloud: x y z, nx ny nz, tangent_x tangent_y tangent_z, ptex_face ptex_u
+  ptex_v) or text (a ``#`` header, then one line per sample: ``face u v Px Py Pz Nx Ny Nz
+  Tx Ty Tz``, ``%.17g``).
 * ``bake``: the .npz of ``ccjax._bake.Bake.save`` and optionally a PNG atlas.
 * ``tessellate``: .obj, .ply or .glb (``ccjax._tessellate.export``).
-* ``project``: text, one line per input point: ``face u v distance Px Py Pz``.
+* ``project``: ``.ply`` (binary point cloud of the closest points: x y z, ptex_face ptex_u
+  ptex_v, distance, point_x point_y point_z (the input point), converged) or text, one
+  line per input point: ``face u v distance Px Py Pz``.
 """
 
 
@@ -35,6 +39,12 @@ def read_points(path, **kw):
 
 # ---- scatter ---------------------------------------------------------------------------------
 
+def _output_kind(path):
+    """'.npz', '.ply' or 'text' (anything else, stdout included) for a point output."""
+    ext = os.path.splitext(path)[1].lower() if path not in (None, "-") else ""
+    return ext if ext in (".npz", ".ply") else "text"
+
+
 def _cmd_scatter(args):
     import numpy as np
 
@@ -50,10 +60,19 @@ def _cmd_scatter(args):
         s = stratified_samples(surface, args.per_face, seed=args.seed)
     else:
         s = area_samples(surface, args.count, seed=args.seed)
-    if args.output and args.output.endswith(".npz"):
+    kind = _output_kind(args.output)
+    if kind == ".npz":
         write_atomic(args.output, lambda fh: np.savez(
             fh, face=s.face, u=s.u, v=s.v, position=s.position, normal=s.normal,
             tangent=s.tangent, bitangent=s.bitangent, seed=np.int64(args.seed)), args.overwrite)
+    elif kind == ".ply":
+        from ._tessellate import ply_bytes
+
+        write_atomic(args.output, ply_bytes(s.position, None, [
+            ("normal", s.normal, ["nx", "ny", "nz"]),
+            ("tangent", s.tangent, xyz("tangent")),
+            ("ptex_face", np.asarray(s.face, np.int64)), ("ptex_u", s.u), ("ptex_v", s.v)]),
+            args.overwrite)
     else:
         data = np.concatenate([s.position, s.normal, s.tangent], axis=1)
         lines = [f"{f} {u:.17g} {v:.17g} " + " ".join(f"{x:.17g}" for x in row)
@@ -112,9 +131,12 @@ def _cmd_tessellate(args):
     surface = surface_of(read_cage(args.cage, args))
     compiling(args)
     mesh = tessellate(surface, args.rate, curvature=args.curvature)
-    export(mesh, args.output, overwrite=args.overwrite)
+    export(mesh, args.output, overwrite=args.overwrite,
+           dtype="float32" if args.float32 else "float64")
+    uv = (f"; the cage's UVs as texture coordinates ({len(mesh.metadata['uv'])} UV vertices)"
+          if "uv" in mesh.metadata else "")
     note(args, f"{len(mesh.vertices)} vertices, {len(mesh.faces)} triangles "
-               f"(watertight: {mesh.is_watertight}) written to {args.output}")
+               f"(watertight: {mesh.is_watertight}){uv} written to {args.output}")
     return 0
 
 
@@ -125,15 +147,25 @@ def _cmd_project(args):
 
     from ._project import project
 
+    if args.samples is not None and args.samples <= 0:
+        raise ValueError(f"--samples must be positive, got {args.samples}")
     check_outputs([args.output], args.overwrite)
-    pts, _ = read_points(args.points)  # a mesh gives its vertices
+    pts, _ = read_points(args.points, samples=args.samples)  # a mesh: vertices, or --samples
     surface = surface_of(read_cage(args.cage, args))
     compiling(args, "the projection")
     pr = project(surface, pts)
-    lines = [f"{f} {u:.17g} {v:.17g} {d:.17g} {p[0]:.17g} {p[1]:.17g} {p[2]:.17g}"
-             for f, u, v, d, p in zip(pr.face, pr.u, pr.v, pr.distance, pr.position)]
-    names = ["face", "u", "v", "distance", *xyz("position")]
-    write_text(args.output, table_text(names, lines), args.overwrite)
+    if _output_kind(args.output) == ".ply":
+        from ._tessellate import ply_bytes
+
+        write_atomic(args.output, ply_bytes(pr.position, None, [
+            ("ptex_face", np.asarray(pr.face, np.int64)), ("ptex_u", pr.u), ("ptex_v", pr.v),
+            ("distance", pr.distance), ("point", pts, xyz("point")),
+            ("converged", np.asarray(pr.converged, np.uint8))]), args.overwrite)
+    else:
+        lines = [f"{f} {u:.17g} {v:.17g} {d:.17g} {p[0]:.17g} {p[1]:.17g} {p[2]:.17g}"
+                 for f, u, v, d, p in zip(pr.face, pr.u, pr.v, pr.distance, pr.position)]
+        names = ["face", "u", "v", "distance", *xyz("position")]
+        write_text(args.output, table_text(names, lines), args.overwrite)
     nc = int(np.count_nonzero(~np.asarray(pr.converged)))
     note(args, f"projected {pts.shape[0]} points; max distance {np.max(pr.distance):.6g}"
                + (f"; {nc} not converged" if nc else ""))
@@ -147,7 +179,8 @@ def add_app_parsers(sub, cage_help="polygon OBJ file, or builtin:NAME") -> None:
     p.add_argument("--per-face", type=int, help="N: N x N jittered stratified samples per ptex face")
     p.add_argument("--count", type=int, help="N area-uniform samples over the whole surface")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("-o", "--output", help=".npz or text (default: text on stdout)")
+    p.add_argument("-o", "--output", help=".npz, .ply (point cloud: x y z, nx ny nz, "
+                   "tangent_x.., ptex_face ptex_u ptex_v) or text (default: text on stdout)")
     _common(p)
     p.set_defaults(func=_cmd_scatter)
 
@@ -168,7 +201,10 @@ def add_app_parsers(sub, cage_help="polygon OBJ file, or builtin:NAME") -> None:
     p.add_argument("cage", help=cage_help)
     p.add_argument("-o", "--output", required=True)
     p.add_argument("--rate", type=int, default=8, help="segments per cage edge (even with n-gons)")
-    p.add_argument("--curvature", action="store_true", help="add per-vertex curvature (ply/glb)")
+    p.add_argument("--curvature", action="store_true",
+                   help="add per-vertex curvature k1 k2 mean gaussian (.ply properties)")
+    p.add_argument("--float32", action="store_true",
+                   help="positions in float32 (default float64; .glb is always float32)")
     _common(p)
     p.set_defaults(func=_cmd_tessellate)
 
@@ -176,6 +212,10 @@ def add_app_parsers(sub, cage_help="polygon OBJ file, or builtin:NAME") -> None:
     p.add_argument("cage", help=cage_help)
     p.add_argument("points", help="text file of 'x y z' lines (.txt/.xyz/.csv), .npy, or a "
                    ".ply/.obj/.off/.stl/.glb (its vertices), or builtin:demosthenes")
-    p.add_argument("-o", "--output", help="text output (default stdout)")
+    p.add_argument("--samples", type=int, help="sample N points on a triangle mesh's surface "
+                   "instead of taking its vertices")
+    p.add_argument("-o", "--output", help=".ply (point cloud of the closest points: x y z, "
+                   "ptex_face ptex_u ptex_v, distance, point_x.., converged) or text "
+                   "(default: text on stdout)")
     _common(p)
     p.set_defaults(func=_cmd_project)

@@ -6,10 +6,17 @@
 POINTS (read by ``ccjax._io.read_points``, as ``ccjax project`` reads them): .npy ((M, 3)
 float array), .xyz / .txt / .csv (whitespace or comma columns, first three used), .ply
 (header checked against the data), or a mesh trimesh loads (.obj, .stl, .off, .glb): a
-point cloud is used as is, a triangle mesh's surface is sampled (``--samples``). Beside
-FITTED.obj it writes, named after its stem: STEM_limit.ply (the fitted limit surface
-tessellated, coloured by distance), STEM_report.json, STEM_convergence.png and
-STEM_distance.png.
+point cloud is used as is, a triangle mesh's surface is sampled (``--samples``) or its
+vertices are taken (``--vertices``). Beside FITTED.obj it writes, named after its stem:
+
+* STEM_limit.ply: the fitted limit surface, ``ccjax.tessellate`` (welded: shared vertices,
+  watertight for a closed cage; ``--tessellation`` segments per cage edge), binary, float64
+  positions, normals, texture coordinates s t when the cage has UVs, vertex colours of the
+  distance to the data (viridis, 0 .. 98th percentile) and the per-vertex properties
+  ptex_face ptex_u ptex_v, distance_to_data (to the nearest data point: surface to data)
+  and data_rms_of_face (RMS distance of the data points on the vertex's ptex face: data to
+  surface; NaN where the face has none);
+* STEM_report.json, STEM_convergence.png and STEM_distance.png (both directions).
 
 The report (STEM_report.json) holds:
 
@@ -24,7 +31,9 @@ The report (STEM_report.json) holds:
   of the fit, compilation included), accepted, and solver-specific fields (lambda,
   cg_iterations, solver_result);
 * ``final``: rms, max, mean, median, p95 of the distance of every point to the fitted limit
-  surface (closest point), rms_over_bbox_diagonal, converged, message, iterations;
+  surface (closest point), rms_over_bbox_diagonal, converged, message, iterations, and
+  surface_to_data: rms, max, p95 of the distance of the STEM_limit.ply vertices to their
+  nearest data point, ptex_faces_without_data;
 * ``solver_results``: the result of every outer iteration / optimistix short solve;
 * ``timings``: initial_projection, solve, final_projection, total (s);
 * ``outputs``: the paths written.
@@ -87,7 +96,11 @@ def add_fit_parser(subparsers, cage_help="polygon OBJ file, or builtin:NAME"):
                    help="points sampled on a triangle mesh's surface (default 20000)")
     p.add_argument("--seed", type=int, default=0, help="random seed for sampling")
     p.add_argument("--tessellation", type=int, default=8,
-                   help="grid points per side of every ptex face in STEM_limit.ply")
+                   help="segments per cage edge of STEM_limit.ply (default 8; even for cages "
+                        "with n-gons)")
+    p.add_argument("--vertices", action="store_true",
+                   help="use a triangle mesh's vertices as the points instead of sampling its "
+                        "surface")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--ignore-tags", action="store_true",
@@ -99,17 +112,17 @@ def add_fit_parser(subparsers, cage_help="polygon OBJ file, or builtin:NAME"):
 
 
 # ----------------------------------------------------------------------------- inputs
-def load_points(path, samples=20000, seed=0):
+def load_points(path, samples=20000, seed=0, vertices=False):
     """(M, 3) float64 points and a description: ``ccjax._io.read_points`` (a triangle mesh's
-    surface is sampled; ``builtin:NAME`` too). A bad file raises its PointFileError (a
-    ValueError naming the file)."""
+    surface is sampled, or its vertices taken; ``builtin:NAME`` too). A bad file raises its
+    PointFileError (a ValueError naming the file)."""
     from ._cli import resolve_points
     from ._io import read_points
 
     path = resolve_points(path)
     if samples <= 0:
         raise FitInputError("--samples must be positive")
-    return read_points(path, samples=samples, seed=seed)
+    return read_points(path, samples=None if vertices else samples, seed=seed)
 
 
 def _outputs(fitted: Path, plots: bool = True):
@@ -134,25 +147,6 @@ def _fresh_demo_dir():
 
 
 # ----------------------------------------------------------------------------- outputs
-def tessellate(surface, X, n):
-    """(vertices, triangles, ptex face of every vertex) of an n x n grid per ptex face."""
-    import numpy as np
-
-    from ._project import _positions
-
-    P = surface.num_ptex
-    g = np.linspace(0.0, 1.0, n)
-    uu, vv = np.meshgrid(g, g, indexing="ij")
-    face = np.repeat(np.arange(P), n * n)
-    pos = _positions(surface, X, face, np.tile(uu.reshape(-1), P), np.tile(vv.reshape(-1), P))
-    i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="ij")
-    a = (i * n + j).reshape(-1)
-    b, c, d = a + n, a + n + 1, a + 1
-    local = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-    tris = (local[None] + (np.arange(P) * n * n)[:, None, None]).reshape(-1, 3)
-    return pos, tris, face
-
-
 def _face_distance(surface, result):
     """RMS distance of the data points per ptex face (NaN where a face has no points)."""
     import numpy as np
@@ -164,29 +158,38 @@ def _face_distance(surface, result):
         return np.sqrt(s / c)
 
 
+def _limit_mesh(surface, X, rate, points, face_rms):
+    """The fitted limit surface tessellated (``ccjax.tessellate``, welded) with per-vertex
+    'distance_to_data' (to the nearest data point: the surface-to-data side) and
+    'data_rms_of_face' (the data-to-surface RMS of the vertex's ptex face, NaN without data)."""
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    from ._tessellate import tessellate
+
+    mesh = tessellate(surface, rate, control_points=X)
+    d, _ = cKDTree(points).query(np.asarray(mesh.vertices))
+    mesh.vertex_attributes["distance_to_data"] = d
+    mesh.vertex_attributes["data_rms_of_face"] = face_rms[mesh.vertex_attributes["ptex_face"]]
+    return mesh
+
+
 def _colours(values, vmax):
+    """(N, 4) uint8 viridis colours of ``values`` / ``vmax`` (clipped to [0, 1])."""
     import numpy as np
 
+    t = np.clip(np.nan_to_num(np.asarray(values) / vmax, nan=0.0), 0, 1)
     try:
         from matplotlib import colormaps
 
-        cmap = colormaps["viridis"]
-        rgba = cmap(np.clip(np.nan_to_num(values / vmax, nan=0.0), 0, 1))
+        rgba = colormaps["viridis"](t)
     except ImportError:
-        t = np.clip(np.nan_to_num(values / vmax, nan=0.0), 0, 1)
         rgba = np.stack([t, 0.3 + 0 * t, 1 - t, 1 + 0 * t], 1)
-    rgba[np.isnan(values)] = (0.6, 0.6, 0.6, 1.0)
-    return (rgba * 255).astype(np.uint8)
+    return np.round(rgba * 255).astype(np.uint8)
 
 
-def _write_ply(path, pos, tris, colours, overwrite):
-    import trimesh
-
-    mesh = trimesh.Trimesh(vertices=pos, faces=tris, vertex_colors=colours, process=False)
-    write_atomic(path, mesh.export(file_type="ply"), overwrite)
-
-
-def _plots(paths, result, pos, tris, tri_face, face_rms, bbox_diag, overwrite, title):
+def _plots(paths, result, mesh, face_rms, bbox_diag, overwrite, title):
+    """STEM_convergence.png and STEM_distance.png (``mesh``: ``_limit_mesh`` at a low rate)."""
     import numpy as np
 
     try:
@@ -194,6 +197,7 @@ def _plots(paths, result, pos, tris, tri_face, face_rms, bbox_diag, overwrite, t
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+        from matplotlib.patches import Patch
         from mpl_toolkits.mplot3d.art3d import Poly3DCollection
     except ImportError:
         print("ccjax fit: matplotlib is not installed (pip install matplotlib); "
@@ -207,42 +211,65 @@ def _plots(paths, result, pos, tris, tri_face, face_rms, bbox_diag, overwrite, t
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
     ax[0].semilogy(it, rms, "o-")
     ax[0].set_xlabel("iteration")
-    ax[0].set_ylabel("RMS distance")
+    ax[0].set_ylabel("RMS distance (data units)")
     ax[1].semilogy(tt, rms, "o-")
     ax[1].set_xlabel("time since start (s, compilation included)")
-    ax[1].set_ylabel("RMS distance")
+    ax[1].set_ylabel("RMS distance (data units)")
     for a in ax:
         a.grid(True, which="both", alpha=0.3)
     fig.suptitle(f"{title}: {result.method}/{result.solver}, final RMS {result.rms:.3g}")
     fig.tight_layout()
     written.append(_save_figure(plt, fig, paths["convergence_plot"], overwrite))
 
-    fig = plt.figure(figsize=(12, 6.5))
-    tri_val = face_rms[tri_face]
-    vmax = np.nanpercentile(face_rms, 98) if np.isfinite(face_rms).any() else 1.0
+    pos = np.asarray(mesh.vertices)
+    tris = np.asarray(mesh.faces)
+    attr = mesh.vertex_attributes
+    # data -> surface: per ptex face (the face of a triangle's first corner); NaN: no data
+    face_val = np.asarray(attr["data_rms_of_face"])[tris[:, 0]]
+    # surface -> data: per vertex, shaded as the mean of each triangle's corners
+    surf_val = np.asarray(attr["distance_to_data"])[tris].mean(1)
+    rows = [(face_val, "data to surface: RMS distance of the data points on each ptex face"),
+            (surf_val, "surface to data: distance of the limit surface to the nearest data "
+                       "point")]
+    vmax = max(float(np.nanpercentile(v, 98)) if np.isfinite(v).any() else 0.0
+               for v, _ in rows)
     vmax = vmax if vmax > 0 else 1.0
-    for k, (elev, azim) in enumerate(((10, -60), (10, 120))):
-        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
-        coll = Poly3DCollection(pos[tris], linewidths=0)
-        vals = tri_val
-        cm = plt.get_cmap("viridis")
-        colours = cm(np.clip(np.nan_to_num(vals / vmax, nan=0), 0, 1))
-        colours[np.isnan(vals)] = (0.6, 0.6, 0.6, 1)
-        coll.set_facecolor(colours)
-        ax.add_collection3d(coll)
-        lo, hi = pos.min(0), pos.max(0)
-        c, r = (lo + hi) / 2, (hi - lo).max() / 2
-        ax.set_xlim(c[0] - r, c[0] + r)
-        ax.set_ylim(c[1] - r, c[1] + r)
-        ax.set_zlim(c[2] - r, c[2] + r)
-        ax.view_init(elev=elev, azim=azim, vertical_axis="y")
-        ax.set_box_aspect((1, 1, 1), zoom=1.6)
-        ax.set_axis_off()
-    fig.subplots_adjust(left=0.0, right=0.86, bottom=0.0, top=0.92, wspace=0.0)
+    cm = plt.get_cmap("viridis")
+    lo, hi = pos.min(0), pos.max(0)
+    c, r = (lo + hi) / 2, (hi - lo).max() / 2
+    fig = plt.figure(figsize=(11, 10))
+    axes = []
+    for row, (vals, label) in enumerate(rows):
+        for k, (elev, azim) in enumerate(((10, -60), (10, 120))):
+            ax = fig.add_subplot(2, 2, 2 * row + k + 1, projection="3d")
+            axes.append(ax)
+            coll = Poly3DCollection(pos[tris], linewidths=0)
+            colours = cm(np.clip(np.nan_to_num(vals / vmax, nan=0), 0, 1))
+            colours[np.isnan(vals)] = (0.6, 0.6, 0.6, 1)
+            coll.set_facecolor(colours)
+            coll.set_edgecolor(colours)  # no hairline gaps between the triangles
+            coll.set_linewidth(0.3)
+            ax.add_collection3d(coll)
+            ax.set_xlim(c[0] - r, c[0] + r)
+            ax.set_ylim(c[1] - r, c[1] + r)
+            ax.set_zlim(c[2] - r, c[2] + r)
+            ax.view_init(elev=elev, azim=azim, vertical_axis="y")
+            ax.set_box_aspect((1, 1, 1), zoom=1.5)
+            ax.set_axis_off()
+            if k == 0:
+                ax.set_title(label, loc="left", fontsize=10)
+    fig.subplots_adjust(left=0.0, right=0.84, bottom=0.04, top=0.93, wspace=0.0, hspace=0.08)
     sm = plt.cm.ScalarMappable(cmap="viridis", norm=plt.Normalize(0, vmax))
-    fig.colorbar(sm, ax=fig.axes, shrink=0.7, label="RMS distance of the data per ptex face")
-    fig.suptitle(f"{title}: fitted limit surface coloured by distance to the data "
-                 f"(bbox diagonal {bbox_diag:.3g})")
+    cb = fig.colorbar(sm, ax=axes, shrink=0.6,
+                      label=f"distance (data units; bbox diagonal {bbox_diag:.3g})")
+    sec = cb.ax.secondary_yaxis("left", functions=(lambda x: 100 * x / bbox_diag,
+                                                lambda y: y * bbox_diag / 100))
+    sec.set_ylabel("% of the bbox diagonal")
+    n_empty = int(np.isnan(face_rms).sum())
+    fig.legend(handles=[Patch(color=(0.6, 0.6, 0.6), label=f"no data on the face "
+                              f"({n_empty} ptex faces)")], loc="lower left", fontsize=9)
+    fig.suptitle(f"{title}: fitted limit surface, both ways (colour scale to the 98th "
+                 f"percentile, {vmax:.3g})")
     written.append(_save_figure(plt, fig, paths["distance_plot"], overwrite))
     return written
 
@@ -270,6 +297,7 @@ def cmd_fit(args) -> int:
     from . import _cli
     from ._checks import check_memory
     from ._fitting import fit
+    from ._tessellate import export
 
     t_total = time.perf_counter()
     demo = args.cage is None and args.points is None
@@ -279,8 +307,8 @@ def cmd_fit(args) -> int:
         raise FitInputError("--iterations must be >= 0")
     if args.max_points is not None and args.max_points <= 0:
         raise FitInputError("--max-points must be positive")
-    if args.tessellation < 2:
-        raise FitInputError("--tessellation must be at least 2")
+    if args.tessellation < 1:
+        raise FitInputError("--tessellation must be at least 1")
     cage_arg = "builtin:demosthenes" if demo else args.cage
     cage_path = _cli.resolve_cage(cage_arg)
     # the demo's inputs are the built-ins (ccjax._cli.BUILTIN_CAGES / BUILTIN_POINTS)
@@ -302,11 +330,15 @@ def cmd_fit(args) -> int:
     cage = _cli.read_cage(cage_arg, args)
     surface = _cli.surface_of(cage)  # validates (CageError names the file and offending ids)
     n = args.tessellation
-    check_memory(surface.num_ptex * n * n, _BYTES_PER_GRID_POINT,
-                 f"grid points in the limit-surface PLY (--tessellation {n}: {n} x {n} on each "
-                 f"of {surface.num_ptex} ptex faces)", hint="lower --tessellation")
+    if n % 2 and np.any(np.asarray(surface.topology.face_sizes) != 4):
+        raise FitInputError(f"--tessellation must be even for a cage with non-quad faces, "
+                            f"got {n}")
+    check_memory(surface.num_ptex * (n + 1) ** 2, _BYTES_PER_GRID_POINT,
+                 f"grid points in the limit-surface PLY (--tessellation {n}: {n} segments per "
+                 f"cage edge on {surface.num_ptex} ptex faces)", hint="lower --tessellation")
     samples = args.samples
-    points, kind = load_points(points_path, samples=samples, seed=args.seed)
+    points, kind = load_points(points_path, samples=samples, seed=args.seed,
+                               vertices=args.vertices)
     n_input = points.shape[0]
     if args.max_points is not None and n_input > args.max_points:
         rng = np.random.default_rng(args.seed)
@@ -344,10 +376,20 @@ def cmd_fit(args) -> int:
               f"at most {iters} iterations (the first ones include JAX compilation)")
     _cli.compiling(args, "the fit")
 
+    seen = []  # (iteration, time) of the progress lines so far
+
     def progress(e):
-        if not args.quiet:
-            print(f"  iteration {e['iteration']:3d}   RMS {e['rms']:.5g}   max {e['max']:.5g}   "
-                  f"time {e['time']:7.2f} s", flush=True)
+        seen.append((e["iteration"], e["time"]))
+        if args.quiet:
+            return
+        eta = ""
+        if len(seen) >= 3:  # the rate from the iterations after the first (compilation)
+            (k1, t1), (k, t) = seen[1], seen[-1]
+            per = (t - t1) / max(k - k1, 1)
+            eta = (f"   {per:.2f} s/iteration, <= {per * max(iters - k, 0):.1f} s to the cap "
+                   f"of {iters}")
+        print(f"  iteration {e['iteration']:3d}   RMS {e['rms']:.5g}   max {e['max']:.5g}   "
+              f"time {e['time']:7.2f} s{eta}", flush=True)
 
     result = fit(surface, points, method=args.method, solver=args.solver, regularization=reg,
                  max_iterations=iters, boundary=args.boundary, continuation=cont,
@@ -365,16 +407,18 @@ def cmd_fit(args) -> int:
                             f"(RMS {result.rms:.6g}, max {result.max_distance:.6g})")
     written = {"cage": str(paths["cage"])}
     face_rms = _face_distance(surface, result)
-    pos, tris, vface = tessellate(surface, jax.numpy.asarray(X), args.tessellation)
-    vmax = np.nanpercentile(face_rms, 98) if np.isfinite(face_rms).any() else 1.0
-    _write_ply(paths["limit_surface"], pos, tris, _colours(face_rms[vface], vmax or 1.0),
-               args.overwrite)
+    mesh = _limit_mesh(surface, X, args.tessellation, points, face_rms)
+    to_data = mesh.vertex_attributes["distance_to_data"]
+    vmax = float(np.percentile(to_data, 98)) or 1.0
+    export(mesh, str(paths["limit_surface"]), args.overwrite, colours=_colours(to_data, vmax))
     written["limit_surface"] = str(paths["limit_surface"])
+    final["surface_to_data"] = dict(rms=float(np.sqrt(np.mean(to_data ** 2))),
+                                    max=float(to_data.max()),
+                                    p95=float(np.percentile(to_data, 95)),
+                                    ptex_faces_without_data=int(np.isnan(face_rms).sum()))
     if not args.no_plots:
-        ppos, ptris, pface = tessellate(surface, jax.numpy.asarray(X), 4)
-        shown = _plots(paths, result, ppos, ptris, pface[ptris[:, 0]], face_rms, bbox,
-                       args.overwrite,
-                       Path(points_path).stem)
+        shown = _plots(paths, result, _limit_mesh(surface, X, 4, points, face_rms), face_rms,
+                       bbox, args.overwrite, Path(points_path).stem)
         for p in shown:
             written["convergence_plot" if p.endswith("_convergence.png") else "distance_plot"] = p
     timings = dict(result.timings)
@@ -399,6 +443,11 @@ def cmd_fit(args) -> int:
     if not args.quiet:
         print(f"ccjax fit: final RMS {result.rms:.5g}, max {result.max_distance:.5g} "
               f"({final['rms_over_bbox_diagonal']:.3g} of the bbox diagonal); {result.message}")
+        sd = final["surface_to_data"]
+        print(f"ccjax fit: surface to data ({paths['limit_surface'].name} vertices to the nearest "
+              f"point): RMS "
+              f"{sd['rms']:.5g}, max {sd['max']:.5g}; {sd['ptex_faces_without_data']} ptex "
+              "faces without data")
         print(f"ccjax fit: wrote {', '.join(str(p) for p in report['outputs'].values())}")
         print(f"ccjax fit: total {timings['total']:.1f} s")
     return 0

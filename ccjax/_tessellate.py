@@ -32,9 +32,13 @@ from ._scatter import evaluate_chunked
 _V, _E, _I, _C, _F = 0, 1, 2, 3, 4
 
 
-def _grid_keys(topo, rate):
-    """Per ptex face grid: (face, u, v, keys (N, 4)) for all grid points, and the grid sizes."""
-    P = topo.num_ptex
+def _grid_keys(topo, rate, face_uvs=None):
+    """Per ptex face grid: (face, u, v, keys (N, 6)) for all grid points, and the grid sizes.
+
+    Columns 0..3 identify the point on the surface; with ``face_uvs`` (per-corner UV ids)
+    columns 4, 5 add the UV ids it has on this face (a cage vertex: its corner's; a point on
+    a cage edge: the corners' at the edge's two ends), so the same point on both sides of a
+    UV seam gets two keys. Without UVs (and for face-interior points) they are -1."""
     pf = np.asarray(topo.ptex_face)
     ps = np.asarray(topo.ptex_subface)
     sizes = np.asarray(topo.face_sizes)
@@ -43,6 +47,7 @@ def _grid_keys(topo, rate):
     cprev = np.asarray(topo.corner_prev)
     cedge = np.asarray(topo.corner_edge)
     edges = np.asarray(topo.edges)
+    cnext = np.asarray(topo.corner_next)
     quad = sizes[pf] == 4
     g = np.where(quad, rate, rate // 2)
     faces, us, vs, keys, cells = [], [], [], [], []
@@ -58,7 +63,7 @@ def _grid_keys(topo, rate):
         j = np.tile(jj, ids.size)
         f = pf[p]
         base = fo[f]
-        key = np.zeros((p.size, 4), np.int64)
+        key = np.full((p.size, 6), -1, np.int64)
         key[:, 0] = _F
         key[:, 1] = p
         key[:, 2] = i
@@ -76,13 +81,13 @@ def _grid_keys(topo, rate):
             # and sub; the key is (corner of the lower sub-face, index from the edge midpoint)
             internal_u = (i == gsize) & (j > 0) & (j < gsize)
             internal_v = (j == gsize) & (i > 0) & (i < gsize)
-            key[internal_u] = np.stack([np.full(internal_u.sum(), _I), c[internal_u],
+            key[internal_u, :4] = np.stack([np.full(internal_u.sum(), _I), c[internal_u],
                                         j[internal_u], np.zeros(internal_u.sum(), np.int64)], -1)
             lower = base + (sub - 1) % n
-            key[internal_v] = np.stack([np.full(internal_v.sum(), _I), lower[internal_v],
+            key[internal_v, :4] = np.stack([np.full(internal_v.sum(), _I), lower[internal_v],
                                         i[internal_v], np.zeros(internal_v.sum(), np.int64)], -1)
             centre = (i == gsize) & (j == gsize)
-            key[centre] = np.stack([np.full(centre.sum(), _C), f[centre],
+            key[centre, :4] = np.stack([np.full(centre.sum(), _C), f[centre],
                                     np.zeros(centre.sum(), np.int64),
                                     np.zeros(centre.sum(), np.int64)], -1)
         for sel, corner, idx in on:
@@ -94,10 +99,18 @@ def _grid_keys(topo, rate):
             vert = np.where(at_start, edges[e, 0], edges[e, 1])
             isv = sel & (at_start | at_end)
             ise = sel & ~(at_start | at_end)
-            key[isv] = np.stack([np.full(isv.sum(), _V), vert[isv],
-                                 np.zeros(isv.sum(), np.int64), np.zeros(isv.sum(), np.int64)], -1)
-            key[ise] = np.stack([np.full(ise.sum(), _E), e[ise], t[ise],
-                                 np.zeros(ise.sum(), np.int64)], -1)
+            key[isv, :4] = np.stack([np.full(isv.sum(), _V), vert[isv], np.zeros(isv.sum(),
+                                     np.int64), np.zeros(isv.sum(), np.int64)], -1)
+            key[ise, :4] = np.stack([np.full(ise.sum(), _E), e[ise], t[ise],
+                                     np.zeros(ise.sum(), np.int64)], -1)
+            if face_uvs is not None:
+                # UV ids at the edge's start / end vertex (edges[e, 0] / edges[e, 1]) here
+                here, there = face_uvs[corner], face_uvs[cnext[corner]]
+                uv0 = np.where(forward, here, there)
+                uv1 = np.where(forward, there, here)
+                key[isv, 4] = np.where(at_start, uv0, uv1)[isv]
+                key[ise, 4] = uv0[ise]
+                key[ise, 5] = uv1[ise]
         faces.append(p)
         us.append(i / gsize)
         vs.append(j / gsize)
@@ -110,6 +123,33 @@ def _grid_keys(topo, rate):
                               np.stack([loc(ci, cj), loc(ci + 1, cj + 1), loc(ci, cj + 1)], -1)])
         cells.append((ids, m, tri))
     return faces, us, vs, keys, cells, g
+
+
+def _grid_uvs(topo, uvs, face_uvs, face, u, v):
+    """The cage's UVs at ptex points, bilinear on every ptex (sub-)face: a quad's four corner
+    UVs; an n-gon sub-face's corner, the two edge midpoints and the face centre (the UV
+    layout of the cage's linear refinement, OpenSubdiv's FVAR_LINEAR_ALL)."""
+    pf = np.asarray(topo.ptex_face)[face]
+    sub = np.asarray(topo.ptex_subface)[face]
+    sizes = np.asarray(topo.face_sizes)
+    fo = np.asarray(topo.face_offsets)
+    n = sizes[pf]
+    base = fo[pf]
+    t = uvs[face_uvs]                                    # (C, 2) per corner
+    quad = n == 4
+    c = np.where(quad, base, base + sub)
+    cn = np.asarray(topo.corner_next)[c]
+    cp = np.asarray(topo.corner_prev)[c]
+    csum = np.add.reduceat(t, fo[:-1], axis=0) if fo.size > 1 else np.zeros((0, 2))
+    centre = csum[pf] / n[:, None]
+    q = quad[:, None]
+    t00 = t[c]
+    t10 = np.where(q, t[cn], (t[c] + t[cn]) / 2)
+    t11 = np.where(q, t[np.where(quad, base + 2, c)], centre)
+    t01 = np.where(q, t[np.where(quad, base + 3, c)], (t[c] + t[cp]) / 2)
+    u = u[:, None]
+    v = v[:, None]
+    return (1 - u) * (1 - v) * t00 + u * (1 - v) * t10 + u * v * t11 + (1 - u) * v * t01
 
 
 def tessellate(surface, rate: int = 8, control_points=None, curvature: bool = False):
@@ -132,32 +172,32 @@ def tessellate(surface, rate: int = 8, control_points=None, curvature: bool = Fa
     # peak about 500 bytes per grid point (measured: spot at rate 64, export included)
     check_memory(approx, 512, f"tessellation grid points (rate {rate} on {topo.num_ptex} "
                  "ptex faces)", hint="lower the rate")
-    faces, us, vs, keys, cells, _ = _grid_keys(topo, rate)
+    cage = surface.cage
+    has_uv = cage.uvs is not None
+    faces, us, vs, keys, cells, _ = _grid_keys(topo, rate, cage.face_uvs if has_uv else None)
     face = np.concatenate(faces)
     u = np.concatenate(us)
     v = np.concatenate(vs)
     key = np.concatenate(keys)
-    uniq, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    # renumber in order of first appearance
-    order = np.argsort(first, kind="stable")
-    rank = np.empty_like(order)
-    rank[order] = np.arange(order.size)
-    vid = rank[inverse]
-    rep = first[order]
+    vid, rep = _first_appearance(key[:, :4])
     vals, normal = evaluate_chunked(surface, X, face[rep], u[rep], v[rep], order=1)
-    tris = []
+    gidx = []
     off = 0
     for ids, m, tri in cells:
-        gidx = off + np.arange(ids.size)[:, None, None] * m + tri[None]
-        tris.append(vid[gidx.reshape(-1, 3)])
+        gidx.append((off + np.arange(ids.size)[:, None, None] * m + tri[None]).reshape(-1, 3))
         off += ids.size * m
-    tri = np.concatenate(tris)
-    mesh = trimesh.Trimesh(vertices=vals[:, 0], faces=tri, vertex_normals=normal, process=False,
-                           validate=False)
+    gidx = np.concatenate(gidx)
+    mesh = trimesh.Trimesh(vertices=vals[:, 0], faces=vid[gidx], vertex_normals=normal,
+                           process=False, validate=False)
     mesh.vertex_attributes["ptex_face"] = face[rep].astype(np.int64)
-    mesh.vertex_attributes["u"] = u[rep]
-    mesh.vertex_attributes["v"] = v[rep]
+    mesh.vertex_attributes["ptex_u"] = u[rep]
+    mesh.vertex_attributes["ptex_v"] = v[rep]
+    if has_uv:
+        wid, wrep = _first_appearance(key)
+        mesh.metadata["uv"] = _grid_uvs(topo, cage.uvs, cage.face_uvs, face[wrep], u[wrep],
+                                        v[wrep])
+        mesh.metadata["uv_faces"] = wid[gidx]
+        mesh.metadata["uv_vertex"] = vid[wrep]
     if curvature:
         from ._curvature import curvature as curv
 
@@ -167,16 +207,138 @@ def tessellate(surface, rate: int = 8, control_points=None, curvature: bool = Fa
     return mesh
 
 
-def export(mesh, path: str, overwrite: bool = False) -> None:
+def _first_appearance(key):
+    """(id of every row, first row of every id) of the distinct rows of ``key``, numbered in
+    the order of their first appearance."""
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    return rank[inverse.reshape(-1)], first[order]
+
+
+def split_at_uv_seams(mesh):
+    """The tessellation with one vertex per (vertex, UV) pair: what formats with per-vertex
+    texture coordinates need (PLY, glTF). Positions, normals and ``vertex_attributes`` are
+    copied to the copies; ``mesh.visual`` holds the UVs. A mesh without UVs is returned
+    as is."""
+    import trimesh
+
+    if "uv" not in mesh.metadata:
+        return mesh
+    src = mesh.metadata["uv_vertex"]
+    out = trimesh.Trimesh(vertices=np.asarray(mesh.vertices)[src],
+                          faces=mesh.metadata["uv_faces"],
+                          vertex_normals=np.asarray(mesh.vertex_normals)[src], process=False,
+                          validate=False)
+    for name, a in mesh.vertex_attributes.items():
+        out.vertex_attributes[name] = np.asarray(a)[src]
+    out.visual = trimesh.visual.TextureVisuals(uv=mesh.metadata["uv"])
+    return out
+
+
+_PLY_NAMES = {"f8": "double", "f4": "float", "i4": "int", "u1": "uchar"}
+
+
+def ply_bytes(vertices, faces=None, properties=(), *, dtype=np.float64) -> bytes:
+    """A binary little-endian PLY: ``vertices`` (N, 3) as x, y, z in ``dtype`` (float64 or
+    float32), then ``properties`` ((name, (N,) or (N, k) array, [names of the k columns]) in
+    order: integer arrays as int, uint8 as uchar, the rest as double), then the triangles
+    ``faces`` (T, 3) (none for a point cloud)."""
+    dtype = np.dtype(dtype)
+    if dtype not in (np.dtype(np.float64), np.dtype(np.float32)):
+        raise ValueError(f"dtype must be float64 or float32, got {dtype}")
+    vertices = np.asarray(vertices)
+    n = vertices.shape[0]
+    fields = [(c, "<" + dtype.str[1:]) for c in "xyz"]
+    cols = [vertices[:, k] for k in range(3)]
+    for name, a, *names in properties:
+        a = np.asarray(a)
+        if a.shape[0] != n:
+            raise ValueError(f"PLY property {name!r}: {a.shape[0]} values for {n} vertices")
+        kind = "u1" if a.dtype == np.uint8 else "i4" if a.dtype.kind in "iub" else "f8"
+        a = a.reshape(n, -1)
+        col_names = names[0] if names else ([name] if a.shape[1] == 1 else
+                                             [f"{name}_{k}" for k in range(a.shape[1])])
+        for k, cn in enumerate(col_names):
+            fields.append((cn, "<" + kind))
+            cols.append(a[:, k])
+    rec = np.empty(n, dtype=fields)
+    for (name, _), col in zip(fields, cols):
+        rec[name] = col
+    head = ["ply", "format binary_little_endian 1.0", "comment written by ccjax",
+            f"element vertex {n}"]
+    head += [f"property {_PLY_NAMES[t[1:]]} {name}" for name, t in fields]
+    body = [rec.tobytes()]
+    if faces is not None:
+        faces = np.asarray(faces)
+        head += [f"element face {faces.shape[0]}", "property list uchar int vertex_indices"]
+        frec = np.empty(faces.shape[0], dtype=[("n", "u1"), ("i", "<i4", (3,))])
+        frec["n"] = 3
+        frec["i"] = faces
+        body.append(frec.tobytes())
+    return ("\n".join(head) + "\nend_header\n").encode("ascii") + b"".join(body)
+
+
+def _mesh_ply(mesh, colours=None, dtype=np.float64) -> bytes:
+    m = split_at_uv_seams(mesh)
+    props = [("normal", np.asarray(m.vertex_normals, np.float64), ["nx", "ny", "nz"])]
+    if "uv" in mesh.metadata:
+        props.append(("uv", np.asarray(m.visual.uv, np.float64), ["s", "t"]))
+    if colours is not None:
+        c = np.asarray(colours)
+        if "uv" in mesh.metadata:
+            c = c[mesh.metadata["uv_vertex"]]
+        props.append(("colour", c.astype(np.uint8), ["red", "green", "blue", "alpha"]))
+    props += [(name, a) for name, a in m.vertex_attributes.items()]
+    return ply_bytes(m.vertices, m.faces, props, dtype=dtype)
+
+
+def _mesh_obj(mesh, dtype=np.float64) -> str:
+    """OBJ text: welded positions (17 significant digits, 9 for float32), per-vertex normals
+    and, when the mesh carries UVs, one ``vt`` per UV vertex and ``f v/vt/vn`` corners."""
+    digits = 17 if np.dtype(dtype) == np.float64 else 9
+    fmt = f"%.{digits}g"
+    out = ["# ccjax tessellation of the exact limit surface"]
+    out += ["v " + " ".join(fmt % x for x in row) for row in np.asarray(mesh.vertices)]
+    out += ["vn " + " ".join(fmt % x for x in row) for row in np.asarray(mesh.vertex_normals)]
+    f = np.asarray(mesh.faces) + 1
+    if "uv" in mesh.metadata:
+        out += ["vt " + " ".join(fmt % x for x in row) for row in mesh.metadata["uv"]]
+        t = mesh.metadata["uv_faces"] + 1
+        out += [f"f {a}/{ta}/{a} {b}/{tb}/{b} {c}/{tc}/{c}"
+                for (a, b, c), (ta, tb, tc) in zip(f.tolist(), t.tolist())]
+    else:
+        out += [f"f {a}//{a} {b}//{b} {c}//{c}" for a, b, c in f.tolist()]
+    return "\n".join(out) + "\n"
+
+
+def export(mesh, path: str, overwrite: bool = False, *, colours=None,
+           dtype=np.float64) -> None:
     """Write a tessellation to .obj, .ply or .glb (by extension), refusing to overwrite
-    (the output policy of ``ccjax._files``)."""
+    (the output policy of ``ccjax._files``).
+
+    .ply: binary, positions in ``dtype`` (float64 by default, or float32), normals nx ny nz,
+    texture coordinates s t when the cage has UVs (vertices split at UV seams), ``colours``
+    ((N, 4) uint8 per vertex, optional) as red green blue alpha, and every
+    ``mesh.vertex_attributes`` entry as a named property (ptex_face, ptex_u, ptex_v,
+    curvature...). .obj: welded positions, normals and per-corner UVs (``f v/vt/vn``);
+    no extra attributes. .glb: glTF's float32, vertices split at UV seams.
+    """
     import os
 
     ext = os.path.splitext(path)[1].lower()
     if ext not in (".obj", ".ply", ".glb"):
         raise ValueError(f"output must end in .obj, .ply or .glb, got {path!r}")
     check_output(path, overwrite)
-    kw = {}
-    if ext == ".obj":
-        kw = dict(include_normals=True, digits=17)
-    write_atomic(path, mesh.export(file_type=ext[1:], **kw), overwrite)
+    if ext == ".ply":
+        data = _mesh_ply(mesh, colours, dtype)
+    elif ext == ".obj":
+        data = _mesh_obj(mesh, dtype)
+    else:
+        m = split_at_uv_seams(mesh)
+        if colours is not None and "uv" not in mesh.metadata:
+            m = m.copy()
+            m.visual.vertex_colors = colours
+        data = m.export(file_type="glb")
+    write_atomic(path, data, overwrite)

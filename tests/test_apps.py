@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import cages
+from plyfile import read_ply
 import ccjax
 from ccjax import _bake as bk
 from ccjax import _scatter as sc
@@ -259,7 +260,7 @@ def test_tessellate_closed_watertight(prism, tmp_path):
     m = tessellate(prism, 4, curvature=True)
     assert m.is_watertight and m.is_winding_consistent and m.volume > 0
     a = m.vertex_attributes
-    ref = prism.evaluate(a["ptex_face"], a["u"], a["v"], order=1)
+    ref = prism.evaluate(a["ptex_face"], a["ptex_u"], a["ptex_v"], order=1)
     np.testing.assert_allclose(m.vertices, np.asarray(ref.position), atol=1e-15)
     assert np.all(np.isfinite(a["k1"])) and np.all(a["k1"] >= a["k2"])
     for ext in ("obj", "ply", "glb"):
@@ -287,6 +288,99 @@ def test_tessellate_open(open_surface):
     boundary_cage_edges = int(np.sum(np.asarray(topo.corner_twin) < 0))
     assert np.sum(counts == 1) == 3 * boundary_cage_edges
     assert len(m.faces) == open_surface.num_ptex * 9 * 2
+
+
+def _prism_with_uvs(seams):
+    """The capped prism with UVs: shared by all faces at a vertex (no seams), or an island
+    per face (every cage edge a seam)."""
+    c = cages.capped_prism()
+    cage = ccjax.Cage(c.vertices, c.faces)
+    fv = cage.face_vertices
+    xy = cage.vertices[:, :2] * 0.4 + np.array([0.1, 0.2]) * cage.vertices[:, 2:]
+    if not seams:
+        return ccjax.Cage(cage.vertices, c.faces, uvs=xy, face_uvs=fv)
+    face_of = np.repeat(np.arange(cage.num_faces), np.diff(cage.face_offsets))
+    uvs = xy[fv] + np.stack([face_of, 0 * face_of], 1)
+    return ccjax.Cage(cage.vertices, c.faces, uvs=uvs, face_uvs=np.arange(fv.size))
+
+
+@pytest.fixture(scope="module")
+def prism_uv_meshes():
+    return {(seams, level): tessellate(ccjax.Surface(_prism_with_uvs(seams)), 2 ** level)
+            for seams in (False, True) for level in (1, 2)}
+
+
+@pytest.mark.parametrize("seams", [False, True])
+@pytest.mark.parametrize("level", [1, 2])
+def test_tessellate_carries_the_cage_uvs(prism, prism_uv_meshes, seams, level):
+    """The cage's UVs at the tessellation are its linear (bilinear) subdivision: at rate 2^L
+    the UV vertices are ccjax.refine's level-L UVs and every triangle's UV corners are those
+    of one refined face; the mesh itself stays welded (the UVs split only the UV indices)."""
+    from scipy.spatial import cKDTree
+
+    m = prism_uv_meshes[seams, level]
+    plain = tessellate(prism, 2 ** level)
+    np.testing.assert_array_equal(m.faces, plain.faces)          # still welded, same mesh
+    np.testing.assert_array_equal(m.vertices, plain.vertices)
+    uv, uv_faces, uv_vertex = (m.metadata[k] for k in ("uv", "uv_faces", "uv_vertex"))
+    np.testing.assert_array_equal(uv_vertex[uv_faces], m.faces)  # corner by corner
+    r = ccjax.refine(_prism_with_uvs(seams), level).cage
+    assert len(uv) == len(r.uvs)
+    d, idx = cKDTree(r.uvs).query(uv)
+    assert d.max() < 1e-14
+    assert len(np.unique(idx)) == len(uv)                        # one to one
+    if not seams:
+        assert len(uv) == len(m.vertices)
+    else:
+        assert len(uv) > len(m.vertices)
+    corner_sets = [set(r.face_uvs[a:b].tolist())
+                   for a, b in zip(r.face_offsets[:-1], r.face_offsets[1:])]
+    for tri in idx[uv_faces]:
+        assert any(set(tri.tolist()) <= cs for cs in corner_sets), tri
+
+
+def test_tessellation_files(prism_uv_meshes, tmp_path):
+    """PLY: float64 (or float32) positions, normals, s t split at the seams, named ptex
+    attributes; OBJ: welded v, per-corner vt; GLB readable; bad properties refused."""
+    import trimesh
+
+    from ccjax._tessellate import ply_bytes
+
+    m = prism_uv_meshes[True, 1]
+    src = m.metadata["uv_vertex"]
+    export(m, str(tmp_path / "t.ply"))
+    ply = read_ply(tmp_path / "t.ply")
+    v = ply["vertex"]
+    assert v["x"].dtype == np.float64
+    np.testing.assert_array_equal(np.stack([v["x"], v["y"], v["z"]], 1), m.vertices[src])
+    np.testing.assert_array_equal(np.stack([v["s"], v["t"]], 1), m.metadata["uv"])
+    np.testing.assert_array_equal(v["ptex_u"], m.vertex_attributes["ptex_u"][src])
+    np.testing.assert_array_equal(v["ptex_face"], m.vertex_attributes["ptex_face"][src])
+    np.testing.assert_allclose(np.stack([v["nx"], v["ny"], v["nz"]], 1),
+                               m.vertex_normals[src], atol=1e-15)
+    np.testing.assert_array_equal(ply["face"]["vertex_indices"], m.metadata["uv_faces"])
+    assert trimesh.load(str(tmp_path / "t.ply"), process=False).visual.uv.shape == (len(src), 2)
+    export(m, str(tmp_path / "f.ply"), dtype="float32",
+           colours=np.full((len(m.vertices), 4), 200, np.uint8))
+    v32 = read_ply(tmp_path / "f.ply")["vertex"]
+    assert v32["x"].dtype == np.float32 and np.all(v32["red"] == 200)
+    export(m, str(tmp_path / "t.obj"))
+    lines = (tmp_path / "t.obj").read_text().splitlines()
+    vs = np.array([[float(x) for x in ln.split()[1:]] for ln in lines if ln.startswith("v ")])
+    np.testing.assert_array_equal(vs, m.vertices)                # 17 digits: exact
+    vts = np.array([[float(x) for x in ln.split()[1:]] for ln in lines if ln.startswith("vt ")])
+    np.testing.assert_array_equal(vts, m.metadata["uv"])
+    corners = np.array([[[int(i) - 1 for i in c.split("/")] for c in ln.split()[1:]]
+                        for ln in lines if ln.startswith("f ")])
+    np.testing.assert_array_equal(corners[:, :, 0], m.faces)
+    np.testing.assert_array_equal(corners[:, :, 1], m.metadata["uv_faces"])
+    export(m, str(tmp_path / "t.glb"))
+    assert len(trimesh.load(str(tmp_path / "t.glb"), force="mesh", process=False).faces) == \
+        len(m.faces)
+    with pytest.raises(ValueError, match="3 values for 4 vertices"):
+        ply_bytes(np.zeros((4, 3)), None, [("a", np.zeros(3))])
+    with pytest.raises(ValueError, match="float64 or float32"):
+        ply_bytes(np.zeros((4, 3)), None, dtype=np.int32)
 
 
 # ---------------------------------------------------------------------------- baking
@@ -416,11 +510,38 @@ def test_cli_apps(tmp_path, capsys):
     with np.load(sc_out, allow_pickle=False) as z:
         roots = z["position"]
     assert roots.shape == (25 * 4, 3)
+    assert main(["scatter", str(cage), "--per-face", "2", "--seed", "1", "-o",
+                 str(tmp_path / "s.ply")]) == 0
+    assert main(["scatter", str(cage), "--per-face", "2", "--seed", "1", "-o",
+                 str(tmp_path / "s.txt")]) == 0
+    from ccjax._io import read_points
+
+    np.testing.assert_array_equal(read_points(str(tmp_path / "s.ply"))[0], roots)  # reads back
+    sp = read_ply(tmp_path / "s.ply")["vertex"]
+    st = np.loadtxt(tmp_path / "s.txt")
+    np.testing.assert_array_equal(np.stack([sp["x"], sp["y"], sp["z"]], 1), roots)
+    np.testing.assert_array_equal(sp["ptex_face"], st[:, 0])
+    np.testing.assert_array_equal(np.stack([sp["ptex_u"], sp["ptex_v"]], 1), st[:, 1:3])
+    np.testing.assert_array_equal(np.stack([sp["nx"], sp["ny"], sp["nz"]], 1), st[:, 6:9])
     assert main(["scatter", str(cage)]) == 2
     txt = tmp_path / "pts.txt"
     np.savetxt(txt, roots[:5] * 1.01)
     assert main(["project", str(cage), str(txt), "-o", str(tmp_path / "p.txt")]) == 0
     assert np.loadtxt(tmp_path / "p.txt").shape == (5, 7)
+    assert main(["project", str(cage), str(txt), "-o", str(tmp_path / "p.ply")]) == 0
+    pp = read_ply(tmp_path / "p.ply")["vertex"]
+    pt = np.loadtxt(tmp_path / "p.txt")
+    np.testing.assert_array_equal(np.stack([pp["ptex_face"], pp["ptex_u"], pp["ptex_v"],
+                                            pp["distance"], pp["x"], pp["y"], pp["z"]], 1), pt)
+    np.testing.assert_array_equal(np.stack([pp["point_x"], pp["point_y"], pp["point_z"]], 1),
+                                  np.loadtxt(txt))
+    assert set(pp["converged"].tolist()) <= {0, 1}
+    # a triangle mesh: its vertices by default, --samples N points on its surface
+    assert main(["project", str(cage), str(tmp_path / "t.ply"), "--samples", "7", "-o",
+                 str(tmp_path / "q.txt")]) == 0
+    assert np.loadtxt(tmp_path / "q.txt").shape == (7, 7)
+    assert main(["project", str(cage), str(txt), "--samples", "0"]) == 2
+    assert "--samples must be positive" in capsys.readouterr().err
     (tmp_path / "nan.txt").write_text("0 0 nan\n")
     assert main(["project", str(cage), str(tmp_path / "nan.txt")]) == 2
     assert "not finite" in capsys.readouterr().err

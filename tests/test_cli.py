@@ -477,6 +477,7 @@ def test_compiling_line_and_quiet(tmp_path, capsys, monkeypatch):
     class Mesh:
         vertices = faces = range(3)
         is_watertight = True
+        metadata = {}
 
     monkeypatch.setattr(ccjax._tessellate, "tessellate", lambda *a, **k: Mesh())
     monkeypatch.setattr(ccjax._tessellate, "export", lambda *a, **k: None)
@@ -484,7 +485,7 @@ def test_compiling_line_and_quiet(tmp_path, capsys, monkeypatch):
     rc, out, err = run_cli(["tessellate", "builtin:spot", "-o", out_path], capsys)
     assert rc == 0, err
     assert err == (f"ccjax tessellate: compiling the evaluation kernel (first call, "
-                   f"~{_cli.COMPILE_SECONDS} s) ...\n"
+                   f"{_cli.COMPILE_SECONDS} on a 2-core CPU) ...\n"
                    f"ccjax tessellate: 3 vertices, 3 triangles (watertight: True) written to "
                    f"{out_path}\n"), err
     rc, out, err = run_cli(["tessellate", "builtin:spot", "-o", out_path, "--quiet"], capsys)

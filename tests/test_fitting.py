@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import ccjax
+from plyfile import read_ply
 from ccjax._cli import main
 from ccjax._fitting import fit
 from ccjax._project import project
@@ -109,7 +110,7 @@ def test_cli_demo_tiny(tmp_path, monkeypatch, capsys):
     """`ccjax fit` with no inputs runs the built-in demo into a fresh directory each time."""
     monkeypatch.chdir(tmp_path)
     for _ in range(2):
-        code, out, err = _run(["--max-points", 400, "--iterations", 2, "--tessellation", 3],
+        code, out, err = _run(["--max-points", 400, "--iterations", 3, "--tessellation", 2],
                               capsys)
         assert code == 0, err
         assert "iteration   1" in out and "RMS" in out and "max" in out and "time" in out
@@ -131,6 +132,23 @@ def test_cli_demo_tiny(tmp_path, monkeypatch, capsys):
 
     mesh = trimesh.load(d / "demosthenes_fitted_limit.ply", process=False)
     assert len(mesh.faces) == 172 * 2 * 2 * 2
+    # welded: each boundary cage edge gives 2 open edges (rate 2), no other edge is open
+    _, counts = np.unique(mesh.edges_sorted, axis=0, return_counts=True)
+    assert np.sum(counts == 1) == 2 * 32 and set(counts.tolist()) == {1, 2}
+    ply = read_ply(d / "demosthenes_fitted_limit.ply")["vertex"]
+    assert ply["x"].dtype == np.float64 and len(ply["x"]) == len(mesh.vertices)
+    pos = np.stack([ply["x"], ply["y"], ply["z"]], 1)
+    assert len(np.unique(pos, axis=0)) == len(pos)
+    # surface to data: the distance of every vertex to its nearest data point, recomputed
+    from ccjax._io import read_points
+
+    pts = read_points(rep["inputs"]["points"], samples=20000)[0]     # --max-points 400 of them
+    pts = pts[np.sort(np.random.default_rng(0).choice(len(pts), 400, replace=False))]
+    some = np.r_[np.argmax(ply["distance_to_data"]), np.arange(0, len(pos), 97)]
+    brute = np.linalg.norm(pos[some, None] - pts[None], axis=2).min(1)
+    np.testing.assert_allclose(ply["distance_to_data"][some], brute, rtol=1e-12)
+    assert rep["final"]["surface_to_data"]["max"] == pytest.approx(ply["distance_to_data"].max())
+    assert {"ptex_face", "ptex_u", "ptex_v", "data_rms_of_face", "red", "alpha"} <= set(ply)
 
 
 def test_cli_bad_inputs(tmp_path, capsys):
