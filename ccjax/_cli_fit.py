@@ -31,7 +31,8 @@ The report (STEM_report.json) holds:
   of the fit, compilation included), accepted, and solver-specific fields (lambda,
   cg_iterations, solver_result);
 * ``final``: rms, max, mean, median, p95 of the distance of every point to the fitted limit
-  surface (closest point), rms_over_bbox_diagonal, converged, message, iterations, and
+  surface (closest point), rms_over_bbox_diagonal, noise_estimate (1.4826 x the median
+  distance: ``FitResult.noise_estimate``), converged, message, iterations, and
   surface_to_data: rms, max, p95 of the distance of the STEM_limit.ply vertices to their
   nearest data point, ptex_faces_without_data;
 * ``solver_results``: the result of every outer iteration / optimistix short solve;
@@ -399,6 +400,7 @@ def cmd_fit(args) -> int:
     final = dict(rms=result.rms, max=result.max_distance, mean=float(d.mean()),
                  median=float(np.median(d)), p95=float(np.percentile(d, 95)),
                  rms_over_bbox_diagonal=result.rms / bbox if bbox > 0 else None,
+                 noise_estimate=result.noise_estimate,
                  converged=result.converged, message=result.message,
                  iterations=result.history[-1]["iteration"] if result.history else 0)
     # outputs
@@ -443,6 +445,9 @@ def cmd_fit(args) -> int:
     if not args.quiet:
         print(f"ccjax fit: final RMS {result.rms:.5g}, max {result.max_distance:.5g} "
               f"({final['rms_over_bbox_diagonal']:.3g} of the bbox diagonal); {result.message}")
+        print(f"ccjax fit: noise estimate (1.4826 x median distance) "
+              f"{result.noise_estimate:.5g}; RMS / noise {result.rms / result.noise_estimate:.3g} "
+              "(near 1: at the noise floor)")
         sd = final["surface_to_data"]
         print(f"ccjax fit: surface to data ({paths['limit_surface'].name} vertices to the nearest "
               f"point): RMS "

@@ -114,6 +114,16 @@ class FitResult:
     options: dict
     timings: dict
 
+    @property
+    def noise_estimate(self) -> float:
+        """The data's noise, estimated robustly from the final distances: 1.4826 x their
+        median (for noise normal to the surface with standard deviation sigma, the median
+        distance is 0.6745 sigma). ``rms / noise_estimate`` near 1 means residuals like
+        Gaussian noise (the fit is at the noise floor); well above 1, some points sit far
+        from the surface (a misfit in places, outliers, or a fit not converged)."""
+        d = np.asarray(self.distance)
+        return float(1.482602218505602 * np.median(d)) if d.size else float("nan")
+
     def surface(self):
         """The fitted limit surface (a new ``Surface``; analyses the cage again)."""
         from ._surface import Surface

@@ -80,6 +80,27 @@ def test_noise_free_recovery(which):
     assert res.face.shape == (pts.shape[0],) and np.all((res.u >= 0) & (res.u <= 1))
 
 
+def test_noise_estimate():
+    """Points with Gaussian noise along the normals, fitted from the true cage: the noise
+    estimate is the noise's sigma (to the sampling error of 1000 points: seeds 7, 8, 9 gave
+    0.989, 1.006, 1.031), and RMS / noise is near 1 (0.97 for the three)."""
+    cage = jittered_cube()
+    s = ccjax.Surface(cage)
+    rng = np.random.default_rng(7)
+    M = 1000
+    f = rng.integers(0, s.num_ptex, M)
+    u, v = rng.random(M), rng.random(M)
+    ev = s.evaluate(f, u, v, order=1)
+    n = np.cross(np.asarray(ev.du), np.asarray(ev.dv))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    pos = np.asarray(ev.position)
+    sigma = 2e-3 * np.linalg.norm(np.ptp(pos, axis=0))
+    pts = pos + sigma * rng.standard_normal(M)[:, None] * n
+    res = fit(s, pts, regularization=0.0, max_iterations=8)
+    assert abs(res.noise_estimate / sigma - 1) < 0.12, res.noise_estimate / sigma
+    assert 0.8 < res.rms / res.noise_estimate < 1.2
+
+
 def test_alternating_baseline_and_options():
     cage = jittered_cube()
     s = ccjax.Surface(cage)
