@@ -29,7 +29,8 @@ The report (STEM_report.json) holds:
 * ``iterations``: one entry per iteration: iteration, rms and max (distance of the points to
   their correspondences, input units), cost (normalised objective), time (s since the start
   of the fit, compilation included), accepted, and solver-specific fields (lambda,
-  cg_iterations, solver_result);
+  cg_iterations, step: the largest control-point move of the step in input units (lifted
+  Schur), solver_result);
 * ``final``: rms, max, mean, median, p95 of the distance of every point to the fitted limit
   surface (closest point), rms_over_bbox_diagonal, noise_estimate (1.4826 x the median
   distance: ``FitResult.noise_estimate``), converged, message, iterations, and
@@ -92,7 +93,8 @@ def add_fit_parser(subparsers, cage_help="polygon OBJ file, or builtin:NAME"):
                    help="weight of the cage-Laplacian smoothness term (default 1e-3 for the "
                         "demo, 1e-4 otherwise; 0 for exact data)")
     p.add_argument("--iterations", type=int, default=None,
-                   help="maximum number of iterations (default 40; the demo 60)")
+                   help="at most this many iterations (default 100, a safety net: the fit stops "
+                        "when the objective falls by less than 0.1 %% per step)")
     p.add_argument("--samples", type=int, default=20000,
                    help="points sampled on a triangle mesh's surface (default 20000)")
     p.add_argument("--seed", type=int, default=0, help="random seed for sampling")
@@ -347,7 +349,7 @@ def cmd_fit(args) -> int:
     reg = args.regularization
     if reg is None:
         reg = 1e-3 if demo else 1e-4
-    iters = (60 if demo else 40) if args.iterations is None else args.iterations
+    iters = 100 if args.iterations is None else args.iterations  # a safety net: ftol stops
     cont = args.continuation
     if cont is None:
         # the demo's template is coarse and its fit folds over without graduated
@@ -389,7 +391,8 @@ def cmd_fit(args) -> int:
             per = (t - t1) / max(k - k1, 1)
             eta = (f"   {per:.2f} s/iteration, <= {per * max(iters - k, 0):.1f} s to the cap "
                    f"of {iters}")
-        print(f"  iteration {e['iteration']:3d}   RMS {e['rms']:.5g}   max {e['max']:.5g}   "
+        step = f"   step {e['step']:.2g}" if "step" in e else ""
+        print(f"  iteration {e['iteration']:3d}   RMS {e['rms']:.5g}   max {e['max']:.5g}{step}   "
               f"time {e['time']:7.2f} s{eta}", flush=True)
 
     result = fit(surface, points, method=args.method, solver=args.solver, regularization=reg,

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._eval import evaluate as evaluate_kernel
-from ._fitting import _distances_host, _nudge_corners, _record, _rms, _seg
+from ._fitting import _distances_host, _ftol_message, _nudge_corners, _record, _rms, _seg
 from ._lineax_schur import SchurComplement
 from ._project import _Local, _bucket, _pad
 from ._walk import walk
@@ -98,7 +98,7 @@ def lifted_optimistix(ctx, Xn, face, u, v):
             converged, message = True, "residual below atol"
             break
         if cost_prev is not None and cost_prev - cost <= opts["ftol"] * cost:
-            converged, message = True, "relative decrease below ftol"
+            converged, message = True, _ftol_message(opts["ftol"])
             break
         cost_prev = cost
     return Xn, face, u, v, history, converged, message, results

@@ -405,7 +405,7 @@ def _reg_cost(X, beta, lap_r, lap_c, lap_v):
 
 # ----------------------------------------------------------------------------- the fit
 def fit(surface, points, *, control_points=None, method: str = "lifted", solver: str = "schur",
-        regularization: float = 1e-4, max_iterations: int = 50, ftol: float = 1e-9,
+        regularization: float = 1e-4, max_iterations: int = 100, ftol: float = 1e-3,
         atol: float = 1e-14, correspondences=None, weights=None, cg_tol: float | None = None,
         cg_max_iterations: int = 200, short_solve_steps: int = 5, max_uv_step: float = 0.5,
         tangential_damping: float = 0.1, linear_solver: str = "auto", boundary: str = "auto",
@@ -431,9 +431,14 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
             point distance). 0 for exact data.
         max_iterations: outer iterations (LM steps; short solves times
             ``short_solve_steps`` for optimistix; alternations).
-        ftol: stop when the objective decreases by less than ftol * objective over two
-            accepted steps in a row. atol: stop when the RMS residual (normalised to the
-            bounding-box diagonal) is below atol.
+        ftol: the convergence test: stop when the objective decreases by less than
+            ftol * objective in two accepted steps in a row (one alternation / short solve
+            for those methods), once any continuation has reached ``regularization``
+            (default 1e-3: the RMS then changes by ~0.05 % per step; measured on the demo,
+            the last 125 of 200 iterations gained 2.6 % in RMS). ``max_iterations`` is the
+            safety net; ``FitResult.converged`` / ``message`` say which stopped the fit.
+            atol: stop when the RMS residual (normalised to the bounding-box diagonal) is
+            below atol.
         correspondences: optional initial (face, u, v); else ``project``.
         weights: optional (M,) non-negative per-point weights.
         cg_tol: relative tolerance of the inner CG (default: adaptive, min(1e-2, sqrt of
@@ -594,6 +599,10 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
 
 def _rms(wts, dist, neff):
     return float(np.sqrt(np.sum(np.where(wts > 0, dist, 0.0) ** 2) / neff))
+
+
+def _ftol_message(ftol):
+    return f"converged: the objective fell by less than {ftol:g} of itself per step (ftol)"
 
 
 def _record(ctx, history, entry):
@@ -785,7 +794,8 @@ def _lifted_schur(ctx, Xn, face, u, v):
         entry = dict(iteration=it, rms=_rms(wts, shown, neff) * scale,
                      max=float(shown[wts > 0].max()) * scale, cost=cost,
                      **{"lambda": lam}, accepted=accepted,
-                     cg_iterations=int(cg_it), cg_residual=float(cg_res))
+                     cg_iterations=int(cg_it), cg_residual=float(cg_res),
+                     step=float(np.abs(dX).max()) * scale)
         if last_info is not None:
             entry["boundary_windows"] = last_info["windows"]
         _record(ctx, history, entry)
@@ -807,7 +817,7 @@ def _lifted_schur(ctx, Xn, face, u, v):
                       f"{_rms(wts, cur, neff) * scale:.4e} -> {_rms(wts, dist, neff) * scale:.4e}",
                       flush=True)
         if small >= 2 and beta <= beta_user:
-            converged, message = True, "relative decrease below ftol"
+            converged, message = True, _ftol_message(opts["ftol"])
             break
         if lam > 1e12:
             message = "damping exceeded 1e12 (no further progress)"
@@ -850,6 +860,6 @@ def _alternating(ctx, Xn, face, u, v):
             converged, message = True, "residual below atol"
             break
         if small >= 2:
-            converged, message = True, "relative decrease below ftol"
+            converged, message = True, _ftol_message(opts["ftol"])
             break
     return Xn, face, u, v, history, converged, message, results
