@@ -13,7 +13,7 @@ __version__ = "0.1.0"
 
 # public name -> the private module that defines it
 _EXPORTS = {
-    "Cage": "_cage", "CageError": "_cage",
+    "Cage": "_cage", "CageError": "_cage", "Tags": "_cage",
     "Topology": "_topology", "VertexKind": "_topology", "analyse": "_topology",
     "Refinement": "_refine", "refine": "_refine", "rotation_matrix": "_refine",
     "read_obj": "_io", "write_obj": "_io",
@@ -56,7 +56,7 @@ def __dir__():
 
 
 if TYPE_CHECKING:  # what type checkers and IDEs see: the eager imports
-    from ._cage import Cage as Cage, CageError as CageError
+    from ._cage import Cage as Cage, CageError as CageError, Tags as Tags
     from ._topology import Topology as Topology, VertexKind as VertexKind, analyse as analyse
     from ._refine import Refinement as Refinement, refine as refine, rotation_matrix as rotation_matrix
     from ._io import read_obj as read_obj, write_obj as write_obj

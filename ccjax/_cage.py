@@ -79,6 +79,220 @@ def _checked_ids(value, what, offsets=None):
     raise CageError(f"{where} = {x!r} is not an integer id")
 
 
+#: Sharpness at or above this is infinitely sharp (OpenSubdiv's ``Sdc::Crease::SHARPNESS_INFINITE``).
+INFINITE_SHARPNESS = 10.0
+
+BOUNDARY_RULES = ("edge_only", "edge_and_corner", "none")
+CREASE_METHODS = ("uniform", "chaikin")
+
+
+class TagError(CageError):
+    """A CageError about one tag entry: ``kind`` ('crease', 'corner', 'hole', ...) and
+    ``index`` (its position in the tag arrays as given), so a reader can name its line."""
+
+    def __init__(self, msg, kind, index=None):
+        super().__init__(msg)
+        self.kind, self.index = kind, index
+
+
+def _sharpness(value, n, kind):
+    s = _real_array(value, f"{kind} sharpness", kind).astype(np.float64).reshape(-1)
+    if s.size == 1 and n != 1:
+        s = np.full(n, s[0])
+    if s.size != n:
+        raise TagError(f"{kind} sharpness: {s.size} values for {n} {kind}s (give one for all or "
+                       f"one per {kind})", kind)
+    bad = np.flatnonzero(~(s >= 0) | ~np.isfinite(s))
+    if bad.size:
+        k = int(bad[0])
+        raise TagError(f"{kind} {k}: sharpness {float(s[k])!r} must be a finite number >= 0 (>= "
+                       f"{INFINITE_SHARPNESS:g} is infinitely sharp)", kind, k)
+    return s
+
+
+def _first_duplicate(keys):
+    """Index (in the given order) of the first entry whose key appeared before, or None."""
+    if keys.size < 2:
+        return None
+    _, first = np.unique(keys, return_index=True)
+    dup = np.setdiff1d(np.arange(keys.size), first)
+    return int(dup[0]) if dup.size else None
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Tags:
+    """OpenSubdiv-style tags of a cage (``Cage.tags``): creases, corners, holes and rules.
+
+    Attributes (arrays read-only, stored sorted; what you give is validated against the cage):
+        creases: (K, 2) int64 vertex pairs (lower id first), each an edge of the cage.
+        crease_sharpness: (K,) float64 >= 0 per crease.
+        corners: (M,) int64 vertex ids; corner_sharpness: (M,) float64 >= 0.
+        holes: (H,) int64 face ids of faces that are not part of the surface (their
+            vertices still shape their neighbours); not every face.
+        boundary: 'edge_only' (the default: boundaries are B-spline curves, corners of one
+            face are smoothed), 'edge_and_corner' (boundary vertices of one face are
+            infinitely sharp corners) or 'none' (faces at a boundary vertex whose boundary
+            edges are not all infinitely sharp are not part of the surface).
+        crease_method: 'uniform' (sharpness drops by 1 per level) or 'chaikin'.
+        fvar_boundary, fvar_propagate_corners: OpenSubdiv's face-varying (UV) options as
+            read from ``t facevaryinginterpolateboundary`` / ``t facevaryingpropagatecorners``
+            (int, or None when absent); stored only.
+
+    Sharpness is a number >= 0; 0 is smooth, values >= ``INFINITE_SHARPNESS`` (10) are
+    infinitely sharp (the number itself is kept, so files round-trip); semi-sharp values
+    s in (0, 10) are sharp for s levels of refinement and then blend into smooth.
+    """
+
+    creases: np.ndarray
+    crease_sharpness: np.ndarray
+    corners: np.ndarray
+    corner_sharpness: np.ndarray
+    holes: np.ndarray
+    boundary: str = "edge_only"
+    crease_method: str = "uniform"
+    fvar_boundary: int | None = None
+    fvar_propagate_corners: int | None = None
+
+    def __init__(self, creases=(), crease_sharpness=(), corners=(), corner_sharpness=(),
+                 holes=(), boundary="edge_only", crease_method="uniform", fvar_boundary=None,
+                 fvar_propagate_corners=None):
+        if boundary not in BOUNDARY_RULES:
+            raise TagError(f"boundary rule {boundary!r} is not one of {', '.join(BOUNDARY_RULES)}",
+                           "interpolateboundary")
+        if crease_method not in CREASE_METHODS:
+            raise TagError(f"crease method {crease_method!r} is not one of "
+                           f"{', '.join(CREASE_METHODS)}", "creasemethod")
+        for name, value in (("fvar_boundary", fvar_boundary),
+                            ("fvar_propagate_corners", fvar_propagate_corners)):
+            if value is not None and (isinstance(value, bool) or not isinstance(value, numbers.Integral)):
+                raise TagError(f"{name} must be an int or None, got {value!r}", name)
+        pairs = _checked_ids(np.asarray(creases).reshape(-1), "crease vertex ids")
+        if pairs.size % 2:
+            raise TagError(f"creases must be vertex pairs, got {pairs.size} ids", "crease")
+        pairs = pairs.reshape(-1, 2)
+        cs = _sharpness(crease_sharpness, len(pairs), "crease")
+        vids = _checked_ids(corners, "corner vertex ids")
+        vs = _sharpness(corner_sharpness, vids.size, "corner")
+        hids = _checked_ids(holes, "hole face ids")
+        for kind, ids in (("crease", pairs.reshape(-1)), ("corner", vids), ("hole", hids)):
+            neg = np.flatnonzero(ids < 0)
+            if neg.size:
+                k = int(neg[0]) // (2 if kind == "crease" else 1)
+                raise TagError(f"{kind} {k}: id {int(ids[neg[0]])} is negative", kind, k)
+        same = np.flatnonzero(pairs[:, 0] == pairs[:, 1])
+        if same.size:
+            k = int(same[0])
+            raise TagError(f"crease {k}: ({pairs[k, 0]}, {pairs[k, 1]}) is not an edge (the "
+                           "same vertex twice)", "crease", k)
+        lo, hi = pairs.min(axis=1), pairs.max(axis=1)
+        big = int(max(hi.max(initial=0), 0)) + 1
+        for kind, keys, show in (("crease", lo * big + hi, lambda k: f"edge ({lo[k]}, {hi[k]})"),
+                                 ("corner", vids, lambda k: f"vertex {vids[k]}"),
+                                 ("hole", hids, lambda k: f"face {hids[k]}")):
+            k = _first_duplicate(keys)
+            if k is not None:
+                raise TagError(f"{kind} {k}: {show(k)} is given more than once", kind, k)
+        order = np.lexsort((hi, lo))
+        vorder = np.argsort(vids, kind="stable")
+        horder = np.argsort(hids, kind="stable")
+        # sorted position -> position as given, so that errors name the entry as given
+        object.__setattr__(self, "_given", {"crease": order, "corner": vorder, "hole": horder})
+        values = {"creases": np.stack([lo, hi], axis=1)[order].reshape(-1, 2),
+                  "crease_sharpness": cs[order], "corners": vids[vorder],
+                  "corner_sharpness": vs[vorder], "holes": hids[horder]}
+        for name, value in values.items():
+            value = np.array(value)
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "boundary", boundary)
+        object.__setattr__(self, "crease_method", crease_method)
+        object.__setattr__(self, "fvar_boundary", None if fvar_boundary is None else int(fvar_boundary))
+        object.__setattr__(self, "fvar_propagate_corners",
+                           None if fvar_propagate_corners is None else int(fvar_propagate_corners))
+
+    @property
+    def empty(self) -> bool:
+        """No tag at all (the state of a cage read without ``t`` lines)."""
+        return self == _NO_TAGS
+
+    def _key(self):
+        return (self.creases.tobytes(), self.crease_sharpness.tobytes(), self.corners.tobytes(),
+                self.corner_sharpness.tobytes(), self.holes.tobytes(), self.boundary,
+                self.crease_method, self.fvar_boundary, self.fvar_propagate_corners,
+                self.creases.shape)
+
+    def __eq__(self, other):
+        return isinstance(other, Tags) and self._key() == other._key()
+
+    def __hash__(self):
+        return hash(self._key())
+
+    def check(self, num_vertices, face_vertices, face_offsets):
+        """TagError naming the first entry that does not fit the cage (unknown vertex,
+        a crease pair that is no edge, an unknown face, every face a hole); entries are
+        numbered as given to the constructor."""
+        given = getattr(self, "_given", {})
+
+        def error(msg, kind, k):
+            k0 = int(given[kind][k]) if kind in given else k
+            return TagError(f"{kind} {k0}: " + msg, kind, k0)
+
+        for kind, ids in (("crease", self.creases.reshape(-1)), ("corner", self.corners)):
+            bad = np.flatnonzero(ids >= num_vertices)
+            if bad.size:
+                k = int(bad[0]) // (2 if kind == "crease" else 1)
+                raise error(f"vertex {int(ids[bad[0]])} is not a vertex of the cage (ids "
+                            f"0..{num_vertices - 1})", kind, k)
+        num_faces = len(face_offsets) - 1
+        bad = np.flatnonzero(self.holes >= num_faces)
+        if bad.size:
+            k = int(bad[0])
+            raise error(f"face {int(self.holes[k])} is not a face of the cage (ids "
+                        f"0..{num_faces - 1})", "hole", k)
+        if num_faces and self.holes.size == num_faces:
+            raise TagError(f"every face ({num_faces}) is a hole: nothing is left of the surface",
+                           "hole", 0)
+        if self.creases.size:
+            fv = np.asarray(face_vertices, np.int64)
+            fo = np.asarray(face_offsets, np.int64)
+            nxt = np.arange(fv.size) + 1
+            ends = fo[1:] - 1
+            nxt[ends] = fo[:-1]
+            a, b = fv, fv[nxt]
+            big = np.int64(num_vertices)
+            edge_keys = np.unique(np.minimum(a, b) * big + np.maximum(a, b))
+            keys = self.creases[:, 0] * big + self.creases[:, 1]
+            missing = np.flatnonzero(~np.isin(keys, edge_keys))
+            if missing.size:
+                k = int(missing[0])
+                raise error(f"vertices ({self.creases[k, 0]}, {self.creases[k, 1]}) are not "
+                            "joined by an edge of the cage", "crease", k)
+
+    def summary(self) -> str:
+        """One line: counts per kind, sharpness range, rules."""
+        parts = []
+        for kind, n, s in (("crease", len(self.creases), self.crease_sharpness),
+                           ("corner", len(self.corners), self.corner_sharpness)):
+            if n:
+                rng = f"{s.min():g}" if s.min() == s.max() else f"{s.min():g}..{s.max():g}"
+                inf = int(np.sum(s >= INFINITE_SHARPNESS))
+                parts.append(f"{n} {kind}{'s' if n != 1 else ''} (sharpness {rng}"
+                             + (f", {inf} infinite" if inf else "") + ")")
+        if self.holes.size:
+            parts.append(f"{self.holes.size} hole{'s' if self.holes.size != 1 else ''}")
+        parts.append(f"boundary {self.boundary}")
+        if self.crease_method != "uniform":
+            parts.append(f"crease method {self.crease_method}")
+        if self.fvar_boundary is not None:
+            parts.append(f"face-varying boundary {self.fvar_boundary}")
+        if self.fvar_propagate_corners is not None:
+            parts.append(f"face-varying propagate corners {self.fvar_propagate_corners}")
+        return ", ".join(parts)
+
+
+_NO_TAGS = None  # set below (Tags() needs the class)
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Cage:
     """A polygon cage.
@@ -93,6 +307,8 @@ class Cage:
         uvs: optional (T, 2) float array of texture coordinates.
         face_uvs: optional (C,) int64 array, per-corner indices into uvs
             (face-varying UVs), same layout as face_vertices.
+        tags: the :class:`Tags` (creases, corners, holes, boundary rule, crease
+            method); an untagged cage has empty tags (``cage.tags.empty``).
 
     Build one with ``Cage(vertices, faces)`` where faces is a list of
     sequences of vertex ids, or with ``Cage.from_flat``.
@@ -109,9 +325,10 @@ class Cage:
     face_offsets: np.ndarray
     uvs: np.ndarray | None = None
     face_uvs: np.ndarray | None = None
+    tags: Tags = None
 
     def __init__(self, vertices, faces=None, *, face_vertices=None,
-                 face_offsets=None, uvs=None, face_uvs=None):
+                 face_offsets=None, uvs=None, face_uvs=None, tags=None):
         if faces is not None:
             if face_vertices is not None or face_offsets is not None:
                 raise CageError("give either faces or face_vertices/face_offsets, not both")
@@ -165,6 +382,16 @@ class Cage:
                 value = np.array(value)  # own copy: nothing the user holds is aliased
                 value.setflags(write=False)
             object.__setattr__(self, name, value)
+        if tags is None:
+            tags = _NO_TAGS
+        elif isinstance(tags, dict):
+            tags = Tags(**tags)
+        elif not isinstance(tags, Tags):
+            raise CageError(f"tags must be a ccjax.Tags or a dict of its fields, got "
+                            f"{type(tags).__name__}")
+        if tags is not _NO_TAGS:
+            tags.check(len(vertices), face_vertices, face_offsets)
+        object.__setattr__(self, "tags", tags)
 
     @classmethod
     def from_flat(cls, vertices, face_vertices, face_offsets, **kw):
@@ -191,10 +418,25 @@ class Cage:
     def with_vertices(self, vertices) -> "Cage":
         """The same topology (and UVs) with other vertex positions."""
         return Cage.from_flat(vertices, self.face_vertices, self.face_offsets,
-                              uvs=self.uvs, face_uvs=self.face_uvs)
+                              uvs=self.uvs, face_uvs=self.face_uvs, tags=self.tags)
+
+    def with_tags(self, tags=None, **changes) -> "Cage":
+        """The same cage with other tags: ``tags`` (a Tags, a dict, or None for none), or
+        the current tags with some fields replaced (``cage.with_tags(boundary='none')``)."""
+        if changes:
+            base = self.tags if tags is None else (Tags(**tags) if isinstance(tags, dict) else tags)
+            fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(Tags)}
+            fields.update(changes)
+            tags = Tags(**fields)
+        return Cage.from_flat(self.vertices, self.face_vertices, self.face_offsets,
+                              uvs=self.uvs, face_uvs=self.face_uvs, tags=tags)
 
     def __repr__(self):
         hist = np.bincount(self.face_sizes) if self.num_faces else np.zeros(0, int)
         kinds = ", ".join(f"{c} {'tri' if n == 3 else 'quad' if n == 4 else f'{n}-gon'}"
                           for n, c in enumerate(hist) if c)
-        return f"Cage({self.num_vertices} vertices, {self.num_faces} faces: {kinds})"
+        extra = "" if self.tags.empty else f"; tags: {self.tags.summary()}"
+        return f"Cage({self.num_vertices} vertices, {self.num_faces} faces: {kinds}{extra})"
+
+
+_NO_TAGS = Tags()

@@ -28,11 +28,20 @@ What :func:`read_obj` understands
   statement (refused: the statement would be lost).  Lines
   end at ``\\n``, ``\\r\\n`` or ``\\r`` only (never at form feeds, U+2028 and
   the other breaks of ``str.splitlines``); a UTF-8 byte-order mark is fine.
-* OpenSubdiv tag lines (``t crease ...``, ``t corner ...``, ``t hole ...``,
-  ``t interpolateboundary ...``, ...) are refused, since sharpness, creases,
-  corners and holes are not supported yet -- unless ``ignore_tags=True``, in
-  which case they are skipped without a warning (:func:`read_obj_file` counts
-  them; the command line's ``--ignore-tags`` warns with the counts).
+* OpenSubdiv tag lines, as OpenSubdiv's regression-shape reader reads them:
+  ``t NAME nint/nfloat/nstring ints... floats... strings...`` with NAME ``crease``
+  (consecutive 0-based vertex pairs, one sharpness for all or one per pair),
+  ``corner`` (vertex ids, sharpness as for creases), ``hole`` (0-based face ids),
+  ``interpolateboundary`` (0 none, 1 edge-and-corner, 2 edge-only: RenderMan
+  numbering), ``facevaryinginterpolateboundary`` / ``facevaryingpropagatecorners``
+  (stored), ``creasemethod`` (``normal`` = uniform, or ``chaikin``) and
+  ``smoothtriangles catmark`` (the default rule).  They become ``Cage.tags``
+  (:class:`~ccjax._cage.Tags`); identical repeats are read once.  Hierarchical edits
+  (``vertexedit`` / ``edgeedit`` / ``faceedit``), ``smoothtriangles smooth``, unknown
+  names, malformed counts, bad ids and negative sharpness are refused -- unless
+  ``ignore_tags=True``, in which case every ``t`` line is skipped without a warning
+  (:func:`read_obj_file` counts them; the command line's ``--ignore-tags`` warns with
+  the counts).
 * Any other statement (free-form geometry such as ``cstype`` / ``curv`` /
   ``surf``, display attributes, vendor extensions) is skipped with one
   :class:`UserWarning` per file listing the statements and where they are.
@@ -50,7 +59,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._cage import Cage, CageError
+from ._cage import Cage, CageError, Tags, TagError
 from ._files import check_output, write_atomic
 
 __all__ = ["read_obj", "read_obj_file", "ObjFile", "write_obj", "read_points", "PointFileError"]
@@ -201,7 +210,7 @@ def read_obj(path, *, ignore_tags: bool = False) -> Cage:
     Args:
         path: str or os.PathLike of the ``.obj`` file (UTF-8 text).
         ignore_tags: skip OpenSubdiv ``t`` tag lines (creases, corners, holes,
-            interpolateboundary, ...) instead of refusing the file.
+            interpolateboundary, ...) instead of reading them into ``Cage.tags``.
 
     Returns:
         A :class:`Cage` with
@@ -225,7 +234,7 @@ def read_obj(path, *, ignore_tags: bool = False) -> Cage:
             3 corners or fewer than 3 distinct vertices, a vertex / uv index of 0 or out of range
             (positive or negative), a malformed corner token, faces that mix
             corners with and without ``vt`` indices (within a face or between
-            faces), a ``t`` tag line (unless ``ignore_tags``), or a file with
+            faces), a malformed or unsupported ``t`` tag line (unless ``ignore_tags``), or a file with
             no faces.  The message names the file and the 1-based line.
 
     Faces that repeat a vertex but still have 3 distinct ones (OpenSubdiv's
@@ -249,8 +258,8 @@ def read_obj_file(path, *, ignore_tags: bool = False, tag_hint: str = "pass igno
                   _stacklevel: int = 2) -> ObjFile:
     """:func:`read_obj`, also returning the OBJ line of every face and the tags skipped.
 
-    tag_hint: how the refusal of a ``t`` line tells the caller to skip tags (the command
-    line says ``pass --ignore-tags``).
+    tag_hint: how the refusal of an unsupported ``t`` line (hierarchical edits, smooth
+    triangles) tells the caller to skip tags (the command line says ``pass --ignore-tags``).
     """
     text = _read_text(path)
 
@@ -266,6 +275,7 @@ def read_obj_file(path, *, ignore_tags: bool = False, tag_hint: str = "pass igno
     first_face_line = 0
     skipped = {}           # keyword -> [count, first line]
     dropped = {}           # tag name -> count (ignore_tags)
+    tag_reader = _TagReader(path, tag_hint)
     n_v = 0
     n_vt = 0
     no = 0
@@ -335,10 +345,7 @@ def read_obj_file(path, *, ignore_tags: bool = False, tag_hint: str = "pass igno
                 if ignore_tags:
                     dropped[tag] = dropped.get(tag, 0) + 1
                     continue
-                raise CageError(
-                    f"{_where(path, no)}: OpenSubdiv tag '{tag}' refused: sharpness / crease / "
-                    f"corner / hole tags are not supported yet; {tag_hint} to read "
-                    "the cage without its tags (the surface then ignores them)")
+                tag_reader.add(no, parts)
             else:
                 entry = skipped.setdefault(key, [0, no])
                 entry[0] += 1
@@ -385,8 +392,203 @@ def read_obj_file(path, *, ignore_tags: bool = False, tag_hint: str = "pass igno
         face_uvs = _resolve(path, corner_t, sizes, face_nt, n_vt, face_lines,
                             "texture (vt)", "texture coordinates")
     _check_distinct(path, face_vertices, offsets, sizes, face_lines)
-    cage = Cage.from_flat(vertices, face_vertices, offsets, uvs=uvs, face_uvs=face_uvs)
+    tags = tag_reader.tags(len(vertices), face_vertices, offsets)
+    cage = Cage.from_flat(vertices, face_vertices, offsets, uvs=uvs, face_uvs=face_uvs, tags=tags)
     return ObjFile(cage, np.array(face_lines, np.int64), dropped)
+
+
+# ----------------------------------------------------------------------------- tags
+_TAG_COUNTS = re.compile(r"([0-9]+)/([0-9]+)/([0-9]+)")
+_HIERARCHICAL = frozenset({"vertexedit", "edgeedit", "faceedit"})
+#: RenderMan / OpenSubdiv shape numbering of ``t interpolateboundary``
+_BOUNDARY_CODES = {0: "none", 1: "edge_and_corner", 2: "edge_only"}
+_BOUNDARY_NUMBERS = {v: k for k, v in _BOUNDARY_CODES.items()}
+_CREASE_METHODS = {"normal": "uniform", "uniform": "uniform", "chaikin": "chaikin"}
+
+
+class _TagReader:
+    """Collects the ``t`` lines of one file (with their lines) into Tags fields."""
+
+    def __init__(self, path, hint):
+        self.path, self.hint = path, hint
+        self.creases, self.crease_s, self.crease_lines = [], [], []
+        self.corners, self.corner_s, self.corner_lines = [], [], []
+        self.holes, self.hole_lines = [], []
+        self.single = {}  # tag name -> (value, line)
+
+    def error(self, no, msg):
+        return CageError(f"{_where(self.path, no)}: {msg}")
+
+    def add(self, no, parts):
+        """Parse one ``t NAME nint/nfloat/nstring ints floats strings`` statement."""
+        if len(parts) < 2:
+            raise self.error(no, "a 't' statement needs a tag name ('t NAME nint/nfloat/nstring "
+                                 "ints floats strings')")
+        name = parts[1]
+        if name in _HIERARCHICAL:
+            raise self.error(no, f"OpenSubdiv tag '{name}' (a hierarchical edit) is not supported; "
+                                 f"{self.hint} to read the cage without its tags")
+        known = ("crease", "corner", "hole", "interpolateboundary", "creasemethod",
+                 "facevaryinginterpolateboundary", "facevaryingpropagatecorners", "smoothtriangles")
+        if name not in known:
+            raise self.error(no, f"unknown tag '{name}' (known: {', '.join(known)}; hierarchical "
+                                 "edits are not supported)")
+        m = _TAG_COUNTS.fullmatch(parts[2]) if len(parts) > 2 else None
+        if m is None:
+            raise self.error(no, f"tag '{name}': expected the argument counts "
+                                 "'nint/nfloat/nstring' after the name, got "
+                                 f"{parts[2] if len(parts) > 2 else 'nothing'!r}")
+        ni, nf, ns = map(int, m.groups())
+        args = parts[3:]
+        if len(args) != ni + nf + ns:
+            raise self.error(no, f"tag '{name}': {ni}/{nf}/{ns} announces {ni + nf + ns} "
+                                 f"arguments but the line has {len(args)}")
+        for tok in args[:ni]:
+            if not _INT.fullmatch(tok):
+                raise self.error(no, f"tag '{name}': {tok!r} is not an integer")
+        for tok in args[ni:ni + nf]:
+            if not _FLOAT.fullmatch(tok) or not np.isfinite(float(tok)):
+                raise self.error(no, f"tag '{name}': {tok!r} is not a finite number")
+        ints = [int(t) for t in args[:ni]]
+        floats = [float(t) for t in args[ni:ni + nf]]
+        strings = args[ni + nf:]
+
+        def want(i=None, f=None, s=None):
+            for what, n, ok in (("integer", ni, i), ("float", nf, f), ("string", ns, s)):
+                if ok is not None and not ok(n):
+                    raise self.error(no, f"tag '{name}' cannot take {n} {what} argument"
+                                         f"{'s' if n != 1 else ''} ({ni}/{nf}/{ns})")
+
+        def sharp(count):
+            for x in floats:
+                if x < 0:
+                    raise self.error(no, f"tag '{name}': sharpness {x!r} is negative")
+            return floats * count if nf == 1 else floats
+
+        if name == "crease":
+            want(i=lambda n: n >= 2 and n % 2 == 0, f=lambda n: n in (1, ni // 2), s=lambda n: n == 0)
+            self.creases += [ints[k:k + 2] for k in range(0, ni, 2)]
+            self.crease_s += sharp(ni // 2)
+            self.crease_lines += [no] * (ni // 2)
+        elif name == "corner":
+            want(i=lambda n: n >= 1, f=lambda n: n in (1, ni), s=lambda n: n == 0)
+            self.corners += ints
+            self.corner_s += sharp(ni)
+            self.corner_lines += [no] * ni
+        elif name == "hole":
+            want(i=lambda n: n >= 1, f=lambda n: n == 0, s=lambda n: n == 0)
+            self.holes += ints
+            self.hole_lines += [no] * ni
+        elif name in ("interpolateboundary", "facevaryinginterpolateboundary",
+                      "facevaryingpropagatecorners"):
+            want(i=lambda n: n == 1, f=lambda n: n == 0, s=lambda n: n == 0)
+            top = {"interpolateboundary": 2, "facevaryinginterpolateboundary": 5,
+                   "facevaryingpropagatecorners": 1}[name]
+            if not 0 <= ints[0] <= top:
+                raise self.error(no, f"tag '{name}': {ints[0]} is not one of 0..{top}"
+                                 + (" (0 none, 1 edge-and-corner, 2 edge-only)"
+                                    if name == "interpolateboundary" else ""))
+            self.set_single(no, name, ints[0])
+        elif name == "creasemethod":
+            want(i=lambda n: n == 0, f=lambda n: n == 0, s=lambda n: n == 1)
+            method = _CREASE_METHODS.get(strings[0])
+            if method is None:
+                raise self.error(no, f"tag 'creasemethod': {strings[0]!r} is not 'normal' "
+                                     "(uniform) or 'chaikin'")
+            self.set_single(no, name, method)
+        else:  # smoothtriangles
+            want(i=lambda n: n == 0, f=lambda n: n == 0, s=lambda n: n == 1)
+            if strings[0] != "catmark":
+                raise self.error(no, f"tag 'smoothtriangles {strings[0]}' (OpenSubdiv's "
+                                     "smooth-triangle rule) is not supported, only 'catmark' "
+                                     "(the Catmull-Clark rule); "
+                                     f"{self.hint} to read the cage without its tags")
+
+    def set_single(self, no, name, value):
+        if name in self.single:
+            raise self.error(no, f"tag '{name}' is given twice (first at line "
+                                 f"{self.single[name][1]})")
+        self.single[name] = (value, no)
+
+    @staticmethod
+    def _dedupe(keys, values, lines, what, error):
+        """Identical repeats (same id, same sharpness) kept once, as OpenSubdiv reads them;
+        a repeat with another value is refused."""
+        seen = {}
+        keep = []
+        for k, (key, val, no) in enumerate(zip(keys, values, lines)):
+            if key in seen:
+                first_val, first_no = seen[key]
+                if val != first_val:
+                    raise error(no, f"{what(key)} is given again with sharpness {val!r} (line "
+                                    f"{first_no} gives {first_val!r})")
+                continue
+            seen[key] = (val, no)
+            keep.append(k)
+        return keep
+
+    def tags(self, num_vertices, face_vertices, offsets):
+        """The Tags (None when the file has no ``t`` line), checked against the cage."""
+        if not (self.creases or self.corners or self.holes or self.single):
+            return None
+        pairs = [tuple(sorted(p)) for p in self.creases]
+        keep_c = self._dedupe(pairs, self.crease_s, self.crease_lines,
+                              lambda e: f"crease ({e[0]}, {e[1]})", self.error)
+        keep_v = self._dedupe(self.corners, self.corner_s, self.corner_lines,
+                              lambda v: f"corner {v}", self.error)
+        keep_h = self._dedupe(self.holes, [0] * len(self.holes), self.hole_lines,
+                              lambda f: f"hole {f}", self.error)
+        lines = {"crease": [self.crease_lines[k] for k in keep_c],
+                 "corner": [self.corner_lines[k] for k in keep_v],
+                 "hole": [self.hole_lines[k] for k in keep_h]}
+        single = {k: v for k, (v, _) in self.single.items()}
+        try:
+            tags = Tags(creases=np.array([self.creases[k] for k in keep_c], np.int64).reshape(-1, 2),
+                        crease_sharpness=np.array([self.crease_s[k] for k in keep_c], np.float64),
+                        corners=np.array([self.corners[k] for k in keep_v], np.int64),
+                        corner_sharpness=np.array([self.corner_s[k] for k in keep_v], np.float64),
+                        holes=np.array([self.holes[k] for k in keep_h], np.int64),
+                        boundary=_BOUNDARY_CODES[single.get("interpolateboundary", 2)],
+                        crease_method=single.get("creasemethod", "uniform"),
+                        fvar_boundary=single.get("facevaryinginterpolateboundary"),
+                        fvar_propagate_corners=single.get("facevaryingpropagatecorners"))
+            tags.check(num_vertices, face_vertices, offsets)
+        except TagError as exc:
+            at = lines.get(exc.kind)
+            if at and exc.index is not None and exc.index < len(at):
+                no = at[exc.index]
+            elif at:
+                no = at[0]
+            else:
+                no = self.single.get(exc.kind, (None, None))[1]
+            msg = str(exc)
+            prefix = f"{exc.kind} {exc.index}:"
+            if msg.startswith(prefix):  # "crease 3: ..." (its 4th entry) -> "tag 'crease': ..."
+                msg = f"tag '{exc.kind}':" + msg[len(prefix):]
+            raise (self.error(no, msg) if no is not None else CageError(f"{self.path}: {msg}")) \
+                from None
+        return tags
+
+
+def _tag_lines(tags: Tags):
+    """The ``t`` lines that give ``tags`` back (OpenSubdiv's shape syntax, 0-based ids)."""
+    out = []
+    if tags.boundary != "edge_only":
+        out.append(f"t interpolateboundary 1/0/0 {_BOUNDARY_NUMBERS[tags.boundary]}")
+    if tags.crease_method != "uniform":
+        out.append(f"t creasemethod 0/0/1 {tags.crease_method}")
+    if tags.fvar_boundary is not None:
+        out.append(f"t facevaryinginterpolateboundary 1/0/0 {tags.fvar_boundary}")
+    if tags.fvar_propagate_corners is not None:
+        out.append(f"t facevaryingpropagatecorners 1/0/0 {tags.fvar_propagate_corners}")
+    # one line per entry, one sharpness each: what every OpenSubdiv shape reader reads alike
+    out.extend(f"t crease 2/1/0 {a} {b} {s!r}"
+               for (a, b), s in zip(tags.creases.tolist(), tags.crease_sharpness.tolist()))
+    out.extend(f"t corner 1/1/0 {v} {s!r}"
+               for v, s in zip(tags.corners.tolist(), tags.corner_sharpness.tolist()))
+    if tags.holes.size:
+        out.append(f"t hole {tags.holes.size}/0/0 " + " ".join(map(str, tags.holes.tolist())))
+    return out
 
 
 def _nth_statement_line(text, key, k):
@@ -831,8 +1033,11 @@ def write_obj(path, cage: Cage, *, overwrite: bool = False, comment: str | None 
     """Write a cage to a Wavefront OBJ file, every face as one ``f`` line.
 
     Writes ``v x y z`` for all (V, 3) vertices, ``vt u v`` for all (T, 2) uvs
-    when the cage has them, and one ``f`` line per face with its corners in
-    order (``f a b c ...``, or ``f a/t b/t ...`` with uvs; 1-based).  Numbers
+    when the cage has them, one ``f`` line per face with its corners in
+    order (``f a b c ...``, or ``f a/t b/t ...`` with uvs; 1-based), and the
+    cage's tags as OpenSubdiv ``t`` lines (0-based ids; one ``t crease 2/1/0`` /
+    ``t corner 1/1/0`` line per entry, which every shape reader reads alike), so
+    ``read_obj`` gives the same ``Cage.tags`` back.  Numbers
     are written with Python's shortest round-trip ``repr``, so
     ``read_obj(path)`` gives back bit-identical float64 vertices and uvs
     (signed zeros, subnormals and float32 values included) and the same faces.
@@ -890,6 +1095,8 @@ def write_obj(path, cage: Cage, *, overwrite: bool = False, comment: str | None 
     if uvs is not None:
         out.extend("vt " + s for s in _format_floats(uvs))
     out.extend("f " + " ".join(tokens[a:b]) for a, b in zip(offsets[:-1], offsets[1:]))
+    if cage.tags is not None and not cage.tags.empty:
+        out.extend(_tag_lines(cage.tags))
     out.append("")
     data = "\n".join(out).encode("utf-8")
 

@@ -362,14 +362,14 @@ TAGGED = ("# a quad with tags\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n"
 
 
 def test_tag_refusal_names_the_flag(tmp_path, capsys):
-    path = tmp_path / "tagged.obj"
-    path.write_text(TAGGED)
+    """A tag the reader does not support (a hierarchical edit): one line, exit 2, the flag."""
+    path = tmp_path / "edited.obj"
+    path.write_text(TAGGED + "t vertexedit 1/0/1 0 add\n")
     rc, out, err = run_cli(["info", path], capsys)
     assert rc == 2 and out == ""
-    assert err == (f"ccjax info: error: {path}, line 7: OpenSubdiv tag 'crease' refused: "
-                   "sharpness / crease / corner / hole tags are not supported yet; pass "
-                   "--ignore-tags to read the cage without its tags (the surface then ignores "
-                   "them)\n"), err
+    assert err == (f"ccjax info: error: {path}, line 10: OpenSubdiv tag 'vertexedit' (a "
+                   "hierarchical edit) is not supported; pass --ignore-tags to read the cage "
+                   "without its tags\n"), err
 
 
 def test_ignore_tags_warns_with_counts(tmp_path, capsys):

@@ -214,52 +214,164 @@ def test_unknown_statements_warn_once(tmp_path):
 
 # ---------------------------------------------------------------------------- tags
 
-def test_tags_refused_and_ignored(tmp_path):
+def test_tags_read_and_ignored(tmp_path):
     text = ("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n"
-            "t crease 2/1/0 0 1 3.0\nt corner 1/1/0 2 4.0\n")
+            "t crease 2/1/0 1 0 3.0\nt corner 1/1/0 2 4.0\n")
     path = write_text(tmp_path, text)
-    with pytest.raises(CageError, match=re.escape(f"{path}, line 6: OpenSubdiv tag 'crease'")
-                       + ".*not supported yet.*ignore_tags=True"):
-        read_obj(path)
+    tags = read_obj(path).tags
+    assert tags.creases.tolist() == [[0, 1]] and tags.crease_sharpness.tolist() == [3.0]
+    assert tags.corners.tolist() == [2] and tags.corner_sharpness.tolist() == [4.0]
+    assert tags.holes.size == 0 and tags.boundary == "edge_only"
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         cage = read_obj(path, ignore_tags=True)
-    assert cage.num_faces == 1
+    assert cage.num_faces == 1 and cage.tags.empty
 
 
 def test_read_obj_file_lines_and_dropped_tags(tmp_path):
     """read_obj_file: the same cage, the 1-based line of every face, the tags it skipped, and
-    the caller's words in the refusal (the CLI's ``pass --ignore-tags``)."""
+    the caller's words in a refusal (the CLI's ``pass --ignore-tags``)."""
     from ccjax._io import read_obj_file
 
     text = ("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n# faces\nf 1 2 3\n\nf 1 3 4\n"
             "t crease 2/1/0 0 1 3.0\nt crease 2/1/0 1 2 3.0\nt corner 1/1/0 2 4.0\n")
     path = write_text(tmp_path, text)
-    with pytest.raises(CageError, match=re.escape("line 9: OpenSubdiv tag 'crease'")
-                       + ".*not supported yet; pass --ignore-tags to read"):
-        read_obj_file(path, tag_hint="pass --ignore-tags")
     obj = read_obj_file(path, ignore_tags=True)
     assert obj.face_lines.tolist() == [6, 8]
     assert obj.dropped_tags == {"crease": 2, "corner": 1}
     np.testing.assert_array_equal(obj.cage.face_vertices,
                                   read_obj(path, ignore_tags=True).face_vertices)
+    assert read_obj_file(path).dropped_tags == {}
+    edit = write_text(tmp_path, text + "t vertexedit 1/0/1 0 add\n", "edit.obj")
+    with pytest.raises(CageError, match=re.escape("line 12: OpenSubdiv tag 'vertexedit' (a "
+                                                  "hierarchical edit) is not supported; pass "
+                                                  "--ignore-tags to read")):
+        read_obj_file(edit, tag_hint="pass --ignore-tags")
     plain = write_text(tmp_path, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
     assert read_obj_file(plain).dropped_tags == {}
 
 
-def test_opensubdiv_crease_file(tmp_path):
+def test_opensubdiv_crease_file():
     path = need(OSD_SHAPES / "catmark_cube_creases0.obj")
-    with pytest.raises(CageError, match=re.escape(f"{path}, line 56: OpenSubdiv tag 'crease'")):
-        read_obj(path)
-    cage = read_obj(path, ignore_tags=True)
+    cage = read_obj(path)
     assert cage.num_vertices == 8 and cage.num_faces == 6 and cage.uvs.shape == (14, 2)
+    assert len(cage.tags.creases) == 2 and cage.tags.boundary == "edge_only"  # t interpolateboundary 2
+    assert read_obj(path, ignore_tags=True).tags.empty
 
 
-@pytest.mark.parametrize("tag", ["corner", "hole", "interpolateboundary"])
-def test_other_tags_named(tmp_path, tag):
-    path = write_text(tmp_path, f"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nt {tag} 1/1/0 0 1\n")
-    with pytest.raises(CageError, match=re.escape(f"line 5: OpenSubdiv tag '{tag}'")):
+def _tag_lines_of(path):
+    return [line.split() for line in path.read_text().splitlines() if line.startswith("t ")]
+
+
+def test_tags_match_the_file_text():
+    """Every tagged reference shape: the tags read equal what the t lines say (parsed here
+    independently of the reader, only for the 2/1/0 crease and 1/1/0 corner lines they use)."""
+    shapes = sorted(need(OSD_SHAPES).glob("*.obj"))
+    seen = 0
+    for path in shapes:
+        lines = _tag_lines_of(path)
+        if not lines or any(p[1] in ("vertexedit", "edgeedit", "faceedit") or
+                            p[1:] == ["smoothtriangles", "0/0/1", "smooth"] for p in lines):
+            continue
+        try:
+            tags = read_obj(path).tags
+        except CageError:
+            continue  # the non-manifold shape the reader refuses for its faces
+        creases = {tuple(sorted(map(int, p[3:5]))): float(p[5]) for p in lines
+                   if p[1] == "crease"}
+        corners = {int(p[3]): float(p[4]) for p in lines if p[1] == "corner"}
+        holes = sorted(int(x) for p in lines if p[1] == "hole" for x in p[3:])
+        ib = [int(p[3]) for p in lines if p[1] == "interpolateboundary"]
+        assert {tuple(e): s for e, s in zip(tags.creases.tolist(),
+                                            tags.crease_sharpness.tolist())} == creases, path
+        assert dict(zip(tags.corners.tolist(), tags.corner_sharpness.tolist())) == corners, path
+        assert tags.holes.tolist() == holes, path
+        assert tags.boundary == {(): "edge_only", (0,): "none", (1,): "edge_and_corner",
+                                 (2,): "edge_only"}[tuple(ib)], path
+        seen += 1
+    assert seen >= 50
+
+
+def test_tags_round_trip_every_tagged_shape(tmp_path):
+    seen = 0
+    for path in sorted(need(OSD_SHAPES).glob("*.obj")):
+        if not _tag_lines_of(path):
+            continue
+        try:
+            cage = read_obj(path)
+        except CageError:
+            continue  # hierarchical edits, smooth triangles, a non-manifold face
+        out = tmp_path / f"{path.stem}.obj"
+        write_obj(out, cage)
+        back = read_obj(out)
+        assert back.tags == cage.tags, path
+        for name in ("creases", "crease_sharpness", "corners", "corner_sharpness", "holes"):
+            a, b = getattr(back.tags, name), getattr(cage.tags, name)
+            assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b), (path, name)
+        assert (back.tags.boundary, back.tags.crease_method, back.tags.fvar_boundary) == \
+            (cage.tags.boundary, cage.tags.crease_method, cage.tags.fvar_boundary)
+        assert_same_cage(back, cage)
+        seen += 1
+    assert seen >= 50
+
+
+def test_tag_syntax_variants(tmp_path):
+    """Several pairs per line with one or per-pair sharpness, several corners per line,
+    identical repeats, the rules and the stored face-varying options."""
+    text = ("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 2 0 0\nv 2 1 0\nf 1 2 3 4\nf 2 5 6 3\n"
+            "t crease 4/1/0 0 1 1 2 0.5\nt crease 4/2/0 2 3 1 4 1.5 12\nt crease 2/1/0 1 0 0.5\n"
+            "t corner 2/2/0 5 4 2 0\nt hole 1/0/0 1\nt interpolateboundary 1/0/0 0\n"
+            "t creasemethod 0/0/1 chaikin\nt facevaryinginterpolateboundary 1/0/0 3\n"
+            "t facevaryingpropagatecorners 1/0/0 1\nt smoothtriangles 0/0/1 catmark\n")
+    tags = read_obj(write_text(tmp_path, text)).tags
+    assert tags.creases.tolist() == [[0, 1], [1, 2], [1, 4], [2, 3]]
+    assert tags.crease_sharpness.tolist() == [0.5, 0.5, 12.0, 1.5]
+    assert tags.corners.tolist() == [4, 5] and tags.corner_sharpness.tolist() == [0.0, 2.0]
+    assert tags.holes.tolist() == [1]
+    assert (tags.boundary, tags.crease_method, tags.fvar_boundary,
+            tags.fvar_propagate_corners) == ("none", "chaikin", 3, 1)
+
+
+TAG_QUAD = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 5 5 5\nf 1 2 3 4\nf 4 3 5\n"
+
+BAD_TAGS = [
+    ("t crease 2/1/0 0 2 1.0", "vertices (0, 2) are not joined by an edge"),
+    ("t crease 2/1/0 0 9 1.0", "vertex 9 is not a vertex of the cage"),
+    ("t crease 2/1/0 0 1 -1.0", "sharpness -1.0 is negative"),
+    ("t crease 2/1/0 0 1 nan", "'nan' is not a finite number"),
+    ("t crease 3/1/0 0 1 2 1.0", "cannot take 3 integer arguments"),
+    ("t crease 4/3/0 0 1 1 2 1 2 3", "cannot take 3 float arguments"),
+    ("t crease 2/1/0 0 1", "announces 3 arguments but the line has 2"),
+    ("t crease 2/1/0 0 x 1.0", "'x' is not an integer"),
+    ("t crease 2/1/0 0 1 1.0\nt crease 2/1/0 1 0 2.0", "crease (0, 1) is given again with "
+                                                        "sharpness 2.0 (line 8 gives 1.0)"),
+    ("t crease 1 0 1", "expected the argument counts 'nint/nfloat/nstring'"),
+    ("t corner 1/1/0 -1 1.0", "id -1 is negative"),
+    ("t corner 1/1/0 7 1.0", "vertex 7 is not a vertex"),
+    ("t hole 1/0/0 2", "face 2 is not a face of the cage"),
+    ("t hole 2/0/0 0 1", "every face (2) is a hole"),
+    ("t interpolateboundary 1/0/0 3", "3 is not one of 0..2"),
+    ("t interpolateboundary 1/0/0 1\nt interpolateboundary 1/0/0 2", "given twice (first at "
+                                                                     "line 8)"),
+    ("t creasemethod 0/0/1 bogus", "'bogus' is not 'normal' (uniform) or 'chaikin'"),
+    ("t edgeedit 1/0/1 0 set", "'edgeedit' (a hierarchical edit) is not supported"),
+    ("t faceedit 1/0/1 0 hole", "'faceedit' (a hierarchical edit) is not supported"),
+    ("t smoothtriangles 0/0/1 smooth", "smooth-triangle rule) is not supported"),
+    ("t sharpness 1/1/0 0 1", "unknown tag 'sharpness'"),
+    ("t", "needs a tag name"),
+]
+
+
+@pytest.mark.parametrize("line, what", BAD_TAGS)
+def test_bad_tags_name_file_and_line(tmp_path, line, what):
+    path = write_text(tmp_path, TAG_QUAD + line + "\n")
+    no = 8 + line.count("\n")
+    with pytest.raises(CageError) as err:
         read_obj(path)
+    msg = str(err.value)
+    assert msg.startswith(f"{path}, line {no}: "), msg
+    assert what in msg, msg
+    read_obj(path, ignore_tags=True)  # ignore_tags still reads the faces
 
 
 # ---------------------------------------------------------------------- malformed
@@ -604,3 +716,13 @@ def test_read_points_npy_checks(tmp_path):
         read_points(tmp_path / "missing.npy")
     with pytest.raises(PointFileError, match="is a directory"):
         read_points(tmp_path)
+
+
+def test_bad_tag_line_is_the_entry_as_written(tmp_path):
+    """Tags are stored sorted; the error still names the line of the entry in the file."""
+    text = TAG_QUAD + "t crease 2/1/0 3 2 1.0\nt crease 2/1/0 0 2 1.0\n"
+    with pytest.raises(CageError, match=r"line 9: tag 'crease': vertices \(0, 2\) are not"):
+        read_obj(write_text(tmp_path, text))
+    text = TAG_QUAD + "t hole 1/0/0 1\nt hole 1/0/0 7\n"
+    with pytest.raises(CageError, match=r"line 9: tag 'hole': face 7 is not a face"):
+        read_obj(write_text(tmp_path, text))

@@ -1,0 +1,87 @@
+"""Tests of the tag model on ccjax.Cage (creases, corners, holes, boundary rule)."""
+
+import numpy as np
+import pytest
+
+from ccjax._cage import INFINITE_SHARPNESS, Cage, CageError, Tags
+
+# a 2 x 1 strip of quads: vertices 0 1 2 / 3 4 5, faces (0 1 4 3) and (1 2 5 4)
+V = [[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [1, 1, 0], [2, 1, 0]]
+F = [[0, 1, 4, 3], [1, 2, 5, 4]]
+
+
+def strip(**tags):
+    return Cage(V, F, tags=tags or None)
+
+
+def test_untagged_cage_is_as_before():
+    cage = Cage(V, F)
+    assert cage.tags.empty and cage.tags == Tags()
+    assert repr(cage) == "Cage(6 vertices, 2 faces: 2 quad)"
+    assert cage == cage and cage != Cage(V, F)  # identity equality, as before
+    assert hash(cage) == hash(cage)
+    assert cage.with_vertices(np.ones((6, 3))).tags.empty
+
+
+def test_tags_are_stored_sorted_and_read_only():
+    cage = strip(creases=[[4, 1], [1, 0]], crease_sharpness=[2.5, 10.0], corners=[5, 0],
+                 corner_sharpness=[1.0, 0.5], holes=[1], boundary="edge_and_corner")
+    t = cage.tags
+    assert t.creases.tolist() == [[0, 1], [1, 4]] and t.crease_sharpness.tolist() == [10.0, 2.5]
+    assert t.corners.tolist() == [0, 5] and t.corner_sharpness.tolist() == [0.5, 1.0]
+    assert t.holes.tolist() == [1] and t.boundary == "edge_and_corner"
+    assert INFINITE_SHARPNESS == 10.0
+    for a in (t.creases, t.crease_sharpness, t.corners, t.corner_sharpness, t.holes):
+        with pytest.raises(ValueError):
+            a[0] = 0
+    with pytest.raises(AttributeError):
+        t.boundary = "none"
+    with pytest.raises(AttributeError):
+        cage.tags = Tags()
+    # one sharpness for all, and order-independent equality / hashing
+    same = strip(creases=[[1, 0], [1, 4]], crease_sharpness=3.0)
+    assert same.tags == strip(creases=[[4, 1], [0, 1]], crease_sharpness=[3.0, 3.0]).tags
+    assert hash(same.tags) == hash(Tags(creases=[[0, 1], [1, 4]], crease_sharpness=3))
+    assert same.tags != strip(creases=[[1, 0], [1, 4]], crease_sharpness=2.0).tags
+    assert cage.with_vertices(np.zeros((6, 3))).tags == t
+    assert cage.with_tags(None).tags.empty
+    assert cage.with_tags(boundary="none").tags.boundary == "none"
+    assert "2 creases (sharpness 2.5..10, 1 infinite)" in repr(cage)
+
+
+@pytest.mark.parametrize("tags, what", [
+    (dict(creases=[[0, 1]], crease_sharpness=-0.5), "crease 0: sharpness -0.5 must be"),
+    (dict(creases=[[0, 1]], crease_sharpness=np.nan), "crease 0: sharpness nan must be"),
+    (dict(creases=[[0, 1]], crease_sharpness=np.inf), "crease 0: sharpness inf must be"),
+    (dict(creases=[[0, 1], [1, 2]], crease_sharpness=[1, 2, 3]), "3 values for 2 creases"),
+    (dict(creases=[[0, 4]], crease_sharpness=1), "crease 0: vertices (0, 4) are not joined"),
+    (dict(creases=[[1, 2], [0, 2]], crease_sharpness=1), "crease 1: vertices (0, 2) are not"),
+    (dict(creases=[[0, 0]], crease_sharpness=1), "the same vertex twice"),
+    (dict(creases=[[0, 9]], crease_sharpness=1), "crease 0: vertex 9 is not a vertex"),
+    (dict(creases=[[0, 1], [1, 0]], crease_sharpness=1), "crease 1: edge (0, 1) is given more"),
+    (dict(creases=[0, 1, 2], crease_sharpness=1), "must be vertex pairs"),
+    (dict(corners=[6], corner_sharpness=1), "corner 0: vertex 6 is not a vertex"),
+    (dict(corners=[-1], corner_sharpness=1), "corner 0: id -1 is negative"),
+    (dict(corners=[2, 3, 2], corner_sharpness=1), "corner 2: vertex 2 is given more than once"),
+    (dict(corners=[2], corner_sharpness=-1), "corner 0: sharpness -1.0"),
+    (dict(corners=[2.5], corner_sharpness=1), "is not an integer id"),
+    (dict(holes=[2]), "hole 0: face 2 is not a face"),
+    (dict(holes=[1, 1]), "hole 1: face 1 is given more than once"),
+    (dict(holes=[0, 1]), "every face (2) is a hole"),
+    (dict(boundary="edge_and_corners"), "boundary rule 'edge_and_corners' is not one of"),
+    (dict(crease_method="normal"), "crease method 'normal' is not one of"),
+    (dict(fvar_boundary=1.5), "fvar_boundary must be an int"),
+])
+def test_bad_tags_refused(tags, what):
+    with pytest.raises(CageError) as err:
+        strip(**tags)
+    assert what in str(err.value), str(err.value)
+
+
+def test_tags_argument_types():
+    with pytest.raises(CageError, match="tags must be a ccjax.Tags or a dict"):
+        Cage(V, F, tags=[1, 2])
+    t = Tags(corners=[0], corner_sharpness=1)
+    assert Cage(V, F, tags=t).tags is t
+    with pytest.raises(CageError, match="vertex 0 is not a vertex"):  # checked against each cage
+        Cage(np.zeros((0, 3)), face_vertices=[], face_offsets=[0], tags=t)
