@@ -26,6 +26,7 @@ import dataclasses
 import numpy as np
 import scipy.sparse
 
+from . import _sharp
 from ._cage import Cage, CageError
 from ._checks import check_memory
 from ._topology import Topology, analyse
@@ -194,11 +195,21 @@ class Refinement:
 
 
 def refine(cage: Cage, levels: int = 1) -> Refinement:
-    """Refine ``cage`` by ``levels`` exact Catmull-Clark steps (edge-only boundary rule).
+    """Refine ``cage`` by ``levels`` exact Catmull-Clark steps.
 
     Returns a Refinement with the refined cage, the sparse matrix R with
     ``refined.vertices == R @ cage.vertices`` and ``map_ptex``. Face-varying UVs,
     if present, are refined bilinearly (centroids and midpoints) alongside.
+
+    A cage with tags (``cage.tags``: creases, corners, holes, boundary rule) is refined
+    with OpenSubdiv's Sdc rules, uniform crease method (``ccjax._sharp``): crease / corner /
+    dart vertex rules, semi-sharp sharpness falling by 1 per level with the fractional
+    blend, sharp edge points at midpoints, ``edge_and_corner`` pinning boundary vertices of
+    one face. The refined cage carries the child tags (decremented sharpness, holes as the
+    children of holes, the faces ``none`` removes marked as holes, the same rules), so
+    refining it again continues the same surface. Every face is refined, holes included
+    (their vertices shape their neighbours). The Chaikin crease method is refused.
+    Without tags the rules are the edge-only ones above, unchanged.
     """
     if not isinstance(levels, (int, np.integer)) or levels < 0:
         raise CageError(f"levels must be a non-negative integer, got {levels!r}")
@@ -206,15 +217,24 @@ def refine(cage: Cage, levels: int = 1) -> Refinement:
         faces = int(np.asarray(cage.face_offsets)[-1]) * 4 ** (int(levels) - 1)
         check_memory(faces, _BYTES_PER_REFINED_FACE, f"faces ({levels} levels of {cage!r})",
                      hint="ask for fewer levels")
+    tagged = not cage.tags.empty
+    if tagged and cage.tags.crease_method != "uniform":
+        raise CageError(f"refine: crease method {cage.tags.crease_method!r} is not supported "
+                        "(only 'uniform', OpenSubdiv's default); set the cage's "
+                        "crease_method to 'uniform' (cage.with_tags(crease_method='uniform'))")
     current = cage
     total = scipy.sparse.identity(cage.num_vertices, format="csr")
     topos = []
     for _ in range(levels):
         topo = analyse(current)
         m = subdivision_matrix(topo)
+        kw = {}
+        if tagged:
+            sharp = _sharp.level_sharpness(current, topo)
+            m = _sharp.sharp_subdivision_matrix(topo, m, sharp, current.tags.boundary)
+            kw["tags"] = _sharp.child_tags(current, topo, sharp)
         faces = _child_faces(topo)
         verts = m @ np.asarray(current.vertices, dtype=np.float64)
-        kw = {}
         if current.uvs is not None:
             kw["uvs"], kw["face_uvs"] = _child_uvs(current, topo)
         current = Cage.from_flat(verts.astype(current.vertices.dtype), faces.reshape(-1),

@@ -1,5 +1,6 @@
 #!/bin/sh
-# Install Debian's OpenSubdiv 3.5 package (if missing) and build the osd_eval harness.
+# Install Debian's OpenSubdiv 3.5 package (if missing) and build the osd_eval and
+# osd_refine harnesses.
 # Usage: sh benchmarks/opensubdiv/build.sh   (root, or sudo available, for apt-get)
 set -e
 here=$(cd "$(dirname "$0")" && pwd)
@@ -10,4 +11,5 @@ if [ ! -f /usr/include/opensubdiv/far/patchTable.h ]; then
     $SUDO apt-get install -y libosd-dev g++
 fi
 g++ -std=c++17 -O2 -o "$here/osd_eval" "$here/osd_eval.cpp" -losdCPU
-echo "built $here/osd_eval"
+g++ -std=c++17 -O2 -o "$here/osd_refine" "$here/osd_refine.cpp" -losdCPU
+echo "built $here/osd_eval $here/osd_refine"

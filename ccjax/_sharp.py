@@ -1,0 +1,243 @@
+"""Sharp features on the host: OpenSubdiv 3.x ``Sdc`` semantics of creases, corners, holes and
+boundary rules for Catmull-Clark with the uniform crease method (issue 16).
+
+What one refinement level does (``ccjax.refine`` with a tagged cage):
+
+* Sharpness of every edge and vertex at the level: the crease / corner tags; every boundary
+  edge is infinitely sharp (10); with ``edge_and_corner`` a boundary vertex with one face
+  (and two edges) is an infinitely sharp vertex. With ``none`` the faces at a boundary
+  vertex with a boundary edge that is not infinitely sharp (by its tag) become holes, once,
+  at the level the rule is applied to (then they are inherited as holes).
+* Vertex rule from the sharpness: a sharp vertex (> 0) or 3 or more sharp edges (> 0):
+  corner; 2: crease; 1: dart; 0: smooth.
+* Face points: centroids. Edge points: s <= 0 the smooth rule, s >= 1 the midpoint,
+  0 < s < 1 ``s * midpoint + (1 - s) * smooth``.
+* Vertex points: the rule of the vertex (parent rule) gives the mask (dart and smooth: the
+  smooth mask; crease: ``(a + 6 v + b) / 8`` with a, b the far ends of its two sharp edges;
+  corner: v). When the rule of its child (from the decremented sharpness) differs, the
+  mask is ``w * parent mask + (1 - w) * child mask`` with w the mean of the sharpness
+  values in (0, 1] at the vertex (its own and its incident edges': those that become
+  smooth in this step), clamped to 1 -- OpenSubdiv's transitional weight.
+* Child sharpness (uniform method): s > 1 and s < 10 become s - 1; s >= 10 becomes 10
+  (infinite); s <= 1 becomes 0 (smooth). Both halves of a sharp edge carry it; the child of
+  a corner vertex carries it; edges inside faces and new vertices are smooth. Children of
+  holes are holes.
+
+Everything is linear in the control points: one sparse matrix per level.
+"""
+
+import dataclasses
+
+import numpy as np
+import scipy.sparse
+
+from ._cage import INFINITE_SHARPNESS, Cage, CageError, Tags
+from ._topology import Topology
+
+SMOOTH, DART, CREASE, CORNER = 0, 1, 2, 3
+
+
+def decrement(s):
+    """Child sharpness, uniform crease method (``Sdc::Crease::SubdivideUniformSharpness``)."""
+    s = np.asarray(s, dtype=np.float64)
+    return np.where(s >= INFINITE_SHARPNESS, INFINITE_SHARPNESS, np.where(s > 1.0, s - 1.0, 0.0))
+
+
+def _edge_keys(edges, num_vertices):
+    e = np.asarray(edges, np.int64).reshape(-1, 2)
+    return np.minimum(e[:, 0], e[:, 1]) * np.int64(num_vertices) + np.maximum(e[:, 0], e[:, 1])
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class LevelSharpness:
+    """The sharpness of one level's components (tags only: boundary rules not applied).
+
+    edge: (E,) per ``Topology.edges`` id; vertex: (V,); hole: (F,) bool, the faces that are
+    holes by tag (``rule_holes`` adds those of the ``none`` boundary rule).
+    """
+
+    edge: np.ndarray
+    vertex: np.ndarray
+    hole: np.ndarray
+
+
+def level_sharpness(cage: Cage, topo: Topology) -> LevelSharpness:
+    tags = cage.tags
+    edge = np.zeros(topo.num_edges)
+    if len(tags.creases):
+        keys = _edge_keys(topo.edges, topo.num_vertices)
+        order = np.argsort(keys)
+        pos = order[np.searchsorted(keys[order], _edge_keys(tags.creases, topo.num_vertices))]
+        edge[pos] = tags.crease_sharpness
+    vertex = np.zeros(topo.num_vertices)
+    vertex[tags.corners] = tags.corner_sharpness
+    hole = np.zeros(topo.num_faces, bool)
+    hole[tags.holes] = True
+    return LevelSharpness(edge, vertex, hole)
+
+
+def _vertex_faces_count(topo: Topology) -> np.ndarray:
+    return np.bincount(topo.face_vertices, minlength=topo.num_vertices)
+
+
+def rule_holes(topo: Topology, sharp: LevelSharpness, boundary: str) -> np.ndarray:
+    """(F,) bool: the faces the ``none`` boundary rule removes (OpenSubdiv: the faces of every
+    boundary vertex with a boundary edge whose tag is not infinitely sharp); none otherwise."""
+    out = np.zeros(topo.num_faces, bool)
+    if boundary != "none":
+        return out
+    soft = (topo.edge_corners[:, 1] < 0) & (sharp.edge < INFINITE_SHARPNESS)
+    bad_vertex = np.zeros(topo.num_vertices, bool)
+    bad_vertex[topo.edges[soft].reshape(-1)] = True
+    out[np.unique(topo.corner_face[bad_vertex[topo.face_vertices]])] = True
+    return out
+
+
+def rule_corners(topo: Topology, boundary: str) -> np.ndarray:
+    """(V,) bool: the vertices ``edge_and_corner`` makes infinitely sharp (one face, two
+    edges)."""
+    if boundary != "edge_and_corner":
+        return np.zeros(topo.num_vertices, bool)
+    return (_vertex_faces_count(topo) == 1) & (topo.vertex_valence == 2)
+
+
+def _effective(topo, sharp, boundary):
+    """Edge and vertex sharpness with the boundary rules applied (what the rules see)."""
+    edge = np.where(topo.edge_corners[:, 1] < 0, INFINITE_SHARPNESS, sharp.edge)
+    vertex = np.where(rule_corners(topo, boundary), INFINITE_SHARPNESS, sharp.vertex)
+    return edge, vertex
+
+
+def _rules(topo, edge, vertex):
+    """(V,) rule per vertex, (V,) number of sharp edges."""
+    ends = topo.edges[edge > 0].reshape(-1)
+    count = np.bincount(ends, minlength=topo.num_vertices)
+    rule = np.minimum(count, 3)
+    rule = np.where(vertex > 0, CORNER, rule)
+    return rule, count
+
+
+def sharp_subdivision_matrix(topo: Topology, smooth: scipy.sparse.csr_matrix,
+                             sharp: LevelSharpness, boundary: str) -> scipy.sparse.csr_matrix:
+    """One Catmull-Clark step with Sdc's sharp rules, in ``_refine``'s vertex order (face
+    points, edge points, vertex points), from the edge-only matrix ``smooth`` of ``topo``."""
+    F, E, V = topo.num_faces, topo.num_edges, topo.num_vertices
+    edge, vertex = _effective(topo, sharp, boundary)
+    child_edge, child_vertex = decrement(edge), decrement(vertex)
+    scale = np.ones(F + E + V)
+    rows, cols, vals = [], [], []
+
+    # Edge points of sharp interior edges (boundary rows are midpoints already).
+    interior = topo.edge_corners[:, 1] >= 0
+    sel = np.flatnonzero(interior & (edge > 0))
+    w = np.minimum(edge[sel], 1.0)
+    scale[F + sel] = 1.0 - w
+    for end in (0, 1):
+        rows.append(F + sel)
+        cols.append(topo.edges[sel, end])
+        vals.append(0.5 * w)
+
+    # Vertex points.
+    p_rule, _ = _rules(topo, edge, vertex)
+    c_rule, _ = _rules(topo, child_edge, child_vertex)
+    p_rule = np.where(p_rule == DART, SMOOTH, p_rule)  # a dart takes the smooth mask
+    c_rule = np.where(c_rule == DART, SMOOTH, c_rule)
+    special = np.flatnonzero((p_rule != SMOOTH) & (topo.vertex_kind != 0))
+    if special.size:
+        # transitional weight: mean of the sharpness values that become smooth, clamped to 1
+        trans_sum = np.where((vertex > 0) & (vertex <= 1), vertex, 0.0)
+        trans_cnt = ((vertex > 0) & (vertex <= 1)).astype(np.float64)
+        fading = np.flatnonzero((edge > 0) & (edge <= 1))
+        for end in (0, 1):
+            np.add.at(trans_sum, topo.edges[fading, end], edge[fading])
+            np.add.at(trans_cnt, topo.edges[fading, end], 1.0)
+        blend = c_rule != p_rule
+        pw = np.where(blend, np.minimum(trans_sum / np.maximum(trans_cnt, 1.0), 1.0), 1.0)
+        if np.any(blend[special] & (trans_cnt[special] == 0)):  # cannot happen (rules only fall)
+            raise CageError("internal error: a vertex rule changes with no sharpness fading")
+        vp = F + E
+        # parent mask (crease or corner) with weight pw, child mask with 1 - pw
+        for rule_of, weight, sharp_edges in ((p_rule, pw, edge), (c_rule, 1.0 - pw, child_edge)):
+            r = rule_of[special]
+            crease_v = special[r == CREASE]
+            corner_v = special[r == CORNER]
+            rows += [vp + crease_v, vp + corner_v]
+            cols += [crease_v, corner_v]
+            vals += [0.75 * weight[crease_v], weight[corner_v]]
+            is_crease = np.zeros(V, bool)
+            is_crease[crease_v] = True
+            sharp_e = np.flatnonzero(sharp_edges > 0)
+            for end in (0, 1):
+                v = topo.edges[sharp_e, end]
+                far = topo.edges[sharp_e, 1 - end]
+                keep = is_crease[v]
+                rows.append(vp + v[keep])
+                cols.append(far[keep])
+                vals.append(0.125 * weight[v[keep]])
+        # the smooth part stays only where the child rule is smooth (interior vertices)
+        scale[vp + special] = np.where(c_rule[special] == SMOOTH, 1.0 - pw[special], 0.0)
+
+    m = scipy.sparse.diags(scale) @ smooth
+    if rows:
+        add = scipy.sparse.coo_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+            shape=m.shape).tocsr()
+        m = m + add
+    m = m.tocsr()
+    m.eliminate_zeros()
+    m.sum_duplicates()
+    return m
+
+
+def child_tags(cage: Cage, topo: Topology, sharp: LevelSharpness) -> Tags:
+    """The tags of the refined cage (``_refine``'s child numbering)."""
+    F, E = topo.num_faces, topo.num_edges
+    tags = cage.tags
+    # creases: both halves of every tagged edge whose sharpness stays > 0
+    cs = decrement(sharp.edge)
+    keep = np.flatnonzero(cs > 0)
+    a, b = topo.edges[keep, 0], topo.edges[keep, 1]
+    ep = F + keep
+    creases = np.concatenate([np.stack([F + E + a, ep], 1), np.stack([ep, F + E + b], 1)])
+    crease_s = np.concatenate([cs[keep], cs[keep]])
+    vs = decrement(sharp.vertex)
+    vkeep = np.flatnonzero(vs > 0)
+    hole = sharp.hole | rule_holes(topo, sharp, tags.boundary)
+    holes = np.concatenate([np.arange(topo.face_offsets[f], topo.face_offsets[f + 1])
+                            for f in np.flatnonzero(hole)] or [np.zeros(0, np.int64)])
+    return Tags(creases=creases, crease_sharpness=crease_s, corners=F + E + vkeep,
+                corner_sharpness=vs[vkeep], holes=holes, boundary=tags.boundary,
+                crease_method=tags.crease_method, fvar_boundary=tags.fvar_boundary,
+                fvar_propagate_corners=tags.fvar_propagate_corners)
+
+
+def unevaluated_tags(cage: Cage, topo: Topology):
+    """Why ``Surface(cage)`` cannot evaluate the cage's tags exactly yet: a list of
+    ``(what, count, first)`` for every kind of tag that changes the limit surface (empty when
+    none does: no tags, zero sharpness, edge-only, tags on boundary edges, unused vertices)."""
+    tags = cage.tags
+    if tags.empty:
+        return []
+    out = []
+    sharp = level_sharpness(cage, topo)
+    interior = topo.edge_corners[:, 1] >= 0
+    e = np.flatnonzero(interior & (sharp.edge > 0))
+    if e.size:
+        a, b = topo.edges[e[0]]
+        out.append(("creases with positive sharpness", e.size,
+                    f"edge ({min(a, b)}, {max(a, b)}), sharpness {sharp.edge[e[0]]:g}"))
+    v = np.flatnonzero((sharp.vertex > 0) & (topo.vertex_kind != 0))
+    if v.size:
+        out.append(("corners with positive sharpness", v.size,
+                    f"vertex {v[0]}, sharpness {sharp.vertex[v[0]]:g}"))
+    if tags.holes.size:
+        out.append(("holes", tags.holes.size, f"face {tags.holes[0]}"))
+    c = np.flatnonzero(rule_corners(topo, tags.boundary))
+    if c.size:
+        out.append(("boundary corners of one face under boundary rule edge_and_corner",
+                    c.size, f"vertex {c[0]}"))
+    h = np.flatnonzero(rule_holes(topo, sharp, tags.boundary))
+    if h.size:
+        out.append(("faces at the boundary removed by boundary rule none", h.size,
+                    f"face {h[0]}"))
+    return out

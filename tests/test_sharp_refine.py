@@ -1,0 +1,198 @@
+"""ccjax.refine with tags (creases, corners, holes, boundary rules): OpenSubdiv's Sdc rules.
+
+The references in tests/data/osd_refine come from OpenSubdiv 3.5 (see its README); the
+small cases below are derived by hand from the rules.
+"""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import ccjax
+from ccjax._cage import Cage, CageError
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import osd_refine_reference as osd  # noqa: E402
+
+
+def _shape(name):
+    path = osd.SHAPES / f"{name}.obj"
+    if not path.exists():
+        pytest.skip(f"{path} not available")
+    return ccjax.read_obj(path)
+
+
+@pytest.mark.parametrize("name", sorted(osd.STORED))
+def test_refine_matches_opensubdiv(name):
+    ref = np.load(osd.DATA / f"{name}.npz")
+    cage = osd.float32_sharpness(_shape(name))
+    for level in osd.LEVELS:
+        err, holes_agree = osd.compare(cage, ref, level)
+        assert err <= 1e-12, (name, level, err)
+        assert holes_agree, (name, level)
+
+
+def test_the_references_see_the_tags():
+    """The comparison can fail: without its tags every stored shape but the hole-only one
+    is off by far more than the tolerance, and that one's holes disagree."""
+    for name in osd.STORED:
+        ref = np.load(osd.DATA / f"{name}.npz")
+        err, holes_agree = osd.compare(_shape(name).with_tags(None), ref, 2)
+        assert err > 1e-3 or not holes_agree, name
+
+
+@pytest.mark.skipif(not osd.HARNESS.exists(), reason="benchmarks/opensubdiv/osd_refine not "
+                    "built (sh benchmarks/opensubdiv/build.sh)")
+def test_stored_references_match_the_harness():
+    for name in ("catmark_cube_creases1", "catmark_edgenone"):
+        ref = np.load(osd.DATA / f"{name}.npz")
+        points, faces, holes = osd.run_harness(osd.SHAPES / f"{name}.obj", 2)
+        np.testing.assert_array_equal(points, ref["points2"])
+        np.testing.assert_array_equal(faces, ref["faces2"])
+        np.testing.assert_array_equal(holes, ref["holes2"])
+
+
+# ---------------------------------------------------------------- rules by hand
+# A 3 x 3 grid of quads in the plane z = 0 with bumps: vertices (i, j) -> 4 j + i.
+def grid(**tags):
+    rng = np.random.default_rng(1)
+    v = np.array([[i, j, 0.0] for j in range(4) for i in range(4)])
+    v[:, 2] = rng.normal(size=16)
+    f = [[4 * j + i, 4 * j + i + 1, 4 * (j + 1) + i + 1, 4 * (j + 1) + i]
+         for j in range(3) for i in range(3)]
+    return Cage(v, f, tags=tags or None)
+
+
+def rows(r, coarse):
+    """The fine vertices of refine result r as a dict: vertex point / edge point ids."""
+    topo = r.topologies[0]
+    F, E = topo.num_faces, topo.num_edges
+    edge_id = {tuple(sorted(e)): k for k, e in enumerate(topo.edges.tolist())}
+    P = np.asarray(r.cage.vertices)
+    return (lambda v: P[F + E + v]), (lambda a, b: P[F + edge_id[tuple(sorted((a, b)))]])
+
+
+def test_infinitely_sharp_crease_rules():
+    # the middle row j = 1 from (0,1) to (3,1): vertices 4..7, a crease across the grid
+    cage = grid(creases=[[4, 5], [5, 6], [6, 7]], crease_sharpness=10.0)
+    X = cage.vertices
+    vp, ep = rows(ccjax.refine(cage, 1), cage)
+    # crease vertices: (a + 6 v + b) / 8 along the crease; the edge points are midpoints
+    np.testing.assert_allclose(vp(5), (X[4] + 6 * X[5] + X[6]) / 8, atol=1e-15)
+    np.testing.assert_allclose(vp(6), (X[5] + 6 * X[6] + X[7]) / 8, atol=1e-15)
+    np.testing.assert_allclose(ep(5, 6), (X[5] + X[6]) / 2, atol=1e-15)
+    # boundary vertex 4 has three sharp edges (two boundary, one crease): a corner
+    np.testing.assert_allclose(vp(4), X[4], atol=1e-15)
+    # an interior vertex off the crease keeps the smooth rule
+    smooth_vp, _ = rows(ccjax.refine(cage.with_tags(None), 1), cage)
+    np.testing.assert_allclose(vp(9), smooth_vp(9), atol=1e-15)
+
+
+def test_dart_and_sharp_vertex():
+    X = grid().vertices
+    # a crease ending at interior vertex 5: 5 is a dart (smooth rule), 6 a crease end too
+    cage = grid(creases=[[5, 6]], crease_sharpness=10.0)
+    vp, ep = rows(ccjax.refine(cage, 1), cage)
+    smooth_vp, _ = rows(ccjax.refine(cage.with_tags(None), 1), cage)
+    np.testing.assert_allclose(vp(5), smooth_vp(5), atol=1e-15)
+    np.testing.assert_allclose(ep(5, 6), (X[5] + X[6]) / 2, atol=1e-15)
+    # an infinitely sharp vertex stays put, a corner of sharpness 0 changes nothing
+    vp, _ = rows(ccjax.refine(grid(corners=[5, 6], corner_sharpness=[10, 0]), 1), cage)
+    np.testing.assert_allclose(vp(5), X[5], atol=1e-15)
+    np.testing.assert_allclose(vp(6), smooth_vp(6), atol=1e-15)
+
+
+def test_fractional_sharpness_blends():
+    X = grid().vertices
+    smooth = grid()
+    s_vp, s_ep = rows(ccjax.refine(smooth, 1), smooth)
+    # an edge of sharpness 0.25: edge point 0.25 midpoint + 0.75 smooth
+    c = grid(creases=[[5, 6]], crease_sharpness=0.25)
+    vp, ep = rows(ccjax.refine(c, 1), c)
+    np.testing.assert_allclose(ep(5, 6), 0.25 * (X[5] + X[6]) / 2 + 0.75 * s_ep(5, 6),
+                               atol=1e-15)
+    # a vertex of sharpness 0.25: 0.25 corner (fixed) + 0.75 smooth
+    c = grid(corners=[5], corner_sharpness=0.25)
+    vp, _ = rows(ccjax.refine(c, 1), c)
+    np.testing.assert_allclose(vp(5), 0.25 * X[5] + 0.75 * s_vp(5), atol=1e-15)
+    # crease 4-5-6-7 of sharpness 0.5 at 5: parent crease, child smooth, weight 0.5
+    c = grid(creases=[[4, 5], [5, 6], [6, 7]], crease_sharpness=0.5)
+    vp, _ = rows(ccjax.refine(c, 1), c)
+    np.testing.assert_allclose(vp(5), 0.5 * (X[4] + 6 * X[5] + X[6]) / 8 + 0.5 * s_vp(5),
+                               atol=1e-15)
+    # sharpness 1.5 and 0.5 meeting at 5: weight = 0.5 (only 0.5 fades); child rule dart
+    c = grid(creases=[[4, 5], [5, 6]], crease_sharpness=[1.5, 0.5])
+    vp, _ = rows(ccjax.refine(c, 1), c)
+    np.testing.assert_allclose(vp(5), 0.5 * (X[4] + 6 * X[5] + X[6]) / 8 + 0.5 * s_vp(5),
+                               atol=1e-15)
+    # a corner of sharpness 0.6 on a crease of 10: corner -> crease, weight 0.6
+    c = grid(creases=[[4, 5], [5, 6]], crease_sharpness=10, corners=[5], corner_sharpness=0.6)
+    vp, _ = rows(ccjax.refine(c, 1), c)
+    np.testing.assert_allclose(vp(5), 0.6 * X[5] + 0.4 * (X[4] + 6 * X[5] + X[6]) / 8,
+                               atol=1e-15)
+
+
+def test_semi_sharp_is_sharp_for_whole_levels():
+    """Sharpness 2: two levels of the sharp rules, the same as infinitely sharp so far."""
+    tags = dict(creases=[[4, 5], [5, 6], [6, 7]])
+    two = ccjax.refine(grid(crease_sharpness=2.0, **tags), 2).cage
+    inf = ccjax.refine(grid(crease_sharpness=10.0, **tags), 2).cage
+    np.testing.assert_allclose(two.vertices, inf.vertices, atol=1e-15)
+    three = ccjax.refine(grid(crease_sharpness=2.0, **tags), 3).cage
+    assert three.tags.creases.size == 0  # after two levels the crease is smooth
+    assert np.abs(three.vertices - ccjax.refine(grid(crease_sharpness=10.0, **tags),
+                                                3).cage.vertices).max() > 1e-3
+
+
+def test_child_tags_and_repeated_refinement():
+    cage = grid(creases=[[5, 6]], crease_sharpness=2.5, corners=[9], corner_sharpness=1.25,
+                holes=[4], boundary="edge_and_corner")
+    one = ccjax.refine(cage, 1).cage
+    t = one.tags
+    assert t.crease_sharpness.tolist() == [1.5, 1.5] and t.corner_sharpness.tolist() == [0.25]
+    assert t.holes.tolist() == [16, 17, 18, 19]  # the children of face 4 (corners 16..19)
+    assert t.boundary == "edge_and_corner"
+    two = ccjax.refine(one, 1).cage
+    assert two.tags.crease_sharpness.tolist() == [0.5] * 4 and two.tags.corners.size == 0
+    assert len(two.tags.holes) == 16
+    np.testing.assert_allclose(two.vertices, ccjax.refine(cage, 2).cage.vertices, atol=1e-15)
+    r = ccjax.refine(cage, 2)
+    np.testing.assert_allclose(r.matrix @ cage.vertices, r.cage.vertices, atol=1e-14)
+    np.testing.assert_allclose(r.matrix.sum(axis=1), 1.0, atol=1e-14)  # affine
+
+
+def test_boundary_rules():
+    X = grid().vertices
+    edge_only = rows(ccjax.refine(grid(), 1), grid())[0]
+    np.testing.assert_allclose(edge_only(0), (X[1] + 6 * X[0] + X[4]) / 8, atol=1e-15)
+    c = grid(boundary="edge_and_corner")
+    vp = rows(ccjax.refine(c, 1), c)[0]
+    np.testing.assert_allclose(vp(0), X[0], atol=1e-15)  # a boundary vertex of one face
+    np.testing.assert_allclose(vp(1), edge_only(1), atol=1e-15)
+    c = grid(boundary="none")
+    r = ccjax.refine(c, 1)
+    np.testing.assert_array_equal(r.cage.vertices, ccjax.refine(grid(), 1).cage.vertices)
+    # every face touches the boundary of a 3 x 3 grid but the middle one (4): 32 child holes
+    assert r.cage.tags.holes.tolist() == [k for k in range(36) if k // 4 != 4]
+    # infinitely sharp boundary edges keep their faces (OpenSubdiv's rule)
+    ring = [0, 1, 2, 3, 7, 11, 15, 14, 13, 12, 8, 4, 0]
+    c = grid(boundary="none", creases=list(zip(ring[:-1], ring[1:])), crease_sharpness=10)
+    assert ccjax.refine(c, 1).cage.tags.holes.size == 0
+
+
+def test_chaikin_refused():
+    with pytest.raises(CageError, match="crease method 'chaikin' is not supported"):
+        ccjax.refine(grid(creases=[[5, 6]], crease_sharpness=1, crease_method="chaikin"), 1)
+
+
+def test_refine_cli_keeps_tags(tmp_path):
+    from ccjax._cli import main
+
+    src = tmp_path / "c.obj"
+    ccjax.write_obj(src, grid(creases=[[5, 6]], crease_sharpness=3.0, boundary="none"))
+    out = tmp_path / "r.obj"
+    assert main(["refine", str(src), "-o", str(out), "--levels", "1"]) == 0
+    back = ccjax.read_obj(out)
+    assert back.tags == ccjax.refine(ccjax.read_obj(src), 1).cage.tags
