@@ -68,8 +68,9 @@ def resolve_points(path: str) -> str:
 def add_common_options(p, overwrite=False):
     """Options every cage-reading subcommand takes."""
     p.add_argument("--ignore-tags", action="store_true",
-                   help="skip OpenSubdiv 't' tag lines (creases, corners, holes) instead of "
-                        "refusing; a warning says how many were dropped")
+                   help="skip OpenSubdiv 't' tag lines (creases, corners, holes, boundary "
+                        "rules): the smooth surface without them (the surface commands do not "
+                        "evaluate tags yet); a warning says how many were dropped")
     p.add_argument("--quiet", action="store_true", help="no progress or status lines on stderr")
     if overwrite:
         p.add_argument("--overwrite", action="store_true", help="replace existing output files")
@@ -198,6 +199,15 @@ def _cmd_info(args):
         topo = analyse(cage)
     print(f"{args.cage}: {cage!r}")
     print(topo.summary())
+    if not cage.tags.empty:
+        from ._sharp import unevaluated_tags
+
+        print(f"tags: {cage.tags.summary()}")
+        problems = unevaluated_tags(cage, topo)
+        if problems:
+            print("not evaluated exactly yet (eval / fit / tessellate / scatter / bake refuse "
+                  "them; --ignore-tags for the smooth surface, 'ccjax refine' honours them): "
+                  + "; ".join(f"{n} {what}" for what, n, _ in problems))
     import numpy as np
 
     for label, mask in (("interior", ~topo.vertex_boundary), ("boundary", topo.vertex_boundary)):
@@ -339,7 +349,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_common_options(p)
     p.set_defaults(func=_cmd_info)
 
-    p = sub.add_parser("refine", help="exact Catmull-Clark refinement (edge-only boundary rule)")
+    p = sub.add_parser("refine", help="exact Catmull-Clark refinement (honours the cage's "
+                           "creases, corners, holes and boundary rule as OpenSubdiv does)")
     p.add_argument("cage", help=cage_help)
     p.add_argument("-o", "--output", required=True)
     p.add_argument("--levels", type=int, default=1)

@@ -241,3 +241,12 @@ def unevaluated_tags(cage: Cage, topo: Topology):
         out.append(("faces at the boundary removed by boundary rule none", h.size,
                     f"face {h[0]}"))
     return out
+
+
+def refusal(problems) -> str:
+    """The one-line message of ``Surface``'s refusal of the ``unevaluated_tags`` problems."""
+    listed = "; ".join(f"{n} {what} (first: {first})" for what, n, first in problems)
+    return ("the cage's tags change its limit surface, which ccjax.Surface does not evaluate "
+            f"exactly yet: {listed}. Read the cage with ignore_tags=True (--ignore-tags on the "
+            "command line) for the smooth surface without them, or use ccjax.refine(cage, "
+            "levels) ('ccjax refine') for a refined cage that honours them")

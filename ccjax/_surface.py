@@ -176,6 +176,14 @@ def _weights_jit(engine, face, u, v, order, dtype):
 class Surface:
     """The exact Catmull-Clark limit surface of a cage (edge-only boundary rule).
 
+    Tags (``cage.tags``) that change the surface -- positive sharpness on an interior edge
+    or a used vertex, holes, ``edge_and_corner`` with a boundary vertex of one face,
+    ``none`` with faces it removes -- are not evaluated exactly yet: ``Surface`` refuses
+    them with a CageError naming each kind (count and first id). Read the cage with
+    ``ignore_tags=True`` for the smooth surface, or ``ccjax.refine`` it (refine honours the
+    tags) for a refined approximation. Tags that leave the surface as it is (zero
+    sharpness, ``edge_only``, sharpness on boundary edges) are accepted.
+
     ``Surface(cage)`` validates the cage and analyses it once on the host:
     topology, the exact patch of every ptex face (refining where needed) and
     the eigenbasis tables it uses. ``evaluate`` then runs one jitted kernel (the engine,
@@ -210,6 +218,12 @@ class Surface:
 
         backend = native.resolve_backend(backend)
         topology = analyse(cage)
+        if not cage.tags.empty:
+            from ._sharp import refusal, unevaluated_tags
+
+            problems = unevaluated_tags(cage, topology)
+            if problems:
+                raise CageError(refusal(problems))
         plan = PatchPlan(cage, topology)
         self._static = _Static(topology_digest(cage), backend, cage, topology, plan)
         self._engine = _device(build_engine_data(plan, backend=backend))

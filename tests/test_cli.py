@@ -372,6 +372,39 @@ def test_tag_refusal_names_the_flag(tmp_path, capsys):
                    "without its tags\n"), err
 
 
+def test_info_prints_a_tag_summary(tmp_path, capsys):
+    path = tmp_path / "tagged.obj"
+    path.write_text(TAGGED + "t interpolateboundary 1/0/0 1\n")
+    rc, out, err = run_cli(["info", path], capsys)
+    assert rc == 0 and err == "", err
+    assert ("tags: 2 creases (sharpness 2), 1 corner (sharpness 3), boundary edge_and_corner\n"
+            in out), out
+    assert ("not evaluated exactly yet (eval / fit / tessellate / scatter / bake refuse them; "
+            "--ignore-tags for the smooth surface, 'ccjax refine' honours them): 1 corners with "
+            "positive sharpness; 4 boundary corners of one face under boundary rule "
+            "edge_and_corner\n") in out, out  # the creases are boundary edges: no change
+
+
+@pytest.mark.parametrize("cmd", [["eval"], ["tessellate", "-o", "{tmp}/t.obj"],
+                                 ["scatter", "--count", "4"]])
+def test_surface_commands_refuse_tags_naming_the_flag(tmp_path, capsys, cmd):
+    path = tmp_path / "creased.obj"
+    path.write_text("v 0 0 0\nv 1 0 0\nv 2 0 0\nv 0 1 0\nv 1 1 0\nv 2 1 0\n"
+                    "f 1 2 5 4\nf 2 3 6 5\nt crease 2/1/0 1 4 2.5\n")
+    argv = [cmd[0], path] + [a.format(tmp=tmp_path) for a in cmd[1:]]
+    rc, out, err = run_cli(argv, capsys)
+    assert rc == 2 and out == "", (out, err)
+    assert err.count("\n") == 1, err
+    assert err.startswith(f"ccjax {cmd[0]}: error: {path}: the cage's tags change its limit "
+                          "surface, which ccjax.Surface does not evaluate exactly yet: 1 creases "
+                          "with positive sharpness (first: edge (1, 4), sharpness 2.5)"), err
+    assert "--ignore-tags" in err and "ccjax refine" in err
+    if cmd[0] == "eval":  # (one command suffices to show the flag works)
+        rc, out, err = run_cli(argv + ["--ignore-tags"], capsys)
+        assert rc == 0, err
+        assert "--ignore-tags dropped 1 crease tag from" in err
+
+
 def test_ignore_tags_warns_with_counts(tmp_path, capsys):
     path = tmp_path / "tagged.obj"
     path.write_text(TAGGED)

@@ -85,3 +85,47 @@ def test_tags_argument_types():
     assert Cage(V, F, tags=t).tags is t
     with pytest.raises(CageError, match="vertex 0 is not a vertex"):  # checked against each cage
         Cage(np.zeros((0, 3)), face_vertices=[], face_offsets=[0], tags=t)
+
+
+# ---------------------------------------------------------------- Surface stays honest
+# a 3 x 3 grid: interior vertices 5, 6, 9, 10; interior edge (5, 6); boundary edge (0, 1)
+GV = [[i, j, 0.1 * i * j] for j in range(4) for i in range(4)]
+GF = [[4 * j + i, 4 * j + i + 1, 4 * (j + 1) + i + 1, 4 * (j + 1) + i]
+      for j in range(3) for i in range(3)]
+
+
+@pytest.mark.parametrize("tags, what", [
+    (dict(creases=[[6, 5], [9, 10]], crease_sharpness=[0.5, 10]),
+     "2 creases with positive sharpness (first: edge (5, 6), sharpness 0.5)"),
+    (dict(corners=[10, 0], corner_sharpness=[0, 3]),
+     "1 corners with positive sharpness (first: vertex 0, sharpness 3)"),
+    (dict(holes=[4, 2]), "2 holes (first: face 2)"),
+    (dict(boundary="edge_and_corner"),
+     "4 boundary corners of one face under boundary rule edge_and_corner (first: vertex 0)"),
+    (dict(boundary="none"), "8 faces at the boundary removed by boundary rule none (first: "
+                            "face 0)"),
+])
+def test_surface_refuses_tags_that_change_it(tags, what):
+    from ccjax import Surface
+
+    with pytest.raises(CageError) as err:
+        Surface(Cage(GV, GF, tags=tags))
+    msg = str(err.value)
+    assert "the cage's tags change its limit surface, which ccjax.Surface does not evaluate " \
+           "exactly yet: " + what in msg, msg
+    assert "ignore_tags=True (--ignore-tags on the command line)" in msg
+    assert "ccjax.refine(cage, levels)" in msg and "\n" not in msg
+
+
+def test_surface_accepts_tags_that_leave_it():
+    from ccjax import Surface
+
+    ring = [0, 1, 2, 3, 7, 11, 15, 14, 13, 12, 8, 4, 0]
+    for tags in (dict(boundary="edge_only"),
+                 dict(creases=[[5, 6]], crease_sharpness=0.0, corners=[9], corner_sharpness=0),
+                 dict(creases=[[0, 1], [1, 2]], crease_sharpness=4.0),  # boundary: sharp anyway
+                 dict(boundary="none", creases=list(zip(ring[:-1], ring[1:])),
+                      crease_sharpness=10.0),  # no face removed
+                 dict(fvar_boundary=1, crease_method="chaikin")):
+        cage = Cage(GV, GF, tags=tags)
+        assert Surface(cage).cage is cage  # (the plan does not read tags: the same surface)
