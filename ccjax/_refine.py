@@ -1,4 +1,6 @@
-"""Exact Catmull-Clark refinement as a sparse linear map (edge-only boundary rule).
+"""Exact Catmull-Clark refinement as a sparse linear map (edge-only boundary rule; a
+tagged cage -- creases, corners, holes, boundary rules -- with OpenSubdiv's Sdc rules,
+``ccjax._sharp``).
 
 Order of the refined cage (one level), the contract users bake and texture against:
 

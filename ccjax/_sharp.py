@@ -24,6 +24,11 @@ What one refinement level does (``ccjax.refine`` with a tagged cage):
   holes are holes.
 
 Everything is linear in the control points: one sparse matrix per level.
+
+Precision: ccjax keeps sharpness in float64; OpenSubdiv stores it as float32 (``0.9``
+becomes 0.89999998), which moves its refined points by ~1e-10 of the bounding box for such
+values. With the sharpness rounded to float32 first the two agree to ~1e-15
+(``tests/test_sharp_refine.py``).
 """
 
 import dataclasses

@@ -43,15 +43,47 @@ def test_the_references_see_the_tags():
         assert err > 1e-3 or not holes_agree, name
 
 
-@pytest.mark.skipif(not osd.HARNESS.exists(), reason="benchmarks/opensubdiv/osd_refine not "
-                    "built (sh benchmarks/opensubdiv/build.sh)")
+needs_harness = pytest.mark.skipif(
+    not osd.HARNESS.exists(), reason="benchmarks/opensubdiv/osd_refine not built (sh "
+    "benchmarks/opensubdiv/build.sh)")
+
+
+@needs_harness
 def test_stored_references_match_the_harness():
-    for name in ("catmark_cube_creases1", "catmark_edgenone"):
+    for name in osd.STORED:
         ref = np.load(osd.DATA / f"{name}.npz")
-        points, faces, holes = osd.run_harness(osd.SHAPES / f"{name}.obj", 2)
-        np.testing.assert_array_equal(points, ref["points2"])
-        np.testing.assert_array_equal(faces, ref["faces2"])
-        np.testing.assert_array_equal(holes, ref["holes2"])
+        for level in osd.LEVELS:
+            points, faces, holes = osd.run_harness(osd.SHAPES / f"{name}.obj", level)
+            np.testing.assert_array_equal(points, ref[f"points{level}"])
+            np.testing.assert_array_equal(faces, ref[f"faces{level}"])
+            np.testing.assert_array_equal(holes, ref[f"holes{level}"])
+
+
+@needs_harness
+def test_every_small_tagged_shape_matches_the_harness():
+    """Every tagged regression shape of at most 60 faces that ccjax reads and refines
+    (manifold, uniform creasing), levels 1..3, straight from the harness."""
+    seen = 0
+    for path in sorted(osd.SHAPES.glob("*.obj")):
+        if "\nt " not in path.read_text():
+            continue
+        try:
+            cage = ccjax.read_obj(path)
+            ccjax.analyse(cage)
+        except CageError:
+            continue  # hierarchical edits, smooth triangles, non-manifold
+        if cage.num_faces > 60 or cage.tags.crease_method != "uniform":
+            continue
+        cage = osd.float32_sharpness(cage)
+        ref = {}
+        for level in osd.LEVELS:
+            points, faces, holes = osd.run_harness(path, level)
+            ref.update({f"points{level}": points, f"faces{level}": faces,
+                        f"holes{level}": holes})
+            err, holes_agree = osd.compare(cage, ref, level)
+            assert err <= 1e-12 and holes_agree, (path.name, level, err, holes_agree)
+        seen += 1
+    assert seen >= 35, seen
 
 
 # ---------------------------------------------------------------- rules by hand
