@@ -207,7 +207,7 @@ def _cmd_info(args):
         if problems:
             print("not evaluated exactly yet (eval / fit / tessellate / scatter / bake refuse "
                   "them; --ignore-tags for the smooth surface, 'ccjax refine' honours them): "
-                  + "; ".join(f"{n} {what}" for what, n, _ in problems))
+                  + "; ".join(f"{what}: {n}" for what, n, _ in problems))
     import numpy as np
 
     for label, mask in (("interior", ~topo.vertex_boundary), ("boundary", topo.vertex_boundary)):

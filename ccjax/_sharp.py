@@ -250,7 +250,7 @@ def unevaluated_tags(cage: Cage, topo: Topology):
 
 def refusal(problems) -> str:
     """The one-line message of ``Surface``'s refusal of the ``unevaluated_tags`` problems."""
-    listed = "; ".join(f"{n} {what} (first: {first})" for what, n, first in problems)
+    listed = "; ".join(f"{what}: {n} (first: {first})" for what, n, first in problems)
     return ("the cage's tags change its limit surface, which ccjax.Surface does not evaluate "
             f"exactly yet: {listed}. Read the cage with ignore_tags=True (--ignore-tags on the "
             "command line) for the smooth surface without them, or use ccjax.refine(cage, "

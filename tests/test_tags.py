@@ -96,13 +96,13 @@ GF = [[4 * j + i, 4 * j + i + 1, 4 * (j + 1) + i + 1, 4 * (j + 1) + i]
 
 @pytest.mark.parametrize("tags, what", [
     (dict(creases=[[6, 5], [9, 10]], crease_sharpness=[0.5, 10]),
-     "2 creases with positive sharpness (first: edge (5, 6), sharpness 0.5)"),
+     "creases with positive sharpness: 2 (first: edge (5, 6), sharpness 0.5)"),
     (dict(corners=[10, 0], corner_sharpness=[0, 3]),
-     "1 corners with positive sharpness (first: vertex 0, sharpness 3)"),
-    (dict(holes=[4, 2]), "2 holes (first: face 2)"),
+     "corners with positive sharpness: 1 (first: vertex 0, sharpness 3)"),
+    (dict(holes=[4, 2]), "holes: 2 (first: face 2)"),
     (dict(boundary="edge_and_corner"),
-     "4 boundary corners of one face under boundary rule edge_and_corner (first: vertex 0)"),
-    (dict(boundary="none"), "8 faces at the boundary removed by boundary rule none (first: "
+     "boundary corners of one face under boundary rule edge_and_corner: 4 (first: vertex 0)"),
+    (dict(boundary="none"), "faces at the boundary removed by boundary rule none: 8 (first: "
                             "face 0)"),
 ])
 def test_surface_refuses_tags_that_change_it(tags, what):
