@@ -433,7 +433,9 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
             ``short_solve_steps`` for optimistix; alternations).
         ftol: the convergence test: stop when the objective decreases by less than
             ftol * objective in two accepted steps in a row (one alternation / short solve
-            for those methods), once any continuation has reached ``regularization``
+            for those methods) -- the lifted Schur fit also asks that no control point
+            moved by more than half the RMS distance in those steps -- once any
+            continuation has reached ``regularization``
             (default 1e-3: the RMS then changes by ~0.05 % per step; measured on the demo,
             the last 125 of 200 iterations gained 2.6 % in RMS). ``max_iterations`` is the
             safety net; ``FitResult.converged`` / ``message`` say which stopped the fit.
@@ -601,8 +603,15 @@ def _rms(wts, dist, neff):
     return float(np.sqrt(np.sum(np.where(wts > 0, dist, 0.0) ** 2) / neff))
 
 
-def _ftol_message(ftol):
-    return f"converged: the objective fell by less than {ftol:g} of itself per step (ftol)"
+#: the lifted fit's convergence test also asks that the largest control-point move of the
+#: step be at most this fraction of the RMS distance
+_STEP_OVER_RMS = 0.5
+
+
+def _ftol_message(ftol, step=False):
+    return (f"converged: the objective fell by less than {ftol:g} of itself per step (ftol)"
+            + (f" and no control point moved more than {_STEP_OVER_RMS:g} x the RMS distance"
+               if step else ""))
 
 
 def _record(ctx, history, entry):
@@ -773,7 +782,11 @@ def _lifted_schur(ctx, Xn, face, u, v):
             lam = lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
             lam = max(lam, 1e-12)
             nu = 2.0
-            small = small + 1 if decrease <= opts["ftol"] * cost1 else 0
+            # converging: the objective barely falls AND the control points move by less
+            # than half the RMS distance (at the noise floor the objective is flat while a
+            # boundary or a fold can still travel several sigma per step)
+            still = np.abs(dX).max() > _STEP_OVER_RMS * _rms(wts, dist1, neff)
+            small = small + 1 if decrease <= opts["ftol"] * cost1 and not still else 0
             shown = dist1
             dist = dist1
             rows = None  # the boundary rows follow the new state
@@ -817,7 +830,7 @@ def _lifted_schur(ctx, Xn, face, u, v):
                       f"{_rms(wts, cur, neff) * scale:.4e} -> {_rms(wts, dist, neff) * scale:.4e}",
                       flush=True)
         if small >= 2 and beta <= beta_user:
-            converged, message = True, _ftol_message(opts["ftol"])
+            converged, message = True, _ftol_message(opts["ftol"], step=True)
             break
         if lam > 1e12:
             message = "damping exceeded 1e12 (no further progress)"

@@ -80,8 +80,9 @@ def test_noise_free_recovery(which):
     assert res.face.shape == (pts.shape[0],) and np.all((res.u >= 0) & (res.u <= 1))
 
 
-def test_noise_estimate():
-    """Points with Gaussian noise along the normals, fitted from the true cage: the noise
+def test_noise_estimate_and_converged_stop():
+    """Points with Gaussian noise along the normals, fitted from the true cage, stop by the
+    convergence test (not the iteration cap) with small last steps; the noise
     estimate is the noise's sigma (to the sampling error of 1000 points: seeds 7, 8, 9 gave
     0.989, 1.006, 1.031), and RMS / noise is near 1 (0.97 for the three)."""
     cage = jittered_cube()
@@ -96,7 +97,11 @@ def test_noise_estimate():
     pos = np.asarray(ev.position)
     sigma = 2e-3 * np.linalg.norm(np.ptp(pos, axis=0))
     pts = pos + sigma * rng.standard_normal(M)[:, None] * n
-    res = fit(s, pts, regularization=0.0, max_iterations=8)
+    res = fit(s, pts, regularization=0.0)  # the defaults: stopped by the convergence test
+    assert res.converged and "ftol" in res.message, res.message
+    assert len(res.history) - 1 < 100
+    last = res.history[-2:]
+    assert all(e["accepted"] and e["step"] <= 0.5 * e["rms"] for e in last), last
     assert abs(res.noise_estimate / sigma - 1) < 0.12, res.noise_estimate / sigma
     assert 0.8 < res.rms / res.noise_estimate < 1.2
 
