@@ -248,10 +248,42 @@ def unevaluated_tags(cage: Cage, topo: Topology):
     return out
 
 
-def refusal(problems) -> str:
-    """The one-line message of ``Surface``'s refusal of the ``unevaluated_tags`` problems."""
+def exact_levels(cage: Cage, topo: Topology):
+    """The number of refinement levels after which the cage's tags no longer change the
+    rules, or None when some never stop: with only finite (semi-sharp) sharpness, at most
+    s < 10, ``refine(cage, ceil(s))`` leaves a cage whose Catmull-Clark limit surface is
+    this cage's tagged one, exactly (every later level uses the smooth rules). None for
+    infinitely sharp features, holes, ``edge_and_corner`` corners and faces removed by
+    ``none``; 0 when the tags change nothing."""
+    if not unevaluated_tags(cage, topo):
+        return 0
+    tags = cage.tags
+    if tags.holes.size or tags.crease_method != "uniform":
+        return None
+    if np.any(rule_corners(topo, tags.boundary)):
+        return None
+    sharp = level_sharpness(cage, topo)
+    if np.any(rule_holes(topo, sharp, tags.boundary)):
+        return None
+    interior = topo.edge_corners[:, 1] >= 0
+    s = np.concatenate([sharp.edge[interior], sharp.vertex[topo.vertex_kind != 0]])
+    if s.size == 0 or not np.all(s < INFINITE_SHARPNESS):
+        return None
+    return int(np.ceil(s.max()))
+
+
+def refusal(problems, levels=None) -> str:
+    """The one-line message of ``Surface``'s refusal of the ``unevaluated_tags`` problems
+    (``levels``: ``exact_levels``, for the exact route through ``ccjax.refine``)."""
     listed = "; ".join(f"{what}: {n} (first: {first})" for what, n, first in problems)
-    return ("the cage's tags change its limit surface, which ccjax.Surface does not evaluate "
-            f"exactly yet: {listed}. Read the cage with ignore_tags=True (--ignore-tags on the "
-            "command line) for the smooth surface without them, or use ccjax.refine(cage, "
-            "levels) ('ccjax refine') for a refined cage that honours them")
+    msg = ("the cage's tags change its limit surface, which ccjax.Surface does not evaluate "
+           f"exactly yet: {listed}. ")
+    if levels:
+        return msg + (f"Every sharpness is finite, so the surface is exactly the limit of "
+                      f"ccjax.refine(cage, {levels}).cage ('ccjax refine --levels {levels}'): "
+                      f"evaluate that (Refinement.map_ptex maps this cage's (face, u, v) "
+                      f"there); or read the cage with ignore_tags=True (--ignore-tags on the "
+                      f"command line) for the smooth surface without the tags")
+    return msg + ("Read the cage with ignore_tags=True (--ignore-tags on the command line) for "
+                  "the smooth surface without them, or use ccjax.refine(cage, levels) ('ccjax "
+                  "refine') for a refined cage that honours them")

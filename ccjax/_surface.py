@@ -181,8 +181,12 @@ class Surface:
     ``none`` with faces it removes -- are not evaluated exactly yet: ``Surface`` refuses
     them with a CageError naming each kind (count and first id). Read the cage with
     ``ignore_tags=True`` for the smooth surface, or ``ccjax.refine`` it (refine honours the
-    tags) for a refined approximation. Tags that leave the surface as it is (zero
-    sharpness, ``edge_only``, sharpness on boundary edges) are accepted.
+    tags) for a refined approximation. When every sharpness is finite (semi-sharp, < 10)
+    the approximation is exact: after ``ceil(max sharpness)`` levels the rules are the
+    smooth ones, so ``Surface(ccjax.refine(cage, L).cage)`` is the tagged cage's limit
+    surface (the refusal names L; ``Refinement.map_ptex`` maps the queries). Tags that
+    leave the surface as it is (zero sharpness, ``edge_only``, sharpness on boundary
+    edges) are accepted.
 
     ``Surface(cage)`` validates the cage and analyses it once on the host:
     topology, the exact patch of every ptex face (refining where needed) and
@@ -219,11 +223,11 @@ class Surface:
         backend = native.resolve_backend(backend)
         topology = analyse(cage)
         if not cage.tags.empty:
-            from ._sharp import refusal, unevaluated_tags
+            from ._sharp import exact_levels, refusal, unevaluated_tags
 
             problems = unevaluated_tags(cage, topology)
             if problems:
-                raise CageError(refusal(problems))
+                raise CageError(refusal(problems, exact_levels(cage, topology)))
         plan = PatchPlan(cage, topology)
         self._static = _Static(topology_digest(cage), backend, cage, topology, plan)
         self._engine = _device(build_engine_data(plan, backend=backend))

@@ -114,7 +114,12 @@ def test_surface_refuses_tags_that_change_it(tags, what):
     assert "the cage's tags change its limit surface, which ccjax.Surface does not evaluate " \
            "exactly yet: " + what in msg, msg
     assert "ignore_tags=True (--ignore-tags on the command line)" in msg
-    assert "ccjax.refine(cage, levels)" in msg and "\n" not in msg
+    if "sharpness 3" in what:  # finite sharpness only: the exact route through refine
+        assert "the surface is exactly the limit of ccjax.refine(cage, 3).cage ('ccjax refine " \
+               "--levels 3')" in msg, msg
+    else:
+        assert "ccjax.refine(cage, levels)" in msg
+    assert "\n" not in msg
 
 
 def test_surface_accepts_tags_that_leave_it():
@@ -129,3 +134,38 @@ def test_surface_accepts_tags_that_leave_it():
                  dict(fvar_boundary=1, crease_method="chaikin")):
         cage = Cage(GV, GF, tags=tags)
         assert Surface(cage).cage is cage  # (the plan does not read tags: the same surface)
+
+
+def test_semi_sharp_cage_is_exactly_a_refined_one():
+    """With finite sharpness only, refine(cage, ceil(s)) leaves the smooth rules: its limit
+    surface is the tagged one. One level fewer still carries sharpness (refused); one level
+    more gives the same surface at every (face, u, v) of the coarse cage; the tags matter."""
+    import ccjax
+    from ccjax import Surface
+    from ccjax._sharp import exact_levels
+
+    cube_v = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1],
+              [0, 1, 1]]
+    cube_f = [[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]]
+    tags = dict(creases=[[4, 5], [5, 6], [6, 7], [7, 4]], crease_sharpness=1.5,
+                corners=[0], corner_sharpness=0.7)
+    cage = Cage(cube_v, cube_f, tags=tags)
+    assert exact_levels(cage, ccjax.analyse(cage)) == 2
+    assert exact_levels(Cage(cube_v, cube_f), ccjax.analyse(Cage(cube_v, cube_f))) == 0
+    inf = Cage(cube_v, cube_f, tags=dict(creases=[[4, 5]], crease_sharpness=10.0))
+    assert exact_levels(inf, ccjax.analyse(inf)) is None
+    with pytest.raises(CageError, match=r"ccjax.refine\(cage, 2\).cage"):
+        Surface(cage)
+    with pytest.raises(CageError, match="sharpness 0.5"):   # 1.5 - 1 left after one level
+        Surface(ccjax.refine(cage, 1).cage)
+    r2, r3 = ccjax.refine(cage, 2), ccjax.refine(cage, 3)
+    rng = np.random.default_rng(3)
+    f = rng.integers(0, 6, 40)
+    u, v = rng.random(40), rng.random(40)
+    pos = []
+    for r in (r2, r3):
+        ff, fu, fv, _, _ = r.map_ptex(f, u, v)
+        pos.append(np.asarray(Surface(r.cage).evaluate(ff, fu, fv, order=0).position))
+    np.testing.assert_allclose(pos[0], pos[1], rtol=0, atol=1e-14)
+    smooth = np.asarray(Surface(Cage(cube_v, cube_f)).evaluate(f, u, v, order=0).position)
+    assert np.abs(smooth - pos[0]).max() > 1e-2
