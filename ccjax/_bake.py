@@ -24,7 +24,10 @@ allow_pickle=False reads it): 'displacement' (P, res, res, 3) tangent space,
 'texel_v' (res,), 'res', 'levels', and the conventions as strings: 'format'
 (``ccjax-vector-displacement-1``), 'layout', 'texel_centres', 'tangent_frame',
 'space', 'source'. ``write_atlas_png`` draws the tiles (one per ptex face, v up,
-RGB = 0.5 + 0.5 d / max|d| of the tangent components t, b, n; misses grey).
+RGB = 0.5 + 0.5 d / s of the tangent components t, b, n; misses grey) with the colour
+scale s = max|d|, but never below 1e-9 of the base's bounding-box diagonal (round-off
+stays mid-grey) or a fixed ``vmax``; it writes s into the PNG and returns it, and
+``key=True`` adds a colour key strip.
 
 **Baking against a triangle mesh** (a scan): ``bake_to_mesh`` casts a ray from every
 texel's base point along +n and -n, up to ``max_distance`` each way (candidate
@@ -343,8 +346,15 @@ def bake_to_mesh(base, mesh, res: int, max_distance=None, control_points=None) -
 # PNG atlas (no matplotlib needed)
 # ----------------------------------------------------------------------------------------------
 
-def _png_bytes(rgb) -> bytes:
-    """An (H, W, 3) uint8 array as a PNG file's bytes (zlib, no dependencies)."""
+#: Displacements below this fraction of the base surface's size (bounding-box diagonal) are
+#: round-off (a detail cage equal to the base bakes to ~1e-16): the atlas does not stretch
+#: them to full colour.
+ROUNDOFF_RTOL = 1e-9
+
+
+def _png_bytes(rgb, text=None) -> bytes:
+    """An (H, W, 3) uint8 array as a PNG file's bytes (zlib, no dependencies); ``text``: a
+    dict of tEXt entries (Latin-1 keys and values)."""
     h, w, _ = rgb.shape
     raw = b"".join(b"\x00" + rgb[y].tobytes() for y in range(h))
 
@@ -352,18 +362,60 @@ def _png_bytes(rgb) -> bytes:
         c = struct.pack(">I", len(data)) + tag + data
         return c + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
 
+    texts = b"".join(chunk(b"tEXt", k.encode("latin-1") + b"\x00" + v.encode("latin-1"))
+                     for k, v in (text or {}).items())
     return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
-            + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
+            + texts + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
 
 
-def atlas_image(displacement, hit=None, scale: int | None = None, gap: int = 1) -> np.ndarray:
-    """(H, W, 3) uint8 atlas of (P, res, res, 3) displacements: one tile per ptex face."""
+def colour_scale(displacement, size=None, vmax=None) -> float:
+    """The displacement (model units) that the atlas maps to full colour.
+
+    ``vmax`` given: that value (a fixed scale, e.g. to compare several bakes; larger
+    components are clipped). Otherwise max |d| over the components, but never below
+    ``ROUNDOFF_RTOL * size`` (``size``: the base surface's bounding-box diagonal), so a
+    displacement at round-off stays mid-grey instead of being stretched to full colour.
+    """
+    if vmax is not None:
+        vmax = float(vmax)
+        if not vmax > 0 or not np.isfinite(vmax):
+            raise ValueError(f"vmax must be a positive number, got {vmax}")
+        return vmax
+    d = np.asarray(displacement, np.float64)
+    m = float(np.max(np.abs(d))) if d.size else 0.0
+    floor = ROUNDOFF_RTOL * float(size) if size is not None and np.isfinite(size) else 0.0
+    m = max(m, floor)
+    return m if m > 0 else 1.0
+
+
+def _key_strip(width, gap, scale_px):
+    """Three ramps (R = t, G = b, B = n) from -vmax (left) to +vmax (right), grey elsewhere."""
+    h = max(4, 2 * scale_px)
+    ramp = np.round(255 * np.linspace(0.0, 1.0, width - 2 * gap)).astype(np.uint8)
+    out = np.full((3 * (h + gap) + gap, width, 3), 32, np.uint8)
+    for c in range(3):
+        y0 = gap + c * (h + gap)
+        band = np.full((h, width - 2 * gap, 3), 128, np.uint8)
+        band[:, :, c] = ramp[None, :]
+        out[y0:y0 + h, gap:width - gap] = band
+    return out
+
+
+def atlas_image(displacement, hit=None, scale: int | None = None, gap: int = 1, *,
+                vmax=None, size=None, key: bool = False) -> np.ndarray:
+    """(H, W, 3) uint8 atlas of (P, res, res, 3) displacements: one tile per ptex face.
+
+    RGB = 0.5 + 0.5 d / s of the components, s = ``colour_scale(displacement, size, vmax)``
+    (clipped to [0, 1]); misses grey (96). ``scale``: pixels per texel. ``key``: append a
+    colour key below the tiles, three ramps (t in red, b in green, n in blue) from -s on the
+    left to +s on the right.
+    """
     d = np.asarray(displacement, np.float64)
     P, res = d.shape[0], d.shape[1]
     if scale is None:
         scale = max(1, 16 // res)
-    m = np.max(np.abs(d)) if d.size else 0.0
-    col = 0.5 + 0.5 * d / (m if m > 0 else 1.0)
+    s = colour_scale(d, size, vmax)
+    col = 0.5 + 0.5 * d / s
     img_t = np.clip(np.round(col * 255), 0, 255).astype(np.uint8)
     if hit is not None:
         img_t[~np.asarray(hit, bool)] = 96
@@ -379,14 +431,40 @@ def atlas_image(displacement, hit=None, scale: int | None = None, gap: int = 1) 
         tile = np.repeat(np.repeat(tile, scale, 0), scale, 1)
         y0, x0 = gap + r * (ts + gap), gap + c * (ts + gap)
         img[y0:y0 + ts, x0:x0 + ts] = tile
+    if key:
+        img = np.concatenate([img, _key_strip(W, max(gap, 1), scale)[max(gap, 1):]], axis=0)
     return img
 
 
-def write_atlas_png(path: str, bake_or_displacement, overwrite: bool = False, **kw) -> None:
-    """PNG atlas of a Bake's tangent-space displacement (or of a (P, res, res, 3) array)."""
+def _bbox_diagonal(points) -> float:
+    p = np.asarray(points, np.float64).reshape(-1, 3)
+    p = p[np.all(np.isfinite(p), axis=1)]
+    return float(np.linalg.norm(p.max(0) - p.min(0))) if len(p) else float("nan")
+
+
+def write_atlas_png(path: str, bake_or_displacement, overwrite: bool = False, *, vmax=None,
+                    size=None, key: bool = False, **kw) -> float:
+    """PNG atlas of a Bake's tangent-space displacement (or of a (P, res, res, 3) array).
+
+    Colours: RGB = 0.5 + 0.5 d / s of (t, b, n), s from ``colour_scale``: ``vmax`` if given,
+    else max |d| but at least ``ROUNDOFF_RTOL`` times ``size`` (default for a Bake: the
+    bounding-box diagonal of its base points), so round-off is not drawn as full colour.
+    ``key=True`` appends the colour key strip (``atlas_image``). The scale is written into
+    the PNG (tEXt "Comment") and returned, in model units.
+    """
     check_output(path, overwrite)
     if isinstance(bake_or_displacement, Bake):
-        img = atlas_image(bake_or_displacement.tangent, bake_or_displacement.hit, **kw)
+        b = bake_or_displacement
+        if size is None:
+            size = _bbox_diagonal(b.base_position)
+        d, hit = b.tangent, b.hit
     else:
-        img = atlas_image(bake_or_displacement, **kw)
-    write_atomic(path, _png_bytes(img), overwrite)
+        d, hit = bake_or_displacement, None
+    s = colour_scale(d, size, vmax)
+    img = atlas_image(d, hit, vmax=s, key=key, **kw)
+    text = {"Comment": f"ccjax displacement atlas: one tile per ptex face (u right, v up); "
+                       f"RGB = 0.5 + 0.5 d / {s:.6g} (model units, clipped) of the tangent-space "
+                       f"components (d.t, d.b, d.n); misses grey"
+                       + ("; key below: ramps of t, b, n from -s to +s" if key else "")}
+    write_atomic(path, _png_bytes(img, text), overwrite)
+    return s

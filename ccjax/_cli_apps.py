@@ -109,10 +109,11 @@ def _cmd_bake(args):
         compiling(args)
         b = bake_to_mesh(base, mesh, args.res, max_distance=args.max_distance)
     b.save(args.output, overwrite=args.overwrite)
-    if args.png:
-        write_atlas_png(args.png, b, overwrite=args.overwrite)
+    scale = write_atlas_png(args.png, b, overwrite=args.overwrite, key=True) if args.png else None
     msg = (f"baked {base.num_ptex} ptex faces x {args.res}^2 texels to {args.output}; "
            f"max |d| = {np.abs(b.world).max():.3g}")
+    if scale is not None:
+        msg += f"; atlas {args.png}: RGB = 0.5 + 0.5 d / {scale:.3g} of (t, b, n), key below"
     if args.mesh is not None:
         msg += f"; {b.misses} texel(s) missed the mesh"
     note(args, msg)
