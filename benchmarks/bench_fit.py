@@ -1,7 +1,7 @@
 """Fitting benchmarks (issue 6): noise floor at scan size, basin of convergence, open boundary.
 
     .venv/bin/python benchmarks/bench_fit.py noise-floor [--points 100000] [--levels 2]
-    .venv/bin/python benchmarks/bench_fit.py basin [--points 2000] [--seeds 4]
+    .venv/bin/python benchmarks/bench_fit.py basin [--points 2000] [--seeds 4] [--replot]
     .venv/bin/python benchmarks/bench_fit.py boundary [--points 100000] [--boundary cover,edge]
     .venv/bin/python benchmarks/bench_fit.py solvers [--points 2000]
 
@@ -14,7 +14,9 @@ run includes JAX compilation, the second is warm (compile time = difference).
 
 basin: Spot's cage, noise-free samples, starts perturbed by N(0, (p * diag)^2) per control
 point coordinate for several p; success = final RMS <= 1e-7 of the diagonal. Lifted vs
-alternating, success rate and median wall-clock time; writes benchmarks/fit_basin.png.
+alternating, success rate and median wall-clock time; saves the measurements to
+benchmarks/fit_basin.json and draws benchmarks/fit_basin.png from them (``basin --replot``
+redraws the figure from the JSON without fitting).
 
 boundary: the notched open cube (boundary corners and boundary EVs) refined once, noisy
 area-uniform samples; distance of the fitted limit boundary curve to the true one vs sigma
@@ -43,7 +45,6 @@ sys.path.insert(0, str(ROOT / "examples" / "fitting"))
 import ccjax  # noqa: E402
 from ccjax._cli import builtin_cage  # noqa: E402
 from ccjax._fitting import fit  # noqa: E402
-from ccjax._project import project  # noqa: E402
 
 
 def samples(surface, M, rng, X=None):
@@ -88,7 +89,14 @@ def _spot_problem(M, seed):
     return cage, s, pts
 
 
+BASIN_JSON = ROOT / "benchmarks" / "fit_basin.json"
+
+
 def basin(args):
+    if args.replot:
+        plot_basin(json.loads(BASIN_JSON.read_text()))
+        return
+    where = _machine()  # the load at the start
     cage, s, pts = _spot_problem(args.points, 0)
     diag = float(np.linalg.norm(np.ptp(pts, axis=0)))
     sizes = [float(x) for x in args.sizes.split(",")]
@@ -112,30 +120,62 @@ def basin(args):
             table[m].append((p, rate, float(np.median(times))))
             emit(part="basin", method=m, perturbation=p, success_rate=rate,
                  median_wall_s=float(np.median(times)))
+    saved = dict(points=args.points, seeds=args.seeds, iterations=args.iterations,
+                 alt_iterations=args.alt_iterations, machine=where,
+                 command="python " + " ".join(sys.argv),
+                 rows={m: [dict(perturbation=p, success_rate=r, median_wall_s=t) for p, r, t in rows]
+                       for m, rows in table.items()})
+    BASIN_JSON.write_text(json.dumps(saved, indent=1) + "\n")
+    emit(part="basin", saved=str(BASIN_JSON))
+    plot_basin(saved)
+
+
+def _machine():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from _machine import machine
+
+    return machine()
+
+
+def plot_basin(saved):
+    """fit_basin.png from the saved measurements (``basin --replot`` redraws it)."""
     try:
         import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-        for m, rows in table.items():
-            ax[0].semilogx([r[0] for r in rows], [r[1] for r in rows], "o-", label=m)
-            ax[1].loglog([r[0] for r in rows], [r[2] for r in rows], "o-", label=m)
-        ax[0].set_xlabel("initial perturbation (fraction of bbox diagonal)")
-        ax[0].set_ylabel("success rate (RMS <= 1e-7 diag)")
-        ax[1].set_xlabel("initial perturbation")
-        ax[1].set_ylabel("median wall-clock s (warm)")
-        for a in ax:
-            a.legend()
-            a.grid(True, alpha=0.3)
-        fig.suptitle(f"Spot, {args.points} noise-free points: basin of convergence")
-        fig.tight_layout()
-        out = ROOT / "benchmarks" / "fit_basin.png"
-        fig.savefig(out, dpi=100)
-        emit(part="basin", figure=str(out))
     except ImportError:
-        pass
+        return
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import FixedLocator, NullLocator
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    sizes = sorted({r["perturbation"] for rows in saved["rows"].values() for r in rows})
+    for (m, rows), marker in zip(saved["rows"].items(), ("o-", "s--")):
+        p = [100 * r["perturbation"] for r in rows]
+        ax[0].plot(p, [r["success_rate"] for r in rows], marker, label=m)
+        ax[1].plot(p, [r["median_wall_s"] for r in rows], marker, label=m)
+    for a in ax:
+        a.set_xscale("log")
+        a.xaxis.set_major_locator(FixedLocator([100 * p for p in sizes]))
+        a.xaxis.set_minor_locator(NullLocator())
+        a.set_xticklabels([f"{100 * p:g}" for p in sizes])
+        a.set_xlabel("start: cage + N(0, σ²) per coordinate; σ (% of the bbox diagonal)",
+                     fontsize=9)
+        a.grid(True, alpha=0.3)
+        a.legend()
+    ax[0].set_ylim(-0.05, 1.05)
+    ax[0].set_ylabel(f"success rate (fraction of {saved['seeds']} seeds\nreaching RMS ≤ 1e-7 diagonal)")
+    ax[0].set_title("convergence to the exact surface")
+    ax[1].set_ylim(0, None)
+    ax[1].set_ylabel("median wall-clock time per fit (s, warm)")
+    ax[1].set_title(f"time (lifted ≤ {saved['iterations']} iterations, "
+                    f"alternating ≤ {saved['alt_iterations']})")
+    fig.suptitle(f"Spot cage, {saved['points']:,} noise-free points: basin of convergence")
+    fig.text(0.5, 0.01, f"{saved['machine']}; {saved['command']}", ha="center", fontsize=7,
+             color="0.35")
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    out = ROOT / "benchmarks" / "fit_basin.png"
+    fig.savefig(out, dpi=100)
+    emit(part="basin", figure=str(out))
 
 
 def boundary(args):
@@ -217,6 +257,8 @@ def main():
     ap.add_argument("--boundary", default="cover,edge",
                     help="boundary models to compare (boundary part)")
     ap.add_argument("--verbose", action="store_true")
+    ap.add_argument("--replot", action="store_true",
+                    help="basin: redraw fit_basin.png from fit_basin.json without fitting")
     args = ap.parse_args()
     default_points = {"noise-floor": 100000, "basin": 2000, "boundary": 100000, "solvers": 2000}
     if args.points is None:
