@@ -17,8 +17,12 @@ What it does (see benchmarks/README.md, "OpenSubdiv comparison"):
    new control points), the median of the rounds, compile / setup times apart;
 3. accuracy vs a converged reference (benchmarks/converged_limit.py) for random points
    and points near extraordinary vertices, ccjax and OpenSubdiv at levels 2, 4, 10;
-4. plots benchmarks/opensubdiv_throughput.png and benchmarks/opensubdiv_accuracy.png and a
-   markdown file of all tables (benchmarks/opensubdiv_results.md).
+4. saves the measurements to benchmarks/opensubdiv_results.json, plots
+   benchmarks/opensubdiv_throughput.png (bars for one batch size, lines for several; the
+   series named as in benchmarks/README.md) and benchmarks/opensubdiv_accuracy.png, and
+   writes a markdown file of all tables (benchmarks/opensubdiv_results.md).
+
+Replot from the saved JSON without measuring: ``run_opensubdiv.py --replot``.
 """
 
 from __future__ import annotations
@@ -38,7 +42,6 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-import scipy.sparse  # noqa: E402
 
 import ccjax  # noqa: E402
 from ccjax._cli import builtin_cage  # noqa: E402
@@ -313,7 +316,7 @@ def throughput(key, title, cage, sizes, rounds, tmp, rng, report, results):
         osd_rate = Q / med["osd P+D1"]
         osd_rate0 = Q / med["osd P"]
         osd_new_pts = Q / (med["osd P+D1"] + med["osd points"])
-        res = dict(Q=Q, med=med, compile={k: compile_s[k] - med[k] for k in modes},
+        res = dict(Q=Q, med=med, rounds=rounds, compile={k: compile_s[k] - med[k] for k in modes},
                    osd_setup=osd_info["setup_topology_s"], stencil_setup=t_stencil_setup)
         results.setdefault(key, []).append(res)
         for k in modes:
@@ -389,7 +392,58 @@ def accuracy(key, title, cage, n, tmp, rng, report, acc_data):
 
 # ------------------------------------------------------------------------------------ plots
 
-def plots(results, acc_data, titles):
+# the series of the throughput plot, in the words of benchmarks/README.md ("The engine"):
+# native = the C++ kernel through jax.ffi, xla = the pure-JAX kernel (README "Backends")
+SERIES = (
+    ("osd P+D1", "OpenSubdiv Far, single-threaded: P+D1", "k"),
+    ("osd P", "OpenSubdiv Far, single-threaded: P", "0.45"),
+    ("native f64 P+D1", "native Surface.evaluate, f64 P+D1", "tab:blue"),
+    ("native f64 P", "native Surface.evaluate, f64 P", "lightsteelblue"),
+    ("native f32 P+D1", "native Surface.evaluate, f32 P+D1", "tab:cyan"),
+    ("xla f64 P+D1", "xla Surface.evaluate, f64 P+D1", "tab:red"),
+    ("native jit traced X f64 P+D1", "native, jit with traced X, f64 P+D1", "tab:purple"),
+    ("xla jit traced X f64 P+D1", "xla, jit with traced X, f64 P+D1", "plum"),
+    ("native jit value_and_grad f64 P+D1", "native jit(value_and_grad) w.r.t. X, f64", "tab:brown"),
+    ("xla jit value_and_grad f64 P+D1", "xla jit(value_and_grad) w.r.t. X, f64", "burlywood"),
+    ("stencil P+D1", "stencils, new X (LimitStencils.apply), P+D1", "tab:green"),
+)
+
+SAVED = os.path.join(HERE, "opensubdiv_results.json")
+ACC_SERIES = (("ccjax", "b"), ("OpenSubdiv level 2", "tab:orange"),
+              ("OpenSubdiv level 4", "tab:green"), ("OpenSubdiv level 10", "k"))
+
+
+def save_results(path, results, acc_data, titles, header):
+    """The measurements behind the plots, as JSON (``--replot`` redraws from it)."""
+    def arr(a):  # 4 significant digits are plenty for a log-log scatter plot
+        return [None if not np.isfinite(x) else float(f"{x:.4g}") for x in np.asarray(a, float)]
+
+    acc = {k: {name: [arr(a) for a in d[name]] for name, _ in ACC_SERIES if name in d}
+           for k, d in acc_data.items()}
+    with open(path, "w") as fh:
+        fh.write("{\n" + ",\n".join(f"{json.dumps(k)}: {json.dumps(v)}" for k, v in (
+            ("header", header), ("titles", titles), ("throughput", results),
+            ("accuracy_note", "per cage and evaluator: [parametric distance to the EV (null: "
+                              "random point), position error / bbox diag, first-derivative "
+                              "error, relative]"),
+            ("accuracy", acc))) + "\n}\n")
+
+
+def load_results(path):
+    with open(path) as fh:
+        d = json.load(fh)
+    acc = {k: {name: tuple(np.array([np.nan if x is None else x for x in a]) for a in v)
+               for name, v in dd.items()} for k, dd in d["accuracy"].items()}
+    return d["throughput"], acc, d["titles"], d["header"]
+
+
+def _wrap(text, fig):
+    import textwrap
+
+    return textwrap.fill(text, int(fig.get_figwidth() * 17))
+
+
+def plots(results, acc_data, titles, header=""):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -397,51 +451,96 @@ def plots(results, acc_data, titles):
 
     if results:
         keys = list(results)
-        fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 4), squeeze=False)
-        for ax, key in zip(axes[0], keys):
-            rs = results[key]
-            Qs = [r["Q"] for r in rs]
-            for k, style in (("osd P+D1", "k-o"), ("osd P", "k--o"), ("native f64 P+D1", "b-s"),
-                             ("native f32 P+D1", "c-^"), ("native jit traced X f64 P+D1", "b:s"),
-                             ("xla f64 P+D1", "r-v"), ("xla jit traced X f64 P+D1", "r:v"),
-                             ("native jit value_and_grad f64 P+D1", "m-x"),
-                             ("xla jit value_and_grad f64 P+D1", "m:x"), ("stencil P+D1", "g-d")):
-                if k not in rs[0]["med"]:
-                    continue
-                ax.plot(Qs, [r["Q"] / r["med"][k] for r in rs], style,
-                        label=k.replace("osd", "OpenSubdiv").replace("native", "ccjax native")
-                        .replace("xla", "ccjax xla").replace("stencil", "ccjax stencils (new X)"))
-            ax.set_xscale("log")
-            ax.set_yscale("log")
-            ax.set_xlabel("queries per batch")
-            ax.set_ylabel("points / s")
-            ax.set_title(titles[key], fontsize=9)
-            ax.grid(True, which="both", alpha=0.3)
-        axes[0][0].legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(os.path.join(HERE, "opensubdiv_throughput.png"), dpi=110)
-    if acc_data:
-        keys = list(acc_data)
-        fig, axes = plt.subplots(2, len(keys), figsize=(5 * len(keys), 7), squeeze=False)
-        for col, key in enumerate(keys):
-            for row, (what, idx) in enumerate((("position error / bbox diag", 1),
-                                               ("first-derivative error, relative", 2))):
-                ax = axes[row][col]
-                for name, style in (("ccjax", "b"), ("OpenSubdiv level 2", "tab:orange"),
-                                    ("OpenSubdiv level 4", "tab:green"), ("OpenSubdiv level 10", "k")):
-                    dist, *errs = acc_data[key][name]
-                    err = errs[idx - 1]
-                    m = np.isfinite(dist)
-                    ax.scatter(dist[m], np.maximum(err[m], 1e-18), s=4, color=style, label=name, alpha=0.6)
+        one_size = all(len(results[k]) == 1 for k in keys)
+        if one_size:
+            # one batch size: bars of the rate, with the ratio to OpenSubdiv in the same run
+            fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys) + 2.6, 5.2),
+                                     sharey=True, squeeze=False)
+            for ax, key in zip(axes[0], keys):
+                r = results[key][0]
+                Q, med = r["Q"], r["med"]
+                rows = [(label, c, Q / med[k] / 1e6, k) for k, label, c in SERIES if k in med]
+                y = np.arange(len(rows))[::-1]
+                ax.barh(y, [x[2] for x in rows], color=[x[1] for x in rows])
+                ref = {"P": Q / med["osd P"] / 1e6, "P+D1": Q / med["osd P+D1"] / 1e6}
+                xmax = max(x[2] for x in rows)
+                for yy, (label, c, rate, k) in zip(y, rows):
+                    if k.startswith("osd"):
+                        txt = f"{rate:.2f}"
+                    elif k.startswith("stencil"):
+                        new_x = Q / (med["osd P+D1"] + med["osd points"]) / 1e6
+                        txt = f"{rate:.2f} ({rate / new_x:.2f}x OpenSubdiv new X)"
+                    elif "jit" in k:  # as in the README: against the concrete call
+                        conc = med[k.split()[0] + " f64 P+D1"]
+                        txt = f"{rate:.2f} (time {med[k] / conc:.2f}x the concrete call's)"
+                    else:
+                        txt = f"{rate:.2f} ({rate / ref['P' if k.endswith(' P') else 'P+D1']:.2f}x)"
+                    ax.text(rate + 0.01 * xmax, yy, txt, va="center", fontsize=7)
+                ax.set_yticks(y, [x[0] for x in rows], fontsize=8)
+                ax.set_xlim(0, 1.45 * xmax)
+                ax.set_xlabel(f"million points / s ({Q:,} random queries, median of "
+                              f"{r.get('rounds', '?')} rounds)", fontsize=8)
+                ax.set_title(titles[key], fontsize=9)
+                ax.grid(True, axis="x", alpha=0.3)
+            fig.suptitle("Throughput vs OpenSubdiv (in brackets: ccjax / OpenSubdiv, same queries, "
+                         "same run)\nP = positions, D1 = first derivatives; native = C++ kernel "
+                         "through jax.ffi, xla = pure-JAX kernel", fontsize=9)
+            if header:
+                fig.text(0.5, 0.005, _wrap(header, fig), ha="center", fontsize=7, color="0.35")
+            fig.tight_layout(rect=(0, 0.05, 1, 0.93))
+        else:
+            fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 4.4), squeeze=False)
+            for ax, key in zip(axes[0], keys):
+                rs = results[key]
+                Qs = [r["Q"] for r in rs]
+                for k, label, c in SERIES:
+                    if k not in rs[0]["med"]:
+                        continue
+                    ls = "--" if k.startswith("osd") and k.endswith(" P") else "-"
+                    ax.plot(Qs, [r["Q"] / r["med"][k] / 1e6 for r in rs], ls, marker="o",
+                            color=c, label=label)
                 ax.set_xscale("log")
                 ax.set_yscale("log")
-                ax.set_xlabel("parametric distance to the extraordinary vertex")
-                ax.set_ylabel(what)
+                ax.set_xlabel("queries per batch")
+                ax.set_ylabel("million points / s")
                 ax.set_title(titles[key], fontsize=9)
                 ax.grid(True, which="both", alpha=0.3)
+            axes[0][0].legend(fontsize=6)
+            if header:
+                fig.text(0.5, 0.005, _wrap(header, fig), ha="center", fontsize=7, color="0.35")
+            fig.tight_layout(rect=(0, 0.03, 1, 1))
+        fig.savefig(os.path.join(HERE, "opensubdiv_throughput.png"), dpi=100)
+        plt.close(fig)
+    if acc_data:
+        keys = list(acc_data)
+        fig, axes = plt.subplots(2, len(keys), figsize=(4.6 * len(keys), 7.4), squeeze=False)
+        for col, key in enumerate(keys):
+            for row, (what, idx) in enumerate((
+                    ("position error / bounding-box diagonal", 1),
+                    ("first-derivative error, relative:\nmax |D - D_ref| / max |D_ref|", 2))):
+                ax = axes[row][col]
+                for name, style in ACC_SERIES:
+                    dist, *errs = acc_data[key][name]
+                    err = np.asarray(errs[idx - 1], float)
+                    dist = np.asarray(dist, float)
+                    m = np.isfinite(dist) & np.isfinite(err)
+                    ax.scatter(dist[m], np.maximum(err[m], 1e-18), s=4, color=style, label=name,
+                               alpha=0.6)
+                ax.set_xscale("log")
+                ax.set_yscale("log")
+                ax.set_xlabel("parametric distance to the extraordinary vertex", fontsize=9)
+                ax.set_ylabel(what, fontsize=9)
+                ax.set_title(titles[key], fontsize=9)
+                ax.grid(True, which="major", alpha=0.3)
         axes[0][0].legend(fontsize=7, markerscale=3)
-        fig.tight_layout()
-        fig.savefig(os.path.join(HERE, "opensubdiv_accuracy.png"), dpi=110)
+        fig.suptitle("Error against the converged limit (benchmarks/converged_limit.py)\n"
+                     "points near extraordinary vertices; errors below 1e-18 drawn at 1e-18",
+                     fontsize=9)
+        if header:
+            fig.text(0.5, 0.005, _wrap(header, fig), ha="center", fontsize=7, color="0.35")
+        fig.tight_layout(rect=(0, 0.04, 1, 0.95))
+        fig.savefig(os.path.join(HERE, "opensubdiv_accuracy.png"), dpi=90)
+        plt.close(fig)
 
 
 def main():
@@ -453,7 +552,15 @@ def main():
     ap.add_argument("--no-throughput", action="store_true")
     ap.add_argument("--no-traps", action="store_true")
     ap.add_argument("--out", default=os.path.join(HERE, "opensubdiv_results.md"))
+    ap.add_argument("--json", default=SAVED, help="where the measurements are saved")
+    ap.add_argument("--replot", action="store_true",
+                    help="redraw the two figures from the saved JSON, measure nothing")
     args = ap.parse_args()
+    if args.replot:
+        results, acc_data, titles, header = load_results(args.json)
+        plots(results, acc_data, titles, header)
+        print(f"replotted from {args.json}")
+        return
     if not os.path.exists(HARNESS):
         sys.exit(f"{HARNESS} is missing: run  sh benchmarks/opensubdiv/build.sh")
     lines = []
@@ -462,7 +569,8 @@ def main():
         print(text, flush=True)
         lines.append(text)
 
-    report(f"Machine: {machine()}, OpenSubdiv 3.5.0 (Debian libosd-dev)\n")
+    where = f"{machine()}, OpenSubdiv 3.5.0 (Debian libosd-dev)"
+    report(f"Machine: {where}\n")
     report(f"Command: `{' '.join(['python'] + sys.argv)}`\n")
     rng = np.random.default_rng(0)
     cages = load_cages(args.cages)
@@ -480,7 +588,10 @@ def main():
             report("## Accuracy vs the converged limit (max over the points)\n")
             for key, (title, cage) in cages.items():
                 accuracy(key, title, cage, args.accuracy, tmp, rng, report, acc_data)
-    plots(results, acc_data, titles)
+    header = (f"{where}; {time.strftime('%Y-%m-%d')}; "
+              f"python benchmarks/run_opensubdiv.py {' '.join(sys.argv[1:])}")
+    save_results(args.json, results, acc_data, titles, header)
+    plots(results, acc_data, titles, header)
     with open(args.out, "w") as fh:
         fh.write("\n".join(lines) + "\n")
     print(f"wrote {args.out}")
