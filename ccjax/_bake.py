@@ -390,7 +390,7 @@ def colour_scale(displacement, size=None, vmax=None) -> float:
 
 def _key_strip(width, gap, scale_px):
     """Three ramps (R = t, G = b, B = n) from -vmax (left) to +vmax (right), grey elsewhere."""
-    h = max(4, 2 * scale_px)
+    h = max(6, 2 * scale_px)
     ramp = np.round(255 * np.linspace(0.0, 1.0, width - 2 * gap)).astype(np.uint8)
     out = np.full((3 * (h + gap) + gap, width, 3), 32, np.uint8)
     for c in range(3):
