@@ -239,9 +239,11 @@ class Surface:
     @property
     def _data(self):
         """The per-query eigen layout (``_evaluate.SurfaceData``) that the ring integrator
-        (``_integrals``) uses; built on first use. Call it outside jit first."""
+        (``_integrals``) uses; built on first use, eagerly even when that use is inside a
+        jit (``jax.ensure_compile_time_eval``: the layout is data, never a tracer)."""
         if self._legacy is None:
-            self._legacy = _device(surface_data(self.plan))
+            with jax.ensure_compile_time_eval():
+                self._legacy = _device(surface_data(self.plan))
         return self._legacy
 
     @property

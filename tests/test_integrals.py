@@ -368,3 +368,12 @@ def test_divergence_criteria():
     _, rings = I.integrals(s, quantities=("willmore",), order=4, depth=30, return_rings=True)
     w = np.asarray(rings)[:, 0]
     assert 0.1 < w[20] / w[19] < rates(_tables.interior_table(3))["willmore"] * 1.1
+
+
+def test_inside_jit_on_a_fresh_surface():
+    # the ring integrator's layout is built on first use: that use may be inside a user's jit
+    c = cages.jittered(cages.cube(), scale=0.05, seed=1)
+    fresh = ccjax.Surface(ccjax.Cage(c.vertices, c.faces))
+    X = jnp.asarray(fresh.cage.vertices, jnp.float64)
+    a = jax.jit(lambda X: I.integrals(fresh, X, ("area",), order=4)["area"])(X)
+    assert abs(float(a) - float(I.surface_area(surface("cube"), X, order=4))) < 1e-12 * float(a)
