@@ -57,7 +57,17 @@ def surface_quads(surface, X, n=6):
     return q.reshape(-1, 4, 3)
 
 
-def draw_surface(ax, surface, X, title, cage=True, n=6):
+def bounds(surface, Xs, n=6):
+    """(centre, half-width) of a cube holding the limit surfaces and cages of every X in Xs."""
+    pts = np.concatenate([np.concatenate([surface_quads(surface, X, n).reshape(-1, 3),
+                                          np.asarray(X)]) for X in Xs])
+    lo, hi = pts.min(0), pts.max(0)
+    return (lo + hi) / 2, 0.52 * (hi - lo).max()
+
+
+def draw_surface(ax, surface, X, title, cage=True, n=6, box=None):
+    """Shaded limit surface (shading = lighting only) and its cage; ``box``: (centre,
+    half-width) of the axes cube, shared by panels that must be compared."""
     quads = surface_quads(surface, X, n)
     nrm = np.cross(quads[:, 2] - quads[:, 0], quads[:, 3] - quads[:, 1])
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
@@ -71,28 +81,39 @@ def draw_surface(ax, surface, X, title, cage=True, n=6):
         for f in surface.cage.faces:
             loop = Xn[np.r_[f, f[:1]]]
             ax.plot(loop[:, 0], loop[:, 1], loop[:, 2], color="0.3", lw=0.5)
-    lo, hi = quads.reshape(-1, 3).min(0), quads.reshape(-1, 3).max(0)
-    c, r = (lo + hi) / 2, (hi - lo).max() / 2
+    c, r = box if box is not None else bounds(surface, [X], n)
     ax.set_xlim(c[0] - r, c[0] + r)
     ax.set_ylim(c[1] - r, c[1] + r)
     ax.set_zlim(c[2] - r, c[2] + r)
     ax.set_box_aspect((1, 1, 1))
-    ax.set_title(title, fontsize=9)
-    ax.set_axis_off()
+    ax.set_title(title, fontsize=10, pad=0)
+    for name, axis in (("x", ax.xaxis), ("y", ax.yaxis), ("z", ax.zaxis)):
+        axis.set_pane_color((1, 1, 1, 0))
+        axis.set_tick_params(labelsize=7, pad=0)
+        axis.label.set_size(8)
+    ax.set_xlabel("x", labelpad=-4)
+    ax.set_ylabel("y", labelpad=-4)
+    ax.set_zlabel("z", labelpad=-4)
 
 
-def before_after(path, surface, X0, X1, titles):
-    fig = plt.figure(figsize=(9, 4.5))
+def before_after(path, surface, X0, X1, titles, note="model units"):
+    """Start and result side by side, on the same axes (same limits, same view)."""
+    box = bounds(surface, [X0, X1])
+    fig = plt.figure(figsize=(9, 4.8))
     for i, (X, t) in enumerate(((X0, titles[0]), (X1, titles[1]))):
         ax = fig.add_subplot(1, 2, i + 1, projection="3d")
         ax.view_init(elev=22, azim=-60)
-        draw_surface(ax, surface, X, t)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+        draw_surface(ax, surface, X, t, box=box)
+    fig.subplots_adjust(left=0.0, right=0.97, bottom=0.06, top=0.9, wspace=0.08)
+    fig.text(0.5, 0.015, f"limit surface (shaded) and control cage (lines); same axes in both "
+             f"panels, {note}", ha="center", fontsize=8, color="0.3")
+    fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
 def curve(path, xs, ys, ylabel, title, logy=False, extra=None):
+    from matplotlib.ticker import LogLocator, ScalarFormatter
+
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
     ax.plot(xs, ys, "o-", ms=3)
     if extra is not None:
@@ -100,10 +121,16 @@ def curve(path, xs, ys, ylabel, title, logy=False, extra=None):
         ax.legend()
     if logy:
         ax.set_yscale("log")
+        if max(ys) / min(ys) < 20:  # under ~a decade: label the minor ticks in plain numbers
+            ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 3.0, 4.0, 5.0, 7.0)))
+            fmt = ScalarFormatter()
+            fmt.set_scientific(False)
+            ax.yaxis.set_major_formatter(fmt)
+            ax.yaxis.set_minor_formatter(plt.NullFormatter())
     ax.set_xlabel("BFGS iteration")
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=10)
-    ax.grid(alpha=0.3)
+    ax.grid(alpha=0.3, which="both" if logy else "major")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     plt.close(fig)

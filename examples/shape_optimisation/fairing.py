@@ -84,12 +84,17 @@ def main(argv=None):
           f"{len(free)} free control points, {len(rim)} fixed boundary control points")
     assert np.array_equal(np.asarray(X1)[rim], np.asarray(X0)[rim])
     ks = [k for k, _, _ in hist]
+    label = {"thin_plate": "thin-plate energy\n"
+                           r"$\int |X_{uu}|^2 + 2|X_{uv}|^2 + |X_{vv}|^2\,du\,dv$ (model units$^2$)",
+             "willmore": "Willmore energy\n" r"$\int H^2\,dA$ (dimensionless)"}[energy]
+    name = energy.replace("_", "-")
     common.curve(os.path.join(args.out, "fairing_energy.png"), ks, [v for _, v, _ in hist],
-                 f"{energy.replace('_', ' ')} energy", "Fairing with a fixed B-spline boundary",
+                 label, f"Fairing with a fixed B-spline boundary ({len(free)} free control points)",
                  logy=True)
     common.before_after(os.path.join(args.out, "fairing_surface.png"), surface, X0, X1,
-                        (f"start: {energy} {hist[0][1]:.4f}",
-                         f"after {ks[-1]} iterations: {hist[-1][1]:.4f}"))
+                        (f"start: {name} energy {hist[0][1]:.4f}",
+                         f"after {ks[-1]} BFGS iterations: {hist[-1][1]:.4f}"),
+                        note="model units (open box 1 x 1, rim fixed)")
     return hist
 
 

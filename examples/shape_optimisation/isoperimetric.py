@@ -75,14 +75,17 @@ def main(argv=None):
 
     ks = [k for k, _, _ in hist]
     common.curve(os.path.join(args.out, "isoperimetric_ratio.png"), ks, ratio,
-                 "36 pi V^2 / A^3", "Isoperimetric ratio of the limit surface", extra=(1.0, "sphere"))
+                 r"isoperimetric ratio $36\pi V^2 / A^3$ (1 = sphere)",
+                 "Isoperimetric ratio of the limit surface", extra=(1.0, "sphere"))
     common.curve(os.path.join(args.out, "isoperimetric_energy.png"), ks,
                  [v - (36 * np.pi) ** (1 / 3) for _, v, _ in hist],
-                 "A / V^(2/3) - (36 pi)^(1/3)", "Area at fixed volume (excess over a sphere)",
-                 logy=True)
+                 r"$A / V^{2/3} - (36\pi)^{1/3}$ (dimensionless)",
+                 "Area at fixed volume (excess over a sphere)", logy=True)
     common.before_after(os.path.join(args.out, "isoperimetric_surface.png"), surface, X0, X1,
-                        (f"start: ratio {ratio[0]:.4f}", f"after {ks[-1]} iterations: ratio "
-                                                        f"{ratio[-1]:.6f}"))
+                        (f"start: ratio {ratio[0]:.4f}",
+                         f"after {ks[-1]} BFGS iterations: ratio {ratio[-1]:.6f}"),
+                        note=f"model units (2 x 1 x 0.6 box; result scaled back to the start's "
+                             f"volume {float(V0):.3f})")
     return ratio
 
 
