@@ -3,8 +3,11 @@
 An open, bumpy 7 x 7 quad sheet with two holes and three notches cut out, so that its
 boundary has extraordinary vertices of valence 2 (convex corners) and 4 (concave
 corners, hole corners) all around, plus one pentagon on the boundary (an n-gon: an
-interior EV of valence 5 at its centre). Panels: the cage, its limit surface, and hairs grown at 20 x 20 and 70 x 70
-jittered stratified (u, v) per ptex face as short segments along the normal.
+interior EV of valence 5 at its centre). Panels: the cage, hairs at area-uniform roots
+(``surface.scatter(count=N)``: density uniform on the surface, whatever the size of a
+face) drawn as short segments along the normal, for two counts, and the hair density of
+every ptex face (hairs per unit area) for those roots against a fixed n x n per face
+(``surface.scatter(per_face=n)``), which crowds small faces.
 
 The hair roots are checked to lie on the limit surface: their closest points found
 by ``ccjax._project.project`` from a KD-tree start (not from the roots' own (u, v))
@@ -31,7 +34,7 @@ from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection  # noq
 
 import ccjax  # noqa: E402
 from ccjax._project import project  # noqa: E402
-from ccjax._scatter import stratified_samples  # noqa: E402
+from ccjax._scatter import face_areas  # noqa: E402
 from ccjax._tessellate import tessellate  # noqa: E402
 
 
@@ -69,6 +72,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-o", "--output", default="examples/hair/hair.png")
     ap.add_argument("--length", type=float, default=0.035, help="hair length")
+    ap.add_argument("--counts", type=int, nargs=2, default=(15_000, 60_000),
+                    help="hairs in the two hair panels (area-uniform roots)")
     args = ap.parse_args(argv)
 
     cage = open_cage()
@@ -82,26 +87,30 @@ def main(argv=None):
           f"interior EVs {int(np.sum(kind == 3))}")
 
     mesh = tessellate(surface, 8)
+    area = face_areas(surface)
     hairs = {}
-    for n in (20, 70):
+    for n in args.counts:
         t0 = time.perf_counter()
-        s = stratified_samples(surface, n, seed=n)
+        s = surface.scatter(count=n, seed=n)
         dt = time.perf_counter() - t0
         t0 = time.perf_counter()
         pr = project(surface, s.position)
         dtp = time.perf_counter() - t0
-        print(f"{n} x {n} per face: {len(s)} hairs in {dt:.2f} s; roots projected in {dtp:.2f} s, "
+        print(f"{n} area-uniform hairs in {dt:.2f} s; roots projected in {dtp:.2f} s, "
               f"max distance to the limit surface {pr.distance.max():.2e}, "
               f"all converged: {bool(np.all(pr.converged))}")
         assert pr.distance.max() < 1e-12, "hair roots must lie on the limit surface"
         hairs[n] = s
+    per_face = 20
+    strat = surface.scatter(per_face=per_face, seed=per_face)
 
-    fig = plt.figure(figsize=(16, 4.6), dpi=130)
+    fig = plt.figure(figsize=(15, 4.2), dpi=100)
+    gs = fig.add_gridspec(1, 3, left=0.0, right=0.75, top=0.9, bottom=0.05, wspace=0.02)
     view = dict(elev=38, azim=-62)
     lim = (-1.05, 1.05)
 
     def panel(k, title):
-        ax = fig.add_subplot(1, 4, k, projection="3d")
+        ax = fig.add_subplot(gs[0, k], projection="3d")
         ax.view_init(**view)
         ax.set_xlim(*lim)
         ax.set_ylim(*lim)
@@ -111,7 +120,8 @@ def main(argv=None):
         ax.set_title(title, fontsize=10)
         return ax
 
-    ax = panel(1, "cage (boundary EVs: red)")
+    ax = panel(0, f"cage, 2 x 2 model units ({cage.num_faces} faces;\n"
+                  f"red: the {len(bev)} boundary extraordinary vertices)")
     polys = [cage.vertices[f] for f in cage.faces]
     ax.add_collection3d(Poly3DCollection(polys, facecolor=(0.8, 0.85, 0.95, 0.4),
                                          edgecolor="k", linewidth=0.6))
@@ -126,16 +136,37 @@ def main(argv=None):
         col = np.stack([0.55 * shade, 0.7 * shade, 0.9 * shade, np.full(shade.size, alpha)], 1)
         ax.add_collection3d(Poly3DCollection(tri, facecolors=col, linewidth=0))
 
-    ax = panel(2, "exact limit surface")
-    shaded(ax)
-    for n, k in ((20, 3), (70, 4)):
+    total = float(area.sum())
+    for k, n in enumerate(args.counts):
         s = hairs[n]
-        ax = panel(k, f"{n} x {n} hairs per face ({len(s)})")
+        ax = panel(1 + k, f"{n:,} hairs on the exact limit surface\n"
+                          f"(area-uniform roots, {n / total:,.0f} per unit area)")
         shaded(ax, 0.9)
         seg = np.stack([s.position, s.position + args.length * s.normal], 1)
         ax.add_collection3d(Line3DCollection(seg, colors=(0.25, 0.12, 0.02, 0.8),
-                                             linewidths=0.35 if n == 20 else 0.12))
-    fig.tight_layout()
+                                             linewidths=0.3 if k == 0 else 0.12))
+    # density per ptex face: hairs / area, for the area-uniform roots and a fixed n x n per face
+    ax = fig.add_axes((0.8, 0.14, 0.185, 0.74))
+    n0 = args.counts[0]
+    cnt = np.bincount(hairs[n0].face, minlength=surface.num_ptex)
+    cst = np.bincount(strat.face, minlength=surface.num_ptex)
+    ax.scatter(area, cst / area, s=9, color="0.55", marker="s",
+               label=f"{per_face} x {per_face} per ptex face ({len(strat):,})")
+    ax.scatter(area, cnt / area, s=9, color=(0.45, 0.22, 0.04),
+               label=f"area-uniform ({n0:,}, as drawn)")
+    ax.axhline(n0 / total, color="k", lw=0.8, ls="--", label="uniform density N / area")
+    ax.set_yscale("log")
+    fmt = matplotlib.ticker.ScalarFormatter()
+    fmt.set_scientific(False)
+    ax.yaxis.set_major_locator(matplotlib.ticker.FixedLocator(
+        [1000, 2000, 3000, 5000, 10_000, 20_000, 30_000, 50_000, 100_000]))
+    ax.yaxis.set_major_formatter(fmt)
+    ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    ax.set_xlabel("ptex face area (model units$^2$)")
+    ax.set_ylabel("hairs per unit area (model units$^{-2}$)")
+    ax.set_title(f"hair density of each of the {surface.num_ptex} ptex faces", fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, loc="upper right")
     fig.savefig(args.output)
     print(f"written {args.output}")
 
