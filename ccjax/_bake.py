@@ -201,6 +201,8 @@ def bake_displacement(base, detail, res: int, levels=None, control_points=None,
     from ._surface import Surface
 
     res = _check_res(res)
+    if getattr(base, "has_holes", False):
+        base._refuse_holes("bake_displacement")
     dsurf = detail if isinstance(detail, Surface) else None
     dcage = detail.cage if dsurf is not None else detail
     if not isinstance(dcage, Cage):
@@ -311,6 +313,8 @@ def bake_to_mesh(base, mesh, res: int, max_distance=None, control_points=None) -
     import trimesh
 
     res = _check_res(res)
+    if getattr(base, "has_holes", False):
+        base._refuse_holes("bake_to_mesh")
     if not isinstance(mesh, trimesh.Trimesh):
         raise ValueError(f"mesh must be a trimesh.Trimesh, got {type(mesh).__name__}")
     if len(mesh.faces) == 0:

@@ -48,13 +48,15 @@ def _plain(x):
     return repr(float(x)) if np.isfinite(x) else str(float(x))
 
 
-def check_queries(face, u, v, num_ptex: int, strict: bool = True):
+def check_queries(face, u, v, num_ptex: int, strict: bool = True, holes=None):
     """Concrete ptex queries checked in the caller's own dtype, before any narrowing cast:
     (face int64, u float64, v float64) NumPy arrays, or ValueError naming the first bad query
     (its index in the batch) and how many are bad.
 
     face: integers (any integer dtype, or floats with integral values); bool, complex,
-    string and object arrays are refused. u, v: real numbers, finite, in [0, 1] (strict)."""
+    string and object arrays are refused. u, v: real numbers, finite, in [0, 1] (strict).
+    holes: optional (num_ptex,) cage face id of every ptex face that is a hole (-1 where it
+    is part of the surface): queries there are refused."""
     fn, un, vn = np.asarray(face), np.asarray(u), np.asarray(v)
     if fn.ndim != 1 or un.shape != fn.shape or vn.shape != fn.shape:
         raise ValueError(f"face, u and v must be 1-D arrays of one length, got shapes "
@@ -71,6 +73,12 @@ def check_queries(face, u, v, num_ptex: int, strict: bool = True):
     if bad.size:
         raise ValueError(f"query {bad[0]}: face id {_plain(fn[bad[0]])} is out of range "
                          f"0..{num_ptex - 1} ({bad.size} such queries)")
+    if holes is not None:
+        bad = np.flatnonzero(holes[fn.astype(np.int64)] >= 0)
+        if bad.size:
+            f = int(fn[bad[0]])
+            raise ValueError(f"query {bad[0]}: ptex face {f} is a hole (cage face "
+                             f"{holes[f]}: not part of the surface) ({bad.size} such queries)")
     out = []
     for name, a in (("u", un), ("v", vn)):
         if a.dtype == bool or not (np.issubdtype(a.dtype, np.floating)

@@ -476,6 +476,7 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
 
     if not isinstance(surface, Surface):
         raise TypeError(f"fit expects a ccjax.Surface, got {type(surface).__name__}")
+    surface._refuse_holes("fit")
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if solver not in SOLVERS:

@@ -218,7 +218,7 @@ def divergent_faces(surface, quantity):
         if c in bad_cfg:
             kind, N, _ = plan.config_keys[c]
             p = int(leaf_ptex[leaf])
-            if (p, kind, N) not in seen:
+            if (p, kind, N) not in seen and not surface.hole_ptex[p]:
                 seen.add((p, kind, N))
                 out.append((p, kind, N))
     return out
@@ -233,7 +233,7 @@ def _leaf_ptex_host(plan):
 
 
 def _is_closed(surface) -> bool:
-    return len(surface.topology.boundary_loops) == 0
+    return len(surface.topology.boundary_loops) == 0 and not surface.has_holes
 
 
 # ----------------------------------------------------------------------------------------------
@@ -417,7 +417,15 @@ def _engine(surface, X, ref, *, order, depth, nd, integrand, with_rings):
     return out
 
 
-def _reduce(parts, per_face, num_ptex, ncomp, dtype):
+def _reduce(parts, per_face, num_ptex, ncomp, dtype, holes=None):
+    """Sum the contributions (per ptex face with ``per_face``); ``holes``: (P,) bool of the
+    ptex faces that are not part of the surface, whose contributions are dropped (0)."""
+    if holes is not None and np.any(holes):
+        keep = jnp.asarray(~np.asarray(holes), dtype)
+        parts = dict(parts)
+        for k in ("reg", "eig"):
+            if k in parts:
+                parts[k] = parts[k] * keep[parts[k + "_ptex"]][:, None]
     if per_face:
         tot = jnp.zeros((num_ptex, ncomp), dtype)
         if "reg" in parts:
@@ -438,7 +446,7 @@ def _integrals_jit(surface, X, ref, *, names, order, depth, per_face, with_rings
     parts = _engine(surface, X, ref, order=order, depth=depth, nd=nd,
                     integrand=lambda v: _integrand_builtin(v, ref, names), with_rings=with_rings)
     sizes = [int(np.prod(QUANTITIES[q][0], dtype=int)) for q in names]
-    tot = _reduce(parts, per_face, surface.num_ptex, sum(sizes), X.dtype)
+    tot = _reduce(parts, per_face, surface.num_ptex, sum(sizes), X.dtype, surface.hole_ptex)
     lead = tot.shape[:-1]
     out = {}
     i = 0
@@ -469,7 +477,7 @@ def _integrate_jit(surface, X, *, fn, derivatives, order, depth, per_face):
     parts = _engine(surface, X, None, order=order, depth=depth, nd=nd,
                     integrand=lambda v: _integrand_custom(v, fn, derivatives), with_rings=False)
     ncomp = parts["reg"].shape[-1] if "reg" in parts else parts["eig"].shape[-1]
-    return _reduce(parts, per_face, surface.num_ptex, ncomp, X.dtype)
+    return _reduce(parts, per_face, surface.num_ptex, ncomp, X.dtype, surface.hole_ptex)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -497,6 +505,11 @@ def _check_names(quantities):
 def _reference(surface, X, reference, names):
     solid = [q for q in names if q in _SOLID]
     if reference is None:
+        if solid and not _is_closed(surface) and not surface.topology.boundary_loops:
+            raise IntegralError(
+                f"{solid[0]} of a surface with holes ({int(surface.hole_ptex.sum())} ptex faces "
+                f"are holes) needs a reference point: pass reference=(x, y, z) for the signed "
+                f"volume of the cone from that point over the surface (the 'cap' volume)")
         if solid and not _is_closed(surface):
             loops = surface.topology.boundary_loops
             raise IntegralError(
@@ -606,7 +619,7 @@ def quadrature_points(surface, order=None, depth=None):
     sum_i weight_i f(face_i, u_i, v_i) is the rule that ``integrals`` applies to an
     integrand f defined per ptex face against du dv (so the area is
     sum w |Xu x Xv|). Host-side; use it with ``Surface.evaluate`` or
-    ``Surface.limit_stencils``.
+    ``Surface.limit_stencils``. Holes are left out.
     """
     order = _check_order(order)
     depth = default_depth(surface, ("area",)) if depth is None else _check_depth(depth)
@@ -615,6 +628,8 @@ def quadrature_points(surface, order=None, depth=None):
     leaf_ptex = _leaf_ptex_host(plan)
     faces, us, ws = [], [], []
     for leaf in range(len(plan.leaves)):
+        if surface.hole_ptex[leaf_ptex[leaf]]:
+            continue  # not part of the surface
         A = plan.leaf_A[leaf]
         b = plan.leaf_b[leaf]
         Ainv = np.linalg.inv(A)

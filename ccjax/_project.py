@@ -166,6 +166,7 @@ def project(surface, points, control_points=None, *, init=None, samples_per_face
     is below ``tol`` (in (u, v)) or after ``max_iterations``. Runs in the dtype
     of the control points. Never flips jax_enable_x64.
     """
+    surface._refuse_holes("project")
     X = surface._check_control_points(control_points)
     pts = check_points(points)
     # Solve the problem divided by a power of two near the cage's largest coordinate (exact

@@ -196,8 +196,9 @@ def _check_int(name, value, minimum):
 
 def _check_faces(surface, faces):
     P = surface.num_ptex
+    holes = surface.hole_ptex
     if faces is None:
-        return np.arange(P, dtype=np.int32)
+        return np.flatnonzero(~holes).astype(np.int32)
     faces = np.asarray(faces).reshape(-1)
     if faces.size == 0:
         raise ValueError("faces is empty: no ptex faces to scatter on")
@@ -206,12 +207,17 @@ def _check_faces(surface, faces):
     bad = np.flatnonzero((faces < 0) | (faces >= P))
     if bad.size:
         raise ValueError(f"faces[{bad[0]}] = {faces[bad[0]]} is out of range 0..{P - 1}")
+    bad = np.flatnonzero(holes[faces])
+    if bad.size:
+        raise ValueError(f"faces[{bad[0]}] = {faces[bad[0]]} is a hole (not part of the "
+                         "surface)")
     return faces.astype(np.int32)
 
 
 def stratified_samples(surface, n: int, seed: int = 0, control_points=None, faces=None,
                        jitter: bool = True) -> Samples:
-    """n x n jittered stratified samples on every ptex face (or on ``faces``).
+    """n x n jittered stratified samples on every ptex face (or on ``faces``), holes left
+    out (``faces`` must not name them).
 
     Stratum (i, j) of face p gets u = (i + xi) / n, v = (j + eta) / n, xi and eta
     uniform in [0, 1) from ``numpy.random.default_rng(seed)`` (jitter=False: the
@@ -325,6 +331,7 @@ def _cells(surface, X, order=GL_ORDER, levels=RING_LEVELS):
     J = _jacobian(vals).reshape(-1, k)
     ww = np.outer(w, w).reshape(-1)
     area = (J[:, :ng] @ ww) * size * size
+    area = np.where(surface.hole_ptex[face], 0.0, area)  # holes are not part of the surface
     bound = 1.25 * J.max(axis=1) + 1e-300
     if tail.size:
         # innermost square: the geometric tail of the ring areas, ratio of the last two levels
@@ -336,7 +343,8 @@ def _cells(surface, X, order=GL_ORDER, levels=RING_LEVELS):
 
 
 def face_areas(surface, control_points=None, order: int = GL_ORDER) -> np.ndarray:
-    """(P,) area of every ptex face of the limit surface (Gauss-Legendre per cell, see module)."""
+    """(P,) area of every ptex face of the limit surface (Gauss-Legendre per cell, see
+    module); 0 for holes."""
     X = surface._check_control_points(control_points)
     c = _cells(surface, X, order)
     return np.bincount(c.face, weights=c.area, minlength=surface.num_ptex)

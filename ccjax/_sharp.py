@@ -235,36 +235,39 @@ def unevaluated_tags(cage: Cage, topo: Topology):
     if v.size:
         out.append(("corners with positive sharpness", v.size,
                     f"vertex {v[0]}, sharpness {sharp.vertex[v[0]]:g}"))
-    if tags.holes.size:
-        out.append(("holes", tags.holes.size, f"face {tags.holes[0]}"))
     c = np.flatnonzero(rule_corners(topo, tags.boundary))
     if c.size:
         out.append(("boundary corners of one face under boundary rule edge_and_corner",
                     c.size, f"vertex {c[0]}"))
-    h = np.flatnonzero(rule_holes(topo, sharp, tags.boundary))
-    if h.size:
-        out.append(("faces at the boundary removed by boundary rule none", h.size,
-                    f"face {h[0]}"))
     return out
+
+
+def surface_holes(cage: Cage, topo: Topology) -> np.ndarray:
+    """(F,) bool: the faces that are not part of the limit surface: the cage's holes and
+    the faces the ``none`` boundary rule removes. Neither changes the rest of the surface
+    (OpenSubdiv refines and weighs every face alike, holes included), so ``Surface``
+    evaluates the other faces as without them and refuses queries on these."""
+    out = np.zeros(topo.num_faces, bool)
+    tags = cage.tags
+    if tags.empty:
+        return out
+    out[tags.holes] = True
+    return out | rule_holes(topo, level_sharpness(cage, topo), tags.boundary)
 
 
 def exact_levels(cage: Cage, topo: Topology):
     """The number of refinement levels after which the cage's tags no longer change the
     rules, or None when some never stop: with only finite (semi-sharp) sharpness, at most
     s < 10, ``refine(cage, ceil(s))`` leaves a cage whose Catmull-Clark limit surface is
-    this cage's tagged one, exactly (every later level uses the smooth rules). None for
-    infinitely sharp features, holes, ``edge_and_corner`` corners and faces removed by
-    ``none``; 0 when the tags change nothing."""
+    this cage's tagged one, exactly (every later level uses the smooth rules; holes and the
+    faces ``none`` removes are carried as holes). None for infinitely sharp features and
+    ``edge_and_corner`` corners; 0 when ``Surface`` evaluates the tags as they are."""
     if not unevaluated_tags(cage, topo):
         return 0
     tags = cage.tags
-    if tags.holes.size or tags.crease_method != "uniform":
-        return None
-    if np.any(rule_corners(topo, tags.boundary)):
+    if tags.crease_method != "uniform" or np.any(rule_corners(topo, tags.boundary)):
         return None
     sharp = level_sharpness(cage, topo)
-    if np.any(rule_holes(topo, sharp, tags.boundary)):
-        return None
     interior = topo.edge_corners[:, 1] >= 0
     s = np.concatenate([sharp.edge[interior], sharp.vertex[topo.vertex_kind != 0]])
     if s.size == 0 or not np.all(s < INFINITE_SHARPNESS):

@@ -130,10 +130,11 @@ class _Static:
     The host objects it carries (cage, topology, plan) are for host-side code only: inside a
     jitted function they may belong to another Surface of the same topology."""
 
-    def __init__(self, digest, backend, cage, topology, plan):
+    def __init__(self, digest, backend, cage, topology, plan, holes):
         self.key = (digest, backend)
         self.backend = backend
         self.cage, self.topology, self.plan = cage, topology, plan
+        self.holes = holes  # (P,) cage face of every ptex face that is a hole, else -1
 
     def __eq__(self, other):
         return isinstance(other, _Static) and self.key == other.key
@@ -142,12 +143,16 @@ class _Static:
         return hash(self.key)
 
 
-def topology_digest(cage: Cage) -> str:
-    """sha256 of the cage's connectivity (vertex count, face offsets, face vertices)."""
+def topology_digest(cage: Cage, holes=None) -> str:
+    """sha256 of the cage's connectivity (vertex count, face offsets, face vertices) and of
+    the faces that are holes (``holes``: (F,) bool, when any)."""
     h = hashlib.sha256()
     h.update(np.int64(cage.num_vertices).tobytes())
     h.update(np.ascontiguousarray(cage.face_offsets, np.int64).tobytes())
     h.update(np.ascontiguousarray(cage.face_vertices, np.int64).tobytes())
+    if holes is not None and np.any(holes):
+        h.update(b"holes")
+        h.update(np.flatnonzero(holes).astype(np.int64).tobytes())
     return h.hexdigest()
 
 
@@ -176,9 +181,11 @@ def _weights_jit(engine, face, u, v, order, dtype):
 class Surface:
     """The exact Catmull-Clark limit surface of a cage (edge-only boundary rule).
 
-    Tags (``cage.tags``) that change the surface -- positive sharpness on an interior edge
-    or a used vertex, holes, ``edge_and_corner`` with a boundary vertex of one face,
-    ``none`` with faces it removes -- are not evaluated exactly yet: ``Surface`` refuses
+    Holes (``cage.tags.holes``) and the faces the boundary rule ``none`` removes are not
+    part of the surface and change nothing else: the other faces evaluate as without them;
+    queries on them are refused (``hole_ptex``). Other tags that change the surface --
+    positive sharpness on an interior edge or a used vertex, ``edge_and_corner`` with a
+    boundary vertex of one face -- are not evaluated exactly yet: ``Surface`` refuses
     them with a CageError naming each kind (count and first id). Read the cage with
     ``ignore_tags=True`` for the smooth surface, or ``ccjax.refine`` it (refine honours the
     tags) for a refined approximation. When every sharpness is finite (semi-sharp, < 10)
@@ -222,14 +229,24 @@ class Surface:
 
         backend = native.resolve_backend(backend)
         topology = analyse(cage)
+        hole_faces = np.zeros(cage.num_faces, bool)
         if not cage.tags.empty:
-            from ._sharp import exact_levels, refusal, unevaluated_tags
+            from ._sharp import exact_levels, refusal, surface_holes, unevaluated_tags
 
             problems = unevaluated_tags(cage, topology)
             if problems:
                 raise CageError(refusal(problems, exact_levels(cage, topology)))
+            hole_faces = surface_holes(cage, topology)
+            if hole_faces.all():
+                raise CageError(f"no face of the cage is part of the surface: all "
+                                f"{cage.num_faces} are holes or removed by the boundary rule "
+                                f"{cage.tags.boundary!r}")
+        pf = np.asarray(topology.ptex_face)
+        holes = np.where(hole_faces[pf], pf, -1).astype(np.int64)
+        holes.flags.writeable = False
         plan = PatchPlan(cage, topology)
-        self._static = _Static(topology_digest(cage), backend, cage, topology, plan)
+        self._static = _Static(topology_digest(cage, hole_faces), backend, cage, topology, plan,
+                               holes)
         self._engine = _device(build_engine_data(plan, backend=backend))
         self._X0 = jnp.asarray(cage.vertices)
         self._legacy = None
@@ -239,6 +256,23 @@ class Surface:
     plan = property(lambda self: self._static.plan, doc="its PatchPlan (host side)")
     backend = property(lambda self: self._static.backend,
                        doc="the kernel this Surface runs: 'native' or 'xla'")
+
+    @property
+    def hole_ptex(self) -> np.ndarray:
+        """(P,) bool: the ptex faces that are not part of the surface (the cage's holes and
+        the faces its boundary rule 'none' removes); queries there are refused."""
+        return self._static.holes >= 0
+
+    @property
+    def has_holes(self) -> bool:
+        return bool(np.any(self._static.holes >= 0))
+
+    def _refuse_holes(self, what):
+        """A ValueError for ``what`` on a surface with holes (not supported there yet)."""
+        if self.has_holes:
+            n = int(np.count_nonzero(self.hole_ptex))
+            raise ValueError(f"{what} does not support surfaces with holes yet ({n} ptex faces "
+                             f"are holes, e.g. ptex face {int(np.argmax(self.hole_ptex))})")
 
     @property
     def _data(self):
@@ -277,8 +311,9 @@ class Surface:
         (float64 / int64 as given) before any cast (``_checks.check_queries``), traced ones
         through equinox.error_if. host: return concrete queries as NumPy (int64, float64)."""
         P = self.num_ptex
+        holes = self._static.holes if self.has_holes else None
         if _is_concrete(face, u, v):
-            fn, un, vn = check_queries(face, u, v, P, strict)
+            fn, un, vn = check_queries(face, u, v, P, strict, holes)
             if host:
                 return fn, un, vn
             return jnp.asarray(fn.astype(np.int32)), jnp.asarray(un), jnp.asarray(vn)
@@ -289,6 +324,9 @@ class Surface:
         if not jnp.issubdtype(face.dtype, jnp.integer):
             raise ValueError(f"face must hold integer ptex ids, got dtype {face.dtype}")
         face = eqx.error_if(face, (face < 0) | (face >= P), f"face id out of range 0..{P - 1}")
+        if holes is not None:
+            face = eqx.error_if(face, jnp.asarray(holes >= 0)[jnp.clip(face, 0, P - 1)],
+                                "face id is a hole (not part of the surface)")
         u = eqx.error_if(u, ~jnp.isfinite(u), "u is not finite")
         v = eqx.error_if(v, ~jnp.isfinite(v), "v is not finite")
         if strict:

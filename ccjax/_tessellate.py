@@ -12,6 +12,8 @@ watertight mesh. Each grid cell becomes two triangles (diagonal (i, j)-(i+1, j+1
 oriented like du x dv (outwards for a cage listed counter-clockwise seen from
 outside).
 
+Holes (``Surface.hole_ptex``) are left out: the mesh covers the rest of the surface.
+
 Vertex order: the unique grid points in the order of their first appearance
 walking the ptex faces, i, then j. ``vertex_normals`` are the exact limit normals
 (at extraordinary vertices the limit normal along the diagonal, see
@@ -32,13 +34,14 @@ from ._scatter import evaluate_chunked
 _V, _E, _I, _C, _F = 0, 1, 2, 3, 4
 
 
-def _grid_keys(topo, rate, face_uvs=None):
+def _grid_keys(topo, rate, face_uvs=None, skip=None):
     """Per ptex face grid: (face, u, v, keys (N, 6)) for all grid points, and the grid sizes.
 
     Columns 0..3 identify the point on the surface; with ``face_uvs`` (per-corner UV ids)
     columns 4, 5 add the UV ids it has on this face (a cage vertex: its corner's; a point on
     a cage edge: the corners' at the edge's two ends), so the same point on both sides of a
-    UV seam gets two keys. Without UVs (and for face-interior points) they are -1."""
+    UV seam gets two keys. Without UVs (and for face-interior points) they are -1.
+    skip: optional (P,) bool, ptex faces left out (holes)."""
     pf = np.asarray(topo.ptex_face)
     ps = np.asarray(topo.ptex_subface)
     sizes = np.asarray(topo.face_sizes)
@@ -51,8 +54,9 @@ def _grid_keys(topo, rate, face_uvs=None):
     quad = sizes[pf] == 4
     g = np.where(quad, rate, rate // 2)
     faces, us, vs, keys, cells = [], [], [], [], []
+    keep = np.ones(quad.shape, bool) if skip is None else ~np.asarray(skip)
     for gsize, mask in ((rate, quad), (rate // 2, ~quad)):
-        ids = np.flatnonzero(mask)
+        ids = np.flatnonzero(mask & keep)
         if ids.size == 0:
             continue
         ii, jj = np.meshgrid(np.arange(gsize + 1), np.arange(gsize + 1), indexing="ij")
@@ -174,7 +178,8 @@ def tessellate(surface, rate: int = 8, control_points=None, curvature: bool = Fa
                  "ptex faces)", hint="lower the rate")
     cage = surface.cage
     has_uv = cage.uvs is not None
-    faces, us, vs, keys, cells, _ = _grid_keys(topo, rate, cage.face_uvs if has_uv else None)
+    faces, us, vs, keys, cells, _ = _grid_keys(topo, rate, cage.face_uvs if has_uv else None,
+                                               surface.hole_ptex)
     face = np.concatenate(faces)
     u = np.concatenate(us)
     v = np.concatenate(vs)

@@ -34,6 +34,17 @@ def test_refine_matches_opensubdiv(name):
         assert holes_agree, (name, level)
 
 
+def test_holes_do_not_move_vertices():
+    """OpenSubdiv refines a hole like any face: its reference positions are those of the
+    untagged refinement (what lets Surface evaluate the other faces as without holes)."""
+    ref = np.load(osd.DATA / "catmark_hole_test4.npz")
+    cage = _shape("catmark_hole_test4")
+    assert cage.tags.holes.size and not cage.tags.creases.size
+    for level in osd.LEVELS:
+        err, _ = osd.compare(cage.with_tags(None), ref, level)
+        assert err <= 1e-12, (level, err)
+
+
 def test_the_references_see_the_tags():
     """The comparison can fail: without its tags every stored shape but the hole-only one
     is off by far more than the tolerance, and that one's holes disagree."""

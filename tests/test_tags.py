@@ -99,11 +99,8 @@ GF = [[4 * j + i, 4 * j + i + 1, 4 * (j + 1) + i + 1, 4 * (j + 1) + i]
      "creases with positive sharpness: 2 (first: edge (5, 6), sharpness 0.5)"),
     (dict(corners=[10, 0], corner_sharpness=[0, 3]),
      "corners with positive sharpness: 1 (first: vertex 0, sharpness 3)"),
-    (dict(holes=[4, 2]), "holes: 2 (first: face 2)"),
     (dict(boundary="edge_and_corner"),
      "boundary corners of one face under boundary rule edge_and_corner: 4 (first: vertex 0)"),
-    (dict(boundary="none"), "faces at the boundary removed by boundary rule none: 8 (first: "
-                            "face 0)"),
 ])
 def test_surface_refuses_tags_that_change_it(tags, what):
     from ccjax import Surface
@@ -169,3 +166,130 @@ def test_semi_sharp_cage_is_exactly_a_refined_one():
     np.testing.assert_allclose(pos[0], pos[1], rtol=0, atol=1e-14)
     smooth = np.asarray(Surface(Cage(cube_v, cube_f)).evaluate(f, u, v, order=0).position)
     assert np.abs(smooth - pos[0]).max() > 1e-2
+
+
+# ---------------------------------------------------------------- holes
+def _box(holes=(), boundary="edge_only", n=1):
+    """A jittered cube refined n times (closed; valence-3 EVs), with holes (cage face ids)."""
+    import ccjax
+
+    cube_v = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1],
+              [0, 1, 1]]
+    cube_f = [[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6],
+              [3, 0, 4, 7]]
+    c = ccjax.refine(Cage(cube_v, cube_f), n).cage
+    v = c.vertices + 0.03 * np.random.default_rng(1).normal(size=c.vertices.shape)
+    return c.with_vertices(v).with_tags(dict(holes=list(holes), boundary=boundary) if holes
+                                         else None)
+
+
+@pytest.fixture(scope="module")
+def holed():
+    from ccjax import Surface
+
+    return Surface(_box(holes=[2, 7, 11])), Surface(_box())
+
+
+def test_holes_leave_the_rest_of_the_surface(holed):
+    """A hole is not part of the surface and changes nothing else (OpenSubdiv refines every
+    face alike: tests/test_sharp_refine.py's catmark_hole_test4 reference matches the untagged
+    refinement): the other faces evaluate bit for bit as without the holes; queries on a
+    hole are refused, concrete or traced."""
+    import jax
+
+    s, plain = holed
+    assert s.has_holes and np.flatnonzero(s.hole_ptex).tolist() == [2, 7, 11]
+    rng = np.random.default_rng(0)
+    f = rng.choice(np.flatnonzero(~s.hole_ptex), 50)
+    u, v = rng.random(50), rng.random(50)
+    a, b = s.evaluate(f, u, v, order=2), plain.evaluate(f, u, v, order=2)
+    for name in ("position", "du", "dv", "duu", "duv", "dvv"):
+        np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)))
+    with pytest.raises(ValueError, match=r"query 1: ptex face 7 is a hole \(cage face 7: not "
+                                         r"part of the surface\) \(2 such queries\)"):
+        s.evaluate([0, 7, 11], [0.5] * 3, [0.5] * 3)
+    with pytest.raises(ValueError, match="is a hole"):
+        s.limit_stencils([2], [0.5], [0.5])
+    with pytest.raises(Exception, match="hole"):
+        jax.block_until_ready(jax.jit(lambda f: s.evaluate(f, jnp_half(), jnp_half()).position)(
+            np.array([7], np.int32)))
+    assert np.all(np.isfinite(np.asarray(
+        jax.jit(lambda f: s.evaluate(f, jnp_half(), jnp_half()).position)(np.array([3],
+                                                                              np.int32)))))
+
+
+def jnp_half():
+    import jax.numpy as jnp
+
+    return jnp.full((1,), 0.5)
+
+
+def test_holes_in_the_applications(holed):
+    """tessellate, scatter, area sampling and the integrals leave the holes out; the apps
+    that search the surface (project, fit, bake) refuse them for now."""
+    import ccjax
+    from ccjax._integrals import IntegralError
+    from ccjax._scatter import area_samples, stratified_samples
+
+    s, plain = holed
+    keep = ~s.hole_ptex
+    m = ccjax.tessellate(s, 2)
+    assert len(m.faces) == keep.sum() * 8 and not m.is_watertight
+    assert not np.isin(m.vertex_attributes["ptex_face"], np.flatnonzero(s.hole_ptex)).any()
+    ref = plain.evaluate(m.vertex_attributes["ptex_face"], m.vertex_attributes["ptex_u"],
+                         m.vertex_attributes["ptex_v"], order=0).position
+    np.testing.assert_allclose(m.vertices, np.asarray(ref), rtol=0, atol=1e-15)
+    st = stratified_samples(s, 2)
+    assert len(st) == keep.sum() * 4 and keep[st.face].all()
+    with pytest.raises(ValueError, match="is a hole"):
+        stratified_samples(s, 2, faces=[7])
+    assert keep[area_samples(s, 300, seed=2).face].all()
+    per = np.asarray(ccjax.integrals(plain, quantities=("area",), per_face=True)["area"])
+    got = ccjax.integrals(s, quantities=("area",), per_face=True)["area"]
+    np.testing.assert_allclose(np.asarray(got), np.where(keep, per, 0.0), rtol=1e-13, atol=0)
+    np.testing.assert_allclose(float(ccjax.surface_area(s)), per[keep].sum(), rtol=1e-13)
+    with pytest.raises(IntegralError, match="holes"):
+        ccjax.enclosed_volume(s)
+    assert np.isfinite(float(ccjax.enclosed_volume(s, reference=np.zeros(3))))
+    pts = np.asarray(plain.evaluate([0, 1], [0.3, 0.3], [0.3, 0.3]).position)
+    for call in (lambda: ccjax.project(s, pts), lambda: ccjax.fit(s, pts)):
+        with pytest.raises(ValueError, match="does not support surfaces with holes yet"):
+            call()
+
+
+def test_boundary_rule_none_removes_the_boundary_faces():
+    """'none': the faces at a boundary vertex are not part of the surface; the others are
+    as with the edge-only rule. A cage where that leaves nothing is refused."""
+    from ccjax import Surface
+
+    n = 5
+    gv = [[i, j, 0.05 * i * j - 0.1 * i] for j in range(n + 1) for i in range(n + 1)]
+    gf = [[(n + 1) * j + i, (n + 1) * j + i + 1, (n + 1) * (j + 1) + i + 1, (n + 1) * (j + 1) + i]
+          for j in range(n) for i in range(n)]
+    s = Surface(Cage(gv, gf, tags=dict(boundary="none")))
+    plain = Surface(Cage(gv, gf))
+    inner = [n * j + i for j in range(1, n - 1) for i in range(1, n - 1)]
+    assert np.flatnonzero(~s.hole_ptex).tolist() == inner
+    f = np.repeat(inner, 3)
+    u = np.tile([0.0, 0.4, 1.0], len(inner))
+    np.testing.assert_array_equal(np.asarray(s.evaluate(f, u, u[::-1]).position),
+                                  np.asarray(plain.evaluate(f, u, u[::-1]).position))
+    with pytest.raises(ValueError, match="ptex face 0 is a hole"):
+        s.evaluate([0], [0.5], [0.5])
+    with pytest.raises(CageError, match="no face of the cage is part of the surface: all 4"):
+        Surface(Cage([[i, j, 0] for j in range(3) for i in range(3)],
+                     [[3 * j + i, 3 * j + i + 1, 3 * j + i + 4, 3 * j + i + 3]
+                      for j in range(2) for i in range(2)], tags=dict(boundary="none")))
+
+
+def test_semi_sharp_with_holes_goes_through_refine():
+    import ccjax
+    from ccjax._sharp import exact_levels
+
+    c = _box(holes=[1])
+    c = c.with_tags(creases=[[int(a), int(b)] for a, b in ccjax.analyse(c).edges[:2]],
+                    crease_sharpness=2.0)
+    assert exact_levels(c, ccjax.analyse(c)) == 2
+    r = ccjax.refine(c, 2)
+    s = ccjax.Surface(r.cage)      # sharpness used up; the hole's 16 children are holes
+    assert int(s.hole_ptex.sum()) == 16
