@@ -3,7 +3,8 @@
 Each leaf is one of
 
 * REGULAR: a bicubic B-spline patch, 16 control points (phantom points
-  extrapolated across an open boundary, p = 2 p_boundary - p_inner);
+  extrapolated across an open boundary, p = 2 p_boundary - p_inner; beyond a sharp
+  corner of the ``edge_and_corner`` rule, q = 4 c - 2 b1 - 2 b2 + inner);
 * EIGEN: a face with one extraordinary corner (interior: Stam; boundary:
   Jordan form), its K configuration points in the order of ``_tables``.
 
@@ -69,6 +70,7 @@ class _Level:
     topo: Topology
     quad_ok: np.ndarray  # (V,) every face around the vertex is a quad
     code0: int  # row code of the level's vertex 0 (see PatchPlan._code)
+    pinned: np.ndarray  # (V,) sharp corners (edge_and_corner: boundary vertices of one face)
 
     @property
     def num_codes(self) -> int:  # vertices, then phantom points (b, i) as V + b V + i
@@ -76,11 +78,33 @@ class _Level:
         return n + n * n
 
 
-def _level(topo, code0):
+def _level(topo, code0, pin=False):
     quad_face = topo.face_sizes == 4
     ok = np.ones(topo.num_vertices, dtype=bool)
     ok[topo.face_vertices[~quad_face[topo.corner_face]]] = False
-    return _Level(topo=topo, quad_ok=ok, code0=code0)
+    return _Level(topo=topo, quad_ok=ok, code0=code0, pinned=_pinned(topo, pin))
+
+
+def _pinned(topo, pin):
+    """(V,) the vertices the ``edge_and_corner`` rule makes sharp corners (boundary vertices
+    with one face: valence 2), when ``pin``; else none."""
+    if not pin:
+        return np.zeros(topo.num_vertices, dtype=bool)
+    return topo.vertex_boundary & (topo.vertex_valence == 2)
+
+
+def _pin_rows(R, topo, pinned):
+    """The refinement matrix R of ``topo`` with the vertex points of ``pinned`` fixed (the
+    corner rule: v' = v). Vertex points are rows F + E + v (``_refine``)."""
+    if not pinned.any():
+        return R
+    v = np.flatnonzero(pinned)
+    rows = topo.num_faces + topo.num_edges + v
+    R = R.tolil()
+    for r, c in zip(rows.tolist(), v.tolist()):
+        R.rows[r] = [c]
+        R.data[r] = [1.0]
+    return R.tocsr()
 
 
 def _outer_points(topo: Topology, c0: int) -> list:
@@ -158,12 +182,16 @@ def _phantom_sources(i, j):
     return cand
 
 
-def _phantoms(grid):
+def _phantoms(grid, pinned=None):
     """Complete a 4x4 grid {pos: vertex} with phantom points.
 
-    Returns {pos: ("v", id) | ("p", boundary id, inner id)} for all 16
-    positions, or None when a missing point cannot be extrapolated from two
-    real points on its row or column (p = 2 p_boundary - p_inner).
+    Returns {pos: ("v", id) | ("p", boundary id, inner id) | ("q", corner, b1, b2, inner)}
+    for all 16 positions, or None when a missing point cannot be extrapolated from two
+    real points on its row or column (p = 2 p_boundary - p_inner). ``pinned`` (a vertex
+    mask): a missing diagonal point beyond a sharp corner c of the face is the reflection
+    through c in both directions, q = 4 c - 2 b1 - 2 b2 + inner (c's neighbours b1, b2 on
+    the two boundary edges, inner the face's opposite corner): the tensor product of two
+    curves with interpolated (pinned) ends, which is what the corner rule subdivides to.
     """
     full = {}
     for i in (-1, 0, 1, 2):
@@ -177,7 +205,14 @@ def _phantoms(grid):
                     full[(i, j)] = ("p", grid[pb], grid[pi])
                     break
             else:
-                return None
+                if pinned is None or i not in (-1, 2) or j not in (-1, 2):
+                    return None
+                ci, cj = (0 if i == -1 else 1), (0 if j == -1 else 1)
+                ni, nj = 1 - ci, 1 - cj
+                pts = [(ci, cj), (ni, cj), (ci, nj), (ni, nj)]
+                if not all(q in grid for q in pts) or not pinned[grid[(ci, cj)]]:
+                    return None
+                full[(i, j)] = ("q",) + tuple(grid[q] for q in pts)
     return full
 
 
@@ -317,13 +352,16 @@ class PatchPlan:
     def __init__(self, cage: Cage, topo: Topology | None = None):
         topo = topo if topo is not None else analyse(cage)
         self.topo = topo
+        # edge_and_corner: boundary vertices of one face are sharp corners, at every level
+        self._pin = cage.tags.boundary == "edge_and_corner"
+        self._doubles = []  # the "q" phantoms: (level, corner, b1, b2, inner); code -1 - k
         val2 = np.flatnonzero((topo.vertex_kind == VertexKind.INTERIOR_EV) & (topo.vertex_valence == 2))
         if val2.size:
             raise CageError(
                 f"vertices {val2[:10].tolist()} are interior vertices of valence 2: their subdivision "
                 f"matrix is defective in a way the eigenbasis method does not cover; remove or merge "
                 f"the two faces around each")
-        self.levels = [_level(topo, 0)]
+        self.levels = [_level(topo, 0, self._pin)]
         self.mats = []  # R_L: level L -> L+1 of the sub-cage (sparse)
         self._sub = None  # (sub-cage topology, its vertices' cage ids, cage face -> sub-cage face)
         P = topo.num_ptex
@@ -404,13 +442,13 @@ class PatchPlan:
     def _ensure_level(self, lev):
         while len(self.levels) <= lev:
             t = self._sub[0] if len(self.levels) == 1 else self.levels[-1].topo
-            R = subdivision_matrix(t)
+            R = _pin_rows(subdivision_matrix(t), t, _pinned(t, self._pin))
             faces = _child_faces(t)
             nv = R.shape[0]
             cage = Cage.from_flat(np.zeros((nv, 3)), faces.reshape(-1), np.arange(0, faces.size + 1, 4))
             self.mats.append(R)
             code0 = self.levels[-1].code0 + self.levels[-1].num_codes
-            self.levels.append(_level(analyse(cage, check_coordinates=False), code0))
+            self.levels.append(_level(analyse(cage, check_coordinates=False), code0, self._pin))
 
     def _code(self, lev, v, inner=None):
         """Row code of vertex v of level lev, or of the phantom point 2 v - inner."""
@@ -419,6 +457,11 @@ class PatchPlan:
             return L.code0 + int(v)
         n = L.topo.num_vertices
         return L.code0 + n + int(v) * n + int(inner)
+
+    def _double(self, lev, pts):
+        """Row code of the corner phantom 4 c - 2 b1 - 2 b2 + inner of level lev."""
+        self._doubles.append((lev,) + tuple(int(p) for p in pts))
+        return -len(self._doubles)
 
     # -- classification -------------------------------------------------------------------
     def _classify(self, lev, face, A, b):
@@ -432,17 +475,21 @@ class PatchPlan:
         if not L.quad_ok[verts].all():
             return None
         kinds = t.vertex_kind[verts]
-        ev = np.flatnonzero(kinds >= VertexKind.INTERIOR_EV)
+        ev = np.flatnonzero((kinds >= VertexKind.INTERIOR_EV) & ~L.pinned[verts])
         if ev.size == 0:
-            full = _phantoms(_regular_grid(t, c))
+            full = _phantoms(_regular_grid(t, c), L.pinned)
             if full is None:
                 return None
             idx = []
             for jj in (-1, 0, 1, 2):
                 for ii in (-1, 0, 1, 2):
                     e = full[(ii, jj)]
-                    idx.append(self._code(lev, e[1]) if e[0] == "v" else self._code(lev, e[1], e[2]))
+                    idx.append(self._code(lev, e[1]) if e[0] == "v" else
+                               self._code(lev, e[1], e[2]) if e[0] == "p" else
+                               self._double(lev, e[1:]))
             return dict(kind=REGULAR, A=A, b=b, codes=idx)
+        if L.pinned[verts].any():
+            return None  # a sharp corner and an extraordinary vertex: refine
         if ev.size > 1:
             return None
         m = int(ev[0])
@@ -576,10 +623,19 @@ class PatchPlan:
         self.depth = depth
 
     def _rows_matrix(self, codes):
-        """M: row r is the point of code ``codes[r]`` over the cage vertices."""
+        """M: row r is the point of code ``codes[r]`` over the cage vertices (a negative code
+        -1 - k: the corner phantom ``_doubles[k]``)."""
         V = self.topo.num_vertices
         lev_of = np.searchsorted([L.code0 for L in self.levels], codes, side="right") - 1
+        lev_of[codes < 0] = -1
+        doubles = np.flatnonzero(codes < 0)
+        dbl = [self._doubles[-1 - int(codes[r])] for r in doubles]
         rows, cols, vals = [], [], []
+        for r, (lev, c, b1, b2, inner) in zip(doubles.tolist(), dbl):
+            if lev == 0:
+                rows.append(np.full(4, r))
+                cols.append(np.array([c, b1, b2, inner]))
+                vals.append(np.array([4.0, -2.0, -2.0, 1.0]))
         maps = None  # level lev of the sub-cage as rows over the cage vertices
         for lev, L in enumerate(self.levels):
             if lev >= 1:
@@ -588,6 +644,14 @@ class PatchPlan:
                     maps = scipy.sparse.csr_matrix((np.ones(ids.size), (np.arange(ids.size), ids)),
                                                    shape=(ids.size, V))
                 maps = (self.mats[lev - 1] @ maps).tocsr()
+            if lev >= 1:
+                for r, (dl, c, b1, b2, inner) in zip(doubles.tolist(), dbl):
+                    if dl == lev:
+                        part = (4.0 * maps[c] - 2.0 * maps[b1] - 2.0 * maps[b2]
+                                + maps[inner]).tocoo()
+                        rows.append(np.full(part.nnz, r))
+                        cols.append(part.col)
+                        vals.append(part.data)
             r = np.flatnonzero(lev_of == lev)
             n = L.topo.num_vertices
             local = codes[r] - L.code0

@@ -235,10 +235,6 @@ def unevaluated_tags(cage: Cage, topo: Topology):
     if v.size:
         out.append(("corners with positive sharpness", v.size,
                     f"vertex {v[0]}, sharpness {sharp.vertex[v[0]]:g}"))
-    c = np.flatnonzero(rule_corners(topo, tags.boundary))
-    if c.size:
-        out.append(("boundary corners of one face under boundary rule edge_and_corner",
-                    c.size, f"vertex {c[0]}"))
     return out
 
 
@@ -260,12 +256,12 @@ def exact_levels(cage: Cage, topo: Topology):
     rules, or None when some never stop: with only finite (semi-sharp) sharpness, at most
     s < 10, ``refine(cage, ceil(s))`` leaves a cage whose Catmull-Clark limit surface is
     this cage's tagged one, exactly (every later level uses the smooth rules; holes and the
-    faces ``none`` removes are carried as holes). None for infinitely sharp features and
-    ``edge_and_corner`` corners; 0 when ``Surface`` evaluates the tags as they are."""
+    faces ``none`` removes are carried as holes, ``edge_and_corner`` stays). None for
+    infinitely sharp features; 0 when ``Surface`` evaluates the tags as they are."""
     if not unevaluated_tags(cage, topo):
         return 0
     tags = cage.tags
-    if tags.crease_method != "uniform" or np.any(rule_corners(topo, tags.boundary)):
+    if tags.crease_method != "uniform":
         return None
     sharp = level_sharpness(cage, topo)
     interior = topo.edge_corners[:, 1] >= 0

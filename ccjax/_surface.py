@@ -183,9 +183,10 @@ class Surface:
 
     Holes (``cage.tags.holes``) and the faces the boundary rule ``none`` removes are not
     part of the surface and change nothing else: the other faces evaluate as without them;
-    queries on them are refused (``hole_ptex``). Other tags that change the surface --
-    positive sharpness on an interior edge or a used vertex, ``edge_and_corner`` with a
-    boundary vertex of one face -- are not evaluated exactly yet: ``Surface`` refuses
+    queries on them are refused (``hole_ptex``). The boundary rule ``edge_and_corner``
+    (boundary vertices of one face are sharp corners) is evaluated exactly
+    (``_patches``: the corner phantom). Positive sharpness on an interior edge or a used
+    vertex is not evaluated exactly yet: ``Surface`` refuses
     them with a CageError naming each kind (count and first id). Read the cage with
     ``ignore_tags=True`` for the smooth surface, or ``ccjax.refine`` it (refine honours the
     tags) for a refined approximation. When every sharpness is finite (semi-sharp, < 10)

@@ -99,8 +99,6 @@ GF = [[4 * j + i, 4 * j + i + 1, 4 * (j + 1) + i + 1, 4 * (j + 1) + i]
      "creases with positive sharpness: 2 (first: edge (5, 6), sharpness 0.5)"),
     (dict(corners=[10, 0], corner_sharpness=[0, 3]),
      "corners with positive sharpness: 1 (first: vertex 0, sharpness 3)"),
-    (dict(boundary="edge_and_corner"),
-     "boundary corners of one face under boundary rule edge_and_corner: 4 (first: vertex 0)"),
 ])
 def test_surface_refuses_tags_that_change_it(tags, what):
     from ccjax import Surface

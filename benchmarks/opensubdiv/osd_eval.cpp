@@ -1,7 +1,7 @@
 // osd_eval: a small peer harness for ccjax's benchmarks, linked against Debian's
 // OpenSubdiv 3.5 package (libosd-dev). Our own code; no OpenSubdiv source is copied.
 //
-// Catmull-Clark (Sdc::SCHEME_CATMARK), VTX_BOUNDARY_EDGE_ONLY, adaptive isolation
+// Catmull-Clark (Sdc::SCHEME_CATMARK), VTX_BOUNDARY_EDGE_ONLY (--edge-and-corner: EDGE_AND_CORNER), adaptive isolation
 // (--level, default 10), Gregory-basis end caps, double-precision patches, and
 // generateLegacySharpCornerPatches = false unless --legacy-corners is given.
 //
@@ -125,10 +125,11 @@ struct Evaluator {
     int numPtex = 0;
     double t_topology = 0, t_points = 0;
 
-    Evaluator(Cage const &cage, int level, bool legacyCorners) {
+    Evaluator(Cage const &cage, int level, bool legacyCorners, bool edgeAndCorner = false) {
         double t0 = now();
         Sdc::Options sdc;
-        sdc.SetVtxBoundaryInterpolation(Sdc::Options::VTX_BOUNDARY_EDGE_ONLY);
+        sdc.SetVtxBoundaryInterpolation(edgeAndCorner ? Sdc::Options::VTX_BOUNDARY_EDGE_AND_CORNER
+                                                      : Sdc::Options::VTX_BOUNDARY_EDGE_ONLY);
         Far::TopologyDescriptor desc;
         desc.numVertices = (int)cage.xyz.size() / 3;
         desc.numFaces = (int)cage.sizes.size();
@@ -203,14 +204,14 @@ int main(int argc, char **argv) {
     try {
         if (argc < 2) {
             std::fprintf(stderr, "usage: %s CAGE.obj [--level L] [--legacy-corners] [--order 0|1|2] "
-                                 "[--queries FILE] [--random N --seed S] [--out FILE] [--time R]\n", argv[0]);
+                                 "[--queries FILE] [--random N --seed S] [--out FILE] [--time R] [--edge-and-corner]\n", argv[0]);
             return 2;
         }
         std::string cagePath = argv[1], qpath, opath;
         int level = 10, order = 1, repeats = 0;
         long nrandom = 0;
         unsigned seed = 0;
-        bool legacy = false;
+        bool legacy = false, edgeCorner = false;
         for (int i = 2; i < argc; ++i) {
             std::string a = argv[i];
             auto next = [&]() -> std::string {
@@ -219,6 +220,7 @@ int main(int argc, char **argv) {
             };
             if (a == "--level") level = std::atoi(next().c_str());
             else if (a == "--legacy-corners") legacy = true;
+            else if (a == "--edge-and-corner") edgeCorner = true;
             else if (a == "--order") order = std::atoi(next().c_str());
             else if (a == "--queries") qpath = next();
             else if (a == "--random") nrandom = std::atol(next().c_str());
@@ -229,7 +231,7 @@ int main(int argc, char **argv) {
         }
         if (level < 1 || level > 10) throw std::runtime_error("--level must be 1..10");
         Cage cage = read_obj(cagePath);
-        Evaluator ev(cage, level, legacy);
+        Evaluator ev(cage, level, legacy, edgeCorner);
         Queries q;
         if (!qpath.empty()) q = read_queries(qpath);
         else if (nrandom > 0) {
