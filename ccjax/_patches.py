@@ -78,19 +78,20 @@ class _Level:
         return n + n * n
 
 
-def _level(topo, code0, pin=False):
+def _level(topo, code0, pinned=None):
     quad_face = topo.face_sizes == 4
     ok = np.ones(topo.num_vertices, dtype=bool)
     ok[topo.face_vertices[~quad_face[topo.corner_face]]] = False
-    return _Level(topo=topo, quad_ok=ok, code0=code0, pinned=_pinned(topo, pin))
+    if pinned is None:
+        pinned = np.zeros(topo.num_vertices, dtype=bool)
+    return _Level(topo=topo, quad_ok=ok, code0=code0, pinned=pinned)
 
 
-def _pinned(topo, pin):
-    """(V,) the vertices the ``edge_and_corner`` rule makes sharp corners (boundary vertices
-    with one face: valence 2), when ``pin``; else none."""
-    if not pin:
-        return np.zeros(topo.num_vertices, dtype=bool)
-    return topo.vertex_boundary & (topo.vertex_valence == 2)
+def _child_pinned(topo, pinned):
+    """The sharp corners of the next level: the vertex points (rows F + E + v) of ``pinned``."""
+    out = np.zeros(topo.num_faces + topo.num_edges + topo.num_vertices, dtype=bool)
+    out[topo.num_faces + topo.num_edges:] = pinned
+    return out
 
 
 def _pin_rows(R, topo, pinned):
@@ -351,9 +352,22 @@ class PatchPlan:
 
     def __init__(self, cage: Cage, topo: Topology | None = None):
         topo = topo if topo is not None else analyse(cage)
+        # sharp features: infinitely sharp edges cut the cage open (each side an edge-only
+        # boundary, ``_sharp.cut_sharp``); sharp corners (edge_and_corner's vertices of one
+        # face, corners of sharp edges) are pinned at every level
+        self._src = None  # cut vertex -> cage vertex, when cut
+        self._num_cage_vertices = topo.num_vertices
+        pinned = np.zeros(topo.num_vertices, dtype=bool)
+        if not cage.tags.empty:
+            from . import _sharp
+
+            cut = _sharp.cut_sharp(cage, topo)
+            if cut is not None:
+                cut_cage, self._src, pinned = cut
+                topo = analyse(cut_cage, check_coordinates=False)
+            else:
+                pinned = _sharp.rule_corners(topo, cage.tags.boundary)
         self.topo = topo
-        # edge_and_corner: boundary vertices of one face are sharp corners, at every level
-        self._pin = cage.tags.boundary == "edge_and_corner"
         self._doubles = []  # the "q" phantoms: (level, corner, b1, b2, inner); code -1 - k
         val2 = np.flatnonzero((topo.vertex_kind == VertexKind.INTERIOR_EV) & (topo.vertex_valence == 2))
         if val2.size:
@@ -361,7 +375,7 @@ class PatchPlan:
                 f"vertices {val2[:10].tolist()} are interior vertices of valence 2: their subdivision "
                 f"matrix is defective in a way the eigenbasis method does not cover; remove or merge "
                 f"the two faces around each")
-        self.levels = [_level(topo, 0, self._pin)]
+        self.levels = [_level(topo, 0, pinned)]
         self.mats = []  # R_L: level L -> L+1 of the sub-cage (sparse)
         self._sub = None  # (sub-cage topology, its vertices' cage ids, cage face -> sub-cage face)
         P = topo.num_ptex
@@ -384,6 +398,11 @@ class PatchPlan:
         for p in refine:
             trees[p] = self._quadtree(p)
         self._assemble(fast, fast_codes, trees)
+        if self._src is not None:  # rows over the cut vertices -> over the cage vertices
+            n = self._src.size
+            S = scipy.sparse.csr_matrix((np.ones(n), (np.arange(n), self._src)),
+                                        shape=(n, self._num_cage_vertices))
+            self.M = (self.M @ S).tocsr()
 
     def _quadtree(self, p):
         """The leaves of ptex face p, refined until every cell is a leaf (depth-first)."""
@@ -441,14 +460,19 @@ class PatchPlan:
 
     def _ensure_level(self, lev):
         while len(self.levels) <= lev:
-            t = self._sub[0] if len(self.levels) == 1 else self.levels[-1].topo
-            R = _pin_rows(subdivision_matrix(t), t, _pinned(t, self._pin))
+            if len(self.levels) == 1:  # the sub-cage around the faces to refine
+                t, ids = self._sub[0], self._sub[1]
+                pin = self.levels[0].pinned[ids]
+            else:
+                t, pin = self.levels[-1].topo, self.levels[-1].pinned
+            R = _pin_rows(subdivision_matrix(t), t, pin)
             faces = _child_faces(t)
             nv = R.shape[0]
             cage = Cage.from_flat(np.zeros((nv, 3)), faces.reshape(-1), np.arange(0, faces.size + 1, 4))
             self.mats.append(R)
             code0 = self.levels[-1].code0 + self.levels[-1].num_codes
-            self.levels.append(_level(analyse(cage, check_coordinates=False), code0, self._pin))
+            self.levels.append(_level(analyse(cage, check_coordinates=False), code0,
+                                      _child_pinned(t, pin)))
 
     def _code(self, lev, v, inner=None):
         """Row code of vertex v of level lev, or of the phantom point 2 v - inner."""

@@ -226,16 +226,85 @@ def unevaluated_tags(cage: Cage, topo: Topology):
     out = []
     sharp = level_sharpness(cage, topo)
     interior = topo.edge_corners[:, 1] >= 0
-    e = np.flatnonzero(interior & (sharp.edge > 0))
+    semi = lambda x: (x > 0) & (x < INFINITE_SHARPNESS)  # noqa: E731
+    e = np.flatnonzero(interior & semi(sharp.edge))
     if e.size:
         a, b = topo.edges[e[0]]
-        out.append(("creases with positive sharpness", e.size,
+        out.append(("semi-sharp creases", e.size,
                     f"edge ({min(a, b)}, {max(a, b)}), sharpness {sharp.edge[e[0]]:g}"))
-    v = np.flatnonzero((sharp.vertex > 0) & (topo.vertex_kind != 0))
+    v = np.flatnonzero(semi(sharp.vertex) & (topo.vertex_kind != 0))
     if v.size:
-        out.append(("corners with positive sharpness", v.size,
+        out.append(("semi-sharp corners", v.size,
                     f"vertex {v[0]}, sharpness {sharp.vertex[v[0]]:g}"))
     return out
+
+
+def cut_sharp(cage: Cage, topo: Topology):
+    """The cage cut open along its infinitely sharp interior edges: ``(cut cage, src,
+    pinned)`` with ``src`` (Vc,) the cage vertex of every cut vertex and ``pinned`` (Vc,)
+    the cut vertices that are sharp corners; None when the cage has no infinitely sharp
+    edge or vertex.
+
+    Each side of an infinitely sharp edge subdivides on its own, exactly like an edge-only
+    boundary (a crease vertex, two sharp edges: (a + 6 v + b) / 8 along the crease, the
+    boundary rule of each side), so the limit surface is that of the cut cage with the
+    control points shared. Corners (three or more sharp edges counting boundary edges, an
+    infinitely sharp vertex, or edge_and_corner's vertices of one face) keep their position
+    (pinned) in every sector. Refused (CageError): darts (one sharp edge ending inside the
+    surface) and corners with a sector of more than one face between sharp edges, whose
+    subdivision is not covered by the tables yet."""
+    tags = cage.tags
+    sharp = level_sharpness(cage, topo)
+    interior = topo.edge_corners[:, 1] >= 0
+    inf_e = interior & (sharp.edge >= INFINITE_SHARPNESS)
+    used = topo.vertex_kind != 0
+    inf_v = (sharp.vertex >= INFINITE_SHARPNESS) & used
+    if not inf_e.any() and not inf_v.any():
+        return None
+    V = topo.num_vertices
+    k = np.bincount(topo.edges[inf_e].reshape(-1), minlength=V)
+    bnd = topo.vertex_boundary
+    dart = (k == 1) & ~bnd & ~inf_v
+    if dart.any():
+        d = np.flatnonzero(dart)
+        raise CageError(f"vertex {d[0]}: a dart (one infinitely sharp edge ends inside the "
+                        f"surface) is not evaluated exactly yet ({d.size} darts); read the cage "
+                        "with ignore_tags=True (--ignore-tags) for the smooth surface, or "
+                        "ccjax.refine it for a refined approximation")
+    corner = (k + np.where(bnd, 2, 0) >= 3) | inf_v | rule_corners(topo, tags.boundary)
+    ce = topo.corner_edge
+    prev = topo.corner_prev
+    new_id = np.empty(topo.face_vertices.size, np.int64)
+    src, pinned = [], []
+    for v in range(V):
+        fan = topo.fan(v)
+        if fan.size == 0:
+            src.append(v)
+            pinned.append(False)
+            continue
+        if k[v] == 0:
+            sectors = [fan]
+        else:
+            # the spoke between fan corners i and i + 1 is corner i's incoming edge
+            cut_after = inf_e[ce[prev[fan]]]
+            if not bnd[v]:
+                start = int(np.flatnonzero(cut_after)[0]) + 1
+                fan, cut_after = np.roll(fan, -start), np.roll(cut_after, -start)
+            ends = np.flatnonzero(cut_after[:-1]) + 1
+            sectors = np.split(fan, ends)
+        for sec in sectors:
+            if corner[v] and sec.size > 1:
+                raise CageError(
+                    f"vertex {v}: a corner (three or more sharp edges, boundary edges included, "
+                    f"or a sharp vertex) with a sector of {sec.size} faces between its sharp "
+                    "edges is not evaluated exactly yet (sectors of one face are); read the "
+                    "cage with ignore_tags=True (--ignore-tags) for the smooth surface, or "
+                    "ccjax.refine it for a refined approximation")
+            new_id[sec] = len(src)
+            src.append(v)
+            pinned.append(bool(corner[v]))
+    cut = Cage.from_flat(np.asarray(cage.vertices)[src], new_id, cage.face_offsets)
+    return cut, np.array(src, np.int64), np.array(pinned, bool)
 
 
 def surface_holes(cage: Cage, topo: Topology) -> np.ndarray:
@@ -252,23 +321,31 @@ def surface_holes(cage: Cage, topo: Topology) -> np.ndarray:
 
 
 def exact_levels(cage: Cage, topo: Topology):
-    """The number of refinement levels after which the cage's tags no longer change the
-    rules, or None when some never stop: with only finite (semi-sharp) sharpness, at most
-    s < 10, ``refine(cage, ceil(s))`` leaves a cage whose Catmull-Clark limit surface is
-    this cage's tagged one, exactly (every later level uses the smooth rules; holes and the
-    faces ``none`` removes are carried as holes, ``edge_and_corner`` stays). None for
-    infinitely sharp features; 0 when ``Surface`` evaluates the tags as they are."""
-    if not unevaluated_tags(cage, topo):
-        return 0
+    """The number of refinement levels after which ``Surface`` evaluates the cage's tags
+    exactly, or None when it cannot: semi-sharp sharpness s < 10 falls to 0 after ceil(s)
+    levels, so ``refine(cage, ceil(s))`` leaves a cage whose Catmull-Clark limit surface is
+    this cage's tagged one (holes and the faces ``none`` removes are carried as holes,
+    ``edge_and_corner`` stays); the infinitely sharp tags that stay must cut the cage
+    (``cut_sharp``: no darts, corners with sectors of one face). 0 when ``Surface``
+    evaluates the tags as they are."""
     tags = cage.tags
+    if tags.empty:
+        return 0
     if tags.crease_method != "uniform":
+        return None
+    inf_c = tags.crease_sharpness >= INFINITE_SHARPNESS
+    inf_v = tags.corner_sharpness >= INFINITE_SHARPNESS
+    rest = cage.with_tags(creases=tags.creases[inf_c], crease_sharpness=tags.crease_sharpness[inf_c],
+                          corners=tags.corners[inf_v], corner_sharpness=tags.corner_sharpness[inf_v])
+    try:
+        cut_sharp(rest, topo)
+    except CageError:
         return None
     sharp = level_sharpness(cage, topo)
     interior = topo.edge_corners[:, 1] >= 0
     s = np.concatenate([sharp.edge[interior], sharp.vertex[topo.vertex_kind != 0]])
-    if s.size == 0 or not np.all(s < INFINITE_SHARPNESS):
-        return None
-    return int(np.ceil(s.max()))
+    s = s[s < INFINITE_SHARPNESS]
+    return int(np.ceil(s.max())) if s.size else 0
 
 
 def refusal(problems, levels=None) -> str:
@@ -278,7 +355,8 @@ def refusal(problems, levels=None) -> str:
     msg = ("the cage's tags change its limit surface, which ccjax.Surface does not evaluate "
            f"exactly yet: {listed}. ")
     if levels:
-        return msg + (f"Every sharpness is finite, so the surface is exactly the limit of "
+        return msg + (f"After {levels} levels the semi-sharp tags are used up, so the surface is "
+                      f"exactly the limit of "
                       f"ccjax.refine(cage, {levels}).cage ('ccjax refine --levels {levels}'): "
                       f"evaluate that (Refinement.map_ptex maps this cage's (face, u, v) "
                       f"there); or read the cage with ignore_tags=True (--ignore-tags on the "

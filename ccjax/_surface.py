@@ -185,8 +185,10 @@ class Surface:
     part of the surface and change nothing else: the other faces evaluate as without them;
     queries on them are refused (``hole_ptex``). The boundary rule ``edge_and_corner``
     (boundary vertices of one face are sharp corners) is evaluated exactly
-    (``_patches``: the corner phantom). Positive sharpness on an interior edge or a used
-    vertex is not evaluated exactly yet: ``Surface`` refuses
+    (``_patches``: the corner phantom), and so are infinitely sharp creases and corners
+    (the plan cuts the cage open along them, ``_sharp.cut_sharp``; darts and corners with
+    sectors of several faces are refused). Semi-sharp sharpness on an interior edge or a
+    used vertex is not evaluated exactly yet: ``Surface`` refuses
     them with a CageError naming each kind (count and first id). Read the cage with
     ``ignore_tags=True`` for the smooth surface, or ``ccjax.refine`` it (refine honours the
     tags) for a refined approximation. When every sharpness is finite (semi-sharp, < 10)

@@ -380,9 +380,8 @@ def test_info_prints_a_tag_summary(tmp_path, capsys):
     assert ("tags: 2 creases (sharpness 2), 1 corner (sharpness 3), boundary edge_and_corner\n"
             in out), out
     assert ("not evaluated exactly yet (eval / fit / tessellate / scatter / bake refuse them; "
-            "--ignore-tags for the smooth surface, 'ccjax refine' honours them): corners with "
-            "positive sharpness: 1; boundary corners of one face under boundary rule "
-            "edge_and_corner: 4\n") in out, out  # the creases are boundary edges: no change
+            "--ignore-tags for the smooth surface, 'ccjax refine' honours them): semi-sharp "
+            "corners: 1\n") in out, out  # the creases are boundary edges: no change
 
 
 @pytest.mark.parametrize("cmd", [["eval"], ["tessellate", "-o", "{tmp}/t.obj"],
@@ -396,8 +395,8 @@ def test_surface_commands_refuse_tags_naming_the_flag(tmp_path, capsys, cmd):
     assert rc == 2 and out == "", (out, err)
     assert err.count("\n") == 1, err
     assert err.startswith(f"ccjax {cmd[0]}: error: {path}: the cage's tags change its limit "
-                          "surface, which ccjax.Surface does not evaluate exactly yet: creases "
-                          "with positive sharpness: 1 (first: edge (1, 4), sharpness 2.5)"), err
+                          "surface, which ccjax.Surface does not evaluate exactly yet: "
+                          "semi-sharp creases: 1 (first: edge (1, 4), sharpness 2.5)"), err
     assert "--ignore-tags" in err and "ccjax refine" in err
     if cmd[0] == "eval":  # (one command suffices to show the flag works)
         rc, out, err = run_cli(argv + ["--ignore-tags"], capsys)

@@ -96,9 +96,9 @@ GF = [[4 * j + i, 4 * j + i + 1, 4 * (j + 1) + i + 1, 4 * (j + 1) + i]
 
 @pytest.mark.parametrize("tags, what", [
     (dict(creases=[[6, 5], [9, 10]], crease_sharpness=[0.5, 10]),
-     "creases with positive sharpness: 2 (first: edge (5, 6), sharpness 0.5)"),
+     "semi-sharp creases: 1 (first: edge (5, 6), sharpness 0.5)"),
     (dict(corners=[10, 0], corner_sharpness=[0, 3]),
-     "corners with positive sharpness: 1 (first: vertex 0, sharpness 3)"),
+     "semi-sharp corners: 1 (first: vertex 0, sharpness 3)"),
 ])
 def test_surface_refuses_tags_that_change_it(tags, what):
     from ccjax import Surface

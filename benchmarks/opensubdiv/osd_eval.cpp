@@ -61,6 +61,10 @@ static bool ends_with(std::string const &s, std::string const &e) {
 struct Cage {
     std::vector<double> xyz;
     std::vector<int> sizes, indices;
+    // with --tags: the "t crease 2/1/0 a b s" and "t corner 1/1/0 v s" lines (one entry a
+    // line, as ccjax.write_obj writes them)
+    std::vector<int> creasePairs, cornerIds;
+    std::vector<float> creaseSharp, cornerSharp;
 };
 
 static Cage read_obj(std::string const &path) {
@@ -86,6 +90,18 @@ static Cage read_obj(std::string const &path) {
                 ++n;
             }
             c.sizes.push_back(n);
+        } else if (tag == "t") {
+            std::string name, counts;
+            ss >> name >> counts;
+            if (name == "crease" && counts == "2/1/0") {
+                int a, b; float w;
+                ss >> a >> b >> w;
+                c.creasePairs.push_back(a); c.creasePairs.push_back(b); c.creaseSharp.push_back(w);
+            } else if (name == "corner" && counts == "1/1/0") {
+                int a; float w;
+                ss >> a >> w;
+                c.cornerIds.push_back(a); c.cornerSharp.push_back(w);
+            }
         }
     }
     return c;
@@ -135,6 +151,12 @@ struct Evaluator {
         desc.numFaces = (int)cage.sizes.size();
         desc.numVertsPerFace = cage.sizes.data();
         desc.vertIndicesPerFace = cage.indices.data();
+        desc.numCreases = (int)cage.creaseSharp.size();
+        desc.creaseVertexIndexPairs = cage.creasePairs.data();
+        desc.creaseWeights = cage.creaseSharp.data();
+        desc.numCorners = (int)cage.cornerSharp.size();
+        desc.cornerVertexIndices = cage.cornerIds.data();
+        desc.cornerWeights = cage.cornerSharp.data();
         refiner = Far::TopologyRefinerFactory<Far::TopologyDescriptor>::Create(
             desc, Far::TopologyRefinerFactory<Far::TopologyDescriptor>::Options(Sdc::SCHEME_CATMARK, sdc));
         if (!refiner) throw std::runtime_error("TopologyRefinerFactory failed");
@@ -142,7 +164,7 @@ struct Evaluator {
         po.SetEndCapType(Far::PatchTableFactory::Options::ENDCAP_GREGORY_BASIS);
         po.SetPatchPrecision<double>();
         po.generateLegacySharpCornerPatches = legacyCorners ? 1 : 0;
-        po.useInfSharpPatch = false;
+        po.useInfSharpPatch = !cage.creaseSharp.empty() || !cage.cornerSharp.empty();
         refiner->RefineAdaptive(po.GetRefineAdaptiveOptions());
         table = Far::PatchTableFactory::Create(*refiner, po);
         map = new Far::PatchMap(*table);

@@ -1,39 +1,41 @@
-"""The ``edge_and_corner`` boundary rule evaluated exactly (issue 16): boundary vertices of
-one face are sharp corners; against OpenSubdiv's limit surface (stored references,
-tests/osd_edge_corner_reference.py)."""
+"""Sharp features evaluated exactly (issue 16): the ``edge_and_corner`` boundary rule
+(boundary vertices of one face are sharp corners) and infinitely sharp creases and corners
+(the cage cut open along them, corners pinned), against OpenSubdiv's limit surface (stored
+references, tests/osd_sharp_reference.py)."""
 
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import ccjax
-from ccjax import Cage, Surface
+from ccjax import Surface
 
-DATA = Path(__file__).resolve().parent / "data" / "osd_edge_corner"
-NAMES = sorted(p.stem for p in DATA.glob("*.npz"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import osd_sharp_reference as ref_mod  # noqa: E402
+
+NAMES = sorted(p.stem for p in ref_mod.DATA.glob("*.npz"))
 
 
 def _case(name):
-    z = np.load(DATA / f"{name}.npz")
-    cage = Cage.from_flat(z["vertices"], z["face_vertices"], z["face_offsets"])
-    return cage, z
+    return ref_mod.load(name)
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_edge_and_corner_matches_opensubdiv(name):
+def test_sharp_features_match_opensubdiv(name):
     """Positions to round-off of the bounding box and first derivatives to round-off of
-    their size; the edge-only surface (the default) is far from it, so the test can fail."""
-    assert len(NAMES) == 4
+    their size; the untagged surface is far from it, so the test can fail."""
+    assert len(NAMES) == 9
     cage, z = _case(name)
-    s = Surface(cage.with_tags(boundary="edge_and_corner"))
+    s = Surface(cage)
     ev = s.evaluate(z["face"], z["u"], z["v"], order=1)
     diag = np.linalg.norm(np.ptp(cage.vertices, axis=0))
     assert np.abs(np.asarray(ev.position) - z["position"]).max() <= 1e-14 * diag
     for d in ("du", "dv"):
         ref = z[d]
         assert np.abs(np.asarray(getattr(ev, d)) - ref).max() <= 1e-13 * np.abs(ref).max(), d
-    smooth = Surface(cage).evaluate(z["face"], z["u"], z["v"], order=0).position
+    smooth = Surface(cage.with_tags(None)).evaluate(z["face"], z["u"], z["v"], order=0).position
     assert np.abs(np.asarray(smooth) - z["position"]).max() > 1e-3 * diag
 
 
@@ -42,8 +44,8 @@ def test_sharp_corners_are_interpolated_and_smooth_elsewhere():
     its two boundary edges; queries close to the corners and to the extraordinary vertices
     next to them are finite and continuous across the patches (the corner faces next to
     an extraordinary vertex are refined into B-spline patches)."""
-    cage, _ = _case("holey_grid")
-    s = Surface(cage.with_tags(boundary="edge_and_corner"))
+    cage, _ = _case("holey_grid_edge_and_corner")
+    s = Surface(cage)
     topo = s.topology
     corner = np.flatnonzero(topo.vertex_boundary & (topo.vertex_valence == 2))
     assert corner.size >= 4
@@ -81,7 +83,7 @@ def test_sharp_corners_are_interpolated_and_smooth_elsewhere():
 def test_edge_and_corner_with_semi_sharp_creases_goes_through_refine():
     """Semi-sharp creases on an edge_and_corner cage: refine(cage, ceil(s)) carries the rule
     and Surface evaluates the refined cage; one more level gives the same surface."""
-    cage, _ = _case("grid")
+    cage, _ = _case("grid_edge_and_corner")
     topo = ccjax.analyse(cage)
     inner = [e for e in np.asarray(topo.edges) if not (topo.vertex_boundary[e[0]] and
                                                        topo.vertex_boundary[e[1]])][:3]
@@ -96,6 +98,58 @@ def test_edge_and_corner_with_semi_sharp_creases_goes_through_refine():
     u, v = rng.random(30), rng.random(30)
     pos = []
     for r in (r1, r2):
+        ff, fu, fv, _, _ = r.map_ptex(f, u, v)
+        pos.append(np.asarray(Surface(r.cage).evaluate(ff, fu, fv, order=0).position))
+    np.testing.assert_allclose(pos[0], pos[1], rtol=0, atol=1e-14)
+
+
+def test_infinitely_sharp_creases():
+    """Across a crease the surface is continuous and its normals differ; a crease vertex's
+    limit lies on the crease curve; darts and corners with sectors of several faces are
+    refused naming the vertex, and sharp tags go through refine with semi-sharp ones."""
+    cage, _ = _case("box_edges")
+    s = Surface(cage)
+    topo = s.topology
+    t = cage.tags
+    # one crease edge: the two ptex faces beside it, at the same edge points
+    a, b = (int(x) for x in t.creases[0])
+    e = int(np.flatnonzero((topo.edges[:, 0] == min(a, b)) & (topo.edges[:, 1] == max(a, b))
+                           | (topo.edges[:, 0] == max(a, b)) & (topo.edges[:, 1] == min(a, b)))[0])
+    c0, c1 = topo.edge_corners[e]
+    w = np.linspace(0.1, 0.9, 5)
+    sides = []
+    for c in (c0, c1):
+        f = int(topo.corner_face[c])
+        k = int(c - topo.face_offsets[f])
+        uv = [(w, 0 * w), (1 + 0 * w, w), (1 - w, 1 + 0 * w), (0 * w, 1 - w)][k]
+        ev = s.evaluate(np.full(5, f), uv[0], uv[1], order=1)
+        n = np.cross(np.asarray(ev.du), np.asarray(ev.dv))
+        sides.append((np.asarray(ev.position), n / np.linalg.norm(n, axis=1, keepdims=True)))
+    p0, n0 = sides[0]
+    p1, n1 = sides[1]
+    np.testing.assert_allclose(p0, p1[::-1], rtol=0, atol=1e-14)   # the edge runs both ways
+    assert np.all(np.abs(np.sum(n0 * n1[::-1], axis=1)) < 0.9)       # a real crease
+    # refusals
+    b3, lat = ref_mod.box()
+    edges = [tuple(map(int, x)) for x in ccjax.analyse(b3).edges]
+    with pytest.raises(ccjax.CageError, match="a dart"):
+        Surface(b3.with_tags(creases=[edges[0]], crease_sharpness=10.0))
+    with pytest.raises(ccjax.CageError, match=r"vertex \d+: a corner .* a sector of 2 faces"):
+        Surface(b3.with_tags(creases=_case("box_bottom_loop")[0].tags.creases.tolist(),
+                             crease_sharpness=10.0, corners=[0], corner_sharpness=10.0))
+    # semi-sharp and infinitely sharp together: refine by the semi-sharp levels only
+    loop = _case("box_equator")[0].tags
+    c = b3.with_tags(creases=loop.creases.tolist() + [list(_case("box_bottom_loop")[0].tags
+                                                          .creases[0])],
+                     crease_sharpness=[10.0] * len(loop.creases) + [1.5])
+    with pytest.raises(ccjax.CageError, match=r"ccjax.refine\(cage, 2\).cage"):
+        Surface(c)
+    r2, r3 = ccjax.refine(c, 2), ccjax.refine(c, 3)
+    rng = np.random.default_rng(8)
+    f = rng.integers(0, 54, 30)
+    u, v = rng.random(30), rng.random(30)
+    pos = []
+    for r in (r2, r3):
         ff, fu, fv, _, _ = r.map_ptex(f, u, v)
         pos.append(np.asarray(Surface(r.cage).evaluate(ff, fu, fv, order=0).position))
     np.testing.assert_allclose(pos[0], pos[1], rtol=0, atol=1e-14)

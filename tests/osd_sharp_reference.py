@@ -1,0 +1,149 @@
+"""OpenSubdiv limit-surface references for exactly evaluated sharp features (issue 16): the
+``edge_and_corner`` boundary rule and infinitely sharp creases and corners.
+
+``python tests/osd_sharp_reference.py`` writes every cage of ``cases()`` as an OBJ (its
+``t crease`` / ``t corner`` lines included), evaluates positions and first derivatives at
+seeded random queries with ``benchmarks/opensubdiv/osd_eval`` (``--edge-and-corner`` for
+that rule; build it with ``sh benchmarks/opensubdiv/build.sh``; OpenSubdiv 3.5, adaptive
+level 10, infinitely sharp patches, double precision) and stores
+``tests/data/osd_sharp/NAME.npz``: the cage (vertices, face_vertices, face_offsets,
+creases, crease_sharpness, corners, corner_sharpness, boundary), the queries (face, u, v)
+and OpenSubdiv's position, du, dv. Queries keep 2^-8 away from every ptex corner: there
+OpenSubdiv's patches are exact (its Gregory end caps approximate only inside the last
+2^-10 around an irregular vertex), so the references are exact to round-off.
+"""
+
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+HARNESS = ROOT / "benchmarks" / "opensubdiv" / "osd_eval"
+DATA = Path(__file__).resolve().parent / "data" / "osd_sharp"
+QUERIES = 400
+LOW = 2.0 ** -8
+
+
+def box(n=3, jitter=0.02, seed=5):
+    """A closed box, every side an n x n grid of quads (jittered): (Cage, lattice points)."""
+    import ccjax
+
+    pts, faces = {}, []
+
+    def vid(p):
+        return pts.setdefault(tuple(np.round(p, 9)), len(pts))
+
+    for axis in range(3):
+        for side in (0, 1):
+            for i in range(n):
+                for j in range(n):
+                    quad = []
+                    for a, b in ((i, j), (i + 1, j), (i + 1, j + 1), (i, j + 1)):
+                        p = np.zeros(3)
+                        p[axis], p[(axis + 1) % 3], p[(axis + 2) % 3] = side, a / n, b / n
+                        quad.append(vid(p))
+                    faces.append(quad if side == 1 else quad[::-1])
+    lattice = np.array(list(pts))
+    v = lattice + jitter * np.random.default_rng(seed).normal(size=lattice.shape)
+    return ccjax.Cage(v, faces), lattice
+
+
+def cases():
+    """{name: tagged Cage}."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import cages
+    import ccjax
+    from test_apps import holey_grid
+
+    g = cages.grid(4, 3)
+    v = np.array(g.vertices, float)
+    v[:, 2] = 0.3 * np.sin(1.3 * v[:, 0]) * np.cos(v[:, 1])
+    grid = ccjax.Cage(v, g.faces)
+    g4 = cages.grid(4, 4)
+    v4 = np.array(g4.vertices, float)
+    v4[:, 2] = 0.3 * np.sin(1.3 * v4[:, 0]) * np.cos(v4[:, 1])
+    row = [(10 + i, 11 + i) for i in range(4)]   # vertices 10..14: the middle row
+    b, lat = box()
+    edges = [tuple(map(int, e)) for e in ccjax.analyse(b).edges]
+
+    def along_box(e, coords):
+        pa, pb = lat[e[0]], lat[e[1]]
+        return all(abs(pa[k] - c) < 1e-9 and abs(pb[k] - c) < 1e-9 for k, c in coords)
+
+    cube_edges = [e for e in edges if sum(
+        abs(lat[e[0]][k] - lat[e[1]][k]) < 1e-9 and min(abs(lat[e[0]][k]), abs(lat[e[0]][k] - 1))
+        < 1e-9 for k in range(3)) == 2]
+    equator = [e for e in edges if along_box(e, [(2, 1 / 3)])]
+    bottom = [e for e in cube_edges if along_box(e, [(2, 0.0)])]
+    inf = dict(crease_sharpness=10.0)
+    return {
+        "grid_edge_and_corner": grid.with_tags(boundary="edge_and_corner"),
+        "holey_grid_edge_and_corner": holey_grid().with_tags(boundary="edge_and_corner"),
+        "demosthenes_template_edge_and_corner": ccjax.read_obj(
+            ROOT / "ccjax" / "_data" / "scans" / "demosthenes_template.obj").with_tags(
+                boundary="edge_and_corner"),
+        "quad_edge_and_corner": ccjax.Cage([[0, 0, 0], [1, 0, 0.2], [1, 1, 0], [0, 1, 0.3]],
+                                           [[0, 1, 2, 3]]).with_tags(boundary="edge_and_corner"),
+        # a crease across a grid, ending at the boundary (corners of two one-face sectors)
+        "grid_crease": ccjax.Cage(v4, g4.faces).with_tags(creases=row, **inf),
+        # all 12 edges of a box sharp: corners of three one-face sectors
+        "box_edges": b.with_tags(creases=cube_edges, **inf),
+        # a closed crease loop of regular crease vertices
+        "box_equator": b.with_tags(creases=equator, **inf),
+        # a loop through four valence-3 vertices: sectors of 1 and 2 faces (boundary EVs)
+        "box_bottom_loop": b.with_tags(creases=bottom, **inf),
+        # the same loop with edge_and_corner on an open cage: both rules together
+        "grid_crease_edge_and_corner": ccjax.Cage(v4, g4.faces).with_tags(
+            creases=row, boundary="edge_and_corner", **inf),
+    }
+
+
+def load(name):
+    """(tagged Cage, npz) of a stored case."""
+    import ccjax
+
+    z = np.load(DATA / f"{name}.npz")
+    tags = dict(creases=z["creases"].reshape(-1, 2), crease_sharpness=z["crease_sharpness"],
+                corners=z["corners"], corner_sharpness=z["corner_sharpness"],
+                boundary=str(z["boundary"]))
+    cage = ccjax.Cage.from_flat(z["vertices"], z["face_vertices"], z["face_offsets"])
+    return cage.with_tags(tags), z
+
+
+def main():
+    import ccjax
+
+    DATA.mkdir(parents=True, exist_ok=True)
+    for k, (name, cage) in enumerate(sorted(cases().items())):
+        rng = np.random.default_rng(100 + k)
+        P = int(ccjax.analyse(cage).num_ptex)
+        f = rng.integers(0, P, QUERIES)
+        u = LOW + (1 - LOW) * rng.random(QUERIES)
+        v = LOW + (1 - LOW) * rng.random(QUERIES)
+        t = cage.tags
+        with tempfile.TemporaryDirectory() as tmp:
+            obj, q, out = (str(Path(tmp) / n) for n in ("c.obj", "q.txt", "o.txt"))
+            ccjax.write_obj(obj, cage)
+            np.savetxt(q, np.c_[f, u, v], fmt=["%d", "%.17g", "%.17g"])
+            cmd = [str(HARNESS), obj, "--queries", q, "--out", out, "--order", "1"]
+            if t.boundary == "edge_and_corner":
+                cmd.append("--edge-and-corner")
+            subprocess.run(cmd, check=True, capture_output=True)
+            ref = np.loadtxt(out)[:, 3:]
+        np.savez_compressed(DATA / f"{name}.npz", vertices=cage.vertices,
+                            face_vertices=cage.face_vertices, face_offsets=cage.face_offsets,
+                            creases=t.creases, crease_sharpness=t.crease_sharpness,
+                            corners=t.corners, corner_sharpness=t.corner_sharpness,
+                            boundary=t.boundary, face=f, u=u, v=v, position=ref[:, 0:3],
+                            du=ref[:, 3:6], dv=ref[:, 6:9])
+        print(f"{name}: {QUERIES} queries on {P} ptex faces")
+
+
+if __name__ == "__main__":
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    main()
