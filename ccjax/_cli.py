@@ -200,14 +200,19 @@ def _cmd_info(args):
     print(f"{args.cage}: {cage!r}")
     print(topo.summary())
     if not cage.tags.empty:
-        from ._sharp import unevaluated_tags
+        from ._cage import CageError
+        from ._sharp import cut_sharp, unevaluated_tags
 
         print(f"tags: {cage.tags.summary()}")
-        problems = unevaluated_tags(cage, topo)
+        problems = [f"{what}: {n}" for what, n, _ in unevaluated_tags(cage, topo)]
+        try:
+            cut_sharp(cage, topo)  # the infinitely sharp tags: darts, corners of wide sectors
+        except CageError as exc:
+            problems.append(str(exc).split(";")[0])
         if problems:
             print("not evaluated exactly yet (eval / fit / tessellate / scatter / bake refuse "
                   "them; --ignore-tags for the smooth surface, 'ccjax refine' honours them): "
-                  + "; ".join(f"{what}: {n}" for what, n, _ in problems))
+                  + "; ".join(problems))
     import numpy as np
 
     for label, mask in (("interior", ~topo.vertex_boundary), ("boundary", topo.vertex_boundary)):

@@ -384,6 +384,22 @@ def test_info_prints_a_tag_summary(tmp_path, capsys):
             "corners: 1\n") in out, out  # the creases are boundary edges: no change
 
 
+def test_info_names_sharp_tags_it_cannot_evaluate(tmp_path, capsys):
+    """An infinitely sharp vertex with three faces around it: info says why (the vertex and
+    its sector), as Surface would refuse it."""
+    path = tmp_path / "corner.obj"
+    path.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\n"
+                    "f 1 4 3 2\nf 5 6 7 8\nf 1 2 6 5\nf 2 3 7 6\nf 3 4 8 7\nf 4 1 5 8\n"
+                    "t corner 1/1/0 0 10\n")
+    rc, out, err = run_cli(["info", path], capsys)
+    assert rc == 0 and err == "", err
+    assert ("'ccjax refine' honours them): vertex 0: a corner (three or more sharp edges, "
+            "boundary edges included, or a sharp vertex) with a sector of 3 faces between its "
+            "sharp edges is not evaluated exactly yet (sectors of one face are)\n") in out, out
+    rc, out, err = run_cli(["eval", path], capsys)
+    assert rc == 2 and "vertex 0: a corner" in err and err.count("\n") == 1, err
+
+
 @pytest.mark.parametrize("cmd", [["eval"], ["tessellate", "-o", "{tmp}/t.obj"],
                                  ["scatter", "--count", "4"]])
 def test_surface_commands_refuse_tags_naming_the_flag(tmp_path, capsys, cmd):
