@@ -113,6 +113,20 @@ def load(name):
     return cage.with_tags(tags), z
 
 
+def through_refine(cage, levels, face, u, v):
+    """Limit positions of a tagged cage at its (face, u, v) through ``ccjax.refine(cage,
+    level)`` for every level of ``levels``: the Surface of the refined cage at the mapped
+    queries (``Refinement.map_ptex``). One (Q, 3) array per level."""
+    import ccjax
+
+    out = []
+    for level in levels:
+        r = ccjax.refine(cage, level)
+        ff, fu, fv, _, _ = r.map_ptex(face, u, v)
+        out.append(np.asarray(ccjax.Surface(r.cage).evaluate(ff, fu, fv, order=0).position))
+    return out
+
+
 def main():
     import ccjax
 

@@ -91,15 +91,11 @@ def test_edge_and_corner_with_semi_sharp_creases_goes_through_refine():
                        crease_sharpness=1.0)
     with pytest.raises(ccjax.CageError, match=r"ccjax.refine\(cage, 1\).cage"):
         Surface(c)
-    r1, r2 = ccjax.refine(c, 1), ccjax.refine(c, 2)
-    assert r1.cage.tags.boundary == "edge_and_corner"
+    assert ccjax.refine(c, 1).cage.tags.boundary == "edge_and_corner"
     rng = np.random.default_rng(4)
     f = rng.integers(0, topo.num_ptex, 30)
     u, v = rng.random(30), rng.random(30)
-    pos = []
-    for r in (r1, r2):
-        ff, fu, fv, _, _ = r.map_ptex(f, u, v)
-        pos.append(np.asarray(Surface(r.cage).evaluate(ff, fu, fv, order=0).position))
+    pos = ref_mod.through_refine(c, (1, 2), f, u, v)
     np.testing.assert_allclose(pos[0], pos[1], rtol=0, atol=1e-14)
 
 
@@ -144,12 +140,8 @@ def test_infinitely_sharp_creases():
                      crease_sharpness=[10.0] * len(loop.creases) + [1.5])
     with pytest.raises(ccjax.CageError, match=r"ccjax.refine\(cage, 2\).cage"):
         Surface(c)
-    r2, r3 = ccjax.refine(c, 2), ccjax.refine(c, 3)
     rng = np.random.default_rng(8)
     f = rng.integers(0, 54, 30)
     u, v = rng.random(30), rng.random(30)
-    pos = []
-    for r in (r2, r3):
-        ff, fu, fv, _, _ = r.map_ptex(f, u, v)
-        pos.append(np.asarray(Surface(r.cage).evaluate(ff, fu, fv, order=0).position))
+    pos = ref_mod.through_refine(c, (2, 3), f, u, v)
     np.testing.assert_allclose(pos[0], pos[1], rtol=0, atol=1e-14)

@@ -153,14 +153,12 @@ def test_semi_sharp_cage_is_exactly_a_refined_one():
         Surface(cage)
     with pytest.raises(CageError, match="sharpness 0.5"):   # 1.5 - 1 left after one level
         Surface(ccjax.refine(cage, 1).cage)
-    r2, r3 = ccjax.refine(cage, 2), ccjax.refine(cage, 3)
+    from osd_sharp_reference import through_refine
+
     rng = np.random.default_rng(3)
     f = rng.integers(0, 6, 40)
     u, v = rng.random(40), rng.random(40)
-    pos = []
-    for r in (r2, r3):
-        ff, fu, fv, _, _ = r.map_ptex(f, u, v)
-        pos.append(np.asarray(Surface(r.cage).evaluate(ff, fu, fv, order=0).position))
+    pos = through_refine(cage, (2, 3), f, u, v)
     np.testing.assert_allclose(pos[0], pos[1], rtol=0, atol=1e-14)
     smooth = np.asarray(Surface(Cage(cube_v, cube_f)).evaluate(f, u, v, order=0).position)
     assert np.abs(smooth - pos[0]).max() > 1e-2
