@@ -144,8 +144,9 @@ class _Static:
 
 
 def topology_digest(cage: Cage, holes=None) -> str:
-    """sha256 of the cage's connectivity (vertex count, face offsets, face vertices) and of
-    the faces that are holes (``holes``: (F,) bool, when any)."""
+    """sha256 of the cage's connectivity (vertex count, face offsets, face vertices), of
+    the faces that are holes (``holes``: (F,) bool, when any) and of its tags (they change
+    the plan: cut edges, pinned corners), so that jit never reuses a trace across them."""
     h = hashlib.sha256()
     h.update(np.int64(cage.num_vertices).tobytes())
     h.update(np.ascontiguousarray(cage.face_offsets, np.int64).tobytes())
@@ -153,6 +154,11 @@ def topology_digest(cage: Cage, holes=None) -> str:
     if holes is not None and np.any(holes):
         h.update(b"holes")
         h.update(np.flatnonzero(holes).astype(np.int64).tobytes())
+    t = cage.tags
+    if not t.empty:
+        h.update(f"tags {t.boundary} {t.crease_method}".encode())
+        for a in (t.creases, t.crease_sharpness, t.corners, t.corner_sharpness, t.holes):
+            h.update(np.ascontiguousarray(a).tobytes())
     return h.hexdigest()
 
 

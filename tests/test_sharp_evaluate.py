@@ -145,3 +145,18 @@ def test_infinitely_sharp_creases():
     u, v = rng.random(30), rng.random(30)
     pos = ref_mod.through_refine(c, (2, 3), f, u, v)
     np.testing.assert_allclose(pos[0], pos[1], rtol=0, atol=1e-14)
+
+
+def test_tags_are_part_of_the_jit_key():
+    """Two Surfaces of one connectivity with different tags never share a trace: a jitted
+    function of the surface gives each its own answer."""
+    import jax
+
+    cage, z = _case("grid_edge_and_corner")
+    tagged, plain = Surface(cage), Surface(cage.with_tags(None))
+    assert tagged._static != plain._static
+    f = jax.jit(lambda s, face, u, v: s.evaluate(face, u, v, order=0).position)
+    args = (np.asarray(z["face"][:8], np.int32), z["u"][:8], z["v"][:8])
+    a, b = np.asarray(f(tagged, *args)), np.asarray(f(plain, *args))
+    np.testing.assert_allclose(a, z["position"][:8], rtol=0, atol=1e-14)
+    assert np.abs(a - b).max() > 1e-3
