@@ -1,0 +1,63 @@
+"""Evaluation speed of tagged cages against the same cages untagged (issue 16).
+
+    python benchmarks/bench_sharp.py [--queries 200000] [--rounds 5]
+
+Cages: the stored sharp-feature references of tests/data/osd_sharp (tests/osd_sharp_reference.py).
+P + D1, float64, random queries, after compilation; tagged and untagged measured side by
+side in one run (the ratio is the figure; absolute rates move with the machine's load).
+"""
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+CASES = ("box_edges", "box_bottom_loop", "holey_grid_edge_and_corner")
+
+
+def rate(surface, f, u, v, rounds):
+    import jax
+
+    jax.block_until_ready(surface.evaluate(f, u, v, order=1).du)  # compile
+    ts = []
+    for _ in range(rounds):
+        t = time.perf_counter()
+        jax.block_until_ready(surface.evaluate(f, u, v, order=1).du)
+        ts.append(time.perf_counter() - t)
+    return len(f) / np.median(ts) / 1e6
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--queries", type=int, default=200_000)
+    p.add_argument("--rounds", type=int, default=5)
+    args = p.parse_args(argv)
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import ccjax
+    import osd_sharp_reference as ref
+
+    print(f"{platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; "
+          f"{args.queries} random queries, P + D1, float64, median of {args.rounds}")
+    print(f"{'cage':28s} {'tagged':>8s} {'untagged':>9s} {'time ratio':>11s}")
+    for name in CASES:
+        cage, _ = ref.load(name)
+        rng = np.random.default_rng(0)
+        rates = []
+        for c in (cage, cage.with_tags(None)):
+            s = ccjax.Surface(c)
+            f = rng.integers(0, s.num_ptex, args.queries)
+            rates.append(rate(s, f, rng.random(args.queries), rng.random(args.queries),
+                              args.rounds))
+        print(f"{name:28s} {rates[0]:8.2f} {rates[1]:9.2f} {rates[1] / rates[0]:11.2f}")
+
+
+if __name__ == "__main__":
+    main()
