@@ -84,8 +84,8 @@ def main():
         print(f"  forward  {tf * 1e3:8.1f} ms (compile {cf:.1f} s)")
         print(f"  grad     {tg * 1e3:8.1f} ms (compile {cg:.1f} s)   grad / forward = {tg / tf:.2f}")
     print()
-    print(f"| cage | faces | patches (regular + eigen) | ring depth | forward (ms) | value + grad (ms) | "
-          f"grad / forward | compile fwd / grad (s) |")
+    print("| cage | faces | patches (regular + eigen) | ring depth | forward (ms) | value + grad (ms) | "
+          "grad / forward | compile fwd / grad (s) |")
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['name']} | {r['faces']} | {r['regular']} + {r['eigen']} | {r['depth']} | "

@@ -710,7 +710,7 @@ def _lifted_schur(ctx, Xn, face, u, v):
     history, results = [], []
     converged, message = False, "maximum number of iterations reached"
     small = 0
-    cost = None
+    cost = cost_first = None
     rows = last_info = None
 
     def build(Xn, face, u, v, dist):

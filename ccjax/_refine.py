@@ -58,7 +58,7 @@ def _face_corner_pairs(topo: Topology):
 
 def subdivision_matrix(topo: Topology) -> scipy.sparse.csr_matrix:
     """The (F + E + V, V) sparse matrix of one Catmull-Clark step, in the module's order."""
-    F, E, V, C = topo.num_faces, topo.num_edges, topo.num_vertices, topo.num_corners
+    F, E, V = topo.num_faces, topo.num_edges, topo.num_vertices
     fv = topo.face_vertices
     size = topo.face_sizes.astype(np.float64)
     cf = topo.corner_face

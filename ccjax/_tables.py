@@ -116,7 +116,6 @@ import zipfile
 import numpy as np
 
 from . import _eigen
-from ._cage import CageError
 from ._files import write_atomic
 
 FORMAT_VERSION = 1

@@ -140,7 +140,6 @@ def test_boundary_stops_the_walk(open_cage):
     """Walking off an open boundary leaves the point on the boundary curve (clamped)."""
     s = open_cage
     T = walk_tables(s.topology)
-    P = s.num_ptex
     bp, be = np.nonzero(T.boundary)
     rng = np.random.default_rng(4)
     t = rng.uniform(0.1, 0.9, bp.size)
