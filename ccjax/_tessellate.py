@@ -13,6 +13,9 @@ oriented like du x dv (outwards for a cage listed counter-clockwise seen from
 outside).
 
 Holes (``Surface.hole_ptex``) are left out: the mesh covers the rest of the surface.
+Vertices on infinitely sharp creases are split, one per side with that side's normal (a
+hard edge; both copies at the same position), so a creased closed cage gives a closed
+surface whose mesh is open along its creases.
 
 Vertex order: the unique grid points in the order of their first appearance
 walking the ptex faces, i, then j. ``vertex_normals`` are the exact limit normals
@@ -166,7 +169,9 @@ def tessellate(surface, rate: int = 8, control_points=None, curvature: bool = Fa
     if isinstance(rate, bool) or not isinstance(rate, (int, np.integer)) or rate < 1:
         raise ValueError(f"rate must be an integer >= 1 (segments per cage edge), got {rate!r}")
     rate = int(rate)
-    topo = surface.topology
+    # the plan's topology: the cage cut open along its infinitely sharp creases, so the
+    # vertices on a crease are split, one per side, each with its side's normal
+    topo = surface.plan.topo
     has_ngon = np.any(np.asarray(topo.face_sizes) != 4)
     if has_ngon and rate % 2:
         raise ValueError(f"rate must be even for a cage with non-quad faces (each ptex sub-face "

@@ -160,3 +160,29 @@ def test_tags_are_part_of_the_jit_key():
     a, b = np.asarray(f(tagged, *args)), np.asarray(f(plain, *args))
     np.testing.assert_allclose(a, z["position"][:8], rtol=0, atol=1e-14)
     assert np.abs(a - b).max() > 1e-3
+
+
+def test_tessellation_splits_the_creases():
+    """Along an infinitely sharp crease the tessellation has one vertex per side, with that
+    side's normal, both at the same point; elsewhere it stays welded."""
+    cage, _ = _case("box_equator")
+    s = Surface(cage)
+    rate = 2
+    m = ccjax.tessellate(s, rate)
+    crease_edges = len(cage.tags.creases)
+    _, counts = np.unique(m.edges_sorted, axis=0, return_counts=True)
+    assert set(counts.tolist()) == {1, 2}
+    assert np.sum(counts == 1) == 2 * rate * crease_edges      # open only along the crease
+    plain = ccjax.tessellate(Surface(cage.with_tags(None)), rate)
+    assert plain.is_watertight
+    assert len(m.vertices) == len(plain.vertices) + (rate * crease_edges)  # a loop: one copy each
+    # the copies: same position, different normals
+    pos = np.round(np.asarray(m.vertices), 12)
+    _, inv, cnt = np.unique(pos, axis=0, return_inverse=True, return_counts=True)
+    dup = np.flatnonzero(cnt[inv.reshape(-1)] == 2)
+    assert dup.size == 2 * rate * crease_edges
+    n = np.asarray(m.vertex_normals)
+    order = dup[np.argsort(inv.reshape(-1)[dup], kind="stable")].reshape(-1, 2)
+    np.testing.assert_allclose(m.vertices[order[:, 0]], m.vertices[order[:, 1]], atol=1e-14)
+    # (the crease runs across flat sides of the box: a shallow one, but one)
+    assert np.all(np.abs(n[order[:, 0]] - n[order[:, 1]]).max(axis=1) > 1e-4)
