@@ -151,7 +151,7 @@ curvature_jit = jax.jit(_curvature_kernel)
 
 def ev_corner_table(surface):
     """(P, 4) bool table of extraordinary ptex corners (host NumPy)."""
-    return ev_corners(surface.topology)
+    return ev_corners(surface.plan.topo)  # the plan's: crease EVs of a cut cage included
 
 
 def curvature(surface, face, u, v, control_points=None) -> Curvature:

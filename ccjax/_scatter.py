@@ -317,7 +317,8 @@ def _jacobian(vals):
 
 
 def _cells(surface, X, order=GL_ORDER, levels=RING_LEVELS):
-    face, lo, size, tail, block = _cell_layout(surface.topology, levels)
+    # the plan's topology: a creased cage's crease EVs (boundary EVs of the cut) get rings too
+    face, lo, size, tail, block = _cell_layout(surface.plan.topo, levels)
     x, w = _gauss_legendre(order)
     # bound probes: the Gauss-Legendre nodes and a 3 x 3 grid of the closed cell
     g = np.array([0.0, 0.5, 1.0])

@@ -186,3 +186,17 @@ def test_tessellation_splits_the_creases():
     np.testing.assert_allclose(m.vertices[order[:, 0]], m.vertices[order[:, 1]], atol=1e-14)
     # (the crease runs across flat sides of the box: a shallow one, but one)
     assert np.all(np.abs(n[order[:, 0]] - n[order[:, 1]]).max(axis=1) > 1e-4)
+
+
+def test_integrals_and_area_sampling_on_creased_cages():
+    """The exact integrals (Stam's rings on the cut cage's crease EVs) and the area
+    sampler's Gauss-Legendre cells (rings at the same EVs) agree on creased cages."""
+    from ccjax._scatter import area_samples, face_areas
+
+    for name, tol in (("box_bottom_loop", 1e-8), ("box_edges", 1e-13)):
+        cage, _ = _case(name)
+        s = Surface(cage)
+        exact = float(ccjax.surface_area(s))
+        assert abs(face_areas(s).sum() - exact) <= tol * exact, name
+        assert abs(exact - float(ccjax.surface_area(Surface(cage.with_tags(None))))) > 1e-3
+    assert len(area_samples(s, 50, seed=1)) == 50
