@@ -108,6 +108,17 @@ def _pin_rows(R, topo, pinned):
     return R.tocsr()
 
 
+def first_appearance(key):
+    """(id of every entry, first entry of every id) of the distinct entries of ``key`` (1-D)
+    or rows (2-D), numbered in the order of their first appearance."""
+    _, first, inverse = np.unique(key, axis=0 if np.ndim(key) > 1 else None,
+                                  return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")
+    rank = np.empty(order.size, dtype=np.int64)
+    rank[order] = np.arange(order.size)
+    return rank[inverse.reshape(-1)], first[order]
+
+
 def _outer_points(topo: Topology, c0: int) -> list:
     """Vertex ids (or -1) of the outer points OUTER of face(c0) seen from corner c0."""
     nxt, prv, tw = topo.corner_next, topo.corner_prev, topo.corner_twin
@@ -594,12 +605,8 @@ class PatchPlan:
         for i, leaf in slow:
             codes[start[i]:start[i + 1]] = leaf["codes"]
         # rows of M: the distinct codes in order of first use
-        uniq, first_use, inverse = np.unique(codes, return_index=True, return_inverse=True)
-        order = np.argsort(first_use)
-        rank = np.empty(order.size, dtype=np.int64)
-        rank[order] = np.arange(order.size)
-        rows = rank[inverse.reshape(-1)]
-        self.M = self._rows_matrix(uniq[order])
+        rows, first_use = first_appearance(codes)
+        self.M = self._rows_matrix(codes[first_use])
 
         self.leaf_kind, self.leaf_A, self.leaf_b = kind, A, b
         reg = np.flatnonzero(kind == REGULAR)
@@ -668,7 +675,6 @@ class PatchPlan:
                     maps = scipy.sparse.csr_matrix((np.ones(ids.size), (np.arange(ids.size), ids)),
                                                    shape=(ids.size, V))
                 maps = (self.mats[lev - 1] @ maps).tocsr()
-            if lev >= 1:
                 for r, (dl, c, b1, b2, inner) in zip(doubles.tolist(), dbl):
                     if dl == lev:
                         part = (4.0 * maps[c] - 2.0 * maps[b1] - 2.0 * maps[b2]

@@ -143,17 +143,14 @@ class _Static:
         return hash(self.key)
 
 
-def topology_digest(cage: Cage, holes=None) -> str:
-    """sha256 of the cage's connectivity (vertex count, face offsets, face vertices), of
-    the faces that are holes (``holes``: (F,) bool, when any) and of its tags (they change
-    the plan: cut edges, pinned corners), so that jit never reuses a trace across them."""
+def topology_digest(cage: Cage) -> str:
+    """sha256 of the cage's connectivity (vertex count, face offsets, face vertices) and of
+    its tags (they change the plan -- cut edges, pinned corners -- and, with the
+    connectivity, decide the holes), so that jit never reuses a trace across them."""
     h = hashlib.sha256()
     h.update(np.int64(cage.num_vertices).tobytes())
     h.update(np.ascontiguousarray(cage.face_offsets, np.int64).tobytes())
     h.update(np.ascontiguousarray(cage.face_vertices, np.int64).tobytes())
-    if holes is not None and np.any(holes):
-        h.update(b"holes")
-        h.update(np.flatnonzero(holes).astype(np.int64).tobytes())
     t = cage.tags
     if not t.empty:
         h.update(f"tags {t.boundary} {t.crease_method}".encode())
@@ -197,10 +194,10 @@ class Surface:
     used vertex is not evaluated exactly yet: ``Surface`` refuses
     them with a CageError naming each kind (count and first id). Read the cage with
     ``ignore_tags=True`` for the smooth surface, or ``ccjax.refine`` it (refine honours the
-    tags) for a refined approximation. When every sharpness is finite (semi-sharp, < 10)
-    the approximation is exact: after ``ceil(max sharpness)`` levels the rules are the
-    smooth ones, so ``Surface(ccjax.refine(cage, L).cage)`` is the tagged cage's limit
-    surface (the refusal names L; ``Refinement.map_ptex`` maps the queries). Tags that
+    tags) for a refined approximation. For semi-sharp tags (< 10) the approximation is
+    exact: after ``ceil(max semi-sharp sharpness)`` levels only the smooth rules and the
+    infinitely sharp tags remain, so ``Surface(ccjax.refine(cage, L).cage)`` is the tagged
+    cage's limit surface (the refusal names L; ``Refinement.map_ptex`` maps the queries). Tags that
     leave the surface as it is (zero sharpness, ``edge_only``, sharpness on boundary
     edges) are accepted.
 
@@ -254,8 +251,7 @@ class Surface:
         holes = np.where(hole_faces[pf], pf, -1).astype(np.int64)
         holes.flags.writeable = False
         plan = PatchPlan(cage, topology)
-        self._static = _Static(topology_digest(cage, hole_faces), backend, cage, topology, plan,
-                               holes)
+        self._static = _Static(topology_digest(cage), backend, cage, topology, plan, holes)
         self._engine = _device(build_engine_data(plan, backend=backend))
         self._X0 = jnp.asarray(cage.vertices)
         self._legacy = None

@@ -31,6 +31,7 @@ import numpy as np
 
 from ._checks import check_memory
 from ._files import check_output, write_atomic
+from ._patches import first_appearance
 from ._scatter import evaluate_chunked
 
 # key types
@@ -189,7 +190,7 @@ def tessellate(surface, rate: int = 8, control_points=None, curvature: bool = Fa
     u = np.concatenate(us)
     v = np.concatenate(vs)
     key = np.concatenate(keys)
-    vid, rep = _first_appearance(key[:, :4])
+    vid, rep = first_appearance(key[:, :4])
     vals, normal = evaluate_chunked(surface, X, face[rep], u[rep], v[rep], order=1)
     gidx = []
     off = 0
@@ -203,7 +204,7 @@ def tessellate(surface, rate: int = 8, control_points=None, curvature: bool = Fa
     mesh.vertex_attributes["ptex_u"] = u[rep]
     mesh.vertex_attributes["ptex_v"] = v[rep]
     if has_uv:
-        wid, wrep = _first_appearance(key)
+        wid, wrep = first_appearance(key)
         mesh.metadata["uv"] = _grid_uvs(topo, cage.uvs, cage.face_uvs, face[wrep], u[wrep],
                                         v[wrep])
         mesh.metadata["uv_faces"] = wid[gidx]
@@ -215,16 +216,6 @@ def tessellate(surface, rate: int = 8, control_points=None, curvature: bool = Fa
         for name in ("k1", "k2", "mean", "gaussian"):
             mesh.vertex_attributes[name] = np.asarray(getattr(c, name), np.float64)
     return mesh
-
-
-def _first_appearance(key):
-    """(id of every row, first row of every id) of the distinct rows of ``key``, numbered in
-    the order of their first appearance."""
-    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
-    order = np.argsort(first, kind="stable")
-    rank = np.empty_like(order)
-    rank[order] = np.arange(order.size)
-    return rank[inverse.reshape(-1)], first[order]
 
 
 def split_at_uv_seams(mesh):
