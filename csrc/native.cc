@@ -4,8 +4,15 @@
 // computes the same numbers (same formulas, same order of operations where it matters) for
 // float32 and float64. Two handlers per dtype:
 //
-//   ccjax_grid_{f32,f64}:    (cell_f, cell_i, grids, lp, face, u, v) -> (vals (Q, nd, 3), flag (Q,))
-//   ccjax_weights_{f32,f64}: (cell_f, cell_i, face, u, v) -> (gid (Q,), lpi (Q,), w (Q, nd, 16))
+//   ccjax_grid_{f32,f64}:    (cell_f, cell_i, leaf_deep, grids, lp, face, u, v)
+//                              -> (vals (Q, nd, 3), flag (Q,), normal (Q, 3))
+//   ccjax_grid_t_{f32,f64}:  (cell_f, cell_i, leaf_deep, face, u, v, ct (Q, nd, 3))
+//                              -> (dgrids (G, 48), dlp (E, 3)): the transpose of the values'
+//                                 linear map in (grids, lp), for reverse mode
+//
+// leaf_deep (E,): per eigen leaf, the max(x) below which a query is DEEP (flag 1: 2^-L, or
+// 2^-CORNER_LEVELS at a boundary vertex of valence 2); normal: the unit du x dv of rows 1, 2
+// (kernel.unit_normals; zeros for order 0).
 //
 // with vals[q, r, c] = sum_s w[q, r, s] grids[gid[q], 3 s + c] + (r == 0) lp[lpi[q], c]
 // (the limit-point term only where lpi[q] >= 0, i.e. for eigen leaves): the weights are the
@@ -27,6 +34,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstdlib>
+#include <cstring>
 #include <limits>
 #include <string>
 #include <system_error>
@@ -49,6 +57,19 @@ constexpr int kMaxOrder = 6;
 constexpr int kMaxRows = 28;       // derivative rows of order kMaxOrder
 constexpr int64_t kBlock = 2048;   // queries per task
 
+constexpr int64_t kGroup = 32;     // queries located (and their grid rows prefetched) at once
+
+// Asks for the cache lines of [p, p + bytes) (a hint; no effect where unsupported).
+inline void Prefetch(const void* p, size_t bytes) {
+#if defined(__GNUC__) || defined(__clang__)
+  const char* c = static_cast<const char*>(p);
+  for (size_t off = 0; off < bytes + 63; off += 64) __builtin_prefetch(c + off, 0, 3);
+#else
+  (void)p;
+  (void)bytes;
+#endif
+}
+
 constexpr int NumRows(int64_t order) { return static_cast<int>((order + 1) * (order + 2) / 2); }
 
 // ----------------------------------------------------------------------------- threads
@@ -63,24 +84,31 @@ int NumThreads() {
   return hw == 0 ? 1 : static_cast<int>(hw);
 }
 
-// Runs task(i) for i in [0, ntasks) on up to NumThreads() threads (the caller is one of them).
+// Runs task(i, worker) for i in [0, ntasks) on up to nthreads threads (the caller is worker
+// 0; worker < nthreads).
 template <typename F>
-void ParallelFor(int64_t ntasks, const F& task) {
-  const int64_t nthreads = std::min<int64_t>(NumThreads(), ntasks);
+void ParallelForWorkers(int64_t ntasks, int64_t nthreads, const F& task) {
+  nthreads = std::max<int64_t>(1, std::min<int64_t>(nthreads, ntasks));
   std::atomic<int64_t> next{0};
-  auto work = [&]() {
-    for (int64_t i = next.fetch_add(1); i < ntasks; i = next.fetch_add(1)) task(i);
+  auto work = [&](int64_t worker) {
+    for (int64_t i = next.fetch_add(1); i < ntasks; i = next.fetch_add(1)) task(i, worker);
   };
   std::vector<std::thread> pool;
   for (int64_t k = 1; k < nthreads; ++k) {
     try {
-      pool.emplace_back(work);
+      pool.emplace_back(work, k);
     } catch (const std::system_error&) {
       break;  // no more threads: the ones started (and this one) do the rest
     }
   }
-  work();
+  work(0);
   for (auto& t : pool) t.join();
+}
+
+// Runs task(i) for i in [0, ntasks) on up to NumThreads() threads (the caller is one of them).
+template <typename F>
+void ParallelFor(int64_t ntasks, const F& task) {
+  ParallelForWorkers(ntasks, NumThreads(), [&](int64_t i, int64_t) { task(i); });
 }
 
 // ----------------------------------------------------------------------------- batching
@@ -130,7 +158,7 @@ std::string MakeOperand(const char* name, T* data, ffi::Span<const int64_t> dims
 
 struct Params {
   int64_t grid, levels, num_regular, order;
-  int64_t nc, ng, ne;  // cells, grid rows, limit points (for clamping the indices)
+  int64_t nc, ng, ne, nd;  // cells, grid rows, limit points, deep thresholds (for clamping)
 };
 
 template <typename T>
@@ -147,6 +175,51 @@ struct Leaf {
   T a00, a01, a10, a11;
 };
 
+// 2^e for an integer e in the normal range, from the exponent bits (std::ldexp is a call).
+template <typename T>
+T Pow2(int e) {
+  if constexpr (std::is_same_v<T, double>) {
+    const uint64_t bits = static_cast<uint64_t>(e + 1023) << 52;
+    double x;
+    std::memcpy(&x, &bits, sizeof x);
+    return x;
+  } else {
+    const uint32_t bits = static_cast<uint32_t>(e + 127) << 23;
+    float x;
+    std::memcpy(&x, &bits, sizeof x);
+    return x;
+  }
+}
+
+// n = floor(-log2 m) + 1 for a finite m > 0, as kernel.level_of: with frexp's m = mant 2^e,
+// mant in [0.5, 1), n = 1 - e + (mant == 0.5); read from the bits (subnormals: frexp).
+template <typename T>
+int64_t LevelOf(T m) {
+  if constexpr (std::is_same_v<T, double>) {
+    uint64_t bits;
+    std::memcpy(&bits, &m, sizeof bits);
+    const int64_t ex = static_cast<int64_t>((bits >> 52) & 0x7ff);
+    const bool pow2 = (bits & ((uint64_t(1) << 52) - 1)) == 0;
+    if (ex == 0) {  // subnormal: the slow route
+      int e = 0;
+      const T mant = std::frexp(m, &e);
+      return 1 - static_cast<int64_t>(e) + (mant == T(0.5) ? 1 : 0);
+    }
+    return 1 - (ex - 1022) + (pow2 ? 1 : 0);
+  } else {
+    uint32_t bits;
+    std::memcpy(&bits, &m, sizeof bits);
+    const int64_t ex = static_cast<int64_t>((bits >> 23) & 0xff);
+    const bool pow2 = (bits & ((uint32_t(1) << 23) - 1)) == 0;
+    if (ex == 0) {
+      int e = 0;
+      const T mant = std::frexp(m, &e);
+      return 1 - static_cast<int64_t>(e) + (mant == T(0.5) ? 1 : 0);
+    }
+    return 1 - (ex - 126) + (pow2 ? 1 : 0);
+  }
+}
+
 template <typename T>
 int64_t CellCoord(T x, int64_t g) {  // clip(int32(floor(x g)), 0, g - 1); NaN -> 0
   const T f = std::floor(x * static_cast<T>(g));
@@ -156,7 +229,8 @@ int64_t CellCoord(T x, int64_t g) {  // clip(int32(floor(x g)), 0, g - 1); NaN -
 }
 
 template <typename T>
-Leaf<T> Locate(const T* cell_f, const int32_t* cell_i, const Params& p, int64_t face, T u, T v) {
+Leaf<T> Locate(const T* cell_f, const int32_t* cell_i, const T* leaf_deep, const Params& p,
+               int64_t face, T u, T v) {
   const int64_t g = p.grid;
   int64_t cell = (face * g + CellCoord(u, g)) * g + CellCoord(v, g);
   cell = std::clamp<int64_t>(cell, 0, p.nc - 1);
@@ -174,18 +248,16 @@ Leaf<T> Locate(const T* cell_f, const int32_t* cell_i, const Params& p, int64_t 
   const T m = (std::isnan(x0) || std::isnan(x1)) ? std::numeric_limits<T>::quiet_NaN()
                                                  : std::max(x0, x1);
   const int64_t L = p.levels;
-  const bool near = is_e && !(m >= std::ldexp(T(1), static_cast<int>(-L)));
-  const bool at_v = is_e && !(m >= std::ldexp(T(1), 1 - NCap<T>()));
+  // deep: below the leaf's threshold (2^-L, or more at a boundary valence-2 vertex)
+  const T thr = is_e ? leaf_deep[std::clamp<int64_t>(li, 0, p.nd - 1)] : T(0);
+  const bool near = is_e && !(m >= thr);
+  const bool at_v = is_e && !(m >= Pow2<T>(1 - NCap<T>()));
   q.flag = at_v ? 2 : (near ? 1 : 0);
   // level n = floor(-log2 m) + 1, clipped to 1..L
   int64_t n = 1;
-  if (is_e && !near && std::isfinite(m)) {
-    int e = 0;
-    const T mant = std::frexp(m, &e);
-    n = 1 - static_cast<int64_t>(e) + (mant == T(0.5) ? 1 : 0);
-  }
+  if (is_e && !near && std::isfinite(m)) n = LevelOf(m);
   n = std::clamp<int64_t>(n, 1, L);
-  const T scale = std::ldexp(T(1), static_cast<int>(n - 1));
+  const T scale = Pow2<T>(static_cast<int>(n - 1));
   const T us = x0 * scale;
   const T vs = x1 * scale;
   const bool hu = us >= T(0.5);
@@ -216,10 +288,11 @@ void CubicBasis(T t, int order, T b[kMaxOrder + 1][4]) {
   const T s = T(1) - t;
   const T t2 = t * t;
   const T t3 = t2 * t;
-  b[0][0] = s * s * s / T(6);
-  b[0][1] = (T(3) * t3 - T(6) * t2 + T(4)) / T(6);
-  b[0][2] = (T(-3) * t3 + T(3) * t2 + T(3) * t + T(1)) / T(6);
-  b[0][3] = t3 / T(6);
+  const T sixth = T(1) / T(6);  // a product, not a division per entry (round-off apart)
+  b[0][0] = s * s * s * sixth;
+  b[0][1] = (T(3) * t3 - T(6) * t2 + T(4)) * sixth;
+  b[0][2] = (T(-3) * t3 + T(3) * t2 + T(3) * t + T(1)) * sixth;
+  b[0][3] = t3 * sixth;
   if (order >= 1) {
     b[1][0] = T(-0.5) * s * s;
     b[1][1] = T(1.5) * t2 - T(2) * t;
@@ -325,6 +398,72 @@ void EvaluateOne(const Leaf<T>& q, const T* grids, const T* lp, int order, T* ou
   }
 }
 
+// vals (nd, 3) of one query for order O in 0..2, the loops unrolled at compile time (the
+// same sums as EvaluateOne and kernel._block, in the same order).
+template <typename T, int O>
+void EvaluateFixed(const Leaf<T>& q, const T* grids, const T* lp, T* out) {
+  static_assert(O >= 0 && O <= 2, "fixed orders are 0..2");
+  T bu[kMaxOrder + 1][4], bv[kMaxOrder + 1][4];
+  CubicBasis(q.s, O, bu);
+  CubicBasis(q.t, O, bv);
+  const T* G = grids + 48 * q.gid;  // [j (v)][i (u)][c]
+  T r[O + 1][4][3];
+  for (int du = 0; du <= O; ++du)
+    for (int j = 0; j < 4; ++j)
+      for (int c = 0; c < 3; ++c) {
+        const T* g = G + 12 * j + c;
+        r[du][j][c] = bu[du][0] * g[0] + bu[du][1] * g[3] + bu[du][2] * g[6] + bu[du][3] * g[9];
+      }
+  auto vc = [&](int dv, int du, int c) -> T {
+    return bv[dv][0] * r[du][0][c] + bv[dv][1] * r[du][1][c] + bv[dv][2] * r[du][2][c] +
+           bv[dv][3] * r[du][3][c];
+  };
+  for (int c = 0; c < 3; ++c) out[c] = vc(0, 0, c) * q.keep + (q.lpi >= 0 ? lp[3 * q.lpi + c] : T(0));
+  if constexpr (O >= 1) {
+    for (int c = 0; c < 3; ++c) {
+      const T xu = vc(0, 1, c) * q.ds, xv = vc(1, 0, c) * q.ds;
+      out[3 + c] = q.a00 * xu + q.a10 * xv;
+      out[6 + c] = q.a01 * xu + q.a11 * xv;
+    }
+  }
+  if constexpr (O >= 2) {
+    const T ds2 = q.ds * q.ds;
+    const T A[2][2] = {{q.a00, q.a01}, {q.a10, q.a11}};
+    for (int c = 0; c < 3; ++c) {
+      const T xx = vc(0, 2, c) * ds2, xy = vc(1, 1, c) * ds2, yy = vc(2, 0, c) * ds2;
+      auto h = [&](int p, int e) {
+        return A[0][p] * A[0][e] * xx + (A[0][p] * A[1][e] + A[1][p] * A[0][e]) * xy +
+               A[1][p] * A[1][e] * yy;
+      };
+      out[9 + c] = h(0, 0);
+      out[12 + c] = h(0, 1);
+      out[15 + c] = h(1, 1);
+    }
+  }
+}
+
+// The unit normal du x dv of rows 1, 2 of vals (kernel.unit_normals): each tangent scaled by
+// its largest entry first (scale-free), zero where du x dv is zero.
+template <typename T>
+void UnitNormal(const T* vals, T* n) {
+  T a[3], b[3];
+  for (int k = 0; k < 2; ++k) {
+    const T* d = vals + 3 * (k + 1);
+    T* o = k == 0 ? a : b;
+    const T m = std::max(std::max(std::abs(d[0]), std::abs(d[1])), std::abs(d[2]));
+    for (int c = 0; c < 3; ++c) o[c] = m > T(0) ? d[c] / m : T(0);
+  }
+  const T x = a[1] * b[2] - a[2] * b[1];
+  const T y = a[2] * b[0] - a[0] * b[2];
+  const T z = a[0] * b[1] - a[1] * b[0];
+  const T nn = x * x + y * y + z * z;
+  const T r = nn > T(0) ? std::sqrt(nn) : T(1);
+  const bool ok = nn > T(0);
+  n[0] = ok ? x / r : T(0);
+  n[1] = ok ? y / r : T(0);
+  n[2] = ok ? z / r : T(0);
+}
+
 // w (nd, 16) of one query: vals[r, c] = sum_s w[r, s] G[s, c] (+ the limit point in row 0).
 template <typename T>
 void WeightsOne(const Leaf<T>& q, int order, T* w) {
@@ -375,10 +514,11 @@ ffi::Error CheckAttrs(int64_t grid, int64_t levels, int64_t order) {
   } while (0)
 
 template <ffi::DataType DT>
-ffi::Error GridImpl(ffi::Buffer<DT> cell_f, ffi::Buffer<ffi::S32> cell_i, ffi::Buffer<DT> grids,
-                    ffi::Buffer<DT> lp, ffi::Buffer<ffi::S32> face, ffi::Buffer<DT> u,
-                    ffi::Buffer<DT> v, int64_t grid, int64_t levels, int64_t num_regular,
-                    int64_t order, ffi::ResultBuffer<DT> vals, ffi::ResultBuffer<ffi::S32> flag) {
+ffi::Error GridImpl(ffi::Buffer<DT> cell_f, ffi::Buffer<ffi::S32> cell_i, ffi::Buffer<DT> leaf_deep,
+                    ffi::Buffer<DT> grids, ffi::Buffer<DT> lp, ffi::Buffer<ffi::S32> face,
+                    ffi::Buffer<DT> u, ffi::Buffer<DT> v, int64_t grid, int64_t levels,
+                    int64_t num_regular, int64_t order, ffi::ResultBuffer<DT> vals,
+                    ffi::ResultBuffer<ffi::S32> flag, ffi::ResultBuffer<DT> normal) {
   using T = ffi::NativeType<DT>;
   if (auto err = CheckAttrs(grid, levels, order); !err.success()) return err;
   const auto vdims = vals->dimensions();
@@ -390,15 +530,18 @@ ffi::Error GridImpl(ffi::Buffer<DT> cell_f, ffi::Buffer<ffi::S32> cell_i, ffi::B
   const auto cdims = cell_f.dimensions(), gdims = grids.dimensions(), ldims = lp.dimensions();
   if (cdims.size() < 2 || gdims.size() < 2 || ldims.size() < 2 || gdims[gdims.size() - 1] != 48)
     return ffi::Error::InvalidArgument("ccjax native kernel: bad operand shapes");
+  const auto ddims = leaf_deep.dimensions();
+  if (ddims.size() < 1) return ffi::Error::InvalidArgument("ccjax native kernel: bad leaf_deep");
   Params p{grid, levels, num_regular, order, cdims[cdims.size() - 2], gdims[gdims.size() - 2],
-           ldims[ldims.size() - 2]};
-  if (p.nc < 1 || p.ng < 1 || p.ne < 1)
+           ldims[ldims.size() - 2], ddims[ddims.size() - 1]};
+  if (p.nc < 1 || p.ng < 1 || p.ne < 1 || p.nd < 1)
     return ffi::Error::InvalidArgument("ccjax native kernel: empty cell / grid / limit-point table");
-  Operand<const T> oc, og, ol, ou, ov;
+  Operand<const T> oc, od, og, ol, ou, ov;
   Operand<const int32_t> oi, of;
-  Operand<T> oval;
+  Operand<T> oval, onrm;
   Operand<int32_t> oflag;
   CCJAX_TRY(MakeOperand<const T>("cell_f", cell_f.typed_data(), cdims, 2, bshape, &oc));
+  CCJAX_TRY(MakeOperand<const T>("leaf_deep", leaf_deep.typed_data(), ddims, 1, bshape, &od));
   CCJAX_TRY(MakeOperand<const int32_t>("cell_i", cell_i.typed_data(), cell_i.dimensions(), 2, bshape, &oi));
   CCJAX_TRY(MakeOperand<const T>("grids", grids.typed_data(), gdims, 2, bshape, &og));
   CCJAX_TRY(MakeOperand<const T>("lp", lp.typed_data(), ldims, 2, bshape, &ol));
@@ -407,71 +550,221 @@ ffi::Error GridImpl(ffi::Buffer<DT> cell_f, ffi::Buffer<ffi::S32> cell_i, ffi::B
   CCJAX_TRY(MakeOperand<const T>("v", v.typed_data(), v.dimensions(), 1, bshape, &ov));
   CCJAX_TRY(MakeOperand<T>("vals", vals->typed_data(), vdims, 3, bshape, &oval));
   CCJAX_TRY(MakeOperand<int32_t>("flag", flag->typed_data(), flag->dimensions(), 1, bshape, &oflag));
+  const auto ndims = normal->dimensions();
+  if (ndims.size() < 2 || ndims[ndims.size() - 1] != 3)
+    return ffi::Error::InvalidArgument("ccjax native kernel: bad normal shape");
+  CCJAX_TRY(MakeOperand<T>("normal", normal->typed_data(), ndims, 2, bshape, &onrm));
   const int64_t nblk = (Q + kBlock - 1) / kBlock;
   ParallelFor(Product(bshape) * nblk, [&](int64_t task) {
     const int64_t b = task / nblk;
     const int64_t q0 = (task % nblk) * kBlock, q1 = std::min(Q, q0 + kBlock);
-    const T *cf = oc.at(b, bshape), *G = og.at(b, bshape), *L = ol.at(b, bshape);
+    const T *cf = oc.at(b, bshape), *dp = od.at(b, bshape), *G = og.at(b, bshape),
+            *L = ol.at(b, bshape);
     const T *uu = ou.at(b, bshape), *vv = ov.at(b, bshape);
     const int32_t *ci = oi.at(b, bshape), *ff = of.at(b, bshape);
     T* out = oval.at(b, bshape);
+    T* nrm = onrm.at(b, bshape);
     int32_t* fl = oflag.at(b, bshape);
-    for (int64_t q = q0; q < q1; ++q) {
-      const Leaf<T> leaf = Locate<T>(cf, ci, p, ff[q], uu[q], vv[q]);
-      fl[q] = leaf.flag;
-      EvaluateOne<T>(leaf, G, L, static_cast<int>(order), out + 3 * nd * q);
+    // in groups: locate the group's queries and prefetch their grid rows (random gathers
+    // from a table larger than the cache), then evaluate them
+    Leaf<T> leaves[kGroup];
+    for (int64_t g0 = q0; g0 < q1; g0 += kGroup) {
+      const int64_t ng = std::min<int64_t>(kGroup, q1 - g0);
+      for (int64_t i = 0; i < ng; ++i) {
+        leaves[i] = Locate<T>(cf, ci, dp, p, ff[g0 + i], uu[g0 + i], vv[g0 + i]);
+        Prefetch(G + 48 * leaves[i].gid, 48 * sizeof(T));
+      }
+      for (int64_t i = 0; i < ng; ++i) {
+        const int64_t q = g0 + i;
+        const Leaf<T>& leaf = leaves[i];
+        fl[q] = leaf.flag;
+        T* o = out + 3 * nd * q;
+        switch (order) {
+          case 0: EvaluateFixed<T, 0>(leaf, G, L, o); break;
+          case 1: EvaluateFixed<T, 1>(leaf, G, L, o); break;
+          case 2: EvaluateFixed<T, 2>(leaf, G, L, o); break;
+          default: EvaluateOne<T>(leaf, G, L, static_cast<int>(order), o);
+        }
+        T* n = nrm + 3 * q;
+        if (order >= 1) {
+          UnitNormal<T>(o, n);
+        } else {
+          n[0] = n[1] = n[2] = T(0);
+        }
+      }
     }
   });
   return ffi::Error::Success();
 }
 
+// The transpose of EvaluateFixed<T, O> in the grid: g[3 (4 j + i) + c] += sum over the rows
+// r of w[r, (j, i)] ct[r, c], through the leaf-frame derivative pairs (du, dv) of the
+// sub-patch basis (the chain rule's coefficients applied to ct first); the limit point's
+// part (ct row 0) is the caller's.
+template <typename T, int O>
+void TransposeFixed(const Leaf<T>& q, const T* ct, T* g) {
+  static_assert(O >= 0 && O <= 2, "fixed orders are 0..2");
+  T bu[kMaxOrder + 1][4], bv[kMaxOrder + 1][4];
+  CubicBasis(q.s, O, bu);
+  CubicBasis(q.t, O, bv);
+  // e[du][dv][c]: the cotangent of the leaf-frame derivative d^(du+dv) / dx0^du dx1^dv
+  T e[3][3][3] = {};
+  for (int c = 0; c < 3; ++c) e[0][0][c] = ct[c] * q.keep;
+  if constexpr (O >= 1) {
+    for (int c = 0; c < 3; ++c) {
+      e[1][0][c] = (q.a00 * ct[3 + c] + q.a01 * ct[6 + c]) * q.ds;
+      e[0][1][c] = (q.a10 * ct[3 + c] + q.a11 * ct[6 + c]) * q.ds;
+    }
+  }
+  if constexpr (O >= 2) {
+    const T ds2 = q.ds * q.ds;
+    const T A[2][2] = {{q.a00, q.a01}, {q.a10, q.a11}};
+    const int pe[3][2] = {{0, 0}, {0, 1}, {1, 1}};  // rows duu, duv, dvv
+    for (int c = 0; c < 3; ++c) {
+      T xx = T(0), xy = T(0), yy = T(0);
+      for (int r = 0; r < 3; ++r) {
+        const int pp = pe[r][0], ee = pe[r][1];
+        const T cr = ct[9 + 3 * r + c];
+        xx += A[0][pp] * A[0][ee] * cr;
+        xy += (A[0][pp] * A[1][ee] + A[1][pp] * A[0][ee]) * cr;
+        yy += A[1][pp] * A[1][ee] * cr;
+      }
+      e[2][0][c] = xx * ds2;
+      e[1][1][c] = xy * ds2;
+      e[0][2][c] = yy * ds2;
+    }
+  }
+  for (int j = 0; j < 4; ++j) {
+    // f[du][c] = sum_dv bv[dv][j] e[du][dv][c]
+    T f[3][3];
+    for (int du = 0; du <= O; ++du)
+      for (int c = 0; c < 3; ++c) {
+        T a = T(0);
+        for (int dv = 0; dv + du <= O; ++dv) a += bv[dv][j] * e[du][dv][c];
+        f[du][c] = a;
+      }
+    for (int i = 0; i < 4; ++i) {
+      T* gp = g + 12 * j + 3 * i;
+      for (int c = 0; c < 3; ++c) {
+        T a = T(0);
+        for (int du = 0; du <= O; ++du) a += bu[du][i] * f[du][c];
+        gp[c] += a;
+      }
+    }
+  }
+}
+
+// The transpose of the values' linear map in (grids, lp): dgrids[gid[q], 3 s + c] +=
+// sum_r w[q, r, s] ct[q, r, c], dlp[lpi[q], c] += ct[q, 0, c] (eigen leaves), the weights
+// w of WeightsOne recomputed per query. Each thread accumulates into its own zeroed copy of
+// (dgrids, dlp) (random queries scatter anywhere); the copies are summed at the end.
 template <ffi::DataType DT>
-ffi::Error WeightsImpl(ffi::Buffer<DT> cell_f, ffi::Buffer<ffi::S32> cell_i,
-                       ffi::Buffer<ffi::S32> face, ffi::Buffer<DT> u, ffi::Buffer<DT> v,
-                       int64_t grid, int64_t levels, int64_t num_regular, int64_t num_grids,
-                       int64_t num_limit_points, int64_t order, ffi::ResultBuffer<ffi::S32> gid,
-                       ffi::ResultBuffer<ffi::S32> lpi, ffi::ResultBuffer<DT> w) {
+ffi::Error GridTImpl(ffi::Buffer<DT> cell_f, ffi::Buffer<ffi::S32> cell_i, ffi::Buffer<DT> leaf_deep,
+                     ffi::Buffer<ffi::S32> face, ffi::Buffer<DT> u, ffi::Buffer<DT> v,
+                     ffi::Buffer<DT> ct, int64_t grid, int64_t levels, int64_t num_regular,
+                     int64_t order, ffi::ResultBuffer<DT> dgrids, ffi::ResultBuffer<DT> dlp) {
   using T = ffi::NativeType<DT>;
   if (auto err = CheckAttrs(grid, levels, order); !err.success()) return err;
-  const auto wdims = w->dimensions();
-  if (wdims.size() < 3) return ffi::Error::InvalidArgument("ccjax native kernel: bad output rank");
-  const std::vector<int64_t> bshape = BatchShape(wdims, 3);
-  const int64_t Q = wdims[wdims.size() - 3];
+  const auto gdims = dgrids->dimensions(), ldims = dlp->dimensions(), tdims = ct.dimensions();
+  if (gdims.size() < 2 || ldims.size() < 2 || tdims.size() < 3 || gdims[gdims.size() - 1] != 48 ||
+      ldims[ldims.size() - 1] != 3)
+    return ffi::Error::InvalidArgument("ccjax native kernel: bad transpose shapes");
+  const std::vector<int64_t> bshape = BatchShape(gdims, 2);
   const int nd = NumRows(order);
-  if (wdims[wdims.size() - 2] != nd || wdims[wdims.size() - 1] != 16)
-    return ffi::Error::InvalidArgument("ccjax native kernel: bad weights shape");
-  const auto cdims = cell_f.dimensions();
-  if (cdims.size() < 2) return ffi::Error::InvalidArgument("ccjax native kernel: bad cell_f");
-  Params p{grid, levels, num_regular, order, cdims[cdims.size() - 2], num_grids, num_limit_points};
-  if (p.nc < 1 || p.ng < 1 || p.ne < 1)
+  if (tdims[tdims.size() - 2] != nd || tdims[tdims.size() - 1] != 3)
+    return ffi::Error::InvalidArgument("ccjax native kernel: bad cotangent shape");
+  const int64_t Q = tdims[tdims.size() - 3];
+  const auto cdims = cell_f.dimensions(), ddims = leaf_deep.dimensions();
+  if (cdims.size() < 2 || ddims.size() < 1)
+    return ffi::Error::InvalidArgument("ccjax native kernel: bad cell_f / leaf_deep");
+  const int64_t ng = gdims[gdims.size() - 2], ne = ldims[ldims.size() - 2];
+  Params p{grid, levels, num_regular, order, cdims[cdims.size() - 2], ng, ne, ddims[ddims.size() - 1]};
+  if (p.nc < 1 || p.ng < 1 || p.ne < 1 || p.nd < 1)
     return ffi::Error::InvalidArgument("ccjax native kernel: empty cell / grid / limit-point table");
-  Operand<const T> oc, ou, ov;
+  Operand<const T> oc, od, ou, ov, oct;
   Operand<const int32_t> oi, of;
-  Operand<int32_t> ogid, olpi;
-  Operand<T> ow;
+  Operand<T> og, ol;
   CCJAX_TRY(MakeOperand<const T>("cell_f", cell_f.typed_data(), cdims, 2, bshape, &oc));
   CCJAX_TRY(MakeOperand<const int32_t>("cell_i", cell_i.typed_data(), cell_i.dimensions(), 2, bshape, &oi));
+  CCJAX_TRY(MakeOperand<const T>("leaf_deep", leaf_deep.typed_data(), ddims, 1, bshape, &od));
   CCJAX_TRY(MakeOperand<const int32_t>("face", face.typed_data(), face.dimensions(), 1, bshape, &of));
   CCJAX_TRY(MakeOperand<const T>("u", u.typed_data(), u.dimensions(), 1, bshape, &ou));
   CCJAX_TRY(MakeOperand<const T>("v", v.typed_data(), v.dimensions(), 1, bshape, &ov));
-  CCJAX_TRY(MakeOperand<int32_t>("gid", gid->typed_data(), gid->dimensions(), 1, bshape, &ogid));
-  CCJAX_TRY(MakeOperand<int32_t>("lpi", lpi->typed_data(), lpi->dimensions(), 1, bshape, &olpi));
-  CCJAX_TRY(MakeOperand<T>("w", w->typed_data(), wdims, 3, bshape, &ow));
+  CCJAX_TRY(MakeOperand<const T>("ct", ct.typed_data(), tdims, 3, bshape, &oct));
+  CCJAX_TRY(MakeOperand<T>("dgrids", dgrids->typed_data(), gdims, 2, bshape, &og));
+  CCJAX_TRY(MakeOperand<T>("dlp", dlp->typed_data(), ldims, 2, bshape, &ol));
   const int64_t nblk = (Q + kBlock - 1) / kBlock;
-  ParallelFor(Product(bshape) * nblk, [&](int64_t task) {
-    const int64_t b = task / nblk;
-    const int64_t q0 = (task % nblk) * kBlock, q1 = std::min(Q, q0 + kBlock);
-    const T *cf = oc.at(b, bshape), *uu = ou.at(b, bshape), *vv = ov.at(b, bshape);
+  const int64_t nthreads = std::max<int64_t>(1, std::min<int64_t>(NumThreads(), nblk));
+  const int64_t size = ng * 48 + ne * 3;
+  std::vector<T> acc(static_cast<size_t>((nthreads - 1) * size));  // worker 0 writes the output
+  for (int64_t b = 0; b < Product(bshape); ++b) {
+    T* G = og.at(b, bshape);
+    T* L = ol.at(b, bshape);
+    std::fill(G, G + ng * 48, T(0));
+    std::fill(L, L + ne * 3, T(0));
+    std::fill(acc.begin(), acc.end(), T(0));
+    const T *cf = oc.at(b, bshape), *dp = od.at(b, bshape), *uu = ou.at(b, bshape),
+            *vv = ov.at(b, bshape), *cc = oct.at(b, bshape);
     const int32_t *ci = oi.at(b, bshape), *ff = of.at(b, bshape);
-    int32_t *gg = ogid.at(b, bshape), *ll = olpi.at(b, bshape);
-    T* ww = ow.at(b, bshape);
-    for (int64_t q = q0; q < q1; ++q) {
-      const Leaf<T> leaf = Locate<T>(cf, ci, p, ff[q], uu[q], vv[q]);
-      gg[q] = static_cast<int32_t>(leaf.gid);
-      ll[q] = static_cast<int32_t>(leaf.lpi);
-      WeightsOne<T>(leaf, static_cast<int>(order), ww + 16 * nd * q);
+    // one contiguous range of queries and one accumulator per task: the same sums in the
+    // same order for a given thread count, whichever thread runs a task
+    const int64_t per = (Q + nthreads - 1) / nthreads;
+    ParallelForWorkers(nthreads, nthreads, [&](int64_t task, int64_t) {
+      T* aG = task == 0 ? G : acc.data() + (task - 1) * size;
+      T* aL = task == 0 ? L : aG + ng * 48;
+      const int64_t q0 = task * per, q1 = std::min(Q, q0 + per);
+      T w[kMaxRows * 16];
+      Leaf<T> leaves[kGroup];
+      for (int64_t g0 = q0; g0 < q1; g0 += kGroup) {
+       const int64_t ngr = std::min<int64_t>(kGroup, q1 - g0);
+       for (int64_t i = 0; i < ngr; ++i) {  // locate, and prefetch the rows to update
+         leaves[i] = Locate<T>(cf, ci, dp, p, ff[g0 + i], uu[g0 + i], vv[g0 + i]);
+         Prefetch(aG + 48 * leaves[i].gid, 48 * sizeof(T));
+       }
+       for (int64_t i = 0; i < ngr; ++i) {
+        const int64_t q = g0 + i;
+        const Leaf<T>& leaf = leaves[i];
+        const T* c = cc + 3 * nd * q;
+        T* g = aG + 48 * leaf.gid;
+        if (leaf.lpi >= 0)
+          for (int k = 0; k < 3; ++k) aL[3 * leaf.lpi + k] += c[k];
+        if (order <= 2) {
+          switch (order) {
+            case 0: TransposeFixed<T, 0>(leaf, c, g); break;
+            case 1: TransposeFixed<T, 1>(leaf, c, g); break;
+            default: TransposeFixed<T, 2>(leaf, c, g);
+          }
+          continue;
+        }
+        WeightsOne<T>(leaf, static_cast<int>(order), w);
+        for (int sidx = 0; sidx < 16; ++sidx) {
+          T a0 = T(0), a1 = T(0), a2 = T(0);
+          for (int r = 0; r < nd; ++r) {
+            const T wr = w[16 * r + sidx];
+            a0 += wr * c[3 * r];
+            a1 += wr * c[3 * r + 1];
+            a2 += wr * c[3 * r + 2];
+          }
+          g[3 * sidx] += a0;
+          g[3 * sidx + 1] += a1;
+          g[3 * sidx + 2] += a2;
+        }
+       }
+      }
+    });
+    if (nthreads > 1) {  // sum the other workers' copies into the output, by slices
+      const int64_t chunk = 1 << 14, nchunk = (size + chunk - 1) / chunk;
+      ParallelForWorkers(nchunk, nthreads, [&](int64_t task, int64_t) {
+        const int64_t i0 = task * chunk, i1 = std::min(size, i0 + chunk);
+        for (int64_t k = 1; k < nthreads; ++k) {
+          const T* a = acc.data() + (k - 1) * size;
+          for (int64_t i = i0; i < i1; ++i) {
+            if (i < ng * 48) G[i] += a[i]; else L[i - ng * 48] += a[i];
+          }
+        }
+      });
     }
-  });
+  }
   return ffi::Error::Success();
 }
 
@@ -481,6 +774,7 @@ ffi::Error WeightsImpl(ffi::Buffer<DT> cell_f, ffi::Buffer<ffi::S32> cell_i,
   ffi::Ffi::Bind()                                 \
       .Arg<ffi::Buffer<DT>>()        /* cell_f */  \
       .Arg<ffi::Buffer<ffi::S32>>()  /* cell_i */  \
+      .Arg<ffi::Buffer<DT>>()        /* leaf_deep */ \
       .Arg<ffi::Buffer<DT>>()        /* grids */   \
       .Arg<ffi::Buffer<DT>>()        /* lp */      \
       .Arg<ffi::Buffer<ffi::S32>>()  /* face */    \
@@ -491,29 +785,29 @@ ffi::Error WeightsImpl(ffi::Buffer<DT> cell_f, ffi::Buffer<ffi::S32> cell_i,
       .Attr<int64_t>("num_regular")                \
       .Attr<int64_t>("order")                      \
       .Ret<ffi::Buffer<DT>>()        /* vals */    \
-      .Ret<ffi::Buffer<ffi::S32>>()  /* flag */
+      .Ret<ffi::Buffer<ffi::S32>>()  /* flag */    \
+      .Ret<ffi::Buffer<DT>>()        /* normal */
 
-#define CCJAX_WEIGHTS_BINDING(DT)                  \
+#define CCJAX_GRID_T_BINDING(DT)                   \
   ffi::Ffi::Bind()                                 \
       .Arg<ffi::Buffer<DT>>()        /* cell_f */  \
       .Arg<ffi::Buffer<ffi::S32>>()  /* cell_i */  \
+      .Arg<ffi::Buffer<DT>>()        /* leaf_deep */ \
       .Arg<ffi::Buffer<ffi::S32>>()  /* face */    \
       .Arg<ffi::Buffer<DT>>()        /* u */       \
       .Arg<ffi::Buffer<DT>>()        /* v */       \
+      .Arg<ffi::Buffer<DT>>()        /* ct */      \
       .Attr<int64_t>("grid")                       \
       .Attr<int64_t>("levels")                     \
       .Attr<int64_t>("num_regular")                \
-      .Attr<int64_t>("num_grids")                  \
-      .Attr<int64_t>("num_limit_points")           \
       .Attr<int64_t>("order")                      \
-      .Ret<ffi::Buffer<ffi::S32>>()  /* gid */     \
-      .Ret<ffi::Buffer<ffi::S32>>()  /* lpi */     \
-      .Ret<ffi::Buffer<DT>>()        /* w */
+      .Ret<ffi::Buffer<DT>>()        /* dgrids */  \
+      .Ret<ffi::Buffer<DT>>()        /* dlp */
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(CcjaxGridF32, GridImpl<ffi::F32>, CCJAX_GRID_BINDING(ffi::F32));
 XLA_FFI_DEFINE_HANDLER_SYMBOL(CcjaxGridF64, GridImpl<ffi::F64>, CCJAX_GRID_BINDING(ffi::F64));
-XLA_FFI_DEFINE_HANDLER_SYMBOL(CcjaxWeightsF32, WeightsImpl<ffi::F32>, CCJAX_WEIGHTS_BINDING(ffi::F32));
-XLA_FFI_DEFINE_HANDLER_SYMBOL(CcjaxWeightsF64, WeightsImpl<ffi::F64>, CCJAX_WEIGHTS_BINDING(ffi::F64));
+XLA_FFI_DEFINE_HANDLER_SYMBOL(CcjaxGridTF32, GridTImpl<ffi::F32>, CCJAX_GRID_T_BINDING(ffi::F32));
+XLA_FFI_DEFINE_HANDLER_SYMBOL(CcjaxGridTF64, GridTImpl<ffi::F64>, CCJAX_GRID_T_BINDING(ffi::F64));
 
 template <typename F>
 nb::capsule Capsule(F* fn) {
@@ -526,8 +820,8 @@ NB_MODULE(_native, m) {
     nb::dict d;
     d["ccjax_grid_f32"] = Capsule(CcjaxGridF32);
     d["ccjax_grid_f64"] = Capsule(CcjaxGridF64);
-    d["ccjax_weights_f32"] = Capsule(CcjaxWeightsF32);
-    d["ccjax_weights_f64"] = Capsule(CcjaxWeightsF64);
+    d["ccjax_grid_t_f32"] = Capsule(CcjaxGridTF32);
+    d["ccjax_grid_t_f64"] = Capsule(CcjaxGridTF64);
     return d;
   }, "FFI target name -> PyCapsule of its handler");
   m.def("num_threads", &NumThreads,

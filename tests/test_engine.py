@@ -93,7 +93,7 @@ def test_deep_buffer_overflow_same_numbers():
     as the buffered branch (each query deep, evaluated a few at a time)."""
     s = eh.surface("iev5")
     n = 512
-    assert n > E.deep_buffer(n)
+    assert n > E.deep_buffer(n)  # more than one chunk: the all-chunks compaction
     rng = np.random.default_rng(3)
     d = 2.0 ** -rng.uniform(13, 400, n)
     f = np.zeros(n, np.int64)  # ptex 0 of iev5 has its EV at (0, 0)
@@ -208,3 +208,26 @@ def _fan_cage(N):
 
     case = cages.interior_ev(N)
     return np.asarray(case.vertices, np.float64), case.faces
+
+
+def test_compact_small_finds_every_special_query():
+    """The one-chunk compaction (two levels: blocks, then within the first F blocks holding
+    one) returns the special queries in ascending order, filled with Q, for masks spread
+    over many blocks, clustered in one, at the ends, empty and full, Q not a multiple of
+    the block size."""
+    compact = jax.jit(E._compact_small, static_argnums=1)
+    rng = np.random.default_rng(5)
+    Q, F = 5 * E.BLOCK + 37, 40
+    masks = [rng.random(Q) < 30 / Q, np.zeros(Q, bool), np.ones(Q, bool)]
+    m = np.zeros(Q, bool)
+    m[E.BLOCK + 3:E.BLOCK + 3 + F] = True  # F in one block
+    masks.append(m)
+    m = np.zeros(Q, bool)
+    m[[0, Q - 1]] = True  # the first and the last query
+    masks.append(m)
+    for m in masks:
+        got = np.asarray(compact(jnp.asarray(m), F))
+        want = np.flatnonzero(m)[:F]
+        assert got.shape == (F,)
+        np.testing.assert_array_equal(got[:want.size], want)
+        assert np.all(got[want.size:] == Q)

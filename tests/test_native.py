@@ -107,19 +107,27 @@ def test_kernel_matches_xla(name, dtype):
     f, u, v = queries(name)
     grids, lp, _ = engine.build_grids(ed, jnp.asarray(X, dtype))
     args = (ed.cell_f, ed.cell_i, grids, lp, jnp.asarray(f), jnp.asarray(u, dtype),
-            jnp.asarray(v, dtype))
+            jnp.asarray(v, dtype), ed.leaf_deep)
     kw = dict(grid=ed.grid, levels=ed.levels, num_regular=ed.num_regular)
-    ref, ref_flag = _kernel("xla", *args, order=2, **kw)
+    ref, ref_flag, ref_n = _kernel("xla", *args, order=2, **kw)
     ref_flag = np.asarray(ref_flag)
     assert (ref_flag == 2).any() and (ref_flag == 0).any()
     for order in (0, 1, 2):
-        vals, flag = _kernel("native", *args, order=order, **kw)
+        vals, flag, normal = _kernel("native", *args, order=order, **kw)
         nd = (1, 3, 6)[order]
         assert vals.dtype == dtype and vals.shape == (Q, nd, 3) and flag.dtype == jnp.int32
+        assert normal.dtype == dtype and normal.shape == (Q, 3)
         np.testing.assert_array_equal(np.asarray(flag), ref_flag)
         for r in range(nd):
             assert_close(ref[:, r], vals[:, r], dtype, f"{name} order {order} row {r}",
                          ROW_ORDER[r])
+        if order == 0:
+            assert not np.asarray(normal).any()
+        else:  # unit where du x dv != 0 (flag 0), zero at / near the vertex (zero derivatives)
+            assert_close(ref_n, normal, dtype, f"{name} order {order} normal", 1)
+            nn = np.linalg.norm(np.asarray(normal, np.float64)[ref_flag == 0], axis=1)
+            np.testing.assert_allclose(nn, 1.0, atol=1e-5 if dtype == jnp.float32 else 1e-14)
+            assert not np.asarray(normal)[ref_flag != 0].any()
 
 
 def test_kernel_deep_queries_flagged():
@@ -136,10 +144,11 @@ def test_kernel_deep_queries_flagged():
     u = np.array([abs(vu[i] - d) for d in ds] + [np.nan])
     v = np.array([abs(vv[i] - d) for d in ds] + [0.5])
     grids, lp, _ = engine.build_grids(ed, jnp.asarray(X))
-    args = (ed.cell_f, ed.cell_i, grids, lp, jnp.asarray(f), jnp.asarray(u), jnp.asarray(v))
+    args = (ed.cell_f, ed.cell_i, grids, lp, jnp.asarray(f), jnp.asarray(u), jnp.asarray(v),
+            ed.leaf_deep)
     kw = dict(grid=ed.grid, levels=ed.levels, num_regular=ed.num_regular, order=2)
-    a, fa = kernel.grid_kernel(*args, **kw)
-    b, fb = native.grid_kernel(*args, **kw)
+    a, fa, _ = kernel.grid_kernel(*args, **kw)
+    b, fb, _ = native.grid_kernel(*args, **kw)
     np.testing.assert_array_equal(np.asarray(fb), np.asarray(fa))
     np.testing.assert_array_equal(np.asarray(fb), [1, 1, 1, 2, 2, 2, 2])
     np.testing.assert_allclose(np.asarray(b)[:6], np.asarray(a)[:6], rtol=0, atol=1e-13)
@@ -154,7 +163,7 @@ def _kernel_args(name, dtype=jnp.float64, sl=slice(None)):
     f, u, v = (a[sl] for a in queries(name))
     grids, lp, _ = engine.build_grids(ed, jnp.asarray(X, dtype))
     args = (ed.cell_f, ed.cell_i, grids, lp, jnp.asarray(f), jnp.asarray(u, dtype),
-            jnp.asarray(v, dtype))
+            jnp.asarray(v, dtype), ed.leaf_deep)
     return args, dict(grid=ed.grid, levels=ed.levels, num_regular=ed.num_regular)
 
 
@@ -162,8 +171,8 @@ def _kernel_fn(backend, kw, order):
     """(grids, lp, u, v) -> vals of one backend's kernel."""
     fn = native.grid_kernel if backend == "native" else kernel.grid_kernel
 
-    def f(cell_f, cell_i, grids, lp, face, u, v):
-        return fn(cell_f, cell_i, grids, lp, face, u, v, order=order, **kw)[0]
+    def f(cell_f, cell_i, grids, lp, face, u, v, deep):
+        return fn(cell_f, cell_i, grids, lp, face, u, v, deep, order=order, **kw)[0]
 
     return f
 
@@ -192,13 +201,13 @@ def test_kernel_derivatives():
         def du(g, uu):  # d/du of k at (grids g, u uu), tangent 1 per query
             a = list(args)
             a[2] = g
-            return jax.jvp(lambda w: k(*a[:5], w, a[6]), (uu,), (ones,))[1]
+            return jax.jvp(lambda w: k(*a[:5], w, *a[6:]), (uu,), (ones,))[1]
 
         mixed = jax.jit(lambda g, uu: jax.jvp(lambda gg: du(gg, uu), (g,), (tg,))[1])(args[2], args[5])
 
         def nth(n):  # n-th derivative along (1, 1) in (u, v)
             def f(uu, vv):
-                return k(*args[:5], uu, vv)
+                return k(*args[:5], uu, vv, *args[7:])
             for _ in range(n):
                 f = (lambda f: lambda uu, vv: jax.jvp(f, (uu, vv), (ones, ones))[1])(f)
             return jax.jit(f)(args[5], args[6])
@@ -344,6 +353,17 @@ def test_vmap_evaluate():
         assert_close(g(Xb[i]), gb[i], jnp.float64, "vmap of grad")
         for j in range(2):
             assert_close(one(Xb[i], ub[j]), both[j, i], jnp.float64, "nested vmap")
+    # grad of vmap over the queries (the transpose kernel sums the batch into one X), and
+    # of a doubly batched loss, against per-batch gradients
+    def loss_u(Xc, uu):
+        return jnp.sum(fn(Xc, uu) ** 2)
+
+    gu = jax.jit(jax.grad(lambda Xc: jnp.sum(jax.vmap(lambda uu: loss_u(Xc, uu))(ub))))(Xb[0])
+    per = jax.jit(jax.grad(loss_u))
+    assert_close(per(Xb[0], ub[0]) + per(Xb[0], ub[1]), gu, jnp.float64, "grad of vmap")
+    gxu = jax.jit(jax.vmap(jax.grad(lambda Xc: jnp.sum(jax.vmap(lambda uu: loss_u(Xc, uu))(ub)))))(Xb)
+    for i in range(2):
+        assert_close(per(Xb[i], ub[0]) + per(Xb[i], ub[1]), gxu[i], jnp.float64, "vmap grad vmap")
 
 
 # --------------------------------------------------------------------------- threads, selection
@@ -357,7 +377,7 @@ def test_one_thread_same_numbers(monkeypatch):
     f = jnp.asarray(rng.integers(0, sn.num_ptex, n), jnp.int32)
     u, v = jnp.asarray(rng.random(n)), jnp.asarray(rng.random(n))
     grids, lp, _ = engine.build_grids(ed, jnp.asarray(X))
-    args = (ed.cell_f, ed.cell_i, grids, lp, f, u, v)
+    args = (ed.cell_f, ed.cell_i, grids, lp, f, u, v, ed.leaf_deep)
     kw = dict(grid=ed.grid, levels=ed.levels, num_regular=ed.num_regular, order=2)
     many = _kernel("native", *args, **kw)
     monkeypatch.setenv("CCJAX_NATIVE_THREADS", "1")

@@ -70,7 +70,7 @@ class EngineData(eqx.Module):
     jordan: jax.Array  # (C,) r of the 2x2 Jordan block, -1 if none
     eig_cfg: jax.Array  # (E,) configuration of every eigen leaf (sorted order)
     chat_base: jax.Array  # (E,) int32 offset of the leaf's K rows in the flat Chat0 array
-    cfg_deep: jax.Array  # (C,) queries with max(x) below this go to the exact expansion
+    leaf_deep: jax.Array  # (E,) per eigen leaf: queries with max(x) below this are DEEP (exact)
     num_points: int = eqx.field(static=True)
     grid: int = eqx.field(static=True)
     levels: int = eqx.field(static=True)
@@ -78,7 +78,6 @@ class EngineData(eqx.Module):
     num_eigen: int = eqx.field(static=True)  # E (0: no eigen leaves)
     kmax: int = eqx.field(static=True)
     backend: str = eqx.field(static=True, default="xla")  # kernel: 'xla' or 'native'
-    corners: bool = eqx.field(static=True, default=False)  # any boundary valence-2 leaf
 
 
 def level_stencils(table, L: int) -> np.ndarray:
@@ -158,6 +157,7 @@ def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> Engin
         jordan[c] = t.jordan
     corner = np.array([t.kind == "boundary" and t.valence == 2 for t in plan.tables] or [False])
     cfg_deep = np.where(corner, 2.0 ** -CORNER_LEVELS, 2.0 ** -L)
+    leaf_deep = cfg_deep[cfg_sorted] if E else np.full(1, 2.0 ** -L)
     lookup = np.asarray(plan.lookup).reshape(-1)
     cell_f = np.concatenate([np.asarray(plan.leaf_A).reshape(-1, 4), np.asarray(plan.leaf_b)],
                             axis=1)[lookup]
@@ -171,6 +171,5 @@ def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> Engin
         tinv_flat=np.concatenate(tinvs), cfg_sbase=cfg_sbase, cfg_tbase=cfg_tbase, cfg_K=cfg_K,
         cell_f=cell_f.astype(np.float64), cell_i=cell_i, coef=coef, lam=lam,
         jordan=jordan, eig_cfg=(cfg_sorted if E else np.zeros(1, np.int32)).astype(np.int32),
-        chat_base=chat_base, cfg_deep=cfg_deep, num_points=int(plan.M.shape[0]), grid=int(plan.lookup.shape[1]),
-        levels=L, num_regular=int(reg_idx.shape[0]), num_eigen=E, kmax=int(K), backend=backend,
-        corners=bool(E and corner[np.unique(cfg_sorted)].any()))
+        chat_base=chat_base, leaf_deep=leaf_deep, num_points=int(plan.M.shape[0]), grid=int(plan.lookup.shape[1]),
+        levels=L, num_regular=int(reg_idx.shape[0]), num_eigen=E, kmax=int(K), backend=backend)

@@ -178,97 +178,108 @@ def _exact(ed, chat, face, u, v, order):
 
 
 def deep_buffer(Q: int, kmax: int = 16) -> int:
-    """Queries per chunk of the deep-query pass for a batch of Q queries: Q / 128, at least
-    32, and small enough that a chunk's K-wide coefficient rows (16 Kmax each) stay under
-    2^21 numbers (16 MB in float64) at high valence."""
-    return int(max(1, min(Q, max(32, Q // 128), max(16, 2 ** 21 // (16 * kmax)))))
+    """Queries per chunk of the special-query pass for a batch of Q: Q / 4096, at least 256,
+    and small enough that a chunk's K-wide coefficient rows (16 Kmax each) stay under 2^21
+    numbers (16 MB in float64) at high valence. Random queries make ~3e-5 Q special ones
+    on a cage whose every face touches an extraordinary vertex: one chunk."""
+    return int(max(1, min(Q, max(256, Q // 4096), max(16, 2 ** 21 // (16 * kmax)))))
+
+
+#: queries per block of the one-chunk case's two-level compaction
+BLOCK = 1024
+
+
+def _compact_small(special, F: int):
+    """(F,) int32 indices of the first F special queries in ascending order (fill Q), by a
+    two-level compaction (which blocks of BLOCK hold one, then where in the first F such
+    blocks): O(Q / BLOCK + F BLOCK) work, no pass over the Q queries but a reduction.
+    Exact when at most F queries are special (they then lie in at most F blocks)."""
+    Q = special.shape[0]
+    nblk = -(-Q // BLOCK)
+    nb = min(F, nblk)
+    d = jnp.pad(special, (0, nblk * BLOCK - Q)).reshape(nblk, BLOCK)
+    anyb = jnp.any(d, axis=1)
+    bi = jnp.nonzero(anyb, size=nb, fill_value=nblk)[0]
+    sel = jnp.where((bi < nblk)[:, None], d[jnp.minimum(bi, nblk - 1)], False)
+    loc = jnp.nonzero(sel.reshape(-1), size=F, fill_value=nb * BLOCK)[0]
+    ok = loc < nb * BLOCK
+    idx = jnp.where(ok, bi[jnp.minimum(loc // BLOCK, nb - 1)] * BLOCK + loc % BLOCK, Q)
+    return idx.astype(jnp.int32)
 
 
 def _patch_deep(deep, out, exact, kmax):
     """Replace the entries of ``out`` (arrays with leading axis Q) where ``deep`` by
-    ``exact(sel)`` (sel: (B,) query indices).
+    ``exact(sel)`` (sel: (B,) query indices, B = deep_buffer(Q)).
 
-    The deep queries are compacted (``jnp.nonzero(size=Q)``) and visited in chunks of
-    B = deep_buffer(Q) by a scan whose body evaluates a chunk only when it holds deep
-    queries (``lax.cond``), all of it under a ``lax.cond`` on any query being deep: one copy
-    of the exact code in the graph, no work when no query is deep, reverse-mode
-    differentiable.
+    * at most B deep queries (the common case): compacted by ``_compact_small``, evaluated
+      in one buffer of B under a conditional that returns those B rows only, and scattered
+      into ``out`` outside it, in place;
+    * more: a conditional on ``out`` (an identity otherwise) compacts them
+      (``jnp.nonzero(size=Q)``) and visits them in chunks of B, a scan (no carry) whose body
+      evaluates a chunk only when it holds deep queries, then scatters them.
+
+    No exact work when no query is deep; reverse-mode differentiable (the scan's residuals
+    are per chunk, O(Q) numbers in all, as its outputs).
     """
     Q = deep.shape[0]
     B = deep_buffer(Q, kmax)
     nb = -(-Q // B)
     count = jnp.sum(deep.astype(jnp.int32))
-    proto = jax.eval_shape(exact, jnp.zeros(B, jnp.int32))
 
-    def body(carry, xs):
-        c, sel = xs
-        sub = jax.lax.cond(c * B < count, exact,
-                           lambda _: jax.tree_util.tree_map(lambda p: jnp.zeros(p.shape, p.dtype),
-                                                            proto),
-                           jnp.minimum(sel, Q - 1))
-        return carry, sub
+    def zeros_like(sel):
+        return jax.tree_util.tree_map(lambda p: jnp.zeros(p.shape, p.dtype),
+                                      jax.eval_shape(exact, sel))
 
-    def visit(out):  # the compaction and the scan run only when some query is deep
-        idx = jnp.nonzero(deep, size=nb * B, fill_value=Q)[0].reshape(nb, B)
-        _, sub = jax.lax.scan(body, None, (jnp.arange(nb), idx))
-        flat = idx.reshape(-1)
+    def put(out, idx, sub):
         return jax.tree_util.tree_map(
-            lambda o, s: o.at[flat].set(s.reshape((nb * B,) + s.shape[2:]), mode="drop"), out, sub)
+            lambda o, s: o.at[idx].set(s.reshape(idx.shape + o.shape[1:]), mode="drop"), out, sub)
 
-    return jax.lax.cond(count > 0, visit, lambda out: out, out)
+    def many(out):
+        idx = jnp.nonzero(deep, size=nb * B, fill_value=Q)[0].astype(jnp.int32).reshape(nb, B)
+
+        def body(carry, xs):
+            c, sel = xs
+            return carry, jax.lax.cond(c * B < count, exact, zeros_like, jnp.minimum(sel, Q - 1))
+
+        # checkpointed: reverse mode keeps the scan's inputs, not its per-chunk residuals
+        # (O(Q K) numbers, which the other branch of the conditional would have to fill with
+        # zeros whenever few queries are deep), and re-runs it when this branch was taken
+        sub = jax.checkpoint(lambda idx: jax.lax.scan(body, None, (jnp.arange(nb), idx))[1])(idx)
+        return put(out, idx.reshape(-1), sub)
+
+    out = jax.lax.cond(count > B, many, lambda out: out, out)
+    small = _compact_small(deep, B)
+    fits = count <= B
+    sub = jax.lax.cond((count > 0) & fits, exact, zeros_like, jnp.minimum(small, Q - 1))
+    return put(out, jnp.where(fits, small, Q), sub)
 
 
-def _deep_flags(ed, flag, face, u, v):
-    """flag with the queries of boundary valence-2 leaves deeper than CORNER_LEVELS set to
-    1 (exact expansion: its normal does not cancel there; see data.CORNER_LEVELS)."""
-    if not ed.corners:
-        return flag
-    kind, li, _, x0, x1 = _k.frame(ed.cell_f, ed.cell_i, face, u, v, ed.grid)
-    below = jnp.maximum(x0, x1) < ed.cfg_deep[ed.eig_cfg[jnp.where(kind == 1, li, 0)]]
-    return jnp.where((flag == 0) & (kind == 1) & below, 1, flag)
+def _fix_special(ed, X, gp, vals, normal, flag, face, u, v, order):
+    """(vals, normal) with the special queries replaced, in one compacted pass: the deep ones
+    (flag 1) by the exact eigen expansion; at the vertex (flag 2, order >= 1) the normal by
+    the limit normal at the vertex (the kernel's values there, the limit point and zero
+    derivatives, are the expansion's too)."""
+    dtype = X.dtype
 
+    # per leaf, once (not per chunk: a chunk's residuals in reverse mode are its indices)
+    chat = _chat_flat(ed, gp, dtype)
+    if order:
+        vn = _vertex_normals(ed, gp, dtype)
+        vn = vn / jnp.maximum(jnp.max(jnp.abs(vn), axis=-1, keepdims=True), jnp.finfo(dtype).tiny)
 
-def _fix_deep(ed, X, gp, vals, normal, flag, face, u, v, order):
-    """(vals, normal) with the deep queries (flag 1) replaced by the exact expansion."""
     def exact(sel):
-        chat = _chat_flat(ed, gp, X.dtype)
-        out = _exact(ed, chat, face[sel], u[sel], v[sel], order)
-        return out if order else out[0]
+        vals_s, normal_s = _exact(ed, chat, face[sel], u[sel], v[sel], order)
+        if not order:
+            return vals_s
+        _, li, A, _, _ = _k.frame(ed.cell_f, ed.cell_i, face[sel], u[sel], v[sel], ed.grid)
+        sign = jnp.sign(A[:, 0] * A[:, 3] - A[:, 1] * A[:, 2])
+        at_v = (flag[sel] == 2)[:, None]
+        nv = _k.normalise(sign[:, None] * vn[jnp.where(at_v[:, 0], li, 0)])
+        return vals_s, jnp.where(at_v, nv, normal_s)
 
     if order == 0:
         return _patch_deep(flag == 1, vals, exact, ed.kmax), normal
-    return _patch_deep(flag == 1, (vals, normal), exact, ed.kmax)
-
-
-def unit_normals(du, dv):
-    """du x dv normalised, scale-free (each tangent scaled by its largest entry first);
-    zero where du x dv is zero."""
-
-    def unit_inf(a):
-        m = jnp.max(jnp.abs(a), axis=-1, keepdims=True)
-        ok = m > 0
-        return jnp.where(ok, a / jnp.where(ok, m, 1.0), 0.0)
-
-    n = jnp.cross(unit_inf(du), unit_inf(dv))
-    return _normalise(n)
-
-
-def _normalise(n):
-    nn = jnp.sum(n * n, axis=-1, keepdims=True)
-    ok = nn > 0
-    return jnp.where(ok, n / jnp.sqrt(jnp.where(ok, nn, 1.0)), 0.0)
-
-
-def _at_vertex_normals(ed, gp, normal, flag, face, u, v, dtype):
-    def fix(normal):
-        _, li, A, _, _ = _k.frame(ed.cell_f, ed.cell_i, face, u, v, ed.grid)
-        vn = _vertex_normals(ed, gp, dtype)
-        vn = vn / jnp.maximum(jnp.max(jnp.abs(vn), axis=-1, keepdims=True), jnp.finfo(dtype).tiny)
-        sign = jnp.sign(A[:, 0] * A[:, 3] - A[:, 1] * A[:, 2])
-        nv = _normalise(sign[:, None] * vn[jnp.where(flag == 2, li, 0)])
-        return jnp.where((flag == 2)[:, None], nv, normal)
-
-    return jax.lax.cond(jnp.any(flag == 2), fix, lambda n: n, normal)
+    return _patch_deep(flag != 0, (vals, normal), exact, ed.kmax)
 
 
 def _kernel_fn(backend):
@@ -295,15 +306,11 @@ def evaluate(ed: EngineData, X, face, u, v, order: int, backend: str | None = No
     u = jnp.asarray(u, dtype)
     v = jnp.asarray(v, dtype)
     grids, lp, gp = build_grids(ed, X)
-    vals, flag = _kernel_fn(backend)(ed.cell_f, ed.cell_i, grids, lp, face, u, v, grid=ed.grid,
-                                     levels=ed.levels, num_regular=ed.num_regular, order=order)
-    normal = (unit_normals(vals[:, 1], vals[:, 2]) if order else
-              jnp.zeros((face.shape[0], 3), dtype))
+    vals, flag, normal = _kernel_fn(backend)(ed.cell_f, ed.cell_i, grids, lp, face, u, v,
+                                             ed.leaf_deep, grid=ed.grid, levels=ed.levels,
+                                             num_regular=ed.num_regular, order=order)
     if ed.num_eigen:
-        flag = _deep_flags(ed, flag, face, u, v)
-        vals, normal = _fix_deep(ed, X, gp, vals, normal, flag, face, u, v, order)
-        if order:
-            normal = _at_vertex_normals(ed, gp, normal, flag, face, u, v, dtype)
+        vals, normal = _fix_special(ed, X, gp, vals, normal, flag, face, u, v, order)
     return vals, normal
 
 

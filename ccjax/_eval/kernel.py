@@ -1,11 +1,13 @@
 """The grid kernel (pure XLA): every query as one bicubic evaluation against a 4x4 grid.
 
-``grid_kernel(cell_f, cell_i, grids, lp, face, u, v, grid, levels, num_regular, order)``
+``grid_kernel(cell_f, cell_i, grids, lp, face, u, v, deep, grid, levels, num_regular, order)``
 returns ``vals`` (Q, nd, 3) (position; then du, dv; then duu, duv, dvv, in the user's ptex
-(u, v)) and ``flag`` (Q,) int32:
+(u, v)), ``flag`` (Q,) int32 and ``normal`` (Q, 3) (``unit_normals`` of du, dv; zeros for
+order 0):
 
 * 0: evaluated;
-* 1: DEEP: an eigen leaf's query with 2^(1 - n_cap) <= max(x) < 2^-L (x the leaf frame), to
+* 1: DEEP: an eigen leaf's query with 2^(1 - n_cap) <= max(x) < deep[leaf] (x the leaf frame;
+  ``deep`` is 2^-L, or 2^-CORNER_LEVELS in the leaves at a boundary vertex of valence 2), to
   be re-evaluated by the exact eigen expansion; the kernel returns the limit point and zero
   derivatives there;
 * 2: AT THE VERTEX (max(x) < 2^(1 - n_cap), n_cap = 500 in float64, 60 in float32): the
@@ -80,7 +82,27 @@ def frame(cell_f, cell_i, face, u, v, grid):
     return ci[:, 0], ci[:, 1], cf[:, :4], x0, x1
 
 
-def _block(cell_f, cell_i, grids, lp, face, u, v, grid, levels, num_regular, order):
+def unit_normals(du, dv):
+    """du x dv normalised, scale-free (each tangent scaled by its largest entry first);
+    zero where du x dv is zero."""
+
+    def unit_inf(a):
+        m = jnp.max(jnp.abs(a), axis=-1, keepdims=True)
+        ok = m > 0
+        return jnp.where(ok, a / jnp.where(ok, m, 1.0), 0.0)
+
+    n = jnp.cross(unit_inf(du), unit_inf(dv))
+    return normalise(n)
+
+
+def normalise(n):
+    """n / |n| along the last axis, zero where n is zero."""
+    nn = jnp.sum(n * n, axis=-1, keepdims=True)
+    ok = nn > 0
+    return jnp.where(ok, n / jnp.sqrt(jnp.where(ok, nn, 1.0)), 0.0)
+
+
+def _block(cell_f, cell_i, grids, lp, face, u, v, deep, grid, levels, num_regular, order):
     """Outputs (list of (C,) arrays: P, [Du, Dv, [Duu, Duv, Dvv]] x 3 coordinates) and flag.
 
     XLA's CPU backend emits one loop per output and recomputes a fused producer in every
@@ -95,7 +117,8 @@ def _block(cell_f, cell_i, grids, lp, face, u, v, grid, levels, num_regular, ord
     a00, a01, a10, a11 = A[:, 0], A[:, 1], A[:, 2], A[:, 3]
     is_e = kind == 1
     m = jnp.maximum(x0, x1)
-    near = is_e & ~(m >= 2.0 ** (-L))  # NaN-safe: m < 2^-L or not a number
+    thr = deep[jnp.where(is_e, li, 0)].astype(dtype)
+    near = is_e & ~(m >= thr)  # NaN-safe: m < the leaf's threshold or not a number
     at_v = is_e & ~(m >= 2.0 ** (1 - n_cap(dtype)))
     flag = jnp.where(at_v, 2, jnp.where(near, 1, 0)).astype(jnp.int32)
     n, scale, k, se, te = subpatch(x0, x1, ~(near | ~is_e), L, dtype)
@@ -144,16 +167,16 @@ def _block(cell_f, cell_i, grids, lp, face, u, v, grid, levels, num_regular, ord
     return outs, flag
 
 
-def grid_kernel(cell_f, cell_i, grids, lp, face, u, v, *, grid: int, levels: int,
+def grid_kernel(cell_f, cell_i, grids, lp, face, u, v, deep, *, grid: int, levels: int,
                 num_regular: int, order: int, block: int = BLOCK):
-    """(vals (Q, nd, 3), flag (Q,) int32); see the module docstring."""
+    """(vals (Q, nd, 3), flag (Q,) int32, normal (Q, 3)); see the module docstring."""
     Q = face.shape[0]
     nd = (1, 3, 6)[order]
     u = u.astype(grids.dtype)
     v = v.astype(grids.dtype)
     args = dict(grid=grid, levels=levels, num_regular=num_regular, order=order)
     if Q <= block:
-        outs, flag = _block(cell_f, cell_i, grids, lp, face, u, v, **args)
+        outs, flag = _block(cell_f, cell_i, grids, lp, face, u, v, deep, **args)
     else:
         nb = -(-Q // block)
         pad = nb * block - Q
@@ -162,9 +185,10 @@ def grid_kernel(cell_f, cell_i, grids, lp, face, u, v, *, grid: int, levels: int
             return jnp.pad(a, (0, pad)).reshape(nb, block)
 
         outs, flag = jax.lax.map(
-            lambda xs: _block(cell_f, cell_i, grids, lp, *xs, **args),
+            lambda xs: _block(cell_f, cell_i, grids, lp, *xs, deep, **args),
             (padr(face), padr(u), padr(v)))
         outs = [o.reshape(-1)[:Q] for o in outs]
         flag = flag.reshape(-1)[:Q]
     vals = jnp.stack(outs, axis=-1).reshape(Q, nd, 3)
-    return vals, flag
+    normal = unit_normals(vals[:, 1], vals[:, 2]) if order else jnp.zeros((Q, 3), vals.dtype)
+    return vals, flag, normal

@@ -1,7 +1,7 @@
 """The native CPU kernel (C++17 through jax.ffi); see ``grid_kernel`` in ``kernel``.
 
 ``grid_kernel`` takes the arguments of ``kernel.grid_kernel`` and returns the same
-``(vals (Q, nd, 3), flag (Q,) int32)`` (to round-off), computed by the extension
+``(vals (Q, nd, 3), flag (Q,) int32, normal (Q, 3))`` (to round-off), computed by the extension
 ``ccjax._eval._native`` (csrc/native.cc), threaded across queries ($CCJAX_NATIVE_THREADS
 threads, default the hardware concurrency).
 
@@ -15,7 +15,9 @@ Derivatives (``jax.custom_jvp``, so jit, grad, jacfwd, jacrev and vmap compose):
   order 6 internally; above that every derivative of a bicubic piece vanishes), so every
   order of (u, v)-derivatives is available; deep / at-vertex queries have zero (u,
   v)-derivatives;
-* cell_f, cell_i and face are constants (no derivative).
+* the normal (computed in the same pass): its tangent is the JVP of ``kernel.unit_normals``
+  of du, dv with the values' tangent (JAX, only when differentiated);
+* cell_f, cell_i, deep and face are constants (no derivative).
 
 Under vmap the FFI calls see leading batch dimensions (``vmap_method="expand_dims"``),
 which the C++ side broadcasts.
@@ -28,6 +30,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.custom_derivatives import SymbolicZero
+from jax.extend import core as jex_core
+from jax.interpreters import ad, batching, mlir
+
+from .kernel import unit_normals
 
 try:
     from . import _native
@@ -126,100 +132,185 @@ def _uv_tangent(nxt, order, du, dv):
 # --------------------------------------------------------------------------- FFI calls
 # static = (grid, levels, num_regular, order)
 
-def _ffi_values(static, cell_f, cell_i, face, grids, lp, u, v):
+def _ffi_values(static, cell_f, cell_i, deep, face, grids, lp, u, v):
     grid, levels, num_regular, order = static
     dtype = grids.dtype
     out = (jax.ShapeDtypeStruct((face.shape[0], len(rows(order)), 3), dtype),
-           jax.ShapeDtypeStruct(face.shape, jnp.int32))
-    call = jax.ffi.ffi_call("ccjax_grid_" + _suffix(dtype), out, vmap_method="expand_dims")
-    return call(cell_f, cell_i, grids, lp, face, u, v, grid=np.int64(grid),
-                levels=np.int64(levels), num_regular=np.int64(num_regular), order=np.int64(order))
-
-
-def _ffi_weights(static, sizes, cell_f, cell_i, face, u, v):
-    grid, levels, num_regular, order = static
-    num_grids, num_lp = sizes
-    dtype = u.dtype
-    out = (jax.ShapeDtypeStruct(face.shape, jnp.int32),
            jax.ShapeDtypeStruct(face.shape, jnp.int32),
-           jax.ShapeDtypeStruct((face.shape[0], len(rows(order)), 16), dtype))
-    call = jax.ffi.ffi_call("ccjax_weights_" + _suffix(dtype), out, vmap_method="expand_dims")
-    return call(cell_f, cell_i, face, u, v, grid=np.int64(grid), levels=np.int64(levels),
-                num_regular=np.int64(num_regular), num_grids=np.int64(num_grids),
-                num_limit_points=np.int64(num_lp), order=np.int64(order))
+           jax.ShapeDtypeStruct((face.shape[0], 3), dtype))
+    call = jax.ffi.ffi_call("ccjax_grid_" + _suffix(dtype), out, vmap_method="expand_dims")
+    return call(cell_f, cell_i, deep, grids, lp, face, u, v, grid=np.int64(grid),
+                levels=np.int64(levels), num_regular=np.int64(num_regular), order=np.int64(order))
 
 
 def _with_order(static, order):
     return static[:3] + (order,)
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))
-def _weights(static, sizes, cell_f, cell_i, face, u, v):
-    """(gid (Q,), lpi (Q,), w (Q, nd, 16)): the values' linear map in (grids, lp)."""
-    return _ffi_weights(static, sizes, cell_f, cell_i, face, u, v)
+# --------------------------------------------------------------------------- the linear map
+# The values are linear in (grids, lp): vals = A(u, v) (grids, lp). ``_linear_p`` is that
+# map as a primitive, so that reverse mode transposes it with the native transpose kernel
+# (ccjax_grid_t: one pass, thread-private accumulators) instead of XLA's serial scatter-add
+# of per-query weights. Operands: (dg, dl, cell_f, cell_i, deep, face, u, v), each with
+# leading batch dimensions that broadcast (the FFI handlers' convention).
+
+_RANKS = (2, 2, 2, 2, 1, 1, 1, 1)  # core rank of each operand
+_typeof = getattr(jax, "typeof", None) or jax.core.get_aval  # jax.typeof from jax 0.6
+_linear_p = jex_core.Primitive("ccjax_grid_linear")
 
 
-def _weights_jvp(static, sizes, primals, tangents):
-    cell_f, cell_i, face, u, v = primals
-    du, dv = tangents[3:]
-    order = static[3]
-    if _is_zero(du) and _is_zero(dv):
-        gid, lpi, w = _weights(static, sizes, *primals)
-        dw = jnp.zeros_like(w)
-    elif order == MAX_ORDER:
-        gid, lpi, w = _weights(static, sizes, *primals)
-        dw = _uv_tangent(w, order, du, dv)
+def _batch_shape(shapes):
+    return tuple(np.broadcast_shapes(*(sh[:len(sh) - r] for sh, r in zip(shapes, _RANKS))))
+
+
+def _linear_abstract(*avals, static):
+    bs = _batch_shape([a.shape for a in avals])
+    return jax.core.ShapedArray(bs + (avals[5].shape[-1], len(rows(static[3])), 3), avals[0].dtype)
+
+
+def _linear_impl(dg, dl, cell_f, cell_i, deep, face, u, v, *, static):
+    grid, levels, num_regular, order = static
+    bs = _batch_shape([a.shape for a in (dg, dl, cell_f, cell_i, deep, face, u, v)])
+    Q = face.shape[-1]
+    out = (jax.ShapeDtypeStruct(bs + (Q, len(rows(order)), 3), dg.dtype),
+           jax.ShapeDtypeStruct(bs + (Q,), jnp.int32),
+           jax.ShapeDtypeStruct(bs + (Q, 3), dg.dtype))
+    call = jax.ffi.ffi_call("ccjax_grid_" + _suffix(dg.dtype), out)
+    return call(cell_f, cell_i, deep, dg, dl, face, u, v, grid=np.int64(grid),
+                levels=np.int64(levels), num_regular=np.int64(num_regular),
+                order=np.int64(order))[0]
+
+
+def _ffi_transpose(static, ct, gshape, lshape, cell_f, cell_i, deep, face, u, v):
+    """(dgrids, dlp) = the transpose of the linear map applied to ct, summed to the shapes
+    (batch dimensions included) of the operands dg, dl."""
+    grid, levels, num_regular, order = static
+    bs = ct.shape[:-3]
+    out = (jax.ShapeDtypeStruct(bs + tuple(gshape[-2:]), ct.dtype),
+           jax.ShapeDtypeStruct(bs + tuple(lshape[-2:]), ct.dtype))
+    call = jax.ffi.ffi_call("ccjax_grid_t_" + _suffix(ct.dtype), out, vmap_method="expand_dims")
+    dgt, dlt = call(cell_f, cell_i, deep, face, u, v, ct, grid=np.int64(grid),
+                    levels=np.int64(levels), num_regular=np.int64(num_regular),
+                    order=np.int64(order))
+
+    def fit(x, shape):  # sum the broadcast batch dimensions away
+        extra = x.ndim - len(shape)
+        x = jnp.sum(x, axis=tuple(range(extra))) if extra else x
+        axes = tuple(i for i, n in enumerate(shape[:-2]) if n == 1 and x.shape[i] != 1)
+        return jnp.sum(x, axis=axes, keepdims=True) if axes else x
+
+    return fit(dgt, gshape), fit(dlt, lshape)
+
+
+def _linear_transpose(ct, dg, dl, cell_f, cell_i, deep, face, u, v, *, static):
+    consts = (cell_f, cell_i, deep, face, u, v)
+    assert not any(ad.is_undefined_primal(c) for c in consts)
+    gaval = dg.aval if ad.is_undefined_primal(dg) else _typeof(dg)
+    laval = dl.aval if ad.is_undefined_primal(dl) else _typeof(dl)
+    if type(ct) is ad.Zero:
+        dgt, dlt = ad.Zero(gaval), ad.Zero(laval)
     else:
-        gid, lpi, wn = _weights(_with_order(static, order + 1), sizes, *primals)
-        w = wn[:, :len(rows(order))]
-        dw = _uv_tangent(wn, order, du, dv)
-    return (gid, lpi, w), (_float0(gid), _float0(lpi), dw)
+        dgt, dlt = _ffi_transpose(static, ct, gaval.shape, laval.shape, *consts)
+    return (dgt if ad.is_undefined_primal(dg) else None,
+            dlt if ad.is_undefined_primal(dl) else None) + (None,) * 6
 
 
-_weights.defjvp(_weights_jvp, symbolic_zeros=True)
+def _linear_jvp(primals, tangents, *, static):
+    """Linear in (dg, dl); in (u, v) through the next order's rows, as the values."""
+    dg, dl, cell_f, cell_i, deep, face, u, v = primals
+    tdg, tdl, *_, tu, tv = tangents
+    consts = (cell_f, cell_i, deep, face)
+    out = _linear_p.bind(*primals, static=static)
+    t = None
+    if not (type(tdg) is ad.Zero and type(tdl) is ad.Zero):
+        t = _linear_p.bind(ad.instantiate_zeros(tdg), ad.instantiate_zeros(tdl), *consts, u, v,
+                           static=static)
+    if not (type(tu) is ad.Zero and type(tv) is ad.Zero):
+        order = static[3]
+        nxt = out if order == MAX_ORDER else _linear_p.bind(
+            dg, dl, *consts, u, v, static=_with_order(static, order + 1))
+        du = ad.instantiate_zeros(tu)
+        dv = ad.instantiate_zeros(tv)
+        tt = _uv_tangent_b(nxt, order, du, dv)
+        t = tt if t is None else t + tt
+    return out, (ad.Zero(_typeof(out)) if t is None else t)
+
+
+def _linear_batch(args, dims, *, static):
+    """Batch dimension to the front of every operand; the earlier batch dimensions
+    right-aligned to a common rank, so that they broadcast as the handlers expect."""
+    old = [a.ndim - r - (d is not None) for a, d, r in zip(args, dims, _RANKS)]
+    R = max(old)
+    moved = []
+    for a, d, r, o in zip(args, dims, _RANKS, old):
+        if d is None:
+            a = a.reshape((1,) * (R - o + 1) + a.shape)
+        else:
+            a = jnp.moveaxis(a, d, 0)
+            a = a.reshape(a.shape[:1] + (1,) * (R - o) + a.shape[1:])
+        moved.append(a)
+    return _linear_p.bind(*moved, static=static), 0
+
+
+_linear_p.def_impl(_linear_impl)
+_linear_p.def_abstract_eval(_linear_abstract)
+mlir.register_lowering(_linear_p, mlir.lower_fun(_linear_impl, multiple_results=False),
+                       platform="cpu")
+ad.primitive_jvps[_linear_p] = _linear_jvp
+ad.primitive_transposes[_linear_p] = _linear_transpose
+batching.primitive_batchers[_linear_p] = _linear_batch
+
+
+def _uv_tangent_b(nxt, order, du, dv):
+    """_uv_tangent with leading batch dimensions: (..., Q, nd', 3) rows, (..., Q) du, dv."""
+    if order == MAX_ORDER:
+        pad = jnp.zeros(nxt.shape[:-2] + (order + 2, 3), nxt.dtype)
+        nxt = jnp.concatenate([nxt, pad], axis=-2)
+    ru, rv = _next_rows(order)
+    return nxt[..., ru, :] * du[..., None, None] + nxt[..., rv, :] * dv[..., None, None]
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
-def _values(static, cell_f, cell_i, face, grids, lp, u, v):
-    return _ffi_values(static, cell_f, cell_i, face, grids, lp, u, v)
+def _values(static, cell_f, cell_i, deep, face, grids, lp, u, v):
+    return _ffi_values(static, cell_f, cell_i, deep, face, grids, lp, u, v)
 
 
 def _values_jvp(static, primals, tangents):
-    cell_f, cell_i, face, grids, lp, u, v = primals
-    dg, dl, du, dv = tangents[3:]
+    cell_f, cell_i, deep, face, grids, lp, u, v = primals
+    dg, dl, du, dv = tangents[4:]
     order = static[3]
     t = None
     if _is_zero(du) and _is_zero(dv):
-        vals, flag = _values(static, *primals)
+        vals, flag, normal = _values(static, *primals)
     else:
         if order == MAX_ORDER:
-            vals, flag = _values(static, *primals)
+            vals, flag, normal = _values(static, *primals)
             nxt = vals
         else:
-            nxt, flag = _values(_with_order(static, order + 1), *primals)
+            nxt, flag, normal = _values(_with_order(static, order + 1), *primals)
             vals = nxt[:, :len(rows(order))]
         t = _uv_tangent(nxt, order, du, dv)
     if not (_is_zero(dg) and _is_zero(dl)):
-        sizes = (grids.shape[0], lp.shape[0])
-        gid, lpi, w = _weights(static, sizes, cell_f, cell_i, face, u, v)
-        tl = jnp.zeros_like(vals)
-        if not _is_zero(dg):
-            tl = jnp.einsum("qrs,qsc->qrc", w, dg[gid].reshape(-1, 16, 3))
-        if not _is_zero(dl):
-            dlp = jnp.where((lpi >= 0)[:, None], dl[jnp.maximum(lpi, 0)], 0.0)
-            tl = tl.at[:, 0, :].add(dlp)
+        tl = _linear_p.bind(jnp.zeros_like(grids) if _is_zero(dg) else dg,
+                            jnp.zeros_like(lp) if _is_zero(dl) else dl,
+                            cell_f, cell_i, deep, face, u, v, static=static)
         t = tl if t is None else t + tl
     if t is None:
         t = jnp.zeros_like(vals)
-    return (vals, flag), (t, _float0(flag))
+    if order >= 1:
+        tn = jax.jvp(unit_normals, (vals[:, 1], vals[:, 2]), (t[:, 1], t[:, 2]))[1]
+    else:
+        tn = jnp.zeros_like(normal)
+    return (vals, flag, normal), (t, _float0(flag), tn)
 
 
 _values.defjvp(_values_jvp, symbolic_zeros=True)
 
 
-def grid_kernel(cell_f, cell_i, grids, lp, face, u, v, *, grid: int, levels: int,
+def grid_kernel(cell_f, cell_i, grids, lp, face, u, v, deep, *, grid: int, levels: int,
                 num_regular: int, order: int):
-    """(vals (Q, nd, 3), flag (Q,) int32), as ``kernel.grid_kernel``, in the dtype of grids."""
+    """(vals (Q, nd, 3), flag (Q,) int32, normal (Q, 3)), as ``kernel.grid_kernel``, in the
+    dtype of grids."""
     if order not in (0, 1, 2):
         raise ValueError(f"order must be 0, 1 or 2, got {order!r}")
     _register()
@@ -227,5 +318,6 @@ def grid_kernel(cell_f, cell_i, grids, lp, face, u, v, *, grid: int, levels: int
     _suffix(dtype)
     static = (int(grid), int(levels), int(num_regular), int(order))
     return _values(static, jnp.asarray(cell_f).astype(dtype), jnp.asarray(cell_i, jnp.int32),
-                   jnp.asarray(face, jnp.int32), grids, jnp.asarray(lp).astype(dtype),
+                   jnp.asarray(deep).astype(dtype), jnp.asarray(face, jnp.int32), grids,
+                   jnp.asarray(lp).astype(dtype),
                    jnp.asarray(u).astype(dtype), jnp.asarray(v).astype(dtype))
