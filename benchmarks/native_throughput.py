@@ -43,7 +43,7 @@ def main(Q=1_000_000, order=1):
         kfn = native.grid_kernel if backend == "native" else kernel.grid_kernel
         kj = jax.jit(lambda *a: kfn(*a, grid=ed.grid, levels=ed.levels,
                                      num_regular=ed.num_regular, order=order))
-        t_k = best(kj, ed.cell_f, ed.cell_i, grids, lp, f, u, v)
+        t_k = best(kj, ed.cell_f, ed.cell_i, grids, lp, f, u, v, ed.leaf_deep)
         print(f"{backend:6s}: evaluate {t_eval * 1e3:7.1f} ms ({Q / t_eval / 1e6:5.2f} M/s), "
               f"kernel {t_k * 1e3:7.1f} ms ({Q / t_k / 1e6:5.2f} M/s)")
 

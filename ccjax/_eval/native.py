@@ -7,10 +7,10 @@ threads, default the hardware concurrency).
 
 Derivatives (``jax.custom_jvp``, so jit, grad, jacfwd, jacrev and vmap compose):
 
-* in (grids, lp): the values are linear in them; the tangent is ``w . dgrids[gid] + dlp[lpi]``
-  with the per-query grid row ``gid``, limit-point index ``lpi`` and weights ``w`` (Q, nd,
-  16) from the native weights kernel, a gather and an einsum in JAX, which JAX transposes
-  for reverse mode;
+* in (grids, lp): the values are linear in them; the tangent is the kernel itself applied to
+  the tangents (``_linear_p``, a primitive), whose transpose for reverse mode is the native
+  transpose kernel (``ccjax_grid_t``: each query's weights recomputed and accumulated into
+  thread-private copies of the cotangent grids, summed at the end);
 * in (u, v): d/du of the order-o rows are order-(o + 1) rows (the kernel evaluates up to
   order 6 internally; above that every derivative of a bicubic piece vanishes), so every
   order of (u, v)-derivatives is available; deep / at-vertex queries have zero (u,
