@@ -30,7 +30,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.custom_derivatives import SymbolicZero
-from jax.extend import core as jex_core
+try:  # jax.extend.core.Primitive (the supported home of Primitive) from jax 0.4.3x
+    from jax.extend.core import Primitive
+except ImportError:  # pragma: no cover
+    from jax.core import Primitive
 from jax.interpreters import ad, batching, mlir
 
 from .kernel import unit_normals
@@ -156,7 +159,7 @@ def _with_order(static, order):
 
 _RANKS = (2, 2, 2, 2, 1, 1, 1, 1)  # core rank of each operand
 _typeof = getattr(jax, "typeof", None) or jax.core.get_aval  # jax.typeof from jax 0.6
-_linear_p = jex_core.Primitive("ccjax_grid_linear")
+_linear_p = Primitive("ccjax_grid_linear")
 
 
 def _batch_shape(shapes):
