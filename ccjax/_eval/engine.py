@@ -5,11 +5,13 @@ differentiable in X and (u, v), vmappable; every public evaluation (``Surface.ev
 projection, curvature, scatter, tessellation, baking, fitting, the sharded path) calls
 it, concrete or traced.
 
-Queries deeper than level L in an eigen leaf (within 2^-L of an extraordinary vertex but
-not at it) are compacted into a fixed-size buffer (``jnp.nonzero(size=B)``) and evaluated
-by the exact eigen expansion; when more than B are deep, ``lax.switch`` evaluates all
-queries exactly, in chunks of B (same numbers). Under ``vmap`` with a batched predicate
-the switch becomes a select and every branch runs (correct, slower).
+The kernel flags the special queries: deeper than level L in an eigen leaf (within 2^-L
+of an extraordinary vertex but not at it; 2^-CORNER_LEVELS at a boundary vertex of valence
+2) and at the vertex. Those are compacted into a buffer of B = deep_buffer(Q) and evaluated
+by the exact eigen expansion (the deep ones) or given the limit normal at the vertex;
+when more than B are special, a second branch visits all of them in chunks of B (same
+numbers). See ``_patch_deep``. Under ``vmap`` with a batched predicate the conditionals
+become selects and every branch runs (correct, slower).
 """
 
 import jax
