@@ -157,11 +157,11 @@ def _eigen_normal_jvp(primals, tangents):
     return n, dn
 
 
-def _exact(ed, chat, face, u, v, order):
-    """Exact eigen-expansion values of eigen-leaf queries (any depth): (vals (B, nd, 3),
-    normal (B, 3) for order >= 1, else None)."""
+def _exact(ed, chat, fr, order):
+    """Exact eigen-expansion values of eigen-leaf queries (any depth) with frames ``fr``
+    (``kernel.frame``): (vals (B, nd, 3), normal (B, 3) for order >= 1, else None)."""
     dtype = chat.dtype
-    kind, li, A, x0, x1 = _k.frame(ed.cell_f, ed.cell_i, face, u, v, ed.grid)
+    kind, li, A, x0, x1 = fr
     K = ed.kmax
     last = chat.shape[0] - 1
 
@@ -270,10 +270,11 @@ def _fix_special(ed, X, gp, vals, normal, flag, face, u, v, order):
         vn = vn / jnp.maximum(jnp.max(jnp.abs(vn), axis=-1, keepdims=True), jnp.finfo(dtype).tiny)
 
     def exact(sel):
-        vals_s, normal_s = _exact(ed, chat, face[sel], u[sel], v[sel], order)
+        fr = _k.frame(ed.cell_f, ed.cell_i, face[sel], u[sel], v[sel], ed.grid)
+        vals_s, normal_s = _exact(ed, chat, fr, order)
         if not order:
             return vals_s
-        _, li, A, _, _ = _k.frame(ed.cell_f, ed.cell_i, face[sel], u[sel], v[sel], ed.grid)
+        _, li, A, _, _ = fr
         sign = jnp.sign(A[:, 0] * A[:, 3] - A[:, 1] * A[:, 2])
         at_v = (flag[sel] == 2)[:, None]
         nv = _k.normalise(sign[:, None] * vn[jnp.where(at_v[:, 0], li, 0)])

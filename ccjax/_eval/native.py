@@ -101,7 +101,8 @@ def _next_rows(order: int):
 
 
 def _is_zero(t):
-    return isinstance(t, SymbolicZero)
+    """A symbolic zero tangent: custom_jvp's (SymbolicZero) or a primitive rule's (ad.Zero)."""
+    return isinstance(t, SymbolicZero) or type(t) is ad.Zero
 
 
 def _suffix(dtype):
@@ -118,16 +119,16 @@ def _float0(x):
 
 
 def _uv_tangent(nxt, order, du, dv):
-    """d vals = vals_u du + vals_v dv from the order-(order + 1) rows ``nxt``."""
+    """d vals = vals_u du + vals_v dv from the order-(order + 1) rows ``nxt`` (..., Q, nd', 3),
+    du, dv (..., Q) (symbolic zeros skipped); None where both are zero."""
     if order == MAX_ORDER:  # the derivatives of order MAX_ORDER + 1 are zero
-        nxt = jnp.concatenate([nxt, jnp.zeros((nxt.shape[0], order + 2) + nxt.shape[2:],
-                                              nxt.dtype)], axis=1)
+        pad = jnp.zeros(nxt.shape[:-2] + (order + 2, 3), nxt.dtype)
+        nxt = jnp.concatenate([nxt, pad], axis=-2)
     ru, rv = _next_rows(order)
-    shape = (-1,) + (1,) * (nxt.ndim - 1)
     t = None
     for r, d in ((ru, du), (rv, dv)):
         if not _is_zero(d):
-            term = nxt[:, r] * d.reshape(shape)
+            term = nxt[..., r, :] * d[..., None, None]
             t = term if t is None else t + term
     return t
 
@@ -136,11 +137,15 @@ def _uv_tangent(nxt, order, du, dv):
 # static = (grid, levels, num_regular, order)
 
 def _ffi_values(static, cell_f, cell_i, deep, face, grids, lp, u, v):
+    """(vals, flag, normal) of the grid kernel; operands may carry leading batch dimensions
+    that broadcast (under vmap the FFI call adds them itself: "expand_dims")."""
     grid, levels, num_regular, order = static
     dtype = grids.dtype
-    out = (jax.ShapeDtypeStruct((face.shape[0], len(rows(order)), 3), dtype),
-           jax.ShapeDtypeStruct(face.shape, jnp.int32),
-           jax.ShapeDtypeStruct((face.shape[0], 3), dtype))
+    bs = _batch_shape([a.shape for a in (grids, lp, cell_f, cell_i, deep, face, u, v)])
+    Q = face.shape[-1]
+    out = (jax.ShapeDtypeStruct(bs + (Q, len(rows(order)), 3), dtype),
+           jax.ShapeDtypeStruct(bs + (Q,), jnp.int32),
+           jax.ShapeDtypeStruct(bs + (Q, 3), dtype))
     call = jax.ffi.ffi_call("ccjax_grid_" + _suffix(dtype), out, vmap_method="expand_dims")
     return call(cell_f, cell_i, deep, grids, lp, face, u, v, grid=np.int64(grid),
                 levels=np.int64(levels), num_regular=np.int64(num_regular), order=np.int64(order))
@@ -172,16 +177,7 @@ def _linear_abstract(*avals, static):
 
 
 def _linear_impl(dg, dl, cell_f, cell_i, deep, face, u, v, *, static):
-    grid, levels, num_regular, order = static
-    bs = _batch_shape([a.shape for a in (dg, dl, cell_f, cell_i, deep, face, u, v)])
-    Q = face.shape[-1]
-    out = (jax.ShapeDtypeStruct(bs + (Q, len(rows(order)), 3), dg.dtype),
-           jax.ShapeDtypeStruct(bs + (Q,), jnp.int32),
-           jax.ShapeDtypeStruct(bs + (Q, 3), dg.dtype))
-    call = jax.ffi.ffi_call("ccjax_grid_" + _suffix(dg.dtype), out)
-    return call(cell_f, cell_i, deep, dg, dl, face, u, v, grid=np.int64(grid),
-                levels=np.int64(levels), num_regular=np.int64(num_regular),
-                order=np.int64(order))[0]
+    return _ffi_values(static, cell_f, cell_i, deep, face, dg, dl, u, v)[0]
 
 
 def _ffi_transpose(static, ct, gshape, lshape, cell_f, cell_i, deep, face, u, v):
@@ -210,7 +206,7 @@ def _linear_transpose(ct, dg, dl, cell_f, cell_i, deep, face, u, v, *, static):
     assert not any(ad.is_undefined_primal(c) for c in consts)
     gaval = dg.aval if ad.is_undefined_primal(dg) else _typeof(dg)
     laval = dl.aval if ad.is_undefined_primal(dl) else _typeof(dl)
-    if type(ct) is ad.Zero:
+    if _is_zero(ct):
         dgt, dlt = ad.Zero(gaval), ad.Zero(laval)
     else:
         dgt, dlt = _ffi_transpose(static, ct, gaval.shape, laval.shape, *consts)
@@ -225,16 +221,14 @@ def _linear_jvp(primals, tangents, *, static):
     consts = (cell_f, cell_i, deep, face)
     out = _linear_p.bind(*primals, static=static)
     t = None
-    if not (type(tdg) is ad.Zero and type(tdl) is ad.Zero):
+    if not (_is_zero(tdg) and _is_zero(tdl)):
         t = _linear_p.bind(ad.instantiate_zeros(tdg), ad.instantiate_zeros(tdl), *consts, u, v,
                            static=static)
-    if not (type(tu) is ad.Zero and type(tv) is ad.Zero):
+    if not (_is_zero(tu) and _is_zero(tv)):
         order = static[3]
         nxt = out if order == MAX_ORDER else _linear_p.bind(
             dg, dl, *consts, u, v, static=_with_order(static, order + 1))
-        du = ad.instantiate_zeros(tu)
-        dv = ad.instantiate_zeros(tv)
-        tt = _uv_tangent_b(nxt, order, du, dv)
+        tt = _uv_tangent(nxt, order, tu, tv)
         t = tt if t is None else t + tt
     return out, (ad.Zero(_typeof(out)) if t is None else t)
 
@@ -262,15 +256,6 @@ mlir.register_lowering(_linear_p, mlir.lower_fun(_linear_impl, multiple_results=
 ad.primitive_jvps[_linear_p] = _linear_jvp
 ad.primitive_transposes[_linear_p] = _linear_transpose
 batching.primitive_batchers[_linear_p] = _linear_batch
-
-
-def _uv_tangent_b(nxt, order, du, dv):
-    """_uv_tangent with leading batch dimensions: (..., Q, nd', 3) rows, (..., Q) du, dv."""
-    if order == MAX_ORDER:
-        pad = jnp.zeros(nxt.shape[:-2] + (order + 2, 3), nxt.dtype)
-        nxt = jnp.concatenate([nxt, pad], axis=-2)
-    ru, rv = _next_rows(order)
-    return nxt[..., ru, :] * du[..., None, None] + nxt[..., rv, :] * dv[..., None, None]
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
