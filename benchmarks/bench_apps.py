@@ -6,9 +6,9 @@ Cage: Keenan Crane's Spot (252 ptex faces, interior EVs of valence 3 and 5, n-go
   is ~1e5 / ~1e6) and area-uniform samples (rejection, exact cell areas; once with the
   cell quadrature included, once drawing from a reused ``AreaSampler``), points/s
   including positions, normals and tangent frames, after one warm-up run;
-* projection (closest point, ``ccjax._project.project``) of points scattered at random
+* projection (closest point, ``ccjax._apps.project.project``) of points scattered at random
   normal offsets (+-0.02) from the surface, points/s, KD-tree start included;
-* sharded evaluation (``ccjax._sharding.evaluate_sharded``) on 4 simulated CPU devices
+* sharded evaluation (``ccjax._eval.sharding.evaluate_sharded``) on 4 simulated CPU devices
   (``XLA_FLAGS=--xla_force_host_platform_device_count=4``, in a subprocess) against
   plain ``Surface.evaluate`` in the same process: time and max difference.
 
@@ -30,9 +30,9 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 import ccjax  # noqa: E402
-from ccjax._cli import builtin_cage  # noqa: E402
-from ccjax._project import project  # noqa: E402
-from ccjax._scatter import AreaSampler, area_samples, stratified_samples  # noqa: E402
+from ccjax import builtin_cage  # noqa: E402
+from ccjax._apps.project import project  # noqa: E402
+from ccjax._apps.scatter import AreaSampler, area_samples, stratified_samples  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(__file__))
 from _machine import machine  # noqa: E402
@@ -52,8 +52,8 @@ SHARD_SCRIPT = textwrap.dedent("""
     import time, statistics, jax
     jax.config.update("jax_enable_x64", True)
     import numpy as np, ccjax
-    from ccjax._cli import builtin_cage
-    from ccjax._sharding import evaluate_sharded
+    from ccjax import builtin_cage
+    from ccjax._eval.sharding import evaluate_sharded
     s = ccjax.Surface(ccjax.read_obj(builtin_cage("spot")))
     Q = {Q}
     rng = np.random.default_rng(0)

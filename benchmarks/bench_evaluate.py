@@ -22,7 +22,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import ccjax  # noqa: E402
-from ccjax._cli import builtin_cage  # noqa: E402
+from ccjax import builtin_cage  # noqa: E402
 
 from _machine import machine  # noqa: E402  (benchmarks/ is the script's folder)
 

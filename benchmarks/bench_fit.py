@@ -43,8 +43,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "examples" / "fitting"))
 import ccjax  # noqa: E402
-from ccjax._cli import builtin_cage  # noqa: E402
-from ccjax._fitting import fit  # noqa: E402
+from ccjax import builtin_cage  # noqa: E402
+from ccjax._fit.api import fit  # noqa: E402
 
 
 def samples(surface, M, rng, X=None):
@@ -187,7 +187,7 @@ def boundary(args):
     s = ccjax.Surface(cage)
     rng = np.random.default_rng(1)
     # area-uniform samples, as a scanner gives (the edge model assumes a locally uniform density)
-    from ccjax._scatter import AreaSampler
+    from ccjax._apps.scatter import AreaSampler
 
     smp = AreaSampler(s).sample(args.points, seed=1)
     clean = np.asarray(s.evaluate(smp.face, smp.u, smp.v, order=0).position)
@@ -204,7 +204,7 @@ def boundary(args):
 
 def _boundary_report(s, res, args, cage, sigma, model, wall):
     # boundary curves: dense samples of every boundary ptex edge, true vs fitted
-    from ccjax._walk import ts_to_uv, walk_tables
+    from ccjax._mesh.walk import ts_to_uv, walk_tables
 
     T = walk_tables(s.topology)
     bp, be = np.nonzero(T.boundary)

@@ -24,7 +24,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import ccjax  # noqa: E402
-from ccjax._cli import builtin_cage  # noqa: E402
+from ccjax import builtin_cage  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)

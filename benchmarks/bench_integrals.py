@@ -23,7 +23,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 
 import ccjax  # noqa: E402
-from ccjax import _integrals as integ  # noqa: E402
+from ccjax._integrals import api as integ  # noqa: E402
 
 SPOT = os.path.join(os.path.dirname(ccjax.__file__), "_data", "cages", "spot.obj")
 

@@ -84,7 +84,7 @@ def _timed(fn):
 
 def measure(spec, reference_max):
     """One cage, in this process: a dict of figures."""
-    from ccjax._patches import PatchPlan
+    from ccjax._eval.plan import PatchPlan
 
     if spec["kind"] == "grid":
         n = int(round(np.sqrt(spec["faces"])))

@@ -13,24 +13,24 @@ __version__ = "0.1.0"
 
 # public name -> the private module that defines it
 _EXPORTS = {
-    "Cage": "_cage", "CageError": "_cage", "Tags": "_cage",
-    "Topology": "_topology", "VertexKind": "_topology", "analyse": "_topology",
-    "Refinement": "_refine", "refine": "_refine", "rotation_matrix": "_refine",
-    "read_obj": "_io", "write_obj": "_io",
-    "LimitEvaluation": "_surface", "LimitStencils": "_surface", "Surface": "_surface",
+    "Cage": "_mesh.cage", "CageError": "_mesh.cage", "Tags": "_mesh.cage",
+    "Topology": "_mesh.topology", "VertexKind": "_mesh.topology", "analyse": "_mesh.topology",
+    "Refinement": "_mesh.refine", "refine": "_mesh.refine", "rotation_matrix": "_mesh.refine",
+    "read_obj": "_mesh.obj", "write_obj": "_mesh.obj", "builtin_cage": "_mesh.builtin",
+    "LimitEvaluation": "_eval.surface", "LimitStencils": "_eval.surface", "Surface": "_eval.surface",
     **dict.fromkeys(("IntegralError", "centroid", "control_net_energy", "divergent_faces",
                      "enclosed_volume", "integrals", "integrate", "quadrature_points",
                      "second_moments", "surface_area", "thin_plate_energy", "willmore_energy"),
-                    "_integrals"),
+                    "_integrals.api"),
     **dict.fromkeys(("AreaSampler", "Samples", "area_samples", "face_areas",
-                     "stratified_samples"), "_scatter"),
-    "Curvature": "_curvature", "curvature": "_curvature",
-    "tessellate": "_tessellate",
+                     "stratified_samples"), "_apps.scatter"),
+    "Curvature": "_apps.curvature", "curvature": "_apps.curvature",
+    "tessellate": "_apps.tessellate",
     **dict.fromkeys(("Bake", "apply_displacement", "bake_displacement", "bake_to_mesh",
-                     "load_bake", "write_atlas_png"), "_bake"),
-    "evaluate_sharded": "_sharding", "query_mesh": "_sharding",
-    "Projection": "_project", "project": "_project",
-    "FitResult": "_fitting", "fit": "_fitting",
+                     "load_bake", "write_atlas_png"), "_apps.bake"),
+    "evaluate_sharded": "_eval.sharding", "query_mesh": "_eval.sharding",
+    "Projection": "_apps.project", "project": "_apps.project",
+    "FitResult": "_fit.api", "fit": "_fit.api",
 }
 
 __all__ = [*_EXPORTS, "backend_info", "__version__"]
@@ -42,7 +42,7 @@ def __getattr__(name):
         value = getattr(importlib.import_module(f".{module}", __name__), name)
         globals()[name] = value  # later lookups skip __getattr__
         return value
-    if name.startswith("_") and not name.startswith("__"):  # ccjax._io and the like
+    if name.startswith("_") and not name.startswith("__"):  # ccjax._mesh.obj and the like
         try:
             return importlib.import_module(f".{name}", __name__)
         except ModuleNotFoundError as exc:
@@ -56,13 +56,14 @@ def __dir__():
 
 
 if TYPE_CHECKING:  # what type checkers and IDEs see: the eager imports
-    from ._cage import Cage as Cage, CageError as CageError, Tags as Tags
-    from ._topology import Topology as Topology, VertexKind as VertexKind, analyse as analyse
-    from ._refine import Refinement as Refinement, refine as refine, rotation_matrix as rotation_matrix
-    from ._io import read_obj as read_obj, write_obj as write_obj
-    from ._surface import (LimitEvaluation as LimitEvaluation, LimitStencils as LimitStencils,
+    from ._mesh.cage import Cage as Cage, CageError as CageError, Tags as Tags
+    from ._mesh.topology import Topology as Topology, VertexKind as VertexKind, analyse as analyse
+    from ._mesh.refine import Refinement as Refinement, refine as refine, rotation_matrix as rotation_matrix
+    from ._mesh.obj import read_obj as read_obj, write_obj as write_obj
+    from ._mesh.builtin import builtin_cage as builtin_cage
+    from ._eval.surface import (LimitEvaluation as LimitEvaluation, LimitStencils as LimitStencils,
                            Surface as Surface)
-    from ._integrals import (IntegralError as IntegralError, centroid as centroid,
+    from ._integrals.api import (IntegralError as IntegralError, centroid as centroid,
                              control_net_energy as control_net_energy,
                              divergent_faces as divergent_faces, enclosed_volume as enclosed_volume,
                              integrals as integrals, integrate as integrate,
@@ -70,17 +71,17 @@ if TYPE_CHECKING:  # what type checkers and IDEs see: the eager imports
                              second_moments as second_moments, surface_area as surface_area,
                              thin_plate_energy as thin_plate_energy,
                              willmore_energy as willmore_energy)
-    from ._scatter import (AreaSampler as AreaSampler, Samples as Samples,
+    from ._apps.scatter import (AreaSampler as AreaSampler, Samples as Samples,
                            area_samples as area_samples, face_areas as face_areas,
                            stratified_samples as stratified_samples)
-    from ._curvature import Curvature as Curvature, curvature as curvature
-    from ._tessellate import tessellate as tessellate
-    from ._bake import (Bake as Bake, apply_displacement as apply_displacement,
+    from ._apps.curvature import Curvature as Curvature, curvature as curvature
+    from ._apps.tessellate import tessellate as tessellate
+    from ._apps.bake import (Bake as Bake, apply_displacement as apply_displacement,
                         bake_displacement as bake_displacement, bake_to_mesh as bake_to_mesh,
                         load_bake as load_bake, write_atlas_png as write_atlas_png)
-    from ._sharding import evaluate_sharded as evaluate_sharded, query_mesh as query_mesh
-    from ._project import Projection as Projection, project as project
-    from ._fitting import FitResult as FitResult, fit as fit
+    from ._eval.sharding import evaluate_sharded as evaluate_sharded, query_mesh as query_mesh
+    from ._apps.project import Projection as Projection, project as project
+    from ._fit.api import FitResult as FitResult, fit as fit
 
 
 def backend_info() -> dict:

@@ -1,7 +1,7 @@
 """Generator of ccjax's shipped eigenbasis tables (``python -m precompute``).
 
 It decomposes the subdivision matrix S of every configuration with
-``ccjax._eigen`` (the same code that generates valences beyond the shipped
+``ccjax._eigen.config`` (the same code that generates valences beyond the shipped
 range at run time), writes ``ccjax/_data/eigentables_v1.npz`` and measures
 every table the loader completes from that file, writing the report to
 ``precompute/README.md``. NumPy / SciPy only; deterministic (single-threaded
@@ -19,7 +19,9 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 
-from ccjax import _eigen, _tables  # noqa: E402
+from ccjax._eigen import config as _eigen  # noqa: E402
+
+from ccjax._eigen import tables as _tables
 
 EXTENDED = (64, 100, 128, 200, 256, 360)
 

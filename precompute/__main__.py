@@ -12,7 +12,9 @@ from . import EXTENDED, expected_jordan, generate, measure_valence, sweep  # BLA
 
 import numpy as np  # noqa: E402
 
-from ccjax import _eigen, _tables  # noqa: E402
+from ccjax._eigen import config as _eigen  # noqa: E402
+
+from ccjax._eigen import tables as _tables
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -45,7 +47,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if (args.max_interior, args.max_boundary) != (_tables.MAX_SHIPPED_INTERIOR,
                                                   _tables.MAX_SHIPPED_BOUNDARY):
-        print("note: ccjax._tables.MAX_SHIPPED_* must be changed to match", file=sys.stderr)
+        print("note: ccjax._eigen.tables.MAX_SHIPPED_* must be changed to match", file=sys.stderr)
 
     t0 = time.perf_counter()
     arrays = generate(args.max_interior, args.max_boundary)
@@ -118,7 +120,7 @@ def write_report(args, shipped, beyond, ext, size, raw, checksum, t_gen, t_all, 
         "For every configuration (interior valence N = 3.."
         f"{args.max_interior}, K = 2N + 8; boundary valence N = 2..{args.max_boundary} with its",
         "floor(N/2) distinct face indices: f0 K = 2N + 6, inner faces K = 2N + 7, the corner",
-        "N = 2 K = 9) `ccjax._eigen` builds a canonical local mesh (N or N - 1 sectors of 3 x 3",
+        "N = 2 K = 9) `ccjax._eigen.config` builds a canonical local mesh (N or N - 1 sectors of 3 x 3",
         "quads glued around the vertex), applies one Catmull-Clark step with `ccjax.refine`",
         "(edge-only boundary rule) and reads off A, Abar and the picking matrices P_k",
         "(phantom rows 2 p_b - p_i across the boundary), asserting that the rows read have",
@@ -131,7 +133,7 @@ def write_report(args, shipped, beyond, ext, size, raw, checksum, t_gen, t_all, 
         "  eigenvector is exactly all ones;",
         "* S12 = W1 Delta W1^-1 once per configuration type (interior, f0, inner, corner:",
         "  S12 is checked identical over all valences);",
-        "* on load, `ccjax._eigen.complete` solves (S12 - lambda_i I) u_i = -S11 U0_i",
+        "* on load, `ccjax._eigen.config.complete` solves (S12 - lambda_i I) u_i = -S11 U0_i",
         "  (+ u_(i-1) for the generalised column) for U1, with the pseudo-inverse where",
         "  lambda_i is also an eigenvalue of S12 (1/8 for odd boundary valences, 1/8 and 1/16",
         "  at interior N = 4, ...; the residual is checked, so an inconsistent system raises),",
@@ -149,7 +151,7 @@ def write_report(args, shipped, beyond, ext, size, raw, checksum, t_gen, t_all, 
         "  (shipping T^-1's per-face blocks as well would take ~5.3 MB, G ~16 MB) and exact:",
         "  T is never recovered by inverting a stored T^-1, which would cost an order of",
         "  magnitude in |A - T J T^-1| at N = 50 (3e-14 instead of 3e-15) and more at N = 100.",
-        "  The layout is in the docstring of `ccjax/_tables.py`.",
+        "  The layout is in the docstring of `ccjax/_eigen/tables.py`.",
         f"* generation of the shipped decompositions: {t_gen:.1f} s; the whole run with all the",
         f"  measurements below: {t_all:.0f} s (single-threaded BLAS, "
         f"{os.cpu_count()} CPUs here).",
@@ -186,7 +188,7 @@ def write_report(args, shipped, beyond, ext, size, raw, checksum, t_gen, t_all, 
         "### High valences generated on the fly (a few faces each: 0, 1, middle, last)",
         "",
         f"Beyond valence {_eigen.DENSE_MAX} (the shipped range) S is decomposed by the structured",
-        "route of `ccjax._eigen` (block-circulant DFT modes at interior vertices, sine modes",
+        "route of `ccjax._eigen.config` (block-circulant DFT modes at interior vertices, sine modes",
         "and the exact Jordan pair at boundary vertices; O(N^2)), not by `numpy.linalg.eig`;",
         "the on-the-fly rows here and below are that route. Valences 200, 500 and 1000, with",
         "the dense route timed for comparison: `precompute/HIGH_VALENCES.md`",

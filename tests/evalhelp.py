@@ -107,7 +107,7 @@ def surface_class():
     import ccjax
     S = getattr(ccjax, "Surface", None)
     if S is None:
-        from ccjax._surface import Surface as S
+        from ccjax._eval.surface import Surface as S
     return S
 
 
@@ -119,7 +119,7 @@ def surface(name):
 
 def tables_available():
     try:
-        import ccjax._tables  # noqa: F401
+        import ccjax._eigen.tables  # noqa: F401
     except ImportError:
         return False
     return True

@@ -1,6 +1,6 @@
 """The patch plan builder as it was before the linear-time rewrite (commit 30f9330): the old
-``ccjax/_patches.py`` moved here verbatim (imports made absolute) as the reference that
-tests/test_plan.py compares the new ``ccjax._patches.PatchPlan`` against. Its per-face loop costs
+``ccjax/_eval/plan.py`` moved here verbatim (imports made absolute) as the reference that
+tests/test_plan.py compares the new ``ccjax._eval.plan.PatchPlan`` against. Its per-face loop costs
 O(F) per face: use it on small cages only.
 """
 
@@ -9,15 +9,15 @@ import dataclasses
 import numpy as np
 import scipy.sparse
 
-from ccjax._cage import Cage, CageError
-from ccjax._refine import subdivision_matrix, _child_faces
-from ccjax._topology import Topology, VertexKind, analyse
+from ccjax._mesh.cage import Cage, CageError
+from ccjax._mesh.refine import subdivision_matrix, _child_faces
+from ccjax._mesh.topology import Topology, VertexKind, analyse
 
 
 REGULAR = 0
 EIGEN = 1
 
-# Grid positions of the outer points of a configuration (see _tables).
+# Grid positions of the outer points of a configuration (see _eigen.tables).
 OUTER = ((2, -1), (2, 0), (2, 1), (2, 2), (1, 2), (0, 2), (-1, 2))
 # Grid positions of the ring around v0 as sector offset s (CCW from the face): e at
 # RING[2s], diagonal f at RING[2s + 1] (mod 8).
@@ -338,7 +338,7 @@ class PatchPlan:
         self.config_keys = keys
         self.tables = []
         if keys:
-            from ccjax import _tables
+            from ccjax._eigen import tables as _tables
 
             self.tables = [_tables.interior_table(N) if kind == "interior" else
                            _tables.boundary_table(N, j) for kind, N, j in keys]

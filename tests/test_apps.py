@@ -10,10 +10,10 @@ import pytest
 import cages
 from plyfile import read_ply
 import ccjax
-from ccjax import _bake as bk
-from ccjax import _scatter as sc
-from ccjax._curvature import curvature
-from ccjax._tessellate import export, tessellate
+from ccjax._apps import bake as bk
+from ccjax._apps import scatter as sc
+from ccjax._apps.curvature import curvature
+from ccjax._apps.tessellate import export, tessellate
 
 
 # ---------------------------------------------------------------------------- cages
@@ -114,10 +114,10 @@ def test_face_areas_exact_on_planar_cage(planar_surface):
 def test_face_areas_against_integrals(open_surface):
     areas = sc.face_areas(open_surface)
     try:
-        from ccjax._integrals import integrals
+        from ccjax._integrals.api import integrals
         ref = np.asarray(integrals(open_surface, quantities=("area",), per_face=True)["area"])
     except Exception as exc:  # module written concurrently; compare when it works
-        pytest.skip(f"ccjax._integrals not usable here: {exc}")
+        pytest.skip(f"ccjax._integrals.api not usable here: {exc}")
     np.testing.assert_allclose(areas, ref, rtol=1e-7)
 
 
@@ -344,7 +344,7 @@ def test_tessellation_files(prism_uv_meshes, tmp_path):
     attributes; OBJ: welded v, per-corner vt; GLB readable; bad properties refused."""
     import trimesh
 
-    from ccjax._tessellate import ply_bytes
+    from ccjax._apps.tessellate import ply_bytes
 
     m = prism_uv_meshes[True, 1]
     src = m.metadata["uv_vertex"]
@@ -468,7 +468,7 @@ def test_bake_to_mesh(prism):
 # ---------------------------------------------------------------------------- projection
 
 def test_project_against_brute_force(open_surface):
-    from ccjax._project import project
+    from ccjax._apps.project import project
 
     rng = np.random.default_rng(2)
     s = sc.stratified_samples(open_surface, 2, seed=9)
@@ -494,7 +494,7 @@ def test_project_against_brute_force(open_surface):
 # ---------------------------------------------------------------------------- CLI
 
 def test_cli_apps(tmp_path, capsys):
-    from ccjax._cli import main
+    from ccjax._cli.entry import main
     import trimesh
 
     cage = tmp_path / "prism.obj"
@@ -514,7 +514,7 @@ def test_cli_apps(tmp_path, capsys):
                  str(tmp_path / "s.ply")]) == 0
     assert main(["scatter", str(cage), "--per-face", "2", "--seed", "1", "-o",
                  str(tmp_path / "s.txt")]) == 0
-    from ccjax._io import read_points
+    from ccjax._mesh.obj import read_points
 
     np.testing.assert_array_equal(read_points(str(tmp_path / "s.ply"))[0], roots)  # reads back
     sp = read_ply(tmp_path / "s.ply")["vertex"]

@@ -9,7 +9,7 @@ import zlib
 import numpy as np
 import pytest
 
-from ccjax import _bake as bk
+from ccjax._apps import bake as bk
 
 
 def read_png(path):

@@ -1,6 +1,6 @@
 """The ``ccjax`` command line: eval, info, refine.
 
-Most tests call ``ccjax._cli.main(argv)`` in-process (much faster than a subprocess: JAX is
+Most tests call ``ccjax._cli.entry.main(argv)`` in-process (much faster than a subprocess: JAX is
 imported once); ``run_cli`` turns a SystemExit into the exit status the process would have had.
 One test runs ``python -m ccjax`` in a subprocess to check a real exit status.
 """
@@ -21,7 +21,7 @@ import evalhelp as eh
 import oracle
 
 ccjax = pytest.importorskip("ccjax")
-from ccjax import _cli  # noqa: E402
+from ccjax._cli import entry as _cli  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SPOT_BUILTIN = REPO / "ccjax" / "_data" / "cages" / "spot.obj"
@@ -333,7 +333,7 @@ def test_parser_imports_no_jax_subprocess():
     """Building the whole parser (every subcommand) imports neither JAX nor NumPy; run in a
     fresh interpreter so that other tests' imports do not interfere."""
     code = ("import sys\n"
-            "from ccjax._cli import build_parser\n"
+            "from ccjax._cli.entry import build_parser\n"
             "build_parser().parse_args(['eval', 'x.obj'])\n"
             "heavy = [m for m in ('jax', 'numpy', 'scipy', 'trimesh') if m in sys.modules]\n"
             "assert not heavy, heavy\n")
@@ -492,8 +492,8 @@ def test_every_builtin_works_in_info(capsys):
     (ccjax.CageError("bad cage\nsecond line"), "bad cage / second line"),
 ])
 def test_input_errors_are_one_line(capsys, monkeypatch, exc, line):
-    from ccjax._io import PointFileError
-    from ccjax._tables import TableError
+    from ccjax._mesh.obj import PointFileError
+    from ccjax._eigen.tables import TableError
 
     if exc == "TableError":
         exc = TableError("eigenbasis tables broken")
@@ -520,15 +520,15 @@ def test_bugs_keep_their_traceback(capsys, monkeypatch):
 def test_compiling_line_and_quiet(tmp_path, capsys, monkeypatch):
     """tessellate says it is compiling before the first evaluation; --quiet silences status
     lines (the work is replaced by a stub: this test is about the messages)."""
-    import ccjax._tessellate
+    import ccjax._apps.tessellate
 
     class Mesh:
         vertices = faces = range(3)
         is_watertight = True
         metadata = {}
 
-    monkeypatch.setattr(ccjax._tessellate, "tessellate", lambda *a, **k: Mesh())
-    monkeypatch.setattr(ccjax._tessellate, "export", lambda *a, **k: None)
+    monkeypatch.setattr(ccjax._apps.tessellate, "tessellate", lambda *a, **k: Mesh())
+    monkeypatch.setattr(ccjax._apps.tessellate, "export", lambda *a, **k: None)
     out_path = tmp_path / "t.ply"
     rc, out, err = run_cli(["tessellate", "builtin:spot", "-o", out_path], capsys)
     assert rc == 0, err
@@ -541,7 +541,7 @@ def test_compiling_line_and_quiet(tmp_path, capsys, monkeypatch):
 
 
 def test_progress_lines():
-    from ccjax import _progress
+    from ccjax._mesh import progress as _progress
 
     lines = []
     assert isinstance(_progress.start("evaluated", 10), _progress._Silent)  # no sink: silent

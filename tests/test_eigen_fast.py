@@ -1,4 +1,4 @@
-"""The structured decomposition of S (ccjax._eigen.structured_decomposition) against dense eig.
+"""The structured decomposition of S (ccjax._eigen.config.structured_decomposition) against dense eig.
 
 Basis-free comparisons (eigenvalues, Jordan placement, U J^p U^-1, A^p, evaluated sub-patch
 control points), since a repeated eigenvalue's basis is not unique. Also the vectorised
@@ -8,7 +8,11 @@ limit_normal_weights against the pair-by-pair definition.
 import numpy as np
 import pytest
 
-from ccjax import _eigen, _evaluate, _tables
+from ccjax._eigen import config as _eigen
+
+from ccjax._eval import eigenbasis as _evaluate
+
+from ccjax._eigen import tables as _tables
 
 INTERIOR = list(range(3, 13)) + [51, 64, 100]
 BOUNDARY = list(range(2, 14)) + [51, 53, 64, 100]
@@ -154,7 +158,7 @@ def test_structure_checked_and_fallback():
 
 def normal_weights_reference(table, tol=1e-10):
     """The definition, pair by pair (the former implementation)."""
-    from ccjax._bspline import patch_weights
+    from ccjax._eval.bspline import patch_weights
 
     b = np.asarray(patch_weights(np.float64(0.5), np.float64(0.5), 1))
     yu, yv = b[1] @ table.G[1], b[2] @ table.G[1]

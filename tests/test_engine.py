@@ -1,4 +1,4 @@
-"""The evaluation engine (ccjax._eval): against the per-query eigen kernel (``_evaluate``,
+"""The evaluation engine (ccjax._eval): against the per-query eigen kernel (``_eval.eigenbasis``,
 an independent formulation of the same tables: K-wide eigen expansion per query, no grids),
 deep queries inside the graph, the overflow branch, no retracing across Surfaces of one
 topology, autodiff through the engine, high valence without padding."""
@@ -11,7 +11,7 @@ import pytest
 import ccjax
 import evalhelp as eh
 from ccjax._eval import engine as E
-from ccjax._evaluate import evaluate_kernel
+from ccjax._eval.eigenbasis import evaluate_kernel
 
 CASES = ("cube", "iev5", "bfan2", "bfan5", "pentagon_flower", "planar_irregular")
 Q = 1024  # one compiled shape per case and order

@@ -8,11 +8,11 @@ import scipy.spatial
 import scipy.stats
 
 import ccjax
-from ccjax._cli import builtin_cage
-from ccjax._fit_edge import edge_posterior
-from ccjax._fitting import fit, folded_fraction
-from ccjax._scatter import AreaSampler
-from ccjax._walk import ts_to_uv, walk_tables
+from ccjax import builtin_cage
+from ccjax._fit.edge import edge_posterior
+from ccjax._fit.api import fit, folded_fraction
+from ccjax._apps.scatter import AreaSampler
+from ccjax._mesh.walk import ts_to_uv, walk_tables
 
 
 def _posterior_by_quadrature(x, a, D, sigma):
@@ -149,7 +149,7 @@ def test_fit_option_errors():
 def test_edge_windows_skip_zero_weight_points():
     import jax.numpy as jnp
 
-    from ccjax._fit_edge import EdgeModel
+    from ccjax._fit.edge import EdgeModel
 
     cage = _sheet(2)
     s = ccjax.Surface(cage)

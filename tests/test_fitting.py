@@ -9,9 +9,9 @@ import pytest
 
 import ccjax
 from plyfile import read_ply
-from ccjax._cli import main
-from ccjax._fitting import fit
-from ccjax._project import project
+from ccjax._cli.entry import main
+from ccjax._fit.api import fit
+from ccjax._apps.project import project
 
 
 def notched_open_cube(k=4, seed=0):
@@ -166,7 +166,7 @@ def test_cli_demo_tiny(tmp_path, monkeypatch, capsys):
     pos = np.stack([ply["x"], ply["y"], ply["z"]], 1)
     assert len(np.unique(pos, axis=0)) == len(pos)
     # surface to data: the distance of every vertex to its nearest data point, recomputed
-    from ccjax._io import read_points
+    from ccjax._mesh.obj import read_points
 
     pts = read_points(rep["inputs"]["points"], samples=20000)[0]     # --max-points 400 of them
     pts = pts[np.sort(np.random.default_rng(0).choice(len(pts), 400, replace=False))]
@@ -178,7 +178,7 @@ def test_cli_demo_tiny(tmp_path, monkeypatch, capsys):
 
 
 def test_cli_bad_inputs(tmp_path, capsys):
-    from ccjax._cli import builtin_cage
+    from ccjax import builtin_cage
 
     spot = builtin_cage("spot")
     good = tmp_path / "pts.npy"

@@ -1,4 +1,4 @@
-"""Integrals over the exact limit surface (ccjax._integrals): exactness, convergence,
+"""Integrals over the exact limit surface (ccjax._integrals.api): exactness, convergence,
 invariances, the ring decomposition against an exact refinement step, gradients, bad input.
 
 Surfaces are built once per module and every test reuses the compiled integrals (same
@@ -19,7 +19,7 @@ ccjax = pytest.importorskip("ccjax")
 jax = pytest.importorskip("jax")
 import jax.numpy as jnp  # noqa: E402
 
-from ccjax import _integrals as I  # noqa: E402
+from ccjax._integrals import api as I  # noqa: E402
 
 SPOT = Path(ccjax.__file__).resolve().parent / "_data" / "cages" / "spot.obj"
 
@@ -349,7 +349,7 @@ def test_bad_input():
 def test_divergence_criteria():
     """Thin plate: converges only at interior valence 3 (4 lambda^2 = 0.67) and at corners;
     Willmore: diverges at boundary valences 2 and 5. Checked on the rings themselves."""
-    from ccjax import _tables
+    from ccjax._eigen import tables as _tables
 
     rates = I._table_rates
     assert rates(_tables.interior_table(3))["thin_plate"] == pytest.approx(0.6727, abs=1e-4)

@@ -1,4 +1,4 @@
-"""Tests of polygon-preserving OBJ reading / writing (ccjax._io)."""
+"""Tests of polygon-preserving OBJ reading / writing (ccjax._mesh.obj)."""
 
 import os
 import re
@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ccjax._cage import Cage, CageError
-from ccjax._io import read_obj, write_obj
+from ccjax._mesh.cage import Cage, CageError
+from ccjax._mesh.obj import read_obj, write_obj
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 SPOT = SHARED / "data" / "keenan_spot" / "spot_control_mesh.obj"
@@ -231,7 +231,7 @@ def test_tags_read_and_ignored(tmp_path):
 def test_read_obj_file_lines_and_dropped_tags(tmp_path):
     """read_obj_file: the same cage, the 1-based line of every face, the tags it skipped, and
     the caller's words in a refusal (the CLI's ``pass --ignore-tags``)."""
-    from ccjax._io import read_obj_file
+    from ccjax._mesh.obj import read_obj_file
 
     text = ("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n# faces\nf 1 2 3\n\nf 1 3 4\n"
             "t crease 2/1/0 0 1 3.0\nt crease 2/1/0 1 2 3.0\nt corner 1/1/0 2 4.0\n")
@@ -598,7 +598,7 @@ def test_cage_accepts_integral_float_ids():
 
 # ------------------------------------------------------------------- point files
 
-from ccjax._io import PointFileError, read_points  # noqa: E402
+from ccjax._mesh.obj import PointFileError, read_points  # noqa: E402
 
 QUAD_V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
 

@@ -1,6 +1,6 @@
 """Output safety (issue 14): one atomic writer, one output policy, checked before the work.
 
-``ccjax._files.write_atomic`` writes every file; ``check_output`` refuses, before any work,
+``ccjax._mesh.files.write_atomic`` writes every file; ``check_output`` refuses, before any work,
 an existing file without --overwrite, a directory, a symbolic link (dangling or not), a
 device other than /dev/null (which discards) and a missing directory. The CLI tests replace
 the work (reading the inputs, refining, fitting) by a function that fails the test if called,
@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 
 ccjax = pytest.importorskip("ccjax")
-from ccjax import _cli, _cli_apps, _files  # noqa: E402
+from ccjax._cli import entry as _cli  # noqa: E402
+from ccjax._cli import apps as _cli_apps
+from ccjax._mesh import files as _files
 
 
 def run_cli(argv, capsys):
@@ -73,8 +75,8 @@ def test_write_atomic_writes_and_refuses_to_clobber(tmp_path):
 
 def test_bake_save_and_figure_failures_leave_no_temp_file(tmp_path, monkeypatch):
     """The library's .npz and the fit's PNG writers go through write_atomic too."""
-    from ccjax._bake import Bake
-    from ccjax._cli_fit import _save_figure
+    from ccjax._apps.bake import Bake
+    from ccjax._cli.fit import _save_figure
 
     z = np.zeros((1, 2, 2, 3))
     b = Bake(res=2, levels=1, tangent=z, world=z, base_position=z,
@@ -148,7 +150,7 @@ def test_devnull_discards(tmp_path):
 
 
 def test_write_obj_refuses_symlink(tmp_path):
-    cage = ccjax.read_obj(_cli.builtin_cage("spot"))
+    cage = ccjax.read_obj(ccjax.builtin_cage("spot"))
     target = tmp_path / "real.obj"
     os.symlink(target, tmp_path / "link.obj")
     with pytest.raises(OSError, match="symbolic link"):
@@ -164,14 +166,14 @@ def no_work(monkeypatch):
     def work(*args, **kw):
         raise AssertionError("the work started before the outputs were checked")
 
-    import ccjax._fitting
-    import ccjax._io
+    import ccjax._fit.api
+    import ccjax._mesh.obj
 
     monkeypatch.setattr(_cli, "read_cage", work)
     monkeypatch.setattr(_cli_apps, "read_cage", work)
     monkeypatch.setattr(_cli_apps, "read_points", work)
-    monkeypatch.setattr(ccjax._io, "read_obj", work)
-    monkeypatch.setattr(ccjax._fitting, "fit", work)
+    monkeypatch.setattr(ccjax._mesh.obj, "read_obj", work)
+    monkeypatch.setattr(ccjax._fit.api, "fit", work)
 
 
 # every subcommand that writes, with OUT standing for the output path under test
@@ -258,9 +260,9 @@ def test_cli_devnull_is_a_discard_target(capsys):
 
 
 def test_refine_levels_refused_up_front(capsys, monkeypatch):
-    import ccjax._refine
+    import ccjax._mesh.refine
 
-    monkeypatch.setattr(ccjax._refine, "subdivision_matrix", None)  # TypeError if called
+    monkeypatch.setattr(ccjax._mesh.refine, "subdivision_matrix", None)  # TypeError if called
     rc, err = run_cli(["refine", "builtin:spot", "-o", os.devnull, "--levels", "12"], capsys)
     assert rc == 2, err
     # 732 corners -> 732 * 4^11 faces, about 2 KB each
@@ -269,14 +271,14 @@ def test_refine_levels_refused_up_front(capsys, monkeypatch):
 
 
 def test_fit_tessellation_refused_before_the_fit(tmp_path, capsys, monkeypatch):
-    import ccjax._cli_fit
-    import ccjax._fitting
+    import ccjax._cli.fit
+    import ccjax._fit.api
 
     def work(*args, **kw):
         raise AssertionError("the fit started")
 
-    monkeypatch.setattr(ccjax._fitting, "fit", work)
-    monkeypatch.setattr(ccjax._cli_fit, "load_points", work)
+    monkeypatch.setattr(ccjax._fit.api, "fit", work)
+    monkeypatch.setattr(ccjax._cli.fit, "load_points", work)
     rc, err = run_cli(["fit", "builtin:spot", "points.txt", "-o", tmp_path / "f.obj",
                        "--tessellation", "100000"], capsys)
     assert rc == 2, err
@@ -285,9 +287,9 @@ def test_fit_tessellation_refused_before_the_fit(tmp_path, capsys, monkeypatch):
 
 
 def test_tessellate_rate_refused_before_the_work(tmp_path, capsys, monkeypatch):
-    import ccjax._tessellate
+    import ccjax._apps.tessellate
 
-    monkeypatch.setattr(ccjax._tessellate, "_grid_keys", None)  # TypeError if called
+    monkeypatch.setattr(ccjax._apps.tessellate, "_grid_keys", None)  # TypeError if called
     rc, err = run_cli(["tessellate", "builtin:spot", "-o", tmp_path / "t.ply", "--rate", "2000"],
                       capsys)
     assert rc == 2, err

@@ -14,7 +14,7 @@ import cages
 import evalhelp as eh
 import plan_reference
 from ccjax import Cage, CageError, analyse, refine
-from ccjax._patches import PatchPlan
+from ccjax._eval.plan import PatchPlan
 
 SPOT = Path(__file__).resolve().parents[1] / "ccjax" / "_data" / "cages" / "spot.obj"
 

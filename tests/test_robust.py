@@ -255,7 +255,7 @@ def test_fit_never_reports_success_with_non_finite_results():
 def test_fit_reports_failure_on_non_finite_residual(monkeypatch):
     """If the final distances are not finite, fit says "failed" and converged is False
     (it said "residual below atol" with NaN rms and NaN control points before)."""
-    import ccjax._fitting as F
+    import ccjax._fit.api as F
 
     s = eh.surface("capped_prism")
     X = np.asarray(eh.case("capped_prism").vertices, np.float64)

@@ -10,7 +10,7 @@ import numpy as np
 
 import cages
 import ccjax
-from ccjax._sharding import evaluate_sharded, query_mesh
+from ccjax._eval.sharding import evaluate_sharded, query_mesh
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -21,7 +21,7 @@ SCRIPT = textwrap.dedent("""
     import numpy as np
     sys.path.insert(0, {tests!r})
     import cages, ccjax
-    from ccjax._sharding import evaluate_sharded
+    from ccjax._eval.sharding import evaluate_sharded
     assert len(jax.devices()) == 4, jax.devices()
     c = cages.capped_prism()
     s = ccjax.Surface(ccjax.Cage(c.vertices, c.faces))

@@ -65,7 +65,7 @@ def test_sharp_corners_are_interpolated_and_smooth_elsewhere():
     n = np.cross(np.asarray(ev.du), np.asarray(ev.dv))
     assert np.all(np.linalg.norm(n, axis=1) > 1e-6)
     # the plan: every corner face is a REGULAR (bicubic) leaf, refined where an EV is near
-    from ccjax._patches import REGULAR
+    from ccjax._eval.plan import REGULAR
 
     plan = s.plan
     G = plan.lookup.shape[1]
@@ -191,7 +191,7 @@ def test_tessellation_splits_the_creases():
 def test_integrals_and_area_sampling_on_creased_cages():
     """The exact integrals (Stam's rings on the cut cage's crease EVs) and the area
     sampler's Gauss-Legendre cells (rings at the same EVs) agree on creased cages."""
-    from ccjax._scatter import area_samples, face_areas
+    from ccjax._apps.scatter import area_samples, face_areas
 
     for name, tol in (("box_bottom_loop", 1e-8), ("box_edges", 1e-13)):
         cage, _ = _case(name)

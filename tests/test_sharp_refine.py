@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import ccjax
-from ccjax._cage import Cage, CageError
+from ccjax._mesh.cage import Cage, CageError
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import osd_refine_reference as osd  # noqa: E402
@@ -231,7 +231,7 @@ def test_chaikin_refused():
 
 
 def test_refine_cli_keeps_tags(tmp_path):
-    from ccjax._cli import main
+    from ccjax._cli.entry import main
 
     src = tmp_path / "c.obj"
     ccjax.write_obj(src, grid(creases=[[5, 6]], crease_sharpness=3.0, boundary="none"))

@@ -1,4 +1,4 @@
-"""Eigenbasis tables (ccjax._tables, ccjax._eigen): structure, accuracy, the paper, B-splines.
+"""Eigenbasis tables (ccjax._eigen.tables, ccjax._eigen.config): structure, accuracy, the paper, B-splines.
 
 Accuracy bounds are relative: max-abs entry error / max-abs entry of A (resp. A^p;
 max |A^p| >= 2/3 here, so this is also an absolute bound within 1.5x).
@@ -9,8 +9,10 @@ import zipfile
 import numpy as np
 import pytest
 
-from ccjax import _eigen, _tables
-from ccjax._cage import CageError
+from ccjax._eigen import config as _eigen
+
+from ccjax._eigen import tables as _tables
+from ccjax._mesh.cage import CageError
 
 SHIPPED = _tables.shipped_configurations()
 OUTER = ((2, -1), (2, 0), (2, 1), (2, 2), (1, 2), (0, 2), (-1, 2))

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from ccjax._cage import INFINITE_SHARPNESS, Cage, CageError, Tags
+from ccjax._mesh.cage import INFINITE_SHARPNESS, Cage, CageError, Tags
 
 # a 2 x 1 strip of quads: vertices 0 1 2 / 3 4 5, faces (0 1 4 3) and (1 2 5 4)
 V = [[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [1, 1, 0], [2, 1, 0]]
@@ -137,7 +137,7 @@ def test_semi_sharp_cage_is_exactly_a_refined_one():
     more gives the same surface at every (face, u, v) of the coarse cage; the tags matter."""
     import ccjax
     from ccjax import Surface
-    from ccjax._sharp import exact_levels
+    from ccjax._mesh.sharp import exact_levels
 
     cube_v = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1],
               [0, 1, 1]]
@@ -224,8 +224,8 @@ def test_holes_in_the_applications(holed):
     """tessellate, scatter, area sampling and the integrals leave the holes out; the apps
     that search the surface (project, fit, bake) refuse them for now."""
     import ccjax
-    from ccjax._integrals import IntegralError
-    from ccjax._scatter import area_samples, stratified_samples
+    from ccjax._integrals.api import IntegralError
+    from ccjax._apps.scatter import area_samples, stratified_samples
 
     s, plain = holed
     keep = ~s.hole_ptex
@@ -280,7 +280,7 @@ def test_boundary_rule_none_removes_the_boundary_faces():
 
 def test_semi_sharp_with_holes_goes_through_refine():
     import ccjax
-    from ccjax._sharp import exact_levels
+    from ccjax._mesh.sharp import exact_levels
 
     c = _box(holes=[1])
     c = c.with_tags(creases=[[int(a), int(b)] for a, b in ccjax.analyse(c).edges[:2]],

@@ -4,15 +4,15 @@ import numpy as np
 import pytest
 
 import ccjax
-from ccjax._project import _positions
-from ccjax._walk import cross_edge, on_boundary, ts_to_uv, walk, walk_tables
+from ccjax._apps.project import _positions
+from ccjax._mesh.walk import cross_edge, on_boundary, ts_to_uv, walk, walk_tables
 
 import jax.numpy as jnp
 
 
 @pytest.fixture(scope="module")
 def spot():
-    from ccjax._cli import builtin_cage
+    from ccjax import builtin_cage
 
     cage = ccjax.read_obj(builtin_cage("spot"))
     return ccjax.Surface(cage)
@@ -95,7 +95,7 @@ def test_walk_is_continuous_along_paths(which, request):
     ang = rng.uniform(0, 2 * np.pi, M)
     h = 0.05
     X = jnp.asarray(s.cage.vertices)
-    from ccjax._project import _Local
+    from ccjax._apps.project import _Local
 
     loc = _Local(s, X, f, u, v, np.zeros((M, 3)))
     crossed = 0

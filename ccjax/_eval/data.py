@@ -19,8 +19,8 @@ import equinox as eqx
 import jax
 import numpy as np
 
-from .._evaluate import limit_normal_weights
-from .._patches import EIGEN, REGULAR
+from .eigenbasis import limit_normal_weights
+from .plan import EIGEN, REGULAR
 
 #: levels of precomputed eigen grids; a query deeper than this (a fraction ~4^-L of an
 #: eigen leaf) is evaluated by the exact eigen expansion inside the same jitted graph.

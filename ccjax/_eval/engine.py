@@ -17,8 +17,8 @@ become selects and every branch runs (correct, slower).
 import jax
 import jax.numpy as jnp
 
-from .._bspline import patch_weights
-from .._evaluate import _chain, _eigen_coefficients
+from .bspline import patch_weights
+from .eigenbasis import _chain, _eigen_coefficients
 from . import kernel as _k
 from .data import EngineData
 

@@ -18,7 +18,7 @@ The native kernel (``ccjax._eval.native``) computes the same numbers in C++; thi
 is its specification, the GPU path and the fallback.
 
 Layouts: a grid row holds 48 numbers [j (v), i (u), coordinate], i, j in 0..3 (the
-B-spline grid order of ``_bspline``); regular grids are rows 0..R-1, the eigen grid of
+B-spline grid order of ``_eval.bspline``); regular grids are rows 0..R-1, the eigen grid of
 (sorted) eigen leaf e, level n, sub-patch k is row R + (e L + n - 1) 3 + k (k = 0, 1, 2 for
 the paper's sub-patches 1, 2, 3). Cells: ``cell_f[(face g + i) g + j]`` = (A00, A01, A10,
 A11, b0, b1) of the leaf covering ptex cell (i, j) of the face's g x g lookup grid,
@@ -28,7 +28,7 @@ A11, b0, b1) of the leaf covering ptex cell (i, j) of the face's g x g lookup gr
 import jax
 import jax.numpy as jnp
 
-from .._bspline import cubic_basis
+from .bspline import cubic_basis
 
 BLOCK = 4096  # queries per block: the block's intermediates stay in cache
 

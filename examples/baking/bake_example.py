@@ -37,10 +37,10 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 import ccjax  # noqa: E402
-from ccjax import _bake as bk  # noqa: E402
-from ccjax._cli import builtin_cage  # noqa: E402
-from ccjax._scatter import evaluate_chunked  # noqa: E402
-from ccjax._tessellate import tessellate  # noqa: E402
+from ccjax._apps import bake as bk  # noqa: E402
+from ccjax import builtin_cage  # noqa: E402
+from ccjax._apps.scatter import evaluate_chunked  # noqa: E402
+from ccjax._apps.tessellate import tessellate  # noqa: E402
 
 
 def sculpt(cage):

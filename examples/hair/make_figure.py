@@ -10,7 +10,7 @@ every ptex face (hairs per unit area) for those roots against a fixed n x n per 
 (``surface.scatter(per_face=n)``), which crowds small faces.
 
 The hair roots are checked to lie on the limit surface: their closest points found
-by ``ccjax._project.project`` from a KD-tree start (not from the roots' own (u, v))
+by ``ccjax._apps.project.project`` from a KD-tree start (not from the roots' own (u, v))
 are at round-off distance.
 
 Run (from the repository root; matplotlib comes with ccjax):
@@ -33,9 +33,9 @@ import numpy as np  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection  # noqa: E402
 
 import ccjax  # noqa: E402
-from ccjax._project import project  # noqa: E402
-from ccjax._scatter import face_areas  # noqa: E402
-from ccjax._tessellate import tessellate  # noqa: E402
+from ccjax._apps.project import project  # noqa: E402
+from ccjax._apps.scatter import face_areas  # noqa: E402
+from ccjax._apps.tessellate import tessellate  # noqa: E402
 
 
 def open_cage():

@@ -28,7 +28,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import ccjax  # noqa: E402
-from ccjax import _integrals as integ  # noqa: E402
+from ccjax._integrals import api as integ  # noqa: E402
 import common  # noqa: E402
 
 

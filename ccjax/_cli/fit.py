@@ -3,7 +3,7 @@
     ccjax fit CAGE.obj POINTS -o FITTED.obj [--overwrite] [options]
     ccjax fit                                  # the built-in Demosthenes demo
 
-POINTS (read by ``ccjax._io.read_points``, as ``ccjax project`` reads them): .npy ((M, 3)
+POINTS (read by ``ccjax._mesh.obj.read_points``, as ``ccjax project`` reads them): .npy ((M, 3)
 float array), .xyz / .txt / .csv (whitespace or comma columns, first three used), .ply
 (header checked against the data), or a mesh trimesh loads (.obj, .stl, .off, .glb): a
 point cloud is used as is, a triangle mesh's surface is sampled (``--samples``) or its
@@ -48,7 +48,7 @@ import sys
 import time
 from pathlib import Path
 
-from ._files import check_outputs, write_atomic
+from .._mesh.files import check_outputs, write_atomic
 
 #: Peak memory per grid point of STEM_limit.ply (evaluation and PLY export; measured about
 #: 470 bytes on spot).
@@ -56,7 +56,7 @@ _BYTES_PER_GRID_POINT = 1024
 
 
 class FitInputError(ValueError):
-    """A bad input for ``ccjax fit``: printed as one line, exit code 2 (``ccjax._cli.main``)."""
+    """A bad input for ``ccjax fit``: printed as one line, exit code 2 (``ccjax._cli.entry.main``)."""
 
 
 def add_fit_parser(subparsers, cage_help="polygon OBJ file, or builtin:NAME"):
@@ -116,11 +116,11 @@ def add_fit_parser(subparsers, cage_help="polygon OBJ file, or builtin:NAME"):
 
 # ----------------------------------------------------------------------------- inputs
 def load_points(path, samples=20000, seed=0, vertices=False):
-    """(M, 3) float64 points and a description: ``ccjax._io.read_points`` (a triangle mesh's
+    """(M, 3) float64 points and a description: ``ccjax._mesh.obj.read_points`` (a triangle mesh's
     surface is sampled, or its vertices taken; ``builtin:NAME`` too). A bad file raises its
     PointFileError (a ValueError naming the file)."""
-    from ._cli import resolve_points
-    from ._io import read_points
+    from .entry import resolve_points
+    from .._mesh.obj import read_points
 
     path = resolve_points(path)
     if samples <= 0:
@@ -168,7 +168,7 @@ def _limit_mesh(surface, X, rate, points, face_rms):
     import numpy as np
     from scipy.spatial import cKDTree
 
-    from ._tessellate import tessellate
+    from .._apps.tessellate import tessellate
 
     mesh = tessellate(surface, rate, control_points=X)
     d, _ = cKDTree(points).query(np.asarray(mesh.vertices))
@@ -289,7 +289,7 @@ def _save_figure(plt, fig, path, overwrite):
 # ----------------------------------------------------------------------------- the command
 def cmd_fit(args) -> int:
     """Run ``ccjax fit``; a bad input raises (FitInputError, CageError, OSError...), which
-    ``ccjax._cli.main`` prints as one line with exit code 2."""
+    ``ccjax._cli.entry.main`` prints as one line with exit code 2."""
     import jax
 
     jax.config.update("jax_enable_x64", True)  # the CLI works in float64 (the library never flips it)
@@ -297,10 +297,10 @@ def cmd_fit(args) -> int:
 
     import ccjax
 
-    from . import _cli
-    from ._checks import check_memory
-    from ._fitting import fit
-    from ._tessellate import export
+    from . import entry as _cli
+    from .._mesh.checks import check_memory
+    from .._fit.api import fit
+    from .._apps.tessellate import export
 
     t_total = time.perf_counter()
     demo = args.cage is None and args.points is None
@@ -314,7 +314,7 @@ def cmd_fit(args) -> int:
         raise FitInputError("--tessellation must be at least 1")
     cage_arg = "builtin:demosthenes" if demo else args.cage
     cage_path = _cli.resolve_cage(cage_arg)
-    # the demo's inputs are the built-ins (ccjax._cli.BUILTIN_CAGES / BUILTIN_POINTS)
+    # the demo's inputs are the built-ins (ccjax._cli.entry.BUILTIN_CAGES / BUILTIN_POINTS)
     points_path = _cli.resolve_points("builtin:demosthenes" if demo else args.points)
     if demo and args.output is None:
         out_dir = None  # created after the inputs are read

@@ -43,12 +43,12 @@ import zlib
 
 import numpy as np
 
-from . import _progress
-from ._cage import Cage, CageError
-from ._checks import check_memory
-from ._files import check_output, write_atomic
-from ._refine import refine
-from ._scatter import evaluate_chunked, tangent_frame
+from .._mesh import progress as _progress
+from .._mesh.cage import Cage, CageError
+from .._mesh.checks import check_memory
+from .._mesh.files import check_output, write_atomic
+from .._mesh.refine import refine
+from .scatter import evaluate_chunked, tangent_frame
 
 FORMAT = "ccjax-vector-displacement-1"
 LAYOUT = ("array[p, i, j, c]: p = ptex face of the base cage, i = texel index along u, "
@@ -114,7 +114,7 @@ class Bake:
 
     def save(self, path: str, overwrite: bool = False) -> None:
         """One .npz (uncompressed), loadable with allow_pickle=False, written atomically
-        (``ccjax._files.write_atomic``: an existing file is refused unless ``overwrite``)."""
+        (``ccjax._mesh.files.write_atomic``: an existing file is refused unless ``overwrite``)."""
         def write(fh):
             np.savez(fh, displacement=self.tangent, displacement_world=self.world, hit=self.hit,
                      texel_u=self.texel_u, texel_v=self.texel_v, res=np.int64(self.res),
@@ -201,7 +201,7 @@ def bake_displacement(base, detail, res: int, levels=None, control_points=None,
     base: a ccjax.Surface (B); detail: a ccjax.Surface or Cage (D) with the faces of
     ``refine(B.cage, levels)`` (levels found from the face count when None).
     """
-    from ._surface import Surface
+    from .._eval.surface import Surface
 
     res = _check_res(res)
     if getattr(base, "has_holes", False):

@@ -1,8 +1,8 @@
 """``ccjax`` subcommands for the applications: scatter, bake, tessellate, project.
 
-``add_app_parsers(subparsers)`` adds them to the main parser of ``ccjax._cli``; every
+``add_app_parsers(subparsers)`` adds them to the main parser of ``ccjax._cli.entry``; every
 subcommand sets ``func`` (called with the parsed args, returns the exit status) and
-reads cages through ``ccjax._cli.read_cage`` (so ``builtin:NAME`` works). Building the
+reads cages through ``ccjax._cli.entry.read_cage`` (so ``builtin:NAME`` works). Building the
 parsers imports nothing heavy; each handler imports NumPy and the engine itself.
 
 Output formats:
@@ -11,8 +11,8 @@ Output formats:
   (binary point cloud: x y z, nx ny nz, tangent_x tangent_y tangent_z, ptex_face ptex_u
   ptex_v) or text (a ``#`` header, then one line per sample: ``face u v Px Py Pz Nx Ny Nz
   Tx Ty Tz``, ``%.17g``).
-* ``bake``: the .npz of ``ccjax._bake.Bake.save`` and optionally a PNG atlas.
-* ``tessellate``: .obj, .ply or .glb (``ccjax._tessellate.export``).
+* ``bake``: the .npz of ``ccjax._apps.bake.Bake.save`` and optionally a PNG atlas.
+* ``tessellate``: .obj, .ply or .glb (``ccjax._apps.tessellate.export``).
 * ``project``: ``.ply`` (binary point cloud of the closest points: x y z, ptex_face ptex_u
   ptex_v, distance, point_x point_y point_z (the input point), converged) or text, one
   line per input point: ``face u v distance Px Py Pz``.
@@ -21,9 +21,9 @@ Output formats:
 
 import os
 
-from ._cli import (add_common_options, compiling, naming, note, read_cage, resolve_points,
+from .entry import (add_common_options, compiling, naming, note, read_cage, resolve_points,
                    surface_of, table_text, write_text, xyz)
-from ._files import check_outputs, write_atomic
+from .._mesh.files import check_outputs, write_atomic
 
 
 def _common(p):
@@ -31,8 +31,8 @@ def _common(p):
 
 
 def read_points(path, **kw):
-    """``ccjax._io.read_points`` of a POINTS argument (``builtin:NAME`` too)."""
-    from ._io import read_points
+    """``ccjax._mesh.obj.read_points`` of a POINTS argument (``builtin:NAME`` too)."""
+    from .._mesh.obj import read_points
 
     return read_points(resolve_points(path), **kw)
 
@@ -48,7 +48,7 @@ def _output_kind(path):
 def _cmd_scatter(args):
     import numpy as np
 
-    from ._scatter import area_samples, stratified_samples
+    from .._apps.scatter import area_samples, stratified_samples
 
     if (args.per_face is None) == (args.count is None):
         raise ValueError("give exactly one of --per-face N (N x N jittered samples per ptex face) "
@@ -66,7 +66,7 @@ def _cmd_scatter(args):
             fh, face=s.face, u=s.u, v=s.v, position=s.position, normal=s.normal,
             tangent=s.tangent, bitangent=s.bitangent, seed=np.int64(args.seed)), args.overwrite)
     elif kind == ".ply":
-        from ._tessellate import ply_bytes
+        from .._apps.tessellate import ply_bytes
 
         write_atomic(args.output, ply_bytes(s.position, None, [
             ("normal", s.normal, ["nx", "ny", "nz"]),
@@ -88,8 +88,8 @@ def _cmd_scatter(args):
 def _cmd_bake(args):
     import numpy as np
 
-    from ._bake import bake_displacement, bake_to_mesh, write_atlas_png
-    from ._topology import analyse
+    from .._apps.bake import bake_displacement, bake_to_mesh, write_atlas_png
+    from .._mesh.topology import analyse
 
     if (args.detail is None) == (args.mesh is None):
         raise ValueError("give exactly one of DETAIL.obj (a detail cage: the base refined k times "
@@ -103,7 +103,7 @@ def _cmd_bake(args):
         compiling(args)
         b = bake_displacement(base, detail, args.res, levels=args.levels)
     else:
-        from ._io import read_mesh
+        from .._mesh.obj import read_mesh
 
         mesh = read_mesh(resolve_points(args.mesh))  # checked: one line naming the file
         compiling(args)
@@ -123,7 +123,7 @@ def _cmd_bake(args):
 # ---- tessellate ------------------------------------------------------------------------------
 
 def _cmd_tessellate(args):
-    from ._tessellate import export, tessellate
+    from .._apps.tessellate import export, tessellate
 
     ext = os.path.splitext(args.output)[1].lower()
     if ext not in (".obj", ".ply", ".glb"):
@@ -146,7 +146,7 @@ def _cmd_tessellate(args):
 def _cmd_project(args):
     import numpy as np
 
-    from ._project import project
+    from .._apps.project import project
 
     if args.samples is not None and args.samples <= 0:
         raise ValueError(f"--samples must be positive, got {args.samples}")
@@ -156,7 +156,7 @@ def _cmd_project(args):
     compiling(args, "the projection")
     pr = project(surface, pts)
     if _output_kind(args.output) == ".ply":
-        from ._tessellate import ply_bytes
+        from .._apps.tessellate import ply_bytes
 
         write_atomic(args.output, ply_bytes(pr.position, None, [
             ("ptex_face", np.asarray(pr.face, np.int64)), ("ptex_u", pr.u), ("ptex_v", pr.v),

@@ -36,8 +36,8 @@ import dataclasses
 import numpy as np
 import scipy.sparse
 
-from ._cage import INFINITE_SHARPNESS, Cage, CageError, Tags
-from ._topology import Topology
+from .cage import INFINITE_SHARPNESS, Cage, CageError, Tags
+from .topology import Topology
 
 SMOOTH, DART, CREASE, CORNER = 0, 1, 2, 3
 
@@ -124,7 +124,7 @@ def _rules(topo, edge, vertex):
 
 def sharp_subdivision_matrix(topo: Topology, smooth: scipy.sparse.csr_matrix,
                              sharp: LevelSharpness, boundary: str) -> scipy.sparse.csr_matrix:
-    """One Catmull-Clark step with Sdc's sharp rules, in ``_refine``'s vertex order (face
+    """One Catmull-Clark step with Sdc's sharp rules, in ``_mesh.refine``'s vertex order (face
     points, edge points, vertex points), from the edge-only matrix ``smooth`` of ``topo``."""
     F, E, V = topo.num_faces, topo.num_edges, topo.num_vertices
     edge, vertex = _effective(topo, sharp, boundary)
@@ -195,7 +195,7 @@ def sharp_subdivision_matrix(topo: Topology, smooth: scipy.sparse.csr_matrix,
 
 
 def child_tags(cage: Cage, topo: Topology, sharp: LevelSharpness) -> Tags:
-    """The tags of the refined cage (``_refine``'s child numbering)."""
+    """The tags of the refined cage (``_mesh.refine``'s child numbering)."""
     F, E = topo.num_faces, topo.num_edges
     tags = cage.tags
     # creases: both halves of every tagged edge whose sharpness stays > 0

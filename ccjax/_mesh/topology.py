@@ -14,7 +14,7 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.csgraph
 
-from ._cage import Cage, CageError
+from .cage import Cage, CageError
 
 
 class VertexKind(enum.IntEnum):

@@ -27,14 +27,14 @@ Methods.
   LevenbergMarquardt with a matrix-free lineax.LSMR inner solve, in short
   solves (face ids cannot live in the solver state).
   Between steps (or short solves) every point whose (u, v) left [0, 1]^2 walks
-  into the neighbouring ptex face (``_walk``); at an open boundary it stays on
+  into the neighbouring ptex face (``_mesh.walk``); at an open boundary it stays on
   the boundary, and a point on a boundary edge whose descent direction points
   off the surface keeps that coordinate fixed (an active bound), so the
   surface is never pulled past its edge by extrapolation.
   Open cages (``boundary="edge"``, the default of the Schur solver): distances
   alone let the boundary run on past the data's edge, so one row per boundary
   window pulls the fitted boundary curve, along its in-plane conormal, to the
-  posterior mean of where the point density ends (``_fit_edge``); points beyond
+  posterior mean of where the point density ends (``_fit.edge``); points beyond
   the boundary then leave their in-plane offset to that row. Every row carries
   a 3x3 weight G (cost |G r|^2, ``_row_metric``); boundary rows have fixed
   parameters and no (u, v) block.
@@ -62,11 +62,11 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
-from ._checks import check_points, safe_norm
-from ._fit_edge import EdgeModel
-from ._eval import evaluate as evaluate_kernel, points as all_points, query_weights
-from ._project import _Local, _bucket, _pad, face_grid, project
-from ._walk import walk, walk_tables
+from .._mesh.checks import check_points, safe_norm
+from .edge import EdgeModel
+from .._eval import evaluate as evaluate_kernel, points as all_points, query_weights
+from .._apps.project import _Local, _bucket, _pad, face_grid, project
+from .._mesh.walk import walk, walk_tables
 
 METHODS = ("lifted", "alternating")
 SOLVERS = ("schur", "optimistix", "optimistix-schur")
@@ -126,7 +126,7 @@ class FitResult:
 
     def surface(self):
         """The fitted limit surface (a new ``Surface``; analyses the cage again)."""
-        from ._surface import Surface
+        from .._eval.surface import Surface
 
         return Surface(self.cage)
 
@@ -424,7 +424,7 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
             per-point blocks eliminated and matrix-free CG, default), ``"optimistix"``
             (optimistix.LevenbergMarquardt with a lineax.LSMR inner solve) or
             ``"optimistix-schur"`` (optimistix.LevenbergMarquardt with our lineax solver
-            ``ccjax._lineax_schur.SchurComplement``: the per-point blocks eliminated, CG
+            ``ccjax._fit.lineax_schur.SchurComplement``: the per-point blocks eliminated, CG
             on the control points).
         regularization: weight alpha >= 0 of the umbrella-Laplacian smoothness term
             (mean squared Laplacian of the normalised cage against the mean squared
@@ -454,7 +454,7 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
             ``"auto"`` (currently cg; dense is exact but slow to form, for tiny cages only).
         boundary: open cages only. ``"edge"``: the fitted boundary follows the edge of the
             data, estimated by maximum likelihood from the points near it (uniform density up
-            to the edge plus Gaussian noise; ``ccjax._fit_edge``); ``"cover"``: the surface
+            to the edge plus Gaussian noise; ``ccjax._fit.edge``); ``"cover"``: the surface
             only has to cover the points, so its boundary may run on past the data's edge;
             ``"auto"`` (default): ``"edge"`` for the lifted Schur solver, ``"cover"``
             otherwise (the only model of the optimistix and alternating solvers).
@@ -472,7 +472,7 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
             0: never.
         callback: called with every history entry (a dict). verbose: print them.
     """
-    from ._surface import Surface
+    from .._eval.surface import Surface
 
     if not isinstance(surface, Surface):
         raise TypeError(f"fit expects a ccjax.Surface, got {type(surface).__name__}")
@@ -574,7 +574,7 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
         Xn, face, u, v, history, converged, message, results = _lifted_schur(ctx, Xn, face, u, v)
         solver_used = "schur"
     else:
-        from ._fit_optimistix import lifted_optimistix
+        from .optx import lifted_optimistix
 
         Xn, face, u, v, history, converged, message, results = lifted_optimistix(ctx, Xn, face,
                                                                                    u, v)
@@ -670,7 +670,7 @@ def _lifted_schur(ctx, Xn, face, u, v):
     d = surface._engine
     edge = ctx.edge
     # rows: the M data points, then the boundary term's J rows (fixed parameters on the
-    # boundary curve, targets and weights re-estimated at every accepted state; _fit_edge)
+    # boundary curve, targets and weights re-estimated at every accepted state; _fit.edge)
     if edge is not None:
         ef, eu, ev = edge.face, edge.u, edge.v
     else:

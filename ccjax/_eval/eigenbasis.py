@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._bspline import num_derivatives, patch_weights
+from .bspline import num_derivatives, patch_weights
 
 class SurfaceData(eqx.Module):
     """The device-side arrays of a Surface (all pytree leaves)."""
@@ -215,7 +215,7 @@ def limit_normal_weights(table, tol=1e-10):
     weight a^u_s a^v_t - a^u_t a^v_s is non-zero: W keeps exactly those.
     (Vectorised over all pairs of terms: O(K^2) NumPy, no Python loop.)
     """
-    from ._bspline import patch_weights as _pw
+    from .bspline import patch_weights as _pw
 
     b = np.asarray(_pw(np.float64(0.5), np.float64(0.5), 1))
     yu = b[1] @ table.G[1]

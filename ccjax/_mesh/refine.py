@@ -1,6 +1,6 @@
 """Exact Catmull-Clark refinement as a sparse linear map (edge-only boundary rule; a
 tagged cage -- creases, corners, holes, boundary rules -- with OpenSubdiv's Sdc rules,
-``ccjax._sharp``).
+``ccjax._mesh.sharp``).
 
 Order of the refined cage (one level), the contract users bake and texture against:
 
@@ -28,10 +28,10 @@ import dataclasses
 import numpy as np
 import scipy.sparse
 
-from . import _sharp
-from ._cage import Cage, CageError
-from ._checks import check_memory
-from ._topology import Topology, analyse
+from . import sharp as _sharp
+from .cage import Cage, CageError
+from .checks import check_memory
+from .topology import Topology, analyse
 
 #: Peak memory per face of a refined cage (matrix, topology and `ccjax refine`'s OBJ text
 #: included; measured about 1.8 KB on spot refined 6 times).
@@ -204,7 +204,7 @@ def refine(cage: Cage, levels: int = 1) -> Refinement:
     if present, are refined bilinearly (centroids and midpoints) alongside.
 
     A cage with tags (``cage.tags``: creases, corners, holes, boundary rule) is refined
-    with OpenSubdiv's Sdc rules, uniform crease method (``ccjax._sharp``): crease / corner /
+    with OpenSubdiv's Sdc rules, uniform crease method (``ccjax._mesh.sharp``): crease / corner /
     dart vertex rules, semi-sharp sharpness falling by 1 per level with the fractional
     blend, sharp edge points at midpoints, ``edge_and_corner`` pinning boundary vertices of
     one face. The refined cage carries the child tags (decremented sharpness, holes as the

@@ -36,7 +36,7 @@ What :func:`read_obj` understands
   numbering), ``facevaryinginterpolateboundary`` / ``facevaryingpropagatecorners``
   (stored), ``creasemethod`` (``normal`` = uniform, or ``chaikin``) and
   ``smoothtriangles catmark`` (the default rule).  They become ``Cage.tags``
-  (:class:`~ccjax._cage.Tags`); identical repeats are read once.  Hierarchical edits
+  (:class:`~ccjax._mesh.cage.Tags`); identical repeats are read once.  Hierarchical edits
   (``vertexedit`` / ``edgeedit`` / ``faceedit``), ``smoothtriangles smooth``, unknown
   names, malformed counts, bad ids and negative sharpness are refused -- unless
   ``ignore_tags=True``, in which case every ``t`` line is skipped without a warning
@@ -46,7 +46,7 @@ What :func:`read_obj` understands
   ``surf``, display attributes, vendor extensions) is skipped with one
   :class:`UserWarning` per file listing the statements and where they are.
 
-Every malformed file raises :class:`~ccjax._cage.CageError` whose message
+Every malformed file raises :class:`~ccjax._mesh.cage.CageError` whose message
 starts with ``"<path>, line <n>: "`` (1-based line) and says what is wrong.
 """
 
@@ -59,8 +59,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._cage import Cage, CageError, Tags, TagError
-from ._files import check_output, write_atomic
+from .cage import Cage, CageError, Tags, TagError
+from .files import check_output, write_atomic
 
 __all__ = ["read_obj", "read_obj_file", "ObjFile", "write_obj", "read_points", "PointFileError"]
 
@@ -1050,7 +1050,7 @@ def write_obj(path, cage: Cage, *, overwrite: bool = False, comment: str | None 
         comment: optional text written as ``#`` comment lines at the top
             (each line of it gets its own ``#``).
 
-    The file is written by :func:`ccjax._files.write_atomic` (a temporary file
+    The file is written by :func:`ccjax._mesh.files.write_atomic` (a temporary file
     beside ``path`` moved into place), so a failed write never leaves a
     half-written file or destroys the old one.
 

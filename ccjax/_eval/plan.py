@@ -6,7 +6,7 @@ Each leaf is one of
   extrapolated across an open boundary, p = 2 p_boundary - p_inner; beyond a sharp
   corner of the ``edge_and_corner`` rule, q = 4 c - 2 b1 - 2 b2 + inner);
 * EIGEN: a face with one extraordinary corner (interior: Stam; boundary:
-  Jordan form), its K configuration points in the order of ``_tables``.
+  Jordan form), its K configuration points in the order of ``_eigen.tables``.
 
 Faces that fit neither (non-quads, faces next to non-quads, several
 irregular corners, an interior EV next to the boundary) are refined by exact
@@ -39,15 +39,15 @@ import dataclasses
 import numpy as np
 import scipy.sparse
 
-from ._cage import Cage, CageError
-from ._refine import subdivision_matrix, _child_faces
-from ._topology import Topology, VertexKind, analyse
+from .._mesh.cage import Cage, CageError
+from .._mesh.refine import subdivision_matrix, _child_faces
+from .._mesh.topology import Topology, VertexKind, analyse
 
 
 REGULAR = 0
 EIGEN = 1
 
-# Grid positions of the outer points of a configuration (see _tables).
+# Grid positions of the outer points of a configuration (see _eigen.tables).
 OUTER = ((2, -1), (2, 0), (2, 1), (2, 2), (1, 2), (0, 2), (-1, 2))
 # Grid positions of the ring around v0 as sector offset s (CCW from the face): e at
 # RING[2s], diagonal f at RING[2s + 1] (mod 8).
@@ -96,7 +96,7 @@ def _child_pinned(topo, pinned):
 
 def _pin_rows(R, topo, pinned):
     """The refinement matrix R of ``topo`` with the vertex points of ``pinned`` fixed (the
-    corner rule: v' = v). Vertex points are rows F + E + v (``_refine``)."""
+    corner rule: v' = v). Vertex points are rows F + E + v (``_mesh.refine``)."""
     if not pinned.any():
         return R
     v = np.flatnonzero(pinned)
@@ -233,7 +233,7 @@ def _phantoms(grid, pinned=None):
 def _regular_quads(topo: Topology, quad_ok, ptex_face, quad_ptex):
     """The REGULAR leaves among the level-0 quads, all at once.
 
-    Returns (ptex ids, (n, 16) level-0 row codes in the order of ``_bspline``) for the quad
+    Returns (ptex ids, (n, 16) level-0 row codes in the order of ``_eval.bspline``) for the quad
     ptex faces whose corners are regular, whose corners' faces are all quads and whose 4x4
     grid is complete up to phantom points: exactly the faces that ``PatchPlan._classify``
     turns into REGULAR leaves at level 0, with the same control points.
@@ -364,13 +364,13 @@ class PatchPlan:
     def __init__(self, cage: Cage, topo: Topology | None = None):
         topo = topo if topo is not None else analyse(cage)
         # sharp features: infinitely sharp edges cut the cage open (each side an edge-only
-        # boundary, ``_sharp.cut_sharp``); sharp corners (edge_and_corner's vertices of one
+        # boundary, ``_mesh.sharp.cut_sharp``); sharp corners (edge_and_corner's vertices of one
         # face, corners of sharp edges) are pinned at every level
         self._src = None  # cut vertex -> cage vertex, when cut
         self._num_cage_vertices = topo.num_vertices
         pinned = np.zeros(topo.num_vertices, dtype=bool)
         if not cage.tags.empty:
-            from . import _sharp
+            from .._mesh import sharp as _sharp
 
             cut = _sharp.cut_sharp(cage, topo)
             if cut is not None:
@@ -619,7 +619,7 @@ class PatchPlan:
         self.config_keys = keys
         self.tables = []
         if keys:
-            from . import _tables
+            from .._eigen import tables as _tables
 
             self.tables = [_tables.interior_table(N) if shape == "interior" else
                            _tables.boundary_table(N, j) for shape, N, j in keys]

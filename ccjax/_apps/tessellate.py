@@ -22,17 +22,17 @@ walking the ptex faces, i, then j. ``vertex_normals`` are the exact limit normal
 (at extraordinary vertices the limit normal along the diagonal, see
 ``Surface.evaluate``). ``mesh.vertex_attributes`` holds 'ptex_face', 'u', 'v' (one
 (face, u, v) of each vertex) and, with ``curvature=True``, 'k1', 'k2', 'mean',
-'gaussian' (``ccjax._curvature``; at an extraordinary vertex the value 2^-16 along
+'gaussian' (``ccjax._apps.curvature``; at an extraordinary vertex the value 2^-16 along
 the diagonal of the face the vertex was taken from).
 """
 
 
 import numpy as np
 
-from ._checks import check_memory
-from ._files import check_output, write_atomic
-from ._patches import first_appearance
-from ._scatter import evaluate_chunked
+from .._mesh.checks import check_memory
+from .._mesh.files import check_output, write_atomic
+from .._eval.plan import first_appearance
+from .scatter import evaluate_chunked
 
 # key types
 _V, _E, _I, _C, _F = 0, 1, 2, 3, 4
@@ -210,7 +210,7 @@ def tessellate(surface, rate: int = 8, control_points=None, curvature: bool = Fa
         mesh.metadata["uv_faces"] = wid[gidx]
         mesh.metadata["uv_vertex"] = vid[wrep]
     if curvature:
-        from ._curvature import curvature as curv
+        from .curvature import curvature as curv
 
         c = curv(surface, face[rep], u[rep], v[rep], control_points=X)
         for name in ("k1", "k2", "mean", "gaussian"):
@@ -317,7 +317,7 @@ def _mesh_obj(mesh, dtype=np.float64) -> str:
 def export(mesh, path: str, overwrite: bool = False, *, colours=None,
            dtype=np.float64) -> None:
     """Write a tessellation to .obj, .ply or .glb (by extension), refusing to overwrite
-    (the output policy of ``ccjax._files``).
+    (the output policy of ``ccjax._mesh.files``).
 
     .ply: binary, positions in ``dtype`` (float64 by default, or float32), normals nx ny nz,
     texture coordinates s t when the cage has UVs (vertices split at UV seams), ``colours``

@@ -4,8 +4,8 @@ NumPy only (no JAX). ``interior_table(N)`` and ``boundary_table(N, j)`` return
 an ``EigenTable``; the shipped file ``_data/eigentables_v1.npz`` covers
 interior valences 3..MAX_SHIPPED_INTERIOR and boundary valences
 2..MAX_SHIPPED_BOUNDARY, and higher valences are generated on the fly by
-``ccjax._eigen`` with the same code (cached per process; beyond the shipped
-range S is decomposed by the structured O(N^2) route of ``ccjax._eigen``:
+``ccjax._eigen.config`` with the same code (cached per process; beyond the shipped
+range S is decomposed by the structured O(N^2) route of ``ccjax._eigen.config``:
 about 0.1 s for valence 200, ~1 s at 1000). Every table is completed from the file by
 that code, once per process (``functools.lru_cache``).
 
@@ -101,7 +101,7 @@ output of ``numpy.linalg.eig`` plus the Jordan repair, the only step whose
 result depends on the LAPACK build; A, Abar, P_k (rebuilt exactly from
 ``ccjax.refine``), U1, the blocks of T^-1 (U0^-1, the lower-left
 -W1^-1 U1 U0^-1, W1^-1) and G = P_k Abar T are completed from it on load by
-``ccjax._eigen.complete`` (checking that U0 and W1 really decompose the
+``ccjax._eigen.config.complete`` (checking that U0 and W1 really decompose the
 rebuilt S and S12). Storage is O(N^2) per valence.
 """
 
@@ -115,14 +115,14 @@ import zipfile
 
 import numpy as np
 
-from . import _eigen
-from ._files import write_atomic
+from .._mesh.builtin import DATA_DIR
+from . import config as _eigen
+from .._mesh.files import write_atomic
 
 FORMAT_VERSION = 1
 MAX_SHIPPED_INTERIOR = 50
 MAX_SHIPPED_BOUNDARY = 50
-TABLE_FILE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_data",
-                          f"eigentables_v{FORMAT_VERSION}.npz")
+TABLE_FILE = os.path.join(DATA_DIR, f"eigentables_v{FORMAT_VERSION}.npz")
 _REGENERATE = "regenerate it with `python -m precompute` from a ccjax source checkout"
 
 

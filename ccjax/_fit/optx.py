@@ -2,9 +2,9 @@
 
 optimistix's ``LevenbergMarquardt`` over y = (X, (u, v) scaled so their Jacobian columns are
 about unit size: LM damping is lambda I in absolute units), with either ``lineax.LSMR`` on
-the whole damped system or our ``SchurComplement`` (``_lineax_schur``), in short solves:
+the whole damped system or our ``SchurComplement`` (``_fit.lineax_schur``), in short solves:
 integer face ids cannot live in the solver state, so points walk between ptex faces between
-solves. Shares the problem set-up and the history records with ``_fitting``.
+solves. Shares the problem set-up and the history records with ``_fit.api``.
 """
 
 import functools
@@ -13,11 +13,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._eval import evaluate as evaluate_kernel
-from ._fitting import _distances_host, _ftol_message, _nudge_corners, _record, _rms, _seg
-from ._lineax_schur import SchurComplement
-from ._project import _Local, _bucket, _pad
-from ._walk import walk
+from .._eval import evaluate as evaluate_kernel
+from .api import _distances_host, _ftol_message, _nudge_corners, _record, _rms, _seg
+from .lineax_schur import SchurComplement
+from .._apps.project import _Local, _bucket, _pad
+from .._mesh.walk import walk
 
 
 @functools.partial(jax.jit, static_argnames=("steps", "lsmr_steps", "linear"))

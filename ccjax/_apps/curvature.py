@@ -37,8 +37,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._eval import evaluate as evaluate_kernel
-from ._scatter import ev_corners
+from .._eval import evaluate as evaluate_kernel
+from .scatter import ev_corners
 
 EV_OFFSET = 2.0 ** -16
 
@@ -170,7 +170,7 @@ def curvature(surface, face, u, v, control_points=None) -> Curvature:
     if traced:
         return curvature_jit(surface._engine, X, evc, face, jnp.asarray(u, X.dtype),
                              jnp.asarray(v, X.dtype))
-    from ._scatter import CHUNK, _bucket
+    from .scatter import CHUNK, _bucket
 
     f, uu, vv = np.asarray(face, np.int32), np.asarray(u), np.asarray(v)
     Q = f.size

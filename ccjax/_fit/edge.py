@@ -27,7 +27,7 @@ on the surface up to its boundary, plus isotropic Gaussian noise sigma":
   likelihood): fixed parameters, re-estimated at every accepted state;
 * points beyond the fitted boundary keep their correspondence on the edge and
   drop their residual's conormal component (their in-plane offset is already
-  in the window's likelihood), see ``_fitting._row_metric``.
+  in the window's likelihood), see ``_fit.api._row_metric``.
 
 sigma is the current RMS distance to their correspondences of the points two
 face rings or more away from the boundary (``noise``), beyond the reach of
@@ -42,8 +42,8 @@ import numpy as np
 import scipy.spatial
 import scipy.special
 
-from ._project import _Local
-from ._walk import ts_to_uv, uv_to_ts
+from .._apps.project import _Local
+from .._mesh.walk import ts_to_uv, uv_to_ts
 
 # d(t, s) / d(u, v) per ptex edge: rows (dt, ds) as combinations of (d/du, d/dv)
 _TS = np.array([[[1, 0], [0, 1]], [[0, 1], [-1, 0]], [[-1, 0], [0, -1]], [[0, -1], [1, 0]]],

@@ -1,11 +1,11 @@
 """Subdivision matrices of extraordinary-vertex configurations and their Jordan decomposition.
 
 NumPy / SciPy only (no JAX). Used by ``precompute`` to write the shipped tables
-and by ``ccjax._tables`` at run time, to complete the shipped tables when they
+and by ``ccjax._eigen.tables`` at run time, to complete the shipped tables when they
 are loaded and to generate valences beyond the shipped range on the fly: one
 code path for both.
 
-Configurations (the conventions are spelled out in ``ccjax._tables``):
+Configurations (the conventions are spelled out in ``ccjax._eigen.tables``):
 
 * ``interior`` valence N >= 3: the face (v0, e_0, f_0, e_1) at an interior
   vertex v0 of valence N, K = 2N + 8 points.
@@ -43,8 +43,8 @@ import functools
 
 import numpy as np
 
-from ._cage import Cage, CageError
-from ._refine import refine  # the project's one implementation of the subdivision rules
+from .._mesh.cage import Cage, CageError
+from .._mesh.refine import refine  # the project's one implementation of the subdivision rules
 
 # Grid coordinates (level-0 units of the face, v0 at (0, 0), u along the first
 # edge): outer points of a configuration, in this order, where they exist.

@@ -25,8 +25,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from ._eval import evaluate as evaluate_kernel
-from ._surface import _pack
+from . import evaluate as evaluate_kernel
+from .surface import _pack
 
 
 def query_mesh(devices=None) -> Mesh:

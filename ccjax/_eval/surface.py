@@ -9,13 +9,13 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.sparse
 
-from ._cage import Cage, CageError
-from ._checks import check_queries
-from ._eval import build_engine_data
-from ._eval import engine as _engine
-from ._evaluate import surface_data
-from ._patches import PatchPlan
-from ._topology import analyse
+from .._mesh.cage import Cage, CageError
+from .._mesh.checks import check_queries
+from . import build_engine_data
+from . import engine as _engine
+from .eigenbasis import surface_data
+from .plan import PatchPlan
+from .._mesh.topology import analyse
 
 
 class LimitEvaluation(eqx.Module):
@@ -188,8 +188,8 @@ class Surface:
     part of the surface and change nothing else: the other faces evaluate as without them;
     queries on them are refused (``hole_ptex``). The boundary rule ``edge_and_corner``
     (boundary vertices of one face are sharp corners) is evaluated exactly
-    (``_patches``: the corner phantom), and so are infinitely sharp creases and corners
-    (the plan cuts the cage open along them, ``_sharp.cut_sharp``; darts and corners with
+    (``_eval.plan``: the corner phantom), and so are infinitely sharp creases and corners
+    (the plan cuts the cage open along them, ``_mesh.sharp.cut_sharp``; darts and corners with
     sectors of several faces are refused). Semi-sharp sharpness on an interior edge or a
     used vertex is not evaluated exactly yet: ``Surface`` refuses
     them with a CageError naming each kind (count and first id). Read the cage with
@@ -231,13 +231,13 @@ class Surface:
     def __init__(self, cage: Cage, backend: str | None = None):
         if not isinstance(cage, Cage):
             raise CageError(f"Surface expects a ccjax.Cage, got {type(cage).__name__}")
-        from ._eval import native
+        from . import native
 
         backend = native.resolve_backend(backend)
         topology = analyse(cage)
         hole_faces = np.zeros(cage.num_faces, bool)
         if not cage.tags.empty:
-            from ._sharp import exact_levels, refusal, surface_holes, unevaluated_tags
+            from .._mesh.sharp import exact_levels, refusal, surface_holes, unevaluated_tags
 
             problems = unevaluated_tags(cage, topology)
             if problems:
@@ -281,7 +281,7 @@ class Surface:
 
     @property
     def _data(self):
-        """The per-query eigen layout (``_evaluate.SurfaceData``) that the ring integrator
+        """The per-query eigen layout (``_eval.eigenbasis.SurfaceData``) that the ring integrator
         (``_integrals``) uses; built on first use, eagerly even when that use is inside a
         jit (``jax.ensure_compile_time_eval``: the layout is data, never a tracer)."""
         if self._legacy is None:
@@ -315,7 +315,7 @@ class Surface:
 
     def _check_queries(self, face, u, v, strict=True, host=False):
         """Checked (face int32, u, v): concrete queries are checked in their own dtype
-        (float64 / int64 as given) before any cast (``_checks.check_queries``), traced ones
+        (float64 / int64 as given) before any cast (``_mesh.checks.check_queries``), traced ones
         through equinox.error_if. host: return concrete queries as NumPy (int64, float64)."""
         P = self.num_ptex
         holes = self._static.holes if self.has_holes else None
@@ -382,27 +382,27 @@ class Surface:
 
     def project(self, points, control_points=None, **kw):
         """Closest points on the limit surface (see ``ccjax.project``)."""
-        from ._checks import check_points
-        from ._project import project
+        from .._mesh.checks import check_points
+        from .._apps.project import project
 
         check_points(points)
         return project(self, points, control_points, **kw)
 
     def curvature(self, face, u, v, control_points=None):
         """Principal curvatures and directions, mean and Gaussian curvature (``ccjax.curvature``)."""
-        from ._curvature import curvature
+        from .._apps.curvature import curvature
 
         return curvature(self, face, u, v, control_points)
 
     def tessellate(self, rate=8, control_points=None, curvature=False):
         """The limit surface as a trimesh.Trimesh with shared vertices (``ccjax.tessellate``)."""
-        from ._tessellate import tessellate
+        from .._apps.tessellate import tessellate
 
         return tessellate(self, rate, control_points, curvature=curvature)
 
     def scatter(self, per_face=None, count=None, seed=0, control_points=None):
         """n x n jittered samples per ptex face (``per_face``) or ``count`` area-uniform samples."""
-        from ._scatter import area_samples, stratified_samples
+        from .._apps.scatter import area_samples, stratified_samples
 
         if (per_face is None) == (count is None):
             raise ValueError("give exactly one of per_face and count")

@@ -29,7 +29,7 @@ import dataclasses
 
 import numpy as np
 
-from ._topology import Topology
+from .topology import Topology
 
 # Linear part of (u, v) -> (t, s) for ptex edge e (same as ccjax.rotation_matrix).
 _R = np.array([[[1, 0], [0, 1]], [[0, 1], [-1, 0]], [[-1, 0], [0, -1]], [[0, -1], [1, 0]]],

@@ -1,12 +1,12 @@
 """Exact quadrature on the limit surface: area, volume, moments, bending energies.
 
-Every ptex face is a quadtree of leaves (``_patches``). A REGULAR leaf is one
+Every ptex face is a quadtree of leaves (``_eval.plan``). A REGULAR leaf is one
 bicubic patch; it is integrated with a tensor Gauss-Legendre rule of ``order``
 points per direction in its own frame x = A (u, v) + b. An EIGEN leaf (one
 extraordinary vertex at x = (0, 0)) is split exactly as in Stam's method: the
 leaf minus the corner square [0, 2^-n]^2 is the union over the levels
 m = 1 .. n of the three sub-patches k = 1, 2, 3, each a regular bicubic patch
-with control points G_k J^(m-1) Chat0 (``_tables``: G = P_k Abar T). Each
+with control points G_k J^(m-1) Chat0 (``_eigen.tables``: G = P_k Abar T). Each
 sub-patch gets the same Gauss-Legendre rule, so the integral over the leaf is
 the sum of a geometric series in the eigenvalues, cut off at a STATIC depth
 (a ``lax.scan``; ``jax.grad`` cannot pass a dynamic ``while_loop``) chosen
@@ -39,8 +39,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._bspline import patch_weights
-from ._evaluate import all_points, eigen_coordinates
+from .._eval.bspline import patch_weights
+from .._eval.eigenbasis import all_points, eigen_coordinates
 
 DEFAULT_ORDER = 8
 MAX_DEPTH = 400
@@ -100,7 +100,7 @@ def gauss_legendre(order: int):
 
 def _np_second_weights(u, v):
     """(3, 16) NumPy float64 weights of d2/du2, d2/dudv, d2/dv2 of a bicubic patch (grid order of
-    ``_bspline``); host-side, independent of JAX's precision mode."""
+    ``_eval.bspline``); host-side, independent of JAX's precision mode."""
     def basis(t):
         s = 1.0 - t
         b = np.array([s ** 3, 3 * t ** 3 - 6 * t ** 2 + 4, -3 * t ** 3 + 3 * t ** 2 + 3 * t + 1,
@@ -270,7 +270,7 @@ def _node_weights(order, nd, dtype):
 def _ptex_values(vals, A, order_d):
     """vals (..., nd, Q, 3) in a frame x with x = A (u, v) + b -> values in ptex (u, v).
 
-    The chain rule of ``_evaluate._chain`` for a batch: d/du = A^T d/dx, H_u = A^T H_x A.
+    The chain rule of ``_eval.eigenbasis._chain`` for a batch: d/du = A^T d/dx, H_u = A^T H_x A.
     """
     out = [vals[..., :1, :, :]]
     if order_d >= 1:
@@ -332,7 +332,7 @@ def _integrand_builtin(vals, ref, names):
 
 
 def _integrand_custom(vals, fn, derivatives):
-    from ._surface import LimitEvaluation
+    from .._eval.surface import LimitEvaluation
 
     def one(v):  # v: (nd, 3)
         kw = dict(position=v[0], du=v[1], dv=v[2])

@@ -3,7 +3,7 @@
 Initial guess: the nearest sample of a dense (u, v) grid on every ptex face
 (scipy KD-tree). Refinement: per point, damped Newton on
 f(u, v) = |S(u, v) - p|^2 / 2 (Gauss-Newton where the Hessian is not positive
-definite), with each step walked across ptex edges (``_walk``) and accepted
+definite), with each step walked across ptex edges (``_mesh.walk``) and accepted
 only where it lowers the distance. Open-boundary edges stop the walk, so the
 result of a point beyond the surface's edge is its closest point on the
 boundary curve.
@@ -17,9 +17,9 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.spatial
 
-from ._checks import check_points, pow2_scale, safe_norm
-from ._eval import evaluate as evaluate_kernel
-from ._walk import walk, walk_tables
+from .._mesh.checks import check_points, pow2_scale, safe_norm
+from .._eval import evaluate as evaluate_kernel
+from .._mesh.walk import walk, walk_tables
 
 
 def _bucket(n: int, minimum: int = 1024) -> int:

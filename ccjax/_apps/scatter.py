@@ -15,7 +15,7 @@ Two samplers, both reproducible from an integer seed (NumPy ``PCG64``):
   element is smooth); the cell areas come from a Gauss-Legendre rule of
   |P_u x P_v| (``face_areas`` sums them per face. Measured on Spot: 9e-9 relative per
   face against the same scheme with 8 x 8 cells and 10 points, 6e-7 per face and 6e-10
-  in total against ``ccjax._integrals`` at its default order 8 on whole leaves, 1e-14 on
+  in total against ``ccjax._integrals.api`` at its default order 8 on whole leaves, 1e-14 on
   the open test sheet of tests/test_apps.py; within 1e-9 of the exact area of planar
   cages). A cell is drawn with
   probability proportional to its area, then a point inside it by rejection
@@ -43,9 +43,9 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from . import _progress
-from ._checks import check_memory
-from ._eval import evaluate_jit
+from .._mesh import progress as _progress
+from .._mesh.checks import check_memory
+from .._eval import evaluate_jit
 
 #: Queries per jitted call; smaller batches are padded to 1024 * 4^k.
 CHUNK = 65536
@@ -60,7 +60,7 @@ _FLOATS_PER_SAMPLE = 3 + 6 * 3
 
 
 # ----------------------------------------------------------------------------------------------
-# Shared helpers (also used by _bake, _curvature, _tessellate, _sharding)
+# Shared helpers (also used by _apps.bake, _apps.curvature, _apps.tessellate, _eval.sharding)
 # ----------------------------------------------------------------------------------------------
 
 def _bucket(n: int) -> int:

@@ -1,7 +1,7 @@
 """The ``ccjax`` command line (also ``python -m ccjax``).
 
-Start-up: this module and the parsers of ``_cli_apps`` / ``_cli_fit`` import only the
-standard library (and ``ccjax._files``), so ``--help`` and argument errors answer at once;
+Start-up: this module and the parsers of ``_cli.apps`` / ``_cli.fit`` import only the
+standard library (and ``ccjax._mesh.files``), so ``--help`` and argument errors answer at once;
 JAX, NumPy and the engine are imported by the subcommand after parsing. The CLI prints
 float64 digits, so it enables x64 then (the library itself never does).
 
@@ -11,9 +11,9 @@ too (``ccjax SUBCOMMAND: warning: ...``). Messages name CLI flags (``--overwrite
 ``--ignore-tags``), and a topology error names the cage's file and the OBJ line of every
 face it names. Progress and status lines go to stderr; ``--quiet`` silences them.
 
-Outputs: every subcommand passes all its output paths to ``ccjax._files.check_outputs``
+Outputs: every subcommand passes all its output paths to ``ccjax._mesh.files.check_outputs``
 right after parsing (before reading inputs), and writes them with
-``ccjax._files.write_atomic``; see ``ccjax._files`` for the policy.
+``ccjax._mesh.files.write_atomic``; see ``ccjax._mesh.files`` for the policy.
 """
 
 import argparse
@@ -24,45 +24,13 @@ import time
 import warnings
 import weakref
 
-from ._files import OVERWRITE_HINT, OutputError, check_outputs, write_atomic
+from .._mesh.builtin import (BUILTIN_CAGES, BUILTIN_POINTS, builtin_cage,  # noqa: F401
+                             resolve_cage, resolve_points)
+from .._mesh.files import OVERWRITE_HINT, OutputError, check_outputs, write_atomic
 
-_DATA = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_data")
-#: ``builtin:NAME`` cages, the same for every subcommand
-BUILTIN_CAGES = {"spot": "cages/spot.obj", "demosthenes": "scans/demosthenes_template.obj"}
-#: ``builtin:NAME`` point sets (``fit`` / ``project`` POINTS)
-BUILTIN_POINTS = {"demosthenes": "scans/demosthenes-low-res.obj"}
-_ALIASES = {"demo": "demosthenes"}
 #: the first jitted evaluation, as measured on the 2-core development machine: 5 s
 #: (``tessellate builtin:spot``) to 26 s (the fit demo's first iteration)
 COMPILE_SECONDS = "5-30 s"
-
-
-def _builtin(table, name, what):
-    rel = table.get(_ALIASES.get(name, name))
-    if rel is None:
-        raise ValueError(f"no built-in {what} named {name!r}; the built-in {what}s are "
-                         + ", ".join(f"builtin:{n}" for n in table))
-    return os.path.join(_DATA, rel)
-
-
-def builtin_cage(name: str) -> str:
-    """Path of a cage shipped with ccjax (``BUILTIN_CAGES``); ValueError listing them for
-    another name."""
-    return _builtin(BUILTIN_CAGES, name, "cage")
-
-
-def resolve_cage(path: str) -> str:
-    """The file of a cage argument: ``builtin:NAME`` or a path."""
-    if path.startswith("builtin:"):
-        return builtin_cage(path.split(":", 1)[1])
-    return path
-
-
-def resolve_points(path: str) -> str:
-    """The file of a POINTS argument: ``builtin:NAME`` (``BUILTIN_POINTS``) or a path."""
-    if path.startswith("builtin:"):
-        return _builtin(BUILTIN_POINTS, path.split(":", 1)[1], "point set")
-    return path
 
 
 def add_common_options(p, overwrite=False):
@@ -127,7 +95,7 @@ def read_cage(path, args):
     """The cage at ``path`` (or ``builtin:NAME``), honouring --ignore-tags (with a warning
     counting what was dropped); topology errors of it raised inside ``naming(cage)`` name
     the file."""
-    from ._io import read_obj_file
+    from .._mesh.obj import read_obj_file
 
     obj = read_obj_file(resolve_cage(path), ignore_tags=args.ignore_tags,
                         tag_hint="pass --ignore-tags")
@@ -151,7 +119,7 @@ def _located(exc, path, face_lines) -> str:
 def naming(cage):
     """Inside: a CageError about ``cage`` (a topology error) is re-raised naming its file
     (read by ``read_cage``) and the OBJ lines of the faces it names."""
-    from ._cage import CageError
+    from .._mesh.cage import CageError
 
     try:
         yield
@@ -164,7 +132,7 @@ def naming(cage):
 
 def surface_of(cage):
     """``Surface(cage)``, its topology errors naming the cage's file."""
-    from ._surface import Surface
+    from .._eval.surface import Surface
 
     with naming(cage):
         return Surface(cage)
@@ -180,7 +148,7 @@ def xyz(name):
 
 
 def write_text(path, text, overwrite):
-    """Write ``text`` to ``path`` atomically (``ccjax._files``), or to stdout for None / '-'."""
+    """Write ``text`` to ``path`` atomically (``ccjax._mesh.files``), or to stdout for None / '-'."""
     if path in (None, "-"):
         sys.stdout.write(text)
         return
@@ -188,8 +156,8 @@ def write_text(path, text, overwrite):
 
 
 def _cmd_info(args):
-    from . import _backend_line
-    from ._topology import analyse
+    from .. import _backend_line
+    from .._mesh.topology import analyse
 
     if args.cage is None:
         print(_backend_line())
@@ -200,8 +168,8 @@ def _cmd_info(args):
     print(f"{args.cage}: {cage!r}")
     print(topo.summary())
     if not cage.tags.empty:
-        from ._cage import CageError
-        from ._sharp import cut_sharp, unevaluated_tags
+        from .._mesh.cage import CageError
+        from .._mesh.sharp import cut_sharp, unevaluated_tags
 
         print(f"tags: {cage.tags.summary()}")
         problems = [f"{what}: {n}" for what, n, _ in unevaluated_tags(cage, topo)]
@@ -228,8 +196,8 @@ def _cmd_info(args):
 
 
 def _cmd_refine(args):
-    from ._io import write_obj
-    from ._refine import refine
+    from .._mesh.obj import write_obj
+    from .._mesh.refine import refine
 
     if args.levels < 0:
         raise ValueError(f"--levels must be >= 0, got {args.levels}")
@@ -250,8 +218,8 @@ def _read_queries(path, num_ptex):
     naming the file and 1-based line of a malformed or out-of-range query."""
     import numpy as np
 
-    from ._cage import CageError
-    from ._io import _FLOAT, _INT, _LINE_BREAK, _ascii_tokens, _decode
+    from .._mesh.cage import CageError
+    from .._mesh.obj import _FLOAT, _INT, _LINE_BREAK, _ascii_tokens, _decode
 
     try:
         data = open(path, "rb").read()
@@ -320,7 +288,7 @@ def _cmd_eval(args):
 
 class _VersionAction(argparse.Action):
     def __call__(self, parser, namespace, values, option_string=None):
-        from . import __version__, _backend_line
+        from .. import __version__, _backend_line
 
         print(f"ccjax {__version__}")
         print(_backend_line())
@@ -336,8 +304,8 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``ccjax`` parser with every subcommand; imports nothing heavy (no JAX, no NumPy)."""
-    from ._cli_apps import add_app_parsers
-    from ._cli_fit import add_fit_parser
+    from .apps import add_app_parsers
+    from .fit import add_fit_parser
 
     parser = _Parser(
         prog="ccjax", description="Exact Catmull-Clark limit surfaces: evaluation, fitting and "
@@ -378,9 +346,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _input_errors():
     """The exceptions that mean a bad input (or environment), printed as one line."""
-    from ._cage import CageError
-    from ._io import PointFileError
-    from ._tables import TableError
+    from .._mesh.cage import CageError
+    from .._mesh.obj import PointFileError
+    from .._eigen.tables import TableError
 
     return (CageError, PointFileError, TableError, ValueError, OSError, MemoryError)
 
@@ -404,7 +372,7 @@ def main(argv=None) -> int:
             import jax
 
             jax.config.update("jax_enable_x64", True)
-            from . import _progress
+            from .._mesh import progress as _progress
 
             with _progress.reporting(None if getattr(args, "quiet", False) else sink):
                 return args.func(args)
