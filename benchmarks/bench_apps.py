@@ -31,7 +31,7 @@ import numpy as np  # noqa: E402
 
 import ccjax  # noqa: E402
 from ccjax import builtin_cage  # noqa: E402
-from ccjax._apps.project import project  # noqa: E402
+from ccjax import project  # noqa: E402
 from ccjax._apps.scatter import AreaSampler, area_samples, stratified_samples  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(__file__))

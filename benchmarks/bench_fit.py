@@ -44,7 +44,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "examples" / "fitting"))
 import ccjax  # noqa: E402
 from ccjax import builtin_cage  # noqa: E402
-from ccjax._fit.api import fit  # noqa: E402
+from ccjax import fit  # noqa: E402
 
 
 def samples(surface, M, rng, X=None):

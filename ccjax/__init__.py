@@ -9,16 +9,18 @@ errors -- does not pay for importing JAX, SciPy and the engine. ``from ccjax imp
 import importlib
 from typing import TYPE_CHECKING
 
-__version__ = "0.1.0"
+from ._version import __version__
 
 # public name -> the private module that defines it
 _EXPORTS = {
-    "Cage": "_mesh.cage", "CageError": "_mesh.cage", "Tags": "_mesh.cage",
+    **dict.fromkeys(("CageError", "IntegralError", "OutputError", "PointFileError", "TableError",
+                     "TagError"), "_errors"),
+    "Cage": "_mesh.cage", "Tags": "_mesh.cage",
     "Topology": "_mesh.topology", "VertexKind": "_mesh.topology", "analyse": "_mesh.topology",
     "Refinement": "_mesh.refine", "refine": "_mesh.refine", "rotation_matrix": "_mesh.refine",
     "read_obj": "_mesh.obj", "write_obj": "_mesh.obj", "builtin_cage": "_mesh.builtin",
     "LimitEvaluation": "_eval.surface", "LimitStencils": "_eval.surface", "Surface": "_eval.surface",
-    **dict.fromkeys(("IntegralError", "centroid", "control_net_energy", "divergent_faces",
+    **dict.fromkeys(("centroid", "control_net_energy", "divergent_faces",
                      "enclosed_volume", "integrals", "integrate", "quadrature_points",
                      "second_moments", "surface_area", "thin_plate_energy", "willmore_energy"),
                     "_integrals.api"),
@@ -28,12 +30,13 @@ _EXPORTS = {
     "tessellate": "_apps.tessellate",
     **dict.fromkeys(("Bake", "apply_displacement", "bake_displacement", "bake_to_mesh",
                      "load_bake", "write_atlas_png"), "_apps.bake"),
+    "backend_info": "_eval.native",
     "evaluate_sharded": "_eval.sharding", "query_mesh": "_eval.sharding",
     "Projection": "_apps.project", "project": "_apps.project",
     "FitResult": "_fit.api", "fit": "_fit.api",
 }
 
-__all__ = [*_EXPORTS, "backend_info", "__version__"]
+__all__ = [*_EXPORTS, "__version__"]
 
 
 def __getattr__(name):
@@ -56,14 +59,17 @@ def __dir__():
 
 
 if TYPE_CHECKING:  # what type checkers and IDEs see: the eager imports
-    from ._mesh.cage import Cage as Cage, CageError as CageError, Tags as Tags
+    from ._errors import (CageError as CageError, IntegralError as IntegralError,
+                          OutputError as OutputError, PointFileError as PointFileError,
+                          TableError as TableError, TagError as TagError)
+    from ._mesh.cage import Cage as Cage, Tags as Tags
     from ._mesh.topology import Topology as Topology, VertexKind as VertexKind, analyse as analyse
     from ._mesh.refine import Refinement as Refinement, refine as refine, rotation_matrix as rotation_matrix
     from ._mesh.obj import read_obj as read_obj, write_obj as write_obj
     from ._mesh.builtin import builtin_cage as builtin_cage
     from ._eval.surface import (LimitEvaluation as LimitEvaluation, LimitStencils as LimitStencils,
                            Surface as Surface)
-    from ._integrals.api import (IntegralError as IntegralError, centroid as centroid,
+    from ._integrals.api import (centroid as centroid,
                              control_net_energy as control_net_energy,
                              divergent_faces as divergent_faces, enclosed_volume as enclosed_volume,
                              integrals as integrals, integrate as integrate,
@@ -79,30 +85,8 @@ if TYPE_CHECKING:  # what type checkers and IDEs see: the eager imports
     from ._apps.bake import (Bake as Bake, apply_displacement as apply_displacement,
                         bake_displacement as bake_displacement, bake_to_mesh as bake_to_mesh,
                         load_bake as load_bake, write_atlas_png as write_atlas_png)
+    from ._eval.native import backend_info as backend_info
     from ._eval.sharding import evaluate_sharded as evaluate_sharded, query_mesh as query_mesh
     from ._apps.project import Projection as Projection, project as project
     from ._fit.api import FitResult as FitResult, fit as fit
 
-
-def backend_info() -> dict:
-    """Which evaluation kernel runs: ``default`` ('native' or 'xla': what ``Surface(cage)``
-    picks now, honouring $CCJAX_BACKEND), ``native_built`` (whether the C++ extension is
-    installed), ``threads`` (threads per native kernel call, $CCJAX_NATIVE_THREADS or the
-    hardware concurrency; None without the extension), ``device`` (JAX's default backend)."""
-    import jax
-
-    from ._eval import native
-
-    try:
-        default = native.resolve_backend(None)
-    except ValueError as exc:  # CCJAX_BACKEND names a backend that is not available
-        default = f"invalid ({exc})"
-    return {"default": default, "native_built": native.available(),
-            "threads": native.num_threads(), "device": jax.default_backend()}
-
-
-def _backend_line() -> str:
-    info = backend_info()
-    built = (f"native built, {info['threads']} threads" if info["native_built"]
-             else "native not built")
-    return f"backend: {info['default']} ({built}; jax device {info['device']})"

@@ -468,7 +468,7 @@ def test_bake_to_mesh(prism):
 # ---------------------------------------------------------------------------- projection
 
 def test_project_against_brute_force(open_surface):
-    from ccjax._apps.project import project
+    from ccjax import project
 
     rng = np.random.default_rng(2)
     s = sc.stratified_samples(open_surface, 2, seed=9)
@@ -490,6 +490,28 @@ def test_project_against_brute_force(open_surface):
     ref = open_surface.evaluate(pr.face, pr.u, pr.v, order=0).position
     np.testing.assert_allclose(pr.position, np.asarray(ref), atol=1e-14)
 
+
+
+def test_deprecated_surface_methods_forward(open_surface, prism):
+    """Surface.project / curvature / tessellate / scatter still work for one release, warn,
+    and give what the functions give."""
+    s = sc.stratified_samples(open_surface, 2, seed=9)
+    with pytest.warns(DeprecationWarning, match="ccjax.stratified_samples"):
+        s2 = open_surface.scatter(per_face=2, seed=9)
+    np.testing.assert_array_equal(s2.position, s.position)
+    with pytest.warns(DeprecationWarning, match="ccjax.area_samples"):
+        a2 = open_surface.scatter(count=50, seed=3)
+    np.testing.assert_array_equal(a2.position, sc.area_samples(open_surface, 50, 3).position)
+    with pytest.warns(DeprecationWarning, match=r"ccjax.project\(surface"):
+        p2 = open_surface.project(s.position[:8])
+    np.testing.assert_array_equal(p2.distance, ccjax.project(open_surface, s.position[:8]).distance)
+    with pytest.warns(DeprecationWarning, match="ccjax.tessellate"):
+        m2 = open_surface.tessellate(3)
+    np.testing.assert_array_equal(m2.vertices, tessellate(open_surface, 3).vertices)
+    f, u = np.arange(4), np.full(4, 0.3)
+    with pytest.warns(DeprecationWarning, match="ccjax.curvature"):
+        c2 = prism.curvature(f, u, u)
+    np.testing.assert_array_equal(c2.mean, curvature(prism, f, u, u).mean)
 
 # ---------------------------------------------------------------------------- CLI
 

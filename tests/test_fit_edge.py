@@ -8,9 +8,9 @@ import scipy.spatial
 import scipy.stats
 
 import ccjax
-from ccjax import builtin_cage
+from ccjax import builtin_cage, fit
 from ccjax._fit.edge import edge_posterior
-from ccjax._fit.api import fit, folded_fraction
+from ccjax._fit.problem import folded_fraction
 from ccjax._apps.scatter import AreaSampler
 from ccjax._mesh.walk import ts_to_uv, walk_tables
 

@@ -10,8 +10,8 @@ import pytest
 import ccjax
 from plyfile import read_ply
 from ccjax._cli.entry import main
-from ccjax._fit.api import fit
-from ccjax._apps.project import project
+from ccjax import fit
+from ccjax import project
 
 
 def notched_open_cube(k=4, seed=0):

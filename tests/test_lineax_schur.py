@@ -45,7 +45,7 @@ def test_schur_complement_solves_the_damped_least_squares_problem():
 def test_optimistix_fits_with_either_inner_solver_agree():
     """fit(solver="optimistix") (LSMR) and "optimistix-schur" take the same LM steps."""
     import ccjax
-    from ccjax._fit.api import fit
+    from ccjax import fit
 
     v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
                   [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)

@@ -112,9 +112,9 @@ def test_normals_and_curvature_do_not_depend_on_scale(spot_queries, scale):
     s = eh.surface("capped_prism")
     X = np.asarray(eh.case("capped_prism").vertices, np.float64)
     f, u, v = spot_queries
-    r0, c0 = s.evaluate(f, u, v, order=2), s.curvature(f, u, v)
+    r0, c0 = s.evaluate(f, u, v, order=2), ccjax.curvature(s, f, u, v)
     r = s.evaluate(f, u, v, order=2, control_points=X * scale)
-    c = s.curvature(f, u, v, control_points=X * scale)
+    c = ccjax.curvature(s, f, u, v, control_points=X * scale)
     np.testing.assert_allclose(np.asarray(r.normal), np.asarray(r0.normal), atol=1e-13)
     np.testing.assert_allclose(np.asarray(r.position) / scale, np.asarray(r0.position),
                                rtol=1e-13, atol=1e-13)
@@ -225,7 +225,7 @@ def test_project_far_and_extreme_points():
     s = eh.surface("capped_prism")
     X = np.asarray(eh.case("capped_prism").vertices, np.float64)
     far = np.array([[1e155, 0.0, 0.0], [1e300, -1e300, 0.0]])
-    p = s.project(far)
+    p = ccjax.project(s, far)
     np.testing.assert_allclose(p.distance, [1e155, np.sqrt(2) * 1e300], rtol=1e-6)
     assert np.all(np.isfinite(p.position)) and np.all(np.isfinite(p.normal))
     pts = X[:5] * 1.1 + 0.01

@@ -21,7 +21,7 @@ Output formats:
 
 import os
 
-from .entry import (add_common_options, compiling, naming, note, read_cage, resolve_points,
+from .common import (add_common_options, compiling, naming, note, read_cage, resolve_points,
                    surface_of, table_text, write_text, xyz)
 from .._mesh.files import check_outputs, write_atomic
 

@@ -119,7 +119,7 @@ def load_points(path, samples=20000, seed=0, vertices=False):
     """(M, 3) float64 points and a description: ``ccjax._mesh.obj.read_points`` (a triangle mesh's
     surface is sampled, or its vertices taken; ``builtin:NAME`` too). A bad file raises its
     PointFileError (a ValueError naming the file)."""
-    from .entry import resolve_points
+    from .common import resolve_points
     from .._mesh.obj import read_points
 
     path = resolve_points(path)
@@ -295,9 +295,9 @@ def cmd_fit(args) -> int:
     jax.config.update("jax_enable_x64", True)  # the CLI works in float64 (the library never flips it)
     import numpy as np
 
-    import ccjax
-
-    from . import entry as _cli
+    from . import common as _cli
+    from .._mesh.obj import write_obj
+    from .._version import __version__
     from .._mesh.checks import check_memory
     from .._fit.api import fit
     from .._apps.tessellate import export
@@ -407,7 +407,7 @@ def cmd_fit(args) -> int:
                  converged=result.converged, message=result.message,
                  iterations=result.history[-1]["iteration"] if result.history else 0)
     # outputs
-    ccjax.write_obj(paths["cage"], result.cage, overwrite=args.overwrite,
+    write_obj(paths["cage"], result.cage, overwrite=args.overwrite,
                     comment=f"ccjax fit: {cage_path} fitted to {points_path} "
                             f"(RMS {result.rms:.6g}, max {result.max_distance:.6g})")
     written = {"cage": str(paths["cage"])}
@@ -429,7 +429,7 @@ def cmd_fit(args) -> int:
     timings = dict(result.timings)
     timings["total"] = time.perf_counter() - t_total
     report = {
-        "ccjax_version": ccjax.__version__,
+        "ccjax_version": __version__,
         "command": ["ccjax", "fit"] + list(getattr(args, "argv", []) or []),
         "inputs": dict(cage=cage_path, points=points_path, points_kind=kind,
                        num_points=int(points.shape[0]), num_points_input=int(n_input),

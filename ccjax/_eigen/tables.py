@@ -115,19 +115,16 @@ import zipfile
 
 import numpy as np
 
+from .._errors import TableError
 from .._mesh.builtin import DATA_DIR
-from . import config as _eigen
 from .._mesh.files import write_atomic
+from . import config as _eigen
 
 FORMAT_VERSION = 1
 MAX_SHIPPED_INTERIOR = 50
 MAX_SHIPPED_BOUNDARY = 50
 TABLE_FILE = os.path.join(DATA_DIR, f"eigentables_v{FORMAT_VERSION}.npz")
 _REGENERATE = "regenerate it with `python -m precompute` from a ccjax source checkout"
-
-
-class TableError(RuntimeError):
-    """The eigenbasis table file is missing, corrupted, truncated or of another format version."""
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -2,6 +2,7 @@
 
 import functools
 import hashlib
+import warnings
 
 import equinox as eqx
 import jax
@@ -114,6 +115,11 @@ class LimitStencils:
                 return None
             return self.matrices[name]
         raise AttributeError(name)
+
+
+def _deprecated(method, replacement):
+    warnings.warn(f"Surface.{method} is deprecated and will be removed in the next release; "
+                  f"call {replacement} instead", DeprecationWarning, stacklevel=3)
 
 
 def _is_concrete(*xs):
@@ -380,30 +386,37 @@ class Surface:
         face = jnp.asarray(face, jnp.int32)
         return self._evaluate(X, face, jnp.asarray(u), jnp.asarray(v), order)
 
+    # -- deprecated conveniences: the operations are functions (one way to call each); these
+    # -- methods forward to them for one release, with a DeprecationWarning. They are the only
+    # -- imports from this layer up into _apps (tests/test_layers.py lists them).
     def project(self, points, control_points=None, **kw):
-        """Closest points on the limit surface (see ``ccjax.project``)."""
-        from .._mesh.checks import check_points
+        """Deprecated: ``ccjax.project(surface, points, ...)``."""
         from .._apps.project import project
 
-        check_points(points)
+        _deprecated("project", "ccjax.project(surface, points, ...)")
         return project(self, points, control_points, **kw)
 
     def curvature(self, face, u, v, control_points=None):
-        """Principal curvatures and directions, mean and Gaussian curvature (``ccjax.curvature``)."""
+        """Deprecated: ``ccjax.curvature(surface, face, u, v, ...)``."""
         from .._apps.curvature import curvature
 
+        _deprecated("curvature", "ccjax.curvature(surface, face, u, v, ...)")
         return curvature(self, face, u, v, control_points)
 
     def tessellate(self, rate=8, control_points=None, curvature=False):
-        """The limit surface as a trimesh.Trimesh with shared vertices (``ccjax.tessellate``)."""
+        """Deprecated: ``ccjax.tessellate(surface, rate, ...)``."""
         from .._apps.tessellate import tessellate
 
+        _deprecated("tessellate", "ccjax.tessellate(surface, rate, ...)")
         return tessellate(self, rate, control_points, curvature=curvature)
 
     def scatter(self, per_face=None, count=None, seed=0, control_points=None):
-        """n x n jittered samples per ptex face (``per_face``) or ``count`` area-uniform samples."""
+        """Deprecated: ``ccjax.stratified_samples(surface, per_face, ...)`` (n x n jittered
+        samples per ptex face) or ``ccjax.area_samples(surface, count, ...)`` (area-uniform)."""
         from .._apps.scatter import area_samples, stratified_samples
 
+        _deprecated("scatter", "ccjax.stratified_samples(surface, per_face, ...) or "
+                               "ccjax.area_samples(surface, count, ...)")
         if (per_face is None) == (count is None):
             raise ValueError("give exactly one of per_face and count")
         if per_face is not None:

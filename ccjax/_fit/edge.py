@@ -27,7 +27,7 @@ on the surface up to its boundary, plus isotropic Gaussian noise sigma":
   likelihood): fixed parameters, re-estimated at every accepted state;
 * points beyond the fitted boundary keep their correspondence on the edge and
   drop their residual's conormal component (their in-plane offset is already
-  in the window's likelihood), see ``_fit.api._row_metric``.
+  in the window's likelihood), see ``_fit.problem._row_metric``.
 
 sigma is the current RMS distance to their correspondences of the points two
 face rings or more away from the boundary (``noise``), beyond the reach of

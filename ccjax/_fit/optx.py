@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._eval import evaluate as evaluate_kernel
-from .api import _distances_host, _ftol_message, _nudge_corners, _record, _rms, _seg
+from .problem import _distances_host, _ftol_message, _nudge_corners, _record, _rms, _seg
 from .lineax_schur import SchurComplement
 from .._apps.project import _Local, _bucket, _pad
 from .._mesh.walk import walk

@@ -39,6 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._errors import IntegralError
 from .._eval.bspline import patch_weights
 from .._eval.eigenbasis import all_points, eigen_coordinates
 
@@ -57,10 +58,6 @@ QUANTITIES = {
     "willmore": ((), 2),
 }
 _SOLID = ("volume", "volume_moment", "volume_second_moment")
-
-
-class IntegralError(ValueError):
-    """A quantity that cannot be integrated on this cage (or bad integration settings)."""
 
 
 # ----------------------------------------------------------------------------------------------

@@ -8,18 +8,7 @@ import numbers
 
 import numpy as np
 
-
-class CageError(ValueError):
-    """Raised for every invalid cage, malformed cage file or unsupported feature.
-
-    The message names what is wrong and where (file and line, face / edge /
-    vertex ids).  ``faces``: the 0-based ids of the faces the message names (the
-    topology checks set it), so that a caller can name their lines in a file.
-    """
-
-    def __init__(self, *args, faces=()):
-        super().__init__(*args)
-        self.faces = tuple(int(f) for f in faces)
+from .._errors import CageError, TagError
 
 
 def _is_real(dtype) -> bool:
@@ -84,15 +73,6 @@ INFINITE_SHARPNESS = 10.0
 
 BOUNDARY_RULES = ("edge_only", "edge_and_corner", "none")
 CREASE_METHODS = ("uniform", "chaikin")
-
-
-class TagError(CageError):
-    """A CageError about one tag entry: ``kind`` ('crease', 'corner', 'hole', ...) and
-    ``index`` (its position in the tag arrays as given), so a reader can name its line."""
-
-    def __init__(self, msg, kind, index=None):
-        super().__init__(msg)
-        self.kind, self.index = kind, index
 
 
 def _sharpness(value, n, kind):

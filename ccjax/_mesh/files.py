@@ -28,16 +28,11 @@ import os
 import secrets
 import stat
 
+from .._errors import OutputError
+
 #: how an existing-file refusal says to replace it (the command line rewrites it as
 #: ``pass --overwrite ...``)
 OVERWRITE_HINT = "pass overwrite=True to replace it"
-
-
-class OutputError(OSError):
-    """An output path that cannot be written; ``str()`` is the message, which names the path."""
-
-    def __str__(self):
-        return self.strerror
 
 
 class _Exists(OutputError, FileExistsError):

@@ -59,7 +59,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .cage import Cage, CageError, Tags, TagError
+from .._errors import CageError, PointFileError, TagError
+from .cage import Cage, Tags
 from .files import check_output, write_atomic
 
 __all__ = ["read_obj", "read_obj_file", "ObjFile", "write_obj", "read_points", "PointFileError"]
@@ -652,10 +653,6 @@ def _check_distinct(path, face_vertices, offsets, sizes, face_lines):
 # ----------------------------------------------------------------------------------------------
 # Point sets (``ccjax project`` / ``ccjax fit``)
 # ----------------------------------------------------------------------------------------------
-
-class PointFileError(ValueError):
-    """A point file that cannot be read as a point set; the message names the file (and line)."""
-
 
 _TEXT_POINTS = (".txt", ".xyz", ".csv", ".pts", ".dat", "")
 _MESHES = (".obj", ".off", ".stl", ".glb", ".gltf")

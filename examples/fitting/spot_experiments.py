@@ -29,8 +29,9 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 import ccjax  # noqa: E402
 from ccjax import builtin_cage  # noqa: E402
-from ccjax._fit.api import fit, laplacian  # noqa: E402
-from ccjax._apps.project import project  # noqa: E402
+from ccjax import fit  # noqa: E402
+from ccjax._fit.problem import laplacian  # noqa: E402
+from ccjax import project  # noqa: E402
 
 
 def remove_band(cage, axis=0, lo=-0.05, hi=0.05):

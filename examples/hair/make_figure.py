@@ -4,10 +4,10 @@ An open, bumpy 7 x 7 quad sheet with two holes and three notches cut out, so tha
 boundary has extraordinary vertices of valence 2 (convex corners) and 4 (concave
 corners, hole corners) all around, plus one pentagon on the boundary (an n-gon: an
 interior EV of valence 5 at its centre). Panels: the cage, hairs at area-uniform roots
-(``surface.scatter(count=N)``: density uniform on the surface, whatever the size of a
+(``ccjax.area_samples(surface, N)``: density uniform on the surface, whatever the size of a
 face) drawn as short segments along the normal, for two counts, and the hair density of
 every ptex face (hairs per unit area) for those roots against a fixed n x n per face
-(``surface.scatter(per_face=n)``), which crowds small faces.
+(``ccjax.stratified_samples(surface, n)``), which crowds small faces.
 
 The hair roots are checked to lie on the limit surface: their closest points found
 by ``ccjax._apps.project.project`` from a KD-tree start (not from the roots' own (u, v))
@@ -33,9 +33,7 @@ import numpy as np  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection  # noqa: E402
 
 import ccjax  # noqa: E402
-from ccjax._apps.project import project  # noqa: E402
-from ccjax._apps.scatter import face_areas  # noqa: E402
-from ccjax._apps.tessellate import tessellate  # noqa: E402
+from ccjax import area_samples, face_areas, project, stratified_samples, tessellate  # noqa: E402
 
 
 def open_cage():
@@ -91,7 +89,7 @@ def main(argv=None):
     hairs = {}
     for n in args.counts:
         t0 = time.perf_counter()
-        s = surface.scatter(count=n, seed=n)
+        s = area_samples(surface, n, seed=n)
         dt = time.perf_counter() - t0
         t0 = time.perf_counter()
         pr = project(surface, s.position)
@@ -102,7 +100,7 @@ def main(argv=None):
         assert pr.distance.max() < 1e-12, "hair roots must lie on the limit surface"
         hairs[n] = s
     per_face = 20
-    strat = surface.scatter(per_face=per_face, seed=per_face)
+    strat = stratified_samples(surface, per_face, seed=per_face)
 
     fig = plt.figure(figsize=(15, 4.2), dpi=100)
     gs = fig.add_gridspec(1, 3, left=0.0, right=0.75, top=0.9, bottom=0.05, wspace=0.02)
