@@ -19,7 +19,7 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 
-from ccjax._eigen import config as _eigen  # noqa: E402
+from ccjax import _eigen  # noqa: E402
 
 from ccjax._eigen import tables as _tables
 

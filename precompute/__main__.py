@@ -12,7 +12,7 @@ from . import EXTENDED, expected_jordan, generate, measure_valence, sweep  # BLA
 
 import numpy as np  # noqa: E402
 
-from ccjax._eigen import config as _eigen  # noqa: E402
+from ccjax import _eigen  # noqa: E402
 
 from ccjax._eigen import tables as _tables
 
@@ -133,7 +133,7 @@ def write_report(args, shipped, beyond, ext, size, raw, checksum, t_gen, t_all, 
         "  eigenvector is exactly all ones;",
         "* S12 = W1 Delta W1^-1 once per configuration type (interior, f0, inner, corner:",
         "  S12 is checked identical over all valences);",
-        "* on load, `ccjax._eigen.config.complete` solves (S12 - lambda_i I) u_i = -S11 U0_i",
+        "* on load, `ccjax._eigen.decompose.complete` solves (S12 - lambda_i I) u_i = -S11 U0_i",
         "  (+ u_(i-1) for the generalised column) for U1, with the pseudo-inverse where",
         "  lambda_i is also an eigenvalue of S12 (1/8 for odd boundary valences, 1/8 and 1/16",
         "  at interior N = 4, ...; the residual is checked, so an inconsistent system raises),",
@@ -188,7 +188,7 @@ def write_report(args, shipped, beyond, ext, size, raw, checksum, t_gen, t_all, 
         "### High valences generated on the fly (a few faces each: 0, 1, middle, last)",
         "",
         f"Beyond valence {_eigen.DENSE_MAX} (the shipped range) S is decomposed by the structured",
-        "route of `ccjax._eigen.config` (block-circulant DFT modes at interior vertices, sine modes",
+        "route of `ccjax._eigen.structured` (block-circulant DFT modes at interior vertices, sine modes",
         "and the exact Jordan pair at boundary vertices; O(N^2)), not by `numpy.linalg.eig`;",
         "the on-the-fly rows here and below are that route. Valences 200, 500 and 1000, with",
         "the dense route timed for comparison: `precompute/HIGH_VALENCES.md`",

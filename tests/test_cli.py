@@ -21,6 +21,7 @@ import evalhelp as eh
 import oracle
 
 ccjax = pytest.importorskip("ccjax")
+from ccjax._cli import common as _cli_common  # noqa: E402
 from ccjax._cli import entry as _cli  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -533,7 +534,7 @@ def test_compiling_line_and_quiet(tmp_path, capsys, monkeypatch):
     rc, out, err = run_cli(["tessellate", "builtin:spot", "-o", out_path], capsys)
     assert rc == 0, err
     assert err == (f"ccjax tessellate: compiling the evaluation kernel (first call, "
-                   f"{_cli.COMPILE_SECONDS} on a 2-core CPU) ...\n"
+                   f"{_cli_common.COMPILE_SECONDS} on a 2-core CPU) ...\n"
                    f"ccjax tessellate: 3 vertices, 3 triangles (watertight: True) written to "
                    f"{out_path}\n"), err
     rc, out, err = run_cli(["tessellate", "builtin:spot", "-o", out_path, "--quiet"], capsys)

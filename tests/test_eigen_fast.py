@@ -1,4 +1,4 @@
-"""The structured decomposition of S (ccjax._eigen.config.structured_decomposition) against dense eig.
+"""The structured decomposition of S (ccjax._eigen.structured.structured_decomposition) against dense eig.
 
 Basis-free comparisons (eigenvalues, Jordan placement, U J^p U^-1, A^p, evaluated sub-patch
 control points), since a repeated eigenvalue's basis is not unique. Also the vectorised
@@ -8,8 +8,8 @@ limit_normal_weights against the pair-by-pair definition.
 import numpy as np
 import pytest
 
-from ccjax._eigen import config as _eigen
-
+from ccjax import _eigen
+from ccjax._eigen import decompose
 from ccjax._eval import eigenbasis as _evaluate
 
 from ccjax._eigen import tables as _tables
@@ -131,7 +131,7 @@ def test_auto_uses_structured_route_beyond_dense_max(monkeypatch):
     def boom(*a, **k):
         raise AssertionError("dense eig called")
 
-    monkeypatch.setattr(_eigen, "eig_decomposition", boom)
+    monkeypatch.setattr(decompose, "eig_decomposition", boom)
     for kind in ("interior", "boundary"):
         d = _eigen.valence_arrays(kind, _eigen.DENSE_MAX + 1)
         assert d["U0inv"].shape == d["U0"].shape

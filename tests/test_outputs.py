@@ -15,8 +15,9 @@ import pytest
 
 ccjax = pytest.importorskip("ccjax")
 from ccjax._cli import entry as _cli  # noqa: E402
-from ccjax._cli import apps as _cli_apps
-from ccjax._mesh import files as _files
+from ccjax._cli import apps as _cli_apps  # noqa: E402
+from ccjax._cli import common as _cli_common  # noqa: E402
+from ccjax._mesh import files as _files  # noqa: E402
 
 
 def run_cli(argv, capsys):
@@ -170,6 +171,7 @@ def no_work(monkeypatch):
     import ccjax._mesh.obj
 
     monkeypatch.setattr(_cli, "read_cage", work)
+    monkeypatch.setattr(_cli_common, "read_cage", work)  # what fit calls
     monkeypatch.setattr(_cli_apps, "read_cage", work)
     monkeypatch.setattr(_cli_apps, "read_points", work)
     monkeypatch.setattr(ccjax._mesh.obj, "read_obj", work)

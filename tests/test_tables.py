@@ -9,7 +9,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from ccjax._eigen import config as _eigen
+from ccjax import _eigen
 
 from ccjax._eigen import tables as _tables
 from ccjax._mesh.cage import CageError

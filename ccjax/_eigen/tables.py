@@ -4,8 +4,8 @@ NumPy only (no JAX). ``interior_table(N)`` and ``boundary_table(N, j)`` return
 an ``EigenTable``; the shipped file ``_data/eigentables_v1.npz`` covers
 interior valences 3..MAX_SHIPPED_INTERIOR and boundary valences
 2..MAX_SHIPPED_BOUNDARY, and higher valences are generated on the fly by
-``ccjax._eigen.config`` with the same code (cached per process; beyond the shipped
-range S is decomposed by the structured O(N^2) route of ``ccjax._eigen.config``:
+``ccjax._eigen`` (``config``, ``decompose``) with the same code (cached per process; beyond the shipped
+range S is decomposed by the structured O(N^2) route of ``ccjax._eigen.structured``:
 about 0.1 s for valence 200, ~1 s at 1000). Every table is completed from the file by
 that code, once per process (``functools.lru_cache``).
 
@@ -101,7 +101,7 @@ output of ``numpy.linalg.eig`` plus the Jordan repair, the only step whose
 result depends on the LAPACK build; A, Abar, P_k (rebuilt exactly from
 ``ccjax.refine``), U1, the blocks of T^-1 (U0^-1, the lower-left
 -W1^-1 U1 U0^-1, W1^-1) and G = P_k Abar T are completed from it on load by
-``ccjax._eigen.config.complete`` (checking that U0 and W1 really decompose the
+``ccjax._eigen.decompose.complete`` (checking that U0 and W1 really decompose the
 rebuilt S and S12). Storage is O(N^2) per valence.
 """
 
@@ -118,7 +118,9 @@ import numpy as np
 from .._errors import TableError
 from .._mesh.builtin import DATA_DIR
 from .._mesh.files import write_atomic
-from . import config as _eigen
+from .config import (MIN_BOUNDARY, MIN_INTERIOR, check_face_index, check_valence, configuration,
+                     num_faces)
+from .decompose import complete, valence_arrays
 
 FORMAT_VERSION = 1
 MAX_SHIPPED_INTERIOR = 50
@@ -344,7 +346,7 @@ def _valence_data(kind: str, valence: int):
         lam, U0, jordan = (_get(arrays, key(kind, valence, w)) for w in ("lam", "U0", "jordan"))
         _check_fields(key(kind, valence, ""), lam, U0, jordan)
     else:
-        d = _eigen.valence_arrays(kind, valence)  # beyond the shipped range: generate
+        d = valence_arrays(kind, valence)  # beyond the shipped range: generate
         lam, U0, jordan = d["lam"], d["U0"], d["jordan"]
         if d.get("U0inv") is not None:  # the structured route's O(N^2) inverse
             return lam, U0, jordan, d["U0inv"]
@@ -360,11 +362,11 @@ def make_table(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1
                U0inv=None) -> EigenTable:
     """Complete an EigenTable from the two decompositions (the loader's one code path)."""
     try:
-        d = _eigen.complete(kind, valence, face_index, lam, U0, jordan, mu, W1, U0inv=U0inv)
+        d = complete(kind, valence, face_index, lam, U0, jordan, mu, W1, U0inv=U0inv)
     except ValueError as exc:
         raise TableError(f"eigenbasis table for {kind} valence {valence} face {face_index} is "
                          f"inconsistent: {exc}; {_REGENERATE}") from None
-    cfg = _eigen.configuration(kind, valence, face_index)
+    cfg = configuration(kind, valence, face_index)
     return EigenTable(kind=kind, valence=valence, face_index=face_index, K=cfg.K,
                       eigenvalues=d["eigenvalues"], jordan=int(d["jordan"]), Tinv=d["Tinv"],
                       G=d["G"], T=d["T"], outer=cfg.outer, order=d["order"])
@@ -372,7 +374,7 @@ def make_table(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1
 
 @functools.lru_cache(maxsize=None)
 def _table(kind: str, valence: int, face_index: int) -> EigenTable:
-    cfg = _eigen.configuration(kind, valence, face_index)
+    cfg = configuration(kind, valence, face_index)
     mu, W1 = _type_data(cfg.type)
     lam, U0, jordan, U0inv = _valence_data(kind, valence)
     return make_table(kind, valence, face_index, lam, U0, jordan, mu, W1, U0inv)
@@ -380,20 +382,20 @@ def _table(kind: str, valence: int, face_index: int) -> EigenTable:
 
 def interior_table(valence) -> EigenTable:
     """The table of the face at an interior vertex of valence N >= 3 (CageError otherwise)."""
-    N = _eigen.check_valence("interior", valence)
+    N = check_valence("interior", valence)
     return _table("interior", N, 0)
 
 
 def boundary_table(valence, face_index) -> EigenTable:
     """The table of face f_j (0 <= j < floor(N/2)) at a boundary vertex of valence N >= 2."""
-    N = _eigen.check_valence("boundary", valence)
-    j = _eigen.check_face_index("boundary", N, face_index)
+    N = check_valence("boundary", valence)
+    j = check_face_index("boundary", N, face_index)
     return _table("boundary", N, j)
 
 
 def shipped_configurations():
     """All shipped (kind, N, j)."""
-    out = [("interior", N, 0) for N in range(_eigen.MIN_INTERIOR, MAX_SHIPPED_INTERIOR + 1)]
-    out += [("boundary", N, j) for N in range(_eigen.MIN_BOUNDARY, MAX_SHIPPED_BOUNDARY + 1)
-            for j in range(_eigen.num_faces("boundary", N))]
+    out = [("interior", N, 0) for N in range(MIN_INTERIOR, MAX_SHIPPED_INTERIOR + 1)]
+    out += [("boundary", N, j) for N in range(MIN_BOUNDARY, MAX_SHIPPED_BOUNDARY + 1)
+            for j in range(num_faces("boundary", N))]
     return out

@@ -75,6 +75,18 @@ def resolve_backend(backend):
     return backend
 
 
+def backend_info() -> dict:
+    """Which evaluation kernel runs: ``default`` ('native' or 'xla': what ``Surface(cage)``
+    picks now, honouring $CCJAX_BACKEND), ``native_built`` (whether the C++ extension is
+    installed), ``threads`` (threads per native kernel call, $CCJAX_NATIVE_THREADS or the
+    hardware concurrency; None without the extension), ``device`` (JAX's default backend)."""
+    try:
+        default = resolve_backend(None)
+    except ValueError as exc:  # CCJAX_BACKEND names a backend that is not available
+        default = f"invalid ({exc})"
+    return {"default": default, "native_built": available(), "threads": num_threads(),
+            "device": jax.default_backend()}
+
 @functools.cache
 def _register():
     if _native is None:

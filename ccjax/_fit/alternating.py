@@ -1,7 +1,6 @@
 """The alternating fit (``method="alternating"``): project, then a linear least-squares
 solve for the control points, repeated."""
 
-
 import jax.numpy as jnp
 import numpy as np
 import scipy.sparse
@@ -9,7 +8,6 @@ import scipy.sparse.linalg
 
 from .._apps.project import project
 from .problem import _distances_host, _ftol_message, _record, _rms
-
 
 
 # ----------------------------------------------------------------------------- alternating

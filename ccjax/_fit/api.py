@@ -51,20 +51,20 @@ Library code never flips jax_enable_x64: the fit runs in the dtype of the
 cage's control points as JAX sees them (float64 with x64 enabled).
 """
 
-
 import dataclasses
 import time
 
 import jax.numpy as jnp
 import numpy as np
 
-from .._mesh.checks import check_points, safe_norm
-from .edge import EdgeModel
 from .._apps.project import project
+from .._mesh.checks import check_points, safe_norm
 from .._mesh.walk import walk_tables
+from .alternating import _alternating
+from .edge import EdgeModel
 from .problem import _Problem, laplacian
 from .schur import _lifted_schur
-from .alternating import _alternating
+
 
 METHODS = ("lifted", "alternating")
 SOLVERS = ("schur", "optimistix", "optimistix-schur")

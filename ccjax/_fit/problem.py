@@ -11,9 +11,8 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
-from .._eval import evaluate as evaluate_kernel
 from .._apps.project import _Local, face_grid, project
-
+from .._eval import evaluate as evaluate_kernel
 
 
 @dataclasses.dataclass
@@ -104,7 +103,6 @@ def _seg(vals, ids, n):
     return jax.ops.segment_sum(vals, ids, num_segments=n)
 
 
-
 def _row_metric(T_raw, r_raw, bsign, metric, wts, lock, edge):
     """Per-row 3x3 residual weights G (the cost of a row is |G r|^2) and the coordinates held
     on an open-boundary edge.
@@ -146,13 +144,10 @@ def _row_cost(d, X, face, u, v, pts, wts, bsign, metric, lock, edge):
     return jnp.sum(r * r, -1), jnp.sqrt(jnp.sum(r_raw * r_raw, -1))
 
 
-@functools.partial(jax.jit, static_argnames=("num_vertices", "cg_maxiter", "dense", "edge"))
-
 @jax.jit
 def _reg_cost(X, beta, lap_r, lap_c, lap_v):
     LX = _seg(lap_v[:, None] * X[lap_c], lap_r, X.shape[0])
     return beta * jnp.sum(LX * LX)
-
 
 
 def _rms(wts, dist, neff):
@@ -188,7 +183,6 @@ def _record(ctx, history, entry):
 def _distances_host(ctx, Xn, face, u, v):
     loc = _Local(ctx.surface, jnp.asarray(Xn, ctx.dtype), face, u, v, ctx.pn)
     return loc.dist
-
 
 
 def folded_fraction(surface, X, n: int = 4) -> float:

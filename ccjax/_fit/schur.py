@@ -2,18 +2,18 @@
 (u, v) blocks of every point eliminated, the control-point system solved by PCG, with
 regularisation continuation and periodic global re-projection."""
 
+import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._eval import points as all_points, query_weights
 from .._apps.project import _bucket, _pad
+from .._eval import points as all_points, query_weights
 from .._mesh.walk import walk
 from .problem import (_STEP_OVER_RMS, _boundary_sign, _distances_host, _ftol_message,
                       _global_reproject, _nudge_corners, _record, _reg_cost, _rms, _row_cost,
                       _row_metric, _seg, folded_fraction)
-
 
 
 def _pcg(A, b, Minv, tol, maxiter):
@@ -45,7 +45,7 @@ def _pcg(A, b, Minv, tol, maxiter):
     return x, it, jnp.sqrt(jnp.sum(r * r)) / jnp.where(bn > 0, bn, 1.0)
 
 
-
+@functools.partial(jax.jit, static_argnames=("num_vertices", "cg_maxiter", "dense", "edge"))
 def _schur_step(d, X, face, u, v, pts, wts, bsign, metric, lock, lam, mu_t, beta, lap_r, lap_c,
                 lap_v, cg_tol, num_vertices, cg_maxiter, dense=False, edge=False):
     """One Levenberg-Marquardt step with the per-point (u, v) blocks eliminated.
@@ -151,7 +151,6 @@ def _schur_step(d, X, face, u, v, pts, wts, bsign, metric, lock, lam, mu_t, beta
     cost_lin = jnp.sum(rlin * rlin) + beta * jnp.sum(LX1 * LX1)
     dist = jnp.sqrt(jnp.sum(r_raw * r_raw, -1))
     return dX, duv, cost0, cost_lin, cg_it, cg_res, dist
-
 
 
 _CONTINUATION_START = 1e-1  # regularization weight of the first continuation stage
