@@ -536,7 +536,7 @@ def test_cli_apps(tmp_path, capsys):
                  str(tmp_path / "s.ply")]) == 0
     assert main(["scatter", str(cage), "--per-face", "2", "--seed", "1", "-o",
                  str(tmp_path / "s.txt")]) == 0
-    from ccjax._mesh.obj import read_points
+    from ccjax._mesh.points import read_points
 
     np.testing.assert_array_equal(read_points(str(tmp_path / "s.ply"))[0], roots)  # reads back
     sp = read_ply(tmp_path / "s.ply")["vertex"]

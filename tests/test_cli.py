@@ -493,7 +493,7 @@ def test_every_builtin_works_in_info(capsys):
     (ccjax.CageError("bad cage\nsecond line"), "bad cage / second line"),
 ])
 def test_input_errors_are_one_line(capsys, monkeypatch, exc, line):
-    from ccjax._mesh.obj import PointFileError
+    from ccjax import PointFileError
     from ccjax._eigen.tables import TableError
 
     if exc == "TableError":

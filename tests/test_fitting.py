@@ -166,7 +166,7 @@ def test_cli_demo_tiny(tmp_path, monkeypatch, capsys):
     pos = np.stack([ply["x"], ply["y"], ply["z"]], 1)
     assert len(np.unique(pos, axis=0)) == len(pos)
     # surface to data: the distance of every vertex to its nearest data point, recomputed
-    from ccjax._mesh.obj import read_points
+    from ccjax._mesh.points import read_points
 
     pts = read_points(rep["inputs"]["points"], samples=20000)[0]     # --max-points 400 of them
     pts = pts[np.sort(np.random.default_rng(0).choice(len(pts), 400, replace=False))]

@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 
 import cages
 import ccjax
-from ccjax._mesh.obj import read_points
+from ccjax._mesh.points import read_points
 
 FUZZ = settings(max_examples=12, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow])

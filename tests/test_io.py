@@ -598,7 +598,8 @@ def test_cage_accepts_integral_float_ids():
 
 # ------------------------------------------------------------------- point files
 
-from ccjax._mesh.obj import PointFileError, read_points  # noqa: E402
+from ccjax import PointFileError  # noqa: E402
+from ccjax._mesh.points import read_points  # noqa: E402
 
 QUAD_V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
 

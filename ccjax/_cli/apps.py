@@ -31,8 +31,8 @@ def _common(p):
 
 
 def read_points(path, **kw):
-    """``ccjax._mesh.obj.read_points`` of a POINTS argument (``builtin:NAME`` too)."""
-    from .._mesh.obj import read_points
+    """``ccjax._mesh.points.read_points`` of a POINTS argument (``builtin:NAME`` too)."""
+    from .._mesh.points import read_points
 
     return read_points(resolve_points(path), **kw)
 
@@ -103,7 +103,7 @@ def _cmd_bake(args):
         compiling(args)
         b = bake_displacement(base, detail, args.res, levels=args.levels)
     else:
-        from .._mesh.obj import read_mesh
+        from .._mesh.points import read_mesh
 
         mesh = read_mesh(resolve_points(args.mesh))  # checked: one line naming the file
         compiling(args)

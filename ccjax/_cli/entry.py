@@ -101,7 +101,7 @@ def _read_queries(path, num_ptex):
     import numpy as np
 
     from .._mesh.cage import CageError
-    from .._mesh.obj import _FLOAT, _INT, _LINE_BREAK, _ascii_tokens, _decode
+    from .._mesh.text import _FLOAT, _INT, _LINE_BREAK, _ascii_tokens, _decode
 
     try:
         data = open(path, "rb").read()
@@ -229,7 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _input_errors():
     """The exceptions that mean a bad input (or environment), printed as one line."""
     from .._mesh.cage import CageError
-    from .._mesh.obj import PointFileError
+    from .._errors import PointFileError
     from .._eigen.tables import TableError
 
     return (CageError, PointFileError, TableError, ValueError, OSError, MemoryError)

@@ -3,7 +3,7 @@
     ccjax fit CAGE.obj POINTS -o FITTED.obj [--overwrite] [options]
     ccjax fit                                  # the built-in Demosthenes demo
 
-POINTS (read by ``ccjax._mesh.obj.read_points``, as ``ccjax project`` reads them): .npy ((M, 3)
+POINTS (read by ``ccjax._mesh.points.read_points``, as ``ccjax project`` reads them): .npy ((M, 3)
 float array), .xyz / .txt / .csv (whitespace or comma columns, first three used), .ply
 (header checked against the data), or a mesh trimesh loads (.obj, .stl, .off, .glb): a
 point cloud is used as is, a triangle mesh's surface is sampled (``--samples``) or its
@@ -116,11 +116,11 @@ def add_fit_parser(subparsers, cage_help="polygon OBJ file, or builtin:NAME"):
 
 # ----------------------------------------------------------------------------- inputs
 def load_points(path, samples=20000, seed=0, vertices=False):
-    """(M, 3) float64 points and a description: ``ccjax._mesh.obj.read_points`` (a triangle mesh's
+    """(M, 3) float64 points and a description: ``ccjax._mesh.points.read_points`` (a triangle mesh's
     surface is sampled, or its vertices taken; ``builtin:NAME`` too). A bad file raises its
     PointFileError (a ValueError naming the file)."""
     from .common import resolve_points
-    from .._mesh.obj import read_points
+    from .._mesh.points import read_points
 
     path = resolve_points(path)
     if samples <= 0:
