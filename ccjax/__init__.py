@@ -17,7 +17,7 @@ _EXPORTS = {
                      "TagError"), "_errors"),
     "Cage": "_mesh.cage", "Tags": "_mesh.cage",
     "Topology": "_mesh.topology", "VertexKind": "_mesh.topology", "analyse": "_mesh.topology",
-    "Refinement": "_mesh.refine", "refine": "_mesh.refine", "rotation_matrix": "_mesh.refine",
+    "Refinement": "_mesh.refine", "refine": "_mesh.refine", "rotation_matrix": "_mesh.frames",
     "read_obj": "_mesh.obj", "write_obj": "_mesh.obj", "builtin_cage": "_mesh.builtin",
     "LimitEvaluation": "_eval.surface", "LimitStencils": "_eval.surface", "Surface": "_eval.surface",
     **dict.fromkeys(("centroid", "control_net_energy", "divergent_faces",
@@ -64,7 +64,8 @@ if TYPE_CHECKING:  # what type checkers and IDEs see: the eager imports
                           TableError as TableError, TagError as TagError)
     from ._mesh.cage import Cage as Cage, Tags as Tags
     from ._mesh.topology import Topology as Topology, VertexKind as VertexKind, analyse as analyse
-    from ._mesh.refine import Refinement as Refinement, refine as refine, rotation_matrix as rotation_matrix
+    from ._mesh.frames import rotation_matrix as rotation_matrix
+    from ._mesh.refine import Refinement as Refinement, refine as refine
     from ._mesh.obj import read_obj as read_obj, write_obj as write_obj
     from ._mesh.builtin import builtin_cage as builtin_cage
     from ._eval.surface import (LimitEvaluation as LimitEvaluation, LimitStencils as LimitStencils,

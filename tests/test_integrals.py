@@ -20,6 +20,7 @@ jax = pytest.importorskip("jax")
 import jax.numpy as jnp  # noqa: E402
 
 from ccjax._integrals import api as I  # noqa: E402
+from ccjax._integrals import quadrature  # noqa: E402
 
 SPOT = Path(ccjax.__file__).resolve().parent / "_data" / "cages" / "spot.obj"
 
@@ -351,7 +352,7 @@ def test_divergence_criteria():
     Willmore: diverges at boundary valences 2 and 5. Checked on the rings themselves."""
     from ccjax._eigen import tables as _tables
 
-    rates = I._table_rates
+    rates = quadrature._table_rates
     assert rates(_tables.interior_table(3))["thin_plate"] == pytest.approx(0.6727, abs=1e-4)
     for N in (5, 6, 8):
         assert rates(_tables.interior_table(N))["thin_plate"] == np.inf

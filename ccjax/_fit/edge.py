@@ -43,11 +43,8 @@ import scipy.spatial
 import scipy.special
 
 from .._apps.project import _Local
+from .._mesh.frames import ROT
 from .._mesh.walk import ts_to_uv, uv_to_ts
-
-# d(t, s) / d(u, v) per ptex edge: rows (dt, ds) as combinations of (d/du, d/dv)
-_TS = np.array([[[1, 0], [0, 1]], [[0, 1], [-1, 0]], [[-1, 0], [0, -1]], [[0, -1], [1, 0]]],
-               dtype=np.float64)
 
 
 def edge_posterior(j, x, num, a, D, sigma, grid: int = 256):
@@ -130,7 +127,7 @@ class EdgeModel:
     def _frame(loc, edge):
         """Outward conormal (unit), depth |d S / d s| (orthogonal to the curve) and speed
         |d S / d t| along the curve."""
-        R = _TS[edge]
+        R = ROT[edge]
         dt = R[:, 0, 0, None] * loc.tu + R[:, 0, 1, None] * loc.tv
         ds = R[:, 1, 0, None] * loc.tu + R[:, 1, 1, None] * loc.tv
         cross = ds - dt * (np.sum(dt * ds, -1) / np.maximum(np.sum(dt * dt, -1), 1e-300))[:, None]

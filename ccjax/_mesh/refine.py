@@ -37,16 +37,6 @@ from .topology import Topology, analyse
 #: included; measured about 1.8 KB on spot refined 6 times).
 _BYTES_PER_REFINED_FACE = 2048
 
-# d(fine u, v) / d(coarse u, v) for the quadrant child j of a quad, divided by 2.
-_ROT = np.array([[[1, 0], [0, 1]], [[0, 1], [-1, 0]], [[-1, 0], [0, -1]], [[0, -1], [1, 0]]],
-                dtype=np.int64)
-
-
-def rotation_matrix(r) -> np.ndarray:
-    """(..., 2, 2) integer matrices Rot(r): d(fine uv)/d(coarse uv) = scale * Rot(r)."""
-    return _ROT[np.asarray(r) % 4]
-
-
 def _face_corner_pairs(topo: Topology):
     """For every corner c, every corner w of the same face: arrays (c, w), sum n^2 entries."""
     n = topo.face_sizes[topo.corner_face]

@@ -29,11 +29,9 @@ import dataclasses
 
 import numpy as np
 
+from .frames import ROT
 from .topology import Topology
 
-# Linear part of (u, v) -> (t, s) for ptex edge e (same as ccjax.rotation_matrix).
-_R = np.array([[[1, 0], [0, 1]], [[0, 1], [-1, 0]], [[-1, 0], [0, -1]], [[0, -1], [1, 0]]],
-              dtype=np.float64)
 _BOUNDARY, _INTERNAL, _CAGE = 0, 1, 2
 
 
@@ -228,7 +226,7 @@ def walk(tables: WalkTables, face, u, v, du, dv, max_crossings: int = 64) -> Wal
         pv = np.where(e == 0, 0.0, np.where(e == 2, 1.0, pv))
         ra, rb = (1 - frac) * a, (1 - frac) * b
         t, _ = uv_to_ts(e, pu, pv)
-        R = _R[e]
+        R = ROT[e]
         dt = R[:, 0, 0] * ra + R[:, 0, 1] * rb
         ds = R[:, 1, 0] * ra + R[:, 1, 1] * rb
         nf, ne, nt, _, scale, ok = cross_edge(tables, f, e, t, np.zeros_like(t))
@@ -243,7 +241,7 @@ def walk(tables: WalkTables, face, u, v, du, dv, max_crossings: int = 64) -> Wal
         fe = np.where(bnd, e, ne)
         tt = np.where(bnd, t, nt)
         u2, v2 = ts_to_uv(fe, tt, np.zeros_like(tt))
-        Rn = _R[fe]
+        Rn = ROT[fe]
         # (du, dv) = R^T (dt, ds)
         nu = Rn[:, 0, 0] * dtn + Rn[:, 1, 0] * dsn
         nv = Rn[:, 0, 1] * dtn + Rn[:, 1, 1] * dsn

@@ -1,0 +1,23 @@
+"""The quarter-turn frames of a quad: the one table behind every change of ptex frame.
+
+``ROT[m]`` is the linear part of re-listing a quad from its corner m (m quarter turns):
+x' = ROT[m] x + OFF[m] maps the unit square onto itself. The same matrices are the linear
+part of (u, v) -> (t, s) for ptex edge m (``walk``: t along the edge, s the depth into the
+face) and d(child uv) / d(parent uv) / 2 of the quadrant child m of a refined quad
+(``refine``)."""
+
+import numpy as np
+
+ROT = np.array([[[1, 0], [0, 1]], [[0, 1], [-1, 0]], [[-1, 0], [0, -1]], [[0, -1], [1, 0]]],
+               dtype=np.int64)
+ROT.setflags(write=False)
+OFF = np.array([[0, 0], [0, 1], [1, 1], [1, 0]], dtype=np.int64)
+OFF.setflags(write=False)
+#: swapping u and v (the mirror of a boundary fan past its middle)
+SWAP = np.array([[0, 1], [1, 0]], dtype=np.int64)
+SWAP.setflags(write=False)
+
+
+def rotation_matrix(r) -> np.ndarray:
+    """(..., 2, 2) integer matrices ROT[r % 4]: d(fine uv)/d(coarse uv) = scale * ROT(r)."""
+    return ROT[np.asarray(r) % 4]
