@@ -14,6 +14,8 @@ from ccjax._apps import bake as bk
 from ccjax._apps import scatter as sc
 from ccjax._apps.curvature import curvature
 from ccjax._apps.tessellate import export, tessellate
+from ccjax._eval.batch import evaluate_chunked
+from ccjax._mesh.topology import ev_corners
 
 
 # ---------------------------------------------------------------------------- cages
@@ -215,10 +217,10 @@ def test_curvature_finite_differences_and_evs(prism):
     fs = np.concatenate([f] * 4)
     us = np.concatenate([u + h, u - h, u, u])
     vs = np.concatenate([v, v, v + h, v - h])
-    _, nn = sc.evaluate_chunked(prism, X, fs, us, vs, order=1)
+    _, nn = evaluate_chunked(prism, X, fs, us, vs, order=1)
     nu = (nn[:Q] - nn[Q:2 * Q]) / (2 * h[:, None])
     nv = (nn[2 * Q:3 * Q] - nn[3 * Q:]) / (2 * h[:, None])
-    vals, _ = sc.evaluate_chunked(prism, X, f, u, v, order=1)
+    vals, _ = evaluate_chunked(prism, X, f, u, v, order=1)
     Pu, Pv = vals[:, 1], vals[:, 2]
     E, F, G = (Pu * Pu).sum(1), (Pu * Pv).sum(1), (Pv * Pv).sum(1)
     L, N = -(nu * Pu).sum(1), -(nv * Pv).sum(1)
@@ -233,7 +235,7 @@ def test_curvature_finite_differences_and_evs(prism):
     assert np.max(np.abs((c.d1 * c.normal).sum(1))) < 1e-12
     np.testing.assert_allclose(np.cross(c.normal, c.d1), c.d2, atol=1e-12)
     # at the extraordinary vertices themselves: flagged, finite
-    evc = sc.ev_corners(prism.topology)
+    evc = ev_corners(prism.topology)
     pf, k = np.nonzero(evc)
     cu = np.array([0.0, 1.0, 1.0, 0.0])[k]
     cv = np.array([0.0, 0.0, 1.0, 1.0])[k]
@@ -403,7 +405,7 @@ def test_bake_reapply_roundoff(prism, detail_pair, tmp_path):
     assert u[1] == 0.5 / res and v[1] == 1.5 / res        # [p, i, j]: j along v
     ff, fu, fv, _, _ = r.map_ptex(face, u, v)
     X = dsurf._check_control_points(None)
-    ref = sc.evaluate_chunked(dsurf, X, ff, fu, fv, order=0)[0][:, 0].reshape(b.world.shape)
+    ref = evaluate_chunked(dsurf, X, ff, fu, fv, order=0)[0][:, 0].reshape(b.world.shape)
     for space, d in (("tangent", b.tangent), ("world", b.world)):
         got = bk.apply_displacement(prism, d, space=space)
         assert np.max(np.abs(got - ref)) < 1e-14, space

@@ -238,9 +238,8 @@ def test_project_far_and_extreme_points():
 
 def test_project_refuses_non_numeric_points():
     s = eh.surface("capped_prism")
-    for call in (s.project, lambda p: ccjax.project(s, p)):
-        with pytest.raises(ValueError, match="numeric"):
-            call(np.array([["a", "b", "c"]]))
+    with pytest.raises(ValueError, match="numeric"):
+        ccjax.project(s, np.array([["a", "b", "c"]]))
 
 
 def test_fit_never_reports_success_with_non_finite_results():

@@ -36,19 +36,20 @@ exact ray-triangle tests), keeps the nearer hit and reports the misses (``hit``
 False, displacement 0, ``misses`` count).
 """
 
-
 import dataclasses
 import struct
 import zlib
 
 import numpy as np
 
+from .._eval.batch import evaluate_chunked
 from .._mesh import progress as _progress
 from .._mesh.cage import Cage, CageError
 from .._mesh.checks import check_memory
 from .._mesh.files import check_output, write_atomic
+from .._mesh.frames import tangent_frame
 from .._mesh.refine import refine
-from .scatter import evaluate_chunked, tangent_frame
+
 
 FORMAT = "ccjax-vector-displacement-1"
 LAYOUT = ("array[p, i, j, c]: p = ptex face of the base cage, i = texel index along u, "

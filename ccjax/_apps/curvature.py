@@ -31,14 +31,15 @@ ptex face used around the vertex. Everywhere else (arbitrarily close to the vert
 included) the curvature is the true one, finite wherever P_u x P_v != 0.
 """
 
-
 import dataclasses
+
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from .._eval import evaluate as evaluate_kernel
-from .scatter import ev_corners
+from .._eval.batch import chunked
+from .._mesh.topology import ev_corners
+
 
 EV_OFFSET = 2.0 ** -16
 
@@ -170,22 +171,6 @@ def curvature(surface, face, u, v, control_points=None) -> Curvature:
     if traced:
         return curvature_jit(surface._engine, X, evc, face, jnp.asarray(u, X.dtype),
                              jnp.asarray(v, X.dtype))
-    from .scatter import CHUNK, _bucket
-
-    f, uu, vv = np.asarray(face, np.int32), np.asarray(u), np.asarray(v)
-    Q = f.size
-    parts = []
-    for s0 in range(0, max(Q, 1), CHUNK):
-        e = min(Q, s0 + CHUNK)
-        size = _bucket(e - s0)
-        pf = np.zeros(size, np.int32)
-        pu = np.zeros(size)
-        pv = np.full(size, 0.5)
-        pu[:] = 0.5
-        pf[: e - s0], pu[: e - s0], pv[: e - s0] = f[s0:e], uu[s0:e], vv[s0:e]
-        c = curvature_jit(surface._engine, X, evc, jnp.asarray(pf), jnp.asarray(pu, X.dtype),
-                          jnp.asarray(pv, X.dtype))
-        parts.append(jax.tree_util.tree_map(lambda a: np.asarray(a)[: e - s0], c))
-    if len(parts) == 1:
-        return parts[0]
-    return jax.tree_util.tree_map(lambda *a: np.concatenate(a), *parts)
+    dt = X.dtype
+    return chunked(lambda f, uu, vv: curvature_jit(surface._engine, X, evc, f, jnp.asarray(uu, dt),
+                                                   jnp.asarray(vv, dt)), face, u, v)

@@ -17,31 +17,10 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.spatial
 
-from .._mesh.checks import check_points, pow2_scale, safe_norm
 from .._eval import evaluate as evaluate_kernel
+from .._eval.batch import bucket, pad
+from .._mesh.checks import check_points, pow2_scale, safe_norm
 from .._mesh.walk import walk, walk_tables
-
-
-def _bucket(n: int, minimum: int = 1024) -> int:
-    """Padded batch size so jitted kernels are reused: 1024 * 4^k up to 64k, then multiples of 64k.
-
-    Every new size costs a compilation (seconds on a small CPU), so there are few of them.
-    """
-    n = max(int(n), minimum)
-    p = minimum
-    while p < n and p < 65536:
-        p *= 4
-    if p >= n:
-        return p
-    return -(-n // 65536) * 65536
-
-
-def _pad(a, size, fill=0):
-    a = np.asarray(a)
-    if a.shape[0] == size:
-        return a
-    pad = np.full((size - a.shape[0],) + a.shape[1:], fill, dtype=a.dtype)
-    return np.concatenate([a, pad])
 
 
 @jax.jit
@@ -59,10 +38,10 @@ class _Local:
 
     def __init__(self, surface, X, face, u, v, pts):
         n = face.size
-        size = _bucket(n)
-        out = _local_kernel(surface._engine, X, jnp.asarray(_pad(face, size), jnp.int32),
-                            jnp.asarray(_pad(u, size), X.dtype), jnp.asarray(_pad(v, size), X.dtype),
-                            jnp.asarray(_pad(pts, size), X.dtype))
+        size = bucket(n)
+        out = _local_kernel(surface._engine, X, jnp.asarray(pad(face, size), jnp.int32),
+                            jnp.asarray(pad(u, size), X.dtype), jnp.asarray(pad(v, size), X.dtype),
+                            jnp.asarray(pad(pts, size), X.dtype))
         self.pos, self.tu, self.tv, self.normal, self.hr = (np.array(a[:n], np.float64) for a in out)
         r = self.pos - pts
         self.dist = safe_norm(r)

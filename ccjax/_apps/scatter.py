@@ -33,22 +33,20 @@ and the tangent frame (t, b, n): t = du / |du|, b = n x t, n the unit normal
 returns du = dv = 0, t is a fixed fallback: the coordinate axis least aligned with n,
 projected onto the tangent plane (samplers hit that point with probability 0).
 
-Evaluation runs in fixed-size padded chunks (``evaluate_chunked``) so the jitted
-kernel compiles for a handful of shapes only.
+Evaluation runs in fixed-size padded chunks (``_eval.batch.evaluate_chunked``) so the
+jitted kernel compiles for a handful of shapes only.
 """
-
 
 import dataclasses
 
-import jax.numpy as jnp
 import numpy as np
 
-from .._mesh import progress as _progress
+from .._eval.batch import evaluate_chunked
 from .._mesh.checks import check_memory
-from .._eval import evaluate_jit
+from .._mesh.frames import tangent_frame
+from .._mesh.topology import ev_corners
 
-#: Queries per jitted call; smaller batches are padded to 1024 * 4^k.
-CHUNK = 65536
+
 #: Dyadic ring levels cut at an extraordinary corner for area sampling.
 RING_LEVELS = 20
 #: Base cells per side of a ptex face for area sampling.
@@ -57,88 +55,6 @@ BASE_CELLS = 4
 GL_ORDER = 6
 #: float64 numbers held per returned sample (face, u, v, position, du, dv, normal, t, b).
 _FLOATS_PER_SAMPLE = 3 + 6 * 3
-
-
-# ----------------------------------------------------------------------------------------------
-# Shared helpers (also used by _apps.bake, _apps.curvature, _apps.tessellate, _eval.sharding)
-# ----------------------------------------------------------------------------------------------
-
-def _bucket(n: int) -> int:
-    p = 1024
-    while p < n and p < CHUNK:
-        p *= 4
-    return p
-
-
-def evaluate_chunked(surface, X, face, u, v, order: int = 1):
-    """Evaluate many queries in padded chunks; returns (vals (Q, nd, 3), normal (Q, 3)) NumPy.
-
-    No range checks here (callers build valid queries); u, v outside [0, 1] extrapolate.
-    """
-    face = np.asarray(face, np.int32).reshape(-1)
-    u = np.asarray(u, np.float64).reshape(-1)
-    v = np.asarray(v, np.float64).reshape(-1)
-    Q = face.size
-    nd = (1, 3, 6)[order]
-    vals = np.empty((Q, nd, 3), np.float64)
-    normal = np.empty((Q, 3), np.float64)
-    dt = X.dtype
-    progress = _progress.start("evaluated", Q)
-    for s in range(0, Q, CHUNK):
-        e = min(Q, s + CHUNK)
-        size = _bucket(e - s)
-        f = np.zeros(size, np.int32)
-        uu = np.zeros(size)
-        vv = np.zeros(size)
-        f[: e - s], uu[: e - s], vv[: e - s] = face[s:e], u[s:e], v[s:e]
-        out, nrm = evaluate_jit(surface._engine, X, jnp.asarray(f), jnp.asarray(uu, dt),
-                                jnp.asarray(vv, dt), order=order)
-        vals[s:e] = np.asarray(out)[: e - s]
-        normal[s:e] = np.asarray(nrm)[: e - s]
-        progress.update(e)
-    progress.close()
-    return vals, normal
-
-
-def tangent_frame(du, normal):
-    """(t, b) of the frame (t, b, n): t = du / |du|, b = n x t (NumPy, (Q, 3) each).
-
-    Where du is zero (at an extraordinary vertex) t is the coordinate axis least
-    aligned with n, projected onto the tangent plane.
-    """
-    du = np.asarray(du, np.float64)
-    n = np.asarray(normal, np.float64)
-    t = du - np.sum(du * n, -1, keepdims=True) * n  # du is tangent already; guards round-off
-    ln = np.linalg.norm(t, axis=-1, keepdims=True)
-    bad = ln[:, 0] <= 1e-300
-    if np.any(bad):
-        axis = np.eye(3)[np.argmin(np.abs(n[bad]), axis=-1)]
-        alt = axis - np.sum(axis * n[bad], -1, keepdims=True) * n[bad]
-        t[bad] = alt
-        ln[bad] = np.linalg.norm(alt, axis=-1, keepdims=True)
-    t = t / ln
-    b = np.cross(n, t)
-    return t, b
-
-
-def ev_corners(topology) -> np.ndarray:
-    """(P, 4) bool: is the ptex corner (0,0), (1,0), (1,1), (0,1) an extraordinary vertex?"""
-    topo = topology
-    P = topo.num_ptex
-    out = np.zeros((P, 4), bool)
-    kind = np.asarray(topo.vertex_kind)
-    ev = (kind == 3) | (kind == 4)
-    fo = np.asarray(topo.face_offsets)
-    fv = np.asarray(topo.face_vertices)
-    sizes = np.asarray(topo.face_sizes)
-    pf = np.asarray(topo.ptex_face)
-    ps = np.asarray(topo.ptex_subface)
-    quad = sizes[pf] == 4
-    base = fo[pf]
-    for k in range(4):
-        c = np.where(quad, base + k, base + ps)
-        out[:, k] = np.where(quad, ev[fv[c]], ev[fv[c]] if k == 0 else (k == 2))
-    return out
 
 
 # ----------------------------------------------------------------------------------------------

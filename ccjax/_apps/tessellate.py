@@ -26,13 +26,13 @@ walking the ptex faces, i, then j. ``vertex_normals`` are the exact limit normal
 the diagonal of the face the vertex was taken from).
 """
 
-
 import numpy as np
 
+from .._eval.batch import evaluate_chunked
+from .._eval.plan import first_appearance
 from .._mesh.checks import check_memory
 from .._mesh.files import check_output, write_atomic
-from .._eval.plan import first_appearance
-from .scatter import evaluate_chunked
+
 
 # key types
 _V, _E, _I, _C, _F = 0, 1, 2, 3, 4

@@ -12,11 +12,12 @@ import scipy.sparse
 
 from .._mesh.cage import Cage, CageError
 from .._mesh.checks import check_queries
+from .._mesh.topology import analyse
 from . import build_engine_data
 from . import engine as _engine
+from .batch import CHUNK, bucket
 from .eigenbasis import surface_data
 from .plan import PatchPlan
-from .._mesh.topology import analyse
 
 
 class LimitEvaluation(eqx.Module):
@@ -62,7 +63,6 @@ class LimitStencils:
     chunks; the weights of the position sum to 1 per query, those of the derivatives to 0.
     """
 
-    CHUNK = 65536
 
     def __init__(self, surface, face, u, v, order):
         self.surface = surface
@@ -91,10 +91,10 @@ class LimitStencils:
             M = s.plan.M
             parts = {k: [] for k in self.names}
             Q = self.num_queries
-            for a in range(0, Q, self.CHUNK):
-                b = min(Q, a + self.CHUNK)
+            for a in range(0, Q, CHUNK):
+                b = min(Q, a + CHUNK)
                 n = b - a
-                B = _bucket(n)
+                B = bucket(n)
                 f, uu, vv = (jnp.pad(x[a:b], (0, B - n)) for x in (self.face, self.u, self.v))
                 idx, w = _weights_jit(s._engine, f, uu.astype(dtype), vv.astype(dtype),
                                       order=self.order, dtype=dtype)
@@ -171,14 +171,6 @@ PAD_BELOW = 65536
 @functools.partial(jax.jit, static_argnames=("order",))
 def _evaluate_packed(engine, X, face, u, v, order):
     return _pack(*_engine.evaluate(engine, X, face, u, v, order), order)
-
-
-def _bucket(n: int) -> int:
-    """Padded batch size for concrete calls: few distinct shapes, at most 25 % padding."""
-    if n <= 256:
-        return 256
-    step = 1 << max(int(n - 1).bit_length() - 3, 0)
-    return -(-n // step) * step
 
 
 @functools.partial(jax.jit, static_argnames=("order", "dtype"))
@@ -354,7 +346,7 @@ class Surface:
         run at their own size (no copies)."""
         Q = int(face.shape[0])
         if _is_concrete(X, face, u, v) and 0 < Q < PAD_BELOW:
-            B = _bucket(Q)
+            B = bucket(Q)
             if B != Q:
                 face, u, v = (np.pad(np.asarray(a), (0, B - Q)) for a in (face, u, v))
             e = _evaluate_packed(self._engine, X, face, jnp.asarray(u, X.dtype),

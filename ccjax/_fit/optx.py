@@ -13,11 +13,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._apps.project import _Local
 from .._eval import evaluate as evaluate_kernel
-from .problem import _distances_host, _ftol_message, _nudge_corners, _record, _rms, _seg
-from .lineax_schur import SchurComplement
-from .._apps.project import _Local, _bucket, _pad
+from .._eval.batch import bucket, pad
 from .._mesh.walk import walk
+from .lineax_schur import SchurComplement
+from .problem import _distances_host, _ftol_message, _nudge_corners, _record, _rms, _seg
 
 
 @functools.partial(jax.jit, static_argnames=("steps", "lsmr_steps", "linear"))
@@ -51,10 +52,10 @@ def lifted_optimistix(ctx, Xn, face, u, v):
     surface, tables, pn, wts, opts = ctx.surface, ctx.tables, ctx.pn, ctx.wts, ctx.options
     dtype, V, beta, scale, neff, lap = ctx.dtype, ctx.V, ctx.beta, ctx.scale, ctx.neff, ctx.lap
     M = pn.shape[0]
-    size = _bucket(M)
+    size = bucket(M)
     d = surface._engine
-    pj = jnp.asarray(_pad(pn, size), dtype)
-    wj = jnp.asarray(_pad(np.sqrt(wts), size), dtype)
+    pj = jnp.asarray(pad(pn, size), dtype)
+    wj = jnp.asarray(pad(np.sqrt(wts), size), dtype)
     # (u, v) scaled so their Jacobian columns are about unit size (LM damping is lambda * I)
     loc = _Local(surface, jnp.asarray(Xn, dtype), face, u, v, pn)
     h = float(np.median(np.hypot(np.linalg.norm(loc.tu, axis=1), np.linalg.norm(loc.tv, axis=1))))
@@ -76,8 +77,8 @@ def lifted_optimistix(ctx, Xn, face, u, v):
     cost_prev = None
     lsmr_steps = int(max(10 * (3 * V + 2 * M), 1000))
     for k in range(1, nsolves + 1):
-        f_pad = jnp.asarray(_pad(face, size), jnp.int32)
-        uvs = jnp.asarray(_pad(np.stack([u, v], 1), size, 0.5) * h, dtype)
+        f_pad = jnp.asarray(pad(face, size), jnp.int32)
+        uvs = jnp.asarray(pad(np.stack([u, v], 1), size, 0.5) * h, dtype)
         (X1, uv1), code, dist, reg = _optx_solve(d, jnp.asarray(Xn, dtype), uvs, f_pad, pj, wj,
                                                  jnp.asarray(h, dtype), jnp.asarray(np.sqrt(beta), dtype),
                                                  *lap, steps=steps, lsmr_steps=lsmr_steps,

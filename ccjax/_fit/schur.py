@@ -8,8 +8,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._apps.project import _bucket, _pad
 from .._eval import points as all_points, query_weights
+from .._eval.batch import bucket, pad
 from .._mesh.walk import walk
 from .problem import (_STEP_OVER_RMS, _boundary_sign, _distances_host, _ftol_message,
                       _global_reproject, _nudge_corners, _record, _reg_cost, _rms, _row_cost,
@@ -172,10 +172,10 @@ def _lifted_schur(ctx, Xn, face, u, v):
     else:
         ef, eu, ev = np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
     J = ef.size
-    size = _bucket(M + J)
+    size = bucket(M + J)
 
     def padded(a, fill=0, dt=dtype):
-        return jnp.asarray(_pad(a, size, fill), dt)
+        return jnp.asarray(pad(a, size, fill), dt)
 
     w_rows = padded(np.concatenate([np.sqrt(wts), np.ones(J)]))  # residuals carry sqrt(weight)
     lock = padded(np.arange(M + J) >= M, False, bool)

@@ -21,3 +21,24 @@ SWAP.setflags(write=False)
 def rotation_matrix(r) -> np.ndarray:
     """(..., 2, 2) integer matrices ROT[r % 4]: d(fine uv)/d(coarse uv) = scale * ROT(r)."""
     return ROT[np.asarray(r) % 4]
+
+
+def tangent_frame(du, normal):
+    """(t, b) of the frame (t, b, n): t = du / |du|, b = n x t (NumPy, (Q, 3) each).
+
+    Where du is zero (at an extraordinary vertex) t is the coordinate axis least
+    aligned with n, projected onto the tangent plane.
+    """
+    du = np.asarray(du, np.float64)
+    n = np.asarray(normal, np.float64)
+    t = du - np.sum(du * n, -1, keepdims=True) * n  # du is tangent already; guards round-off
+    ln = np.linalg.norm(t, axis=-1, keepdims=True)
+    bad = ln[:, 0] <= 1e-300
+    if np.any(bad):
+        axis = np.eye(3)[np.argmin(np.abs(n[bad]), axis=-1)]
+        alt = axis - np.sum(axis * n[bad], -1, keepdims=True) * n[bad]
+        t[bad] = alt
+        ln[bad] = np.linalg.norm(alt, axis=-1, keepdims=True)
+    t = t / ln
+    b = np.cross(n, t)
+    return t, b

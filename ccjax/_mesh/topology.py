@@ -355,3 +355,23 @@ def _chain_rank(succ, start):
         nxt[has] = ptr[ptr[has]]
         ptr = nxt
     return rank
+
+
+def ev_corners(topology) -> np.ndarray:
+    """(P, 4) bool: is the ptex corner (0,0), (1,0), (1,1), (0,1) an extraordinary vertex?"""
+    topo = topology
+    P = topo.num_ptex
+    out = np.zeros((P, 4), bool)
+    kind = np.asarray(topo.vertex_kind)
+    ev = (kind == VertexKind.INTERIOR_EV) | (kind == VertexKind.BOUNDARY_EV)
+    fo = np.asarray(topo.face_offsets)
+    fv = np.asarray(topo.face_vertices)
+    sizes = np.asarray(topo.face_sizes)
+    pf = np.asarray(topo.ptex_face)
+    ps = np.asarray(topo.ptex_subface)
+    quad = sizes[pf] == 4
+    base = fo[pf]
+    for k in range(4):
+        c = np.where(quad, base + k, base + ps)
+        out[:, k] = np.where(quad, ev[fv[c]], ev[fv[c]] if k == 0 else (k == 2))
+    return out

@@ -1,0 +1,72 @@
+"""Batching: the one padding rule for jitted calls, and evaluation in padded chunks.
+
+Every new batch shape costs a compilation (seconds on a small CPU), every padded query costs
+a kernel evaluation. ``bucket`` rounds a batch up to 1024 queries, or above that to the next
+of four sizes per octave (2^k times 1, 1.25, 1.5, 1.75): at most 25 % padding and a handful
+of shapes. Large host-side workloads go through ``CHUNK``-sized pieces (``chunked``), so a
+million queries compile one shape.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._mesh import progress as _progress
+from .engine import evaluate_jit
+
+#: queries per jitted call of a chunked loop (a bucket size itself)
+CHUNK = 65536
+#: the smallest bucket
+MIN_BUCKET = 1024
+
+
+def bucket(n: int) -> int:
+    """The padded size of a batch of n queries (see the module docstring)."""
+    n = int(n)
+    if n <= MIN_BUCKET:
+        return MIN_BUCKET
+    step = 1 << (n - 1).bit_length() - 3  # a quarter of the octave [2^(k-1), 2^k)
+    return -(-n // step) * step
+
+
+def pad(a, size: int, fill=0) -> np.ndarray:
+    """a (host array) padded along its first axis to ``size`` rows of ``fill``."""
+    a = np.asarray(a)
+    if a.shape[0] == size:
+        return a
+    extra = np.full((size - a.shape[0],) + a.shape[1:], fill, dtype=a.dtype)
+    return np.concatenate([a, extra])
+
+
+def chunked(fn, face, u, v, *, what="evaluated"):
+    """``fn(face, u, v)`` (a jitted function of padded device arrays returning a pytree of
+    (B, ...) arrays) over the queries in CHUNK-sized pieces, each padded to its bucket with
+    (0, 0.5, 0.5) queries; the results as NumPy arrays cut to the Q queries. Progress lines
+    (``_mesh.progress``) say how far a long run is."""
+    face = np.asarray(face, np.int32).reshape(-1)
+    u = np.asarray(u, np.float64).reshape(-1)
+    v = np.asarray(v, np.float64).reshape(-1)
+    Q = face.size
+    parts = []
+    progress = _progress.start(what, Q)
+    for s in range(0, max(Q, 1), CHUNK):
+        e = min(Q, s + CHUNK)
+        size = bucket(e - s)
+        out = fn(jnp.asarray(pad(face[s:e], size)), pad(u[s:e], size, 0.5),
+                 pad(v[s:e], size, 0.5))
+        parts.append(jax.tree_util.tree_map(lambda a, n=e - s: np.asarray(a)[:n], out))
+        progress.update(e)
+    progress.close()
+    if len(parts) == 1:
+        return parts[0]
+    return jax.tree_util.tree_map(lambda *a: np.concatenate(a), *parts)
+
+
+def evaluate_chunked(surface, X, face, u, v, order: int = 1):
+    """The engine at many host queries, in padded chunks: (vals (Q, nd, 3), normal (Q, 3))
+    NumPy arrays. No range checks here (callers build valid queries); u, v outside [0, 1]
+    extrapolate."""
+    dt = X.dtype
+    return chunked(lambda f, uu, vv: evaluate_jit(surface._engine, X, f, jnp.asarray(uu, dt),
+                                                  jnp.asarray(vv, dt), order=order),
+                   face, u, v)
