@@ -19,7 +19,7 @@ _EXPORTS = {
     "Topology": "_mesh.topology", "VertexKind": "_mesh.topology", "analyse": "_mesh.topology",
     "Refinement": "_mesh.refine", "refine": "_mesh.refine", "rotation_matrix": "_mesh.frames",
     "read_obj": "_mesh.obj", "write_obj": "_mesh.obj", "builtin_cage": "_mesh.builtin",
-    "LimitEvaluation": "_eval.surface", "LimitStencils": "_eval.surface", "Surface": "_eval.surface",
+    **dict.fromkeys(("LimitEvaluation", "LimitStencils", "Surface"), "_eval.surface"),
     **dict.fromkeys(("centroid", "control_net_energy", "divergent_faces",
                      "enclosed_volume", "integrals", "integrate", "quadrature_points",
                      "second_moments", "surface_area", "thin_plate_energy", "willmore_energy"),

@@ -6,7 +6,7 @@ import contextlib
 import sys
 import weakref
 
-from .._mesh.builtin import resolve_cage, resolve_points  # noqa: F401 (resolve_points: for apps, fit)
+from .._mesh.builtin import resolve_cage, resolve_points  # noqa: F401 (for apps and fit)
 from .._mesh.files import OVERWRITE_HINT, OutputError, write_atomic
 
 
@@ -130,7 +130,8 @@ def xyz(name):
 
 
 def write_text(path, text, overwrite):
-    """Write ``text`` to ``path`` atomically (``ccjax._mesh.files``), or to stdout for None / '-'."""
+    """Write ``text`` to ``path`` atomically (``ccjax._mesh.files``), or to stdout for None /
+    '-'."""
     if path in (None, "-"):
         sys.stdout.write(text)
         return

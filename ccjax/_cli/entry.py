@@ -39,7 +39,7 @@ def _backend_line() -> str:
 
 
 def _cmd_info(args):
-    from .._mesh.topology import analyse
+    from .._mesh.topology import VertexKind, analyse
 
     if args.cage is None:
         print(_backend_line())
@@ -66,7 +66,7 @@ def _cmd_info(args):
     import numpy as np
 
     for label, mask in (("interior", ~topo.vertex_boundary), ("boundary", topo.vertex_boundary)):
-        used = mask & (topo.vertex_kind != 0)
+        used = mask & (topo.vertex_kind != VertexKind.UNUSED)
         if used.any():
             vals, counts = np.unique(topo.vertex_valence[used], return_counts=True)
             hist = ", ".join(f"{v}: {c}" for v, c in zip(vals, counts))

@@ -56,7 +56,8 @@ _BYTES_PER_GRID_POINT = 1024
 
 
 class FitInputError(ValueError):
-    """A bad input for ``ccjax fit``: printed as one line, exit code 2 (``ccjax._cli.entry.main``)."""
+    """A bad input for ``ccjax fit``: printed as one line, exit code 2
+    (``ccjax._cli.entry.main``)."""
 
 
 def add_fit_parser(subparsers, cage_help="polygon OBJ file, or builtin:NAME"):
@@ -116,8 +117,8 @@ def add_fit_parser(subparsers, cage_help="polygon OBJ file, or builtin:NAME"):
 
 # ----------------------------------------------------------------------------- inputs
 def load_points(path, samples=20000, seed=0, vertices=False):
-    """(M, 3) float64 points and a description: ``ccjax._mesh.points.read_points`` (a triangle mesh's
-    surface is sampled, or its vertices taken; ``builtin:NAME`` too). A bad file raises its
+    """(M, 3) float64 points and a description: ``ccjax._mesh.points.read_points`` (a triangle
+    mesh's surface is sampled, or its vertices taken; ``builtin:NAME`` too). A bad file raises its
     PointFileError (a ValueError naming the file)."""
     from .common import resolve_points
     from .._mesh.points import read_points

@@ -4,8 +4,8 @@ NumPy only (no JAX). ``interior_table(N)`` and ``boundary_table(N, j)`` return
 an ``EigenTable``; the shipped file ``_data/eigentables_v1.npz`` covers
 interior valences 3..MAX_SHIPPED_INTERIOR and boundary valences
 2..MAX_SHIPPED_BOUNDARY, and higher valences are generated on the fly by
-``ccjax._eigen`` (``config``, ``decompose``) with the same code (cached per process; beyond the shipped
-range S is decomposed by the structured O(N^2) route of ``ccjax._eigen.structured``:
+``ccjax._eigen`` (``config``, ``decompose``) with the same code (cached per process; beyond the
+shipped range S is decomposed by the structured O(N^2) route of ``ccjax._eigen.structured``:
 about 0.1 s for valence 200, ~1 s at 1000). Every table is completed from the file by
 that code, once per process (``functools.lru_cache``).
 

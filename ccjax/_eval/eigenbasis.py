@@ -28,6 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .bspline import num_derivatives, patch_weights
+from .plan_rows import EIGEN, REGULAR
+
 
 class SurfaceData(eqx.Module):
     """The device-side arrays of a Surface (all pytree leaves)."""
@@ -266,11 +268,12 @@ def evaluate_kernel(d: SurfaceData, X, face, u, v, order: int):
 
     def one(f, uu, vv):
         kind, li, A, x = locate(d, f, uu, vv, dtype)
-        reg = patch_weights(x[0], x[1], order).astype(dtype) @ P[d.reg_idx[jnp.where(kind == 0, li, 0)]]
-        eidx = jnp.where(kind == 1, li, 0)
+        reg_rows = d.reg_idx[jnp.where(kind == REGULAR, li, 0)]
+        reg = patch_weights(x[0], x[1], order).astype(dtype) @ P[reg_rows]
+        eidx = jnp.where(kind == EIGEN, li, 0)
         c, at_vertex = _eigen_coefficients(d, eidx, x, order, dtype)
         eig = c @ chat[eidx]
-        is_e = kind == 1
+        is_e = kind == EIGEN
         vals = _chain(jnp.where(is_e, eig, reg), A, order)  # (nd, 3)
         if order == 0:
             return vals, jnp.zeros(3, dtype)

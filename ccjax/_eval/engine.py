@@ -17,10 +17,11 @@ become selects and every branch runs (correct, slower).
 import jax
 import jax.numpy as jnp
 
-from .bspline import patch_weights
-from .eigenbasis import _chain, _eigen_coefficients
 from . import kernel as _k
+from .bspline import patch_weights
 from .data import EngineData
+from .eigenbasis import _chain, _eigen_coefficients
+from .plan_rows import EIGEN
 
 
 def points(ed: EngineData, X):
@@ -176,7 +177,7 @@ def _exact(ed, chat, fr, order):
         sign = jnp.sign(A[0] * A[3] - A[1] * A[2])  # du x dv = det(A) (dx0 x dx1)
         return vals, sign * _eigen_normal(c[1], c[2], ch)
 
-    return jax.vmap(one)(jnp.where(kind == 1, li, 0), A, x0, x1)
+    return jax.vmap(one)(jnp.where(kind == EIGEN, li, 0), A, x0, x1)
 
 
 def deep_buffer(Q: int, kmax: int = 16) -> int:
@@ -348,7 +349,7 @@ def query_weights(ed: EngineData, face, u, v, order: int, dtype):
         return cfg, Kc, col < Kc, jnp.minimum(col, Kc - 1)
 
     def one(kind, li, A, x0, x1):
-        is_e = kind == 1
+        is_e = kind == EIGEN
         wr = jnp.pad(patch_weights(x0, x1, order).astype(dtype), ((0, 0), (0, S - 16)))
         ir = jnp.pad(ed.reg_idx[jnp.where(is_e, 0, li)], (0, S - 16))
         if not has_e:

@@ -29,6 +29,8 @@ import jax
 import jax.numpy as jnp
 
 from .bspline import cubic_basis
+from .plan_rows import EIGEN
+
 
 BLOCK = 4096  # queries per block: the block's intermediates stay in cache
 
@@ -115,7 +117,7 @@ def _block(cell_f, cell_i, grids, lp, face, u, v, deep, grid, levels, num_regula
     L = levels
     kind, li, A, x0, x1 = frame(cell_f, cell_i, face, u, v, grid)
     a00, a01, a10, a11 = A[:, 0], A[:, 1], A[:, 2], A[:, 3]
-    is_e = kind == 1
+    is_e = kind == EIGEN
     m = jnp.maximum(x0, x1)
     thr = deep[jnp.where(is_e, li, 0)].astype(dtype)
     near = is_e & ~(m >= thr)  # NaN-safe: m < the leaf's threshold or not a number

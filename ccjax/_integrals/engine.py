@@ -10,6 +10,7 @@ import numpy as np
 from .._errors import IntegralError
 from .._eval.bspline import patch_weights
 from .._eval.eigenbasis import all_points, eigen_coordinates
+from .._eval.plan_rows import EIGEN, REGULAR
 from .quadrature import QUANTITIES, gauss_legendre
 
 
@@ -143,7 +144,7 @@ def _engine(surface, X, ref, *, order, depth, nd, integrand, with_rings):
     E = plan.eig_idx.shape[0]
     out = {}
     if R:
-        reg_leaf = jnp.nonzero(d.leaf_kind == 0, size=R)[0]
+        reg_leaf = jnp.nonzero(d.leaf_kind == REGULAR, size=R)[0]
         A = d.leaf_A[reg_leaf].astype(dtype)  # (R, 2, 2)
         det = jnp.abs(A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0])
         Pr = P[d.reg_idx[:R]]  # (R, 16, 3)
@@ -153,7 +154,7 @@ def _engine(surface, X, ref, *, order, depth, nd, integrand, with_rings):
         out["reg"] = jnp.einsum("rqc,q,r->rc", f, wq, 1.0 / det)
         out["reg_ptex"] = leaf_ptex[reg_leaf]
     if E:
-        eig_leaf = jnp.nonzero(d.leaf_kind == 1, size=E)[0]
+        eig_leaf = jnp.nonzero(d.leaf_kind == EIGEN, size=E)[0]
         A = d.leaf_A[eig_leaf].astype(dtype)  # (E, 2, 2)
         det = jnp.abs(A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0])
         chat = eigen_coordinates(d, P)[:E]  # (E, K, 3)

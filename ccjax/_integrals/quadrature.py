@@ -9,6 +9,7 @@ import warnings
 import numpy as np
 
 from .._errors import IntegralError
+from .._eval.plan_rows import EIGEN
 
 
 DEFAULT_ORDER = 8
@@ -170,7 +171,7 @@ def divergent_faces(surface, quantity):
     bad_cfg = {c for c, t in enumerate(plan.tables) if math.isinf(_table_rates(t)[quantity])}
     if not bad_cfg:
         return []
-    eig_leaves = np.flatnonzero(plan.leaf_kind == 1)
+    eig_leaves = np.flatnonzero(plan.leaf_kind == EIGEN)
     leaf_ptex = _leaf_ptex_host(plan)
     out = []
     seen = set()

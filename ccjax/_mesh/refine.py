@@ -31,7 +31,7 @@ import scipy.sparse
 from . import sharp as _sharp
 from .cage import Cage, CageError
 from .checks import check_memory
-from .topology import Topology, analyse
+from .topology import Topology, VertexKind, analyse
 
 #: Peak memory per face of a refined cage (matrix, topology and `ccjax refine`'s OBJ text
 #: included; measured about 1.8 KB on spot refined 6 times).
@@ -77,7 +77,7 @@ def subdivision_matrix(topo: Topology) -> scipy.sparse.csr_matrix:
     # Vertex points.
     val = topo.vertex_valence.astype(np.float64)
     bnd = topo.vertex_boundary
-    used = topo.vertex_kind != 0
+    used = topo.vertex_kind != VertexKind.UNUSED
     inner = used & ~bnd
     vp = F + E
     vids = np.arange(V)

@@ -37,7 +37,7 @@ import numpy as np
 import scipy.sparse
 
 from .cage import INFINITE_SHARPNESS, Cage, CageError, Tags
-from .topology import Topology
+from .topology import Topology, VertexKind
 
 SMOOTH, DART, CREASE, CORNER = 0, 1, 2, 3
 
@@ -147,7 +147,7 @@ def sharp_subdivision_matrix(topo: Topology, smooth: scipy.sparse.csr_matrix,
     c_rule, _ = _rules(topo, child_edge, child_vertex)
     p_rule = np.where(p_rule == DART, SMOOTH, p_rule)  # a dart takes the smooth mask
     c_rule = np.where(c_rule == DART, SMOOTH, c_rule)
-    special = np.flatnonzero((p_rule != SMOOTH) & (topo.vertex_kind != 0))
+    special = np.flatnonzero((p_rule != SMOOTH) & (topo.vertex_kind != VertexKind.UNUSED))
     if special.size:
         # transitional weight: mean of the sharpness values that become smooth, clamped to 1
         trans_sum = np.where((vertex > 0) & (vertex <= 1), vertex, 0.0)
@@ -232,7 +232,7 @@ def unevaluated_tags(cage: Cage, topo: Topology):
         a, b = topo.edges[e[0]]
         out.append(("semi-sharp creases", e.size,
                     f"edge ({min(a, b)}, {max(a, b)}), sharpness {sharp.edge[e[0]]:g}"))
-    v = np.flatnonzero(semi(sharp.vertex) & (topo.vertex_kind != 0))
+    v = np.flatnonzero(semi(sharp.vertex) & (topo.vertex_kind != VertexKind.UNUSED))
     if v.size:
         out.append(("semi-sharp corners", v.size,
                     f"vertex {v[0]}, sharpness {sharp.vertex[v[0]]:g}"))
@@ -257,7 +257,7 @@ def cut_sharp(cage: Cage, topo: Topology):
     sharp = level_sharpness(cage, topo)
     interior = topo.edge_corners[:, 1] >= 0
     inf_e = interior & (sharp.edge >= INFINITE_SHARPNESS)
-    used = topo.vertex_kind != 0
+    used = topo.vertex_kind != VertexKind.UNUSED
     inf_v = (sharp.vertex >= INFINITE_SHARPNESS) & used
     if not inf_e.any() and not inf_v.any():
         return None
@@ -343,7 +343,7 @@ def exact_levels(cage: Cage, topo: Topology):
         return None
     sharp = level_sharpness(cage, topo)
     interior = topo.edge_corners[:, 1] >= 0
-    s = np.concatenate([sharp.edge[interior], sharp.vertex[topo.vertex_kind != 0]])
+    s = np.concatenate([sharp.edge[interior], sharp.vertex[topo.vertex_kind != VertexKind.UNUSED]])
     s = s[s < INFINITE_SHARPNESS]
     return int(np.ceil(s.max())) if s.size else 0
 
