@@ -1,4 +1,4 @@
-"""Helpers for the evaluation tests: the test cages, cached Surfaces, and the brute-force
+"""Helpers for the evaluation tests (the cages and cached Surfaces are in ``corpus``): the brute-force
 refinement oracle turned into (ptex, u, v) -> exact values in the coarse ptex frame.
 
 Everything reference-side goes through ``oracle`` (plain Catmull-Clark, B-spline patches,
@@ -13,120 +13,12 @@ from collections import defaultdict
 
 import numpy as np
 
-import cages
 import oracle
+from corpus import case, surface, topology
 
 FIELDS = ("position", "du", "dv", "duu", "duv", "dvv")
 DERIVS = FIELDS[1:]
 BUCKETS = (256, 1024, 2048, 4096, 8192, 16384)
-
-
-# --------------------------------------------------------------------------- cages
-
-def torus(n=6, m=5, R=2.0, r=0.7):
-    """Closed regular quad torus: every vertex interior of valence 4."""
-    vid = lambda i, j: (j % m) * n + (i % n)                                     # noqa: E731
-    V = []
-    for j in range(m):
-        for i in range(n):
-            a, b = 2 * np.pi * i / n, 2 * np.pi * j / m
-            V.append([(R + r * np.cos(b)) * np.cos(a), (R + r * np.cos(b)) * np.sin(a), r * np.sin(b)])
-    F = [[vid(i, j), vid(i + 1, j), vid(i + 1, j + 1), vid(i, j + 1)] for j in range(m) for i in range(n)]
-    return cages.CageCase(f"torus{n}x{m}", np.array(V, dtype=np.float64), F, closed=True)
-
-
-def tube(n=6, m=3, R=1.0, h=0.6):
-    """Open quad cylinder: n around, m rows; boundary vertices valence 3, interior 4 (regular)."""
-    vid = lambda i, j: j * n + (i % n)                                           # noqa: E731
-    V = [[R * np.cos(2 * np.pi * i / n), R * np.sin(2 * np.pi * i / n), h * j]
-         for j in range(m + 1) for i in range(n)]
-    F = [[vid(i, j), vid(i + 1, j), vid(i + 1, j + 1), vid(i, j + 1)] for j in range(m) for i in range(n)]
-    return cages.CageCase(f"tube{n}x{m}", np.array(V, dtype=np.float64), F, boundary_loops=2)
-
-
-def _spot():
-    c = cages.spot()
-    return None if c is None else cages.jittered(c, scale=0.01)
-
-
-CASE_BUILDERS = {
-    "torus": lambda: cages.jittered(torus()),
-    "tube": lambda: cages.jittered(tube()),
-    "cube": lambda: cages.jittered(cages.cube()),
-    **{f"iev{N}": (lambda N=N: cages.jittered(cages.interior_ev(N))) for N in (3, 5, 6, 8, 12)},
-    **{f"bfan{N}": (lambda N=N: cages.jittered(cages.boundary_fan(N))) for N in (2, 3, 4, 5, 6, 7)},
-    "capped_prism": lambda: cages.jittered(cages.capped_prism()),
-    "antiprism": lambda: cages.jittered(cages.tri_pent_mix()),
-    "pentagon_flower": lambda: cages.jittered(cages.pentagon_flower()),
-    "planar_irregular": lambda: cages.jittered(cages.planar_irregular()),
-    "spot": _spot,
-}
-ALL_CASES = tuple(CASE_BUILDERS)
-REGULAR_ONLY = ("torus", "tube")   # cages that need no eigenbasis tables
-SLOW_CASES = ("spot", "iev6", "iev8", "bfan3", "cube", "antiprism")   # each costs a compilation (~2 s) per session
-
-
-def case_params(names):
-    """pytest params for case names, the SLOW_CASES marked slow."""
-    import pytest
-    return [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_CASES else n for n in names]
-
-
-@functools.lru_cache(maxsize=None)
-def case(name):
-    return CASE_BUILDERS[name]()
-
-
-def planar_version(name, seed=3, scale=0.05):
-    """The same topology with vertices in the z = 0 plane (xy jittered) or None if the case is
-    not planar."""
-    base = {"cube": None, "torus": None, "tube": None, "capped_prism": None, "antiprism": None, "spot": None,
-            "pentagon_flower": cages.pentagon_flower, "planar_irregular": cages.planar_irregular}
-    if name.startswith("iev"):
-        c = cages.interior_ev(int(name[3:]))
-    elif name.startswith("bfan"):
-        c = cages.boundary_fan(int(name[4:]))
-    else:
-        b = base[name]
-        if b is None:
-            return None
-        c = b()
-    rng = np.random.default_rng(seed)
-    X = c.vertices.copy()
-    X[:, :2] += rng.uniform(-scale, scale, (len(X), 2))
-    X[:, 2] = 0.0
-    return X
-
-
-def to_cage(c):
-    import ccjax
-    return ccjax.Cage(np.asarray(c.vertices, dtype=np.float64), c.faces)
-
-
-def surface_class():
-    import ccjax
-    S = getattr(ccjax, "Surface", None)
-    if S is None:
-        from ccjax._eval.surface import Surface as S
-    return S
-
-
-@functools.lru_cache(maxsize=None)
-def surface(name):
-    """The ccjax Surface of case ``name`` (built once per test session)."""
-    return surface_class()(to_cage(case(name)))
-
-
-def tables_available():
-    try:
-        import ccjax._eigen.tables  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-def needs_tables(name):
-    return name not in REGULAR_ONLY
 
 
 def bbox_diag(X):
@@ -544,12 +436,6 @@ def edge_point(face_sizes, offsets, face, j, tau):
     if tau <= 0.5:
         return base + j, 2.0 * tau, 0.0, (2, 0)
     return base + (j + 1) % n, 0.0, 2.0 * (1.0 - tau), (0, -2)
-
-
-@functools.lru_cache(maxsize=None)
-def topology(name):
-    import ccjax
-    return ccjax.analyse(to_cage(case(name)))
 
 
 TAUS = (0.0, 0.2, 0.5, 0.7, 1.0)

@@ -54,15 +54,15 @@ def box(n=3, jitter=0.02, seed=5):
 def cases():
     """{name: tagged Cage}."""
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import cages
+    import corpus
     import ccjax
     from test_apps import holey_grid
 
-    g = cages.grid(4, 3)
+    g = corpus.grid(4, 3)
     v = np.array(g.vertices, float)
     v[:, 2] = 0.3 * np.sin(1.3 * v[:, 0]) * np.cos(v[:, 1])
     grid = ccjax.Cage(v, g.faces)
-    g4 = cages.grid(4, 4)
+    g4 = corpus.grid(4, 4)
     v4 = np.array(g4.vertices, float)
     v4[:, 2] = 0.3 * np.sin(1.3 * v4[:, 0]) * np.cos(v4[:, 1])
     row = [(10 + i, 11 + i) for i in range(4)]   # vertices 10..14: the middle row

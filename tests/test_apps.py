@@ -7,7 +7,7 @@ compile a handful of times only.
 import numpy as np
 import pytest
 
-import cages
+import corpus
 from plyfile import read_ply
 import ccjax
 from ccjax._apps import bake as bk
@@ -52,7 +52,7 @@ def planar_surface():
 
 @pytest.fixture(scope="module")
 def prism():
-    c = cages.capped_prism()
+    c = corpus.capped_prism()
     return ccjax.Surface(ccjax.Cage(c.vertices, c.faces))
 
 
@@ -295,7 +295,7 @@ def test_tessellate_open(open_surface):
 def _prism_with_uvs(seams):
     """The capped prism with UVs: shared by all faces at a vertex (no seams), or an island
     per face (every cage edge a seam)."""
-    c = cages.capped_prism()
+    c = corpus.capped_prism()
     cage = ccjax.Cage(c.vertices, c.faces)
     fv = cage.face_vertices
     xy = cage.vertices[:, :2] * 0.4 + np.array([0.1, 0.2]) * cage.vertices[:, 2:]
@@ -437,7 +437,7 @@ def test_bake_bad_input(prism, detail_pair):
     with pytest.raises(ccjax.CageError, match="does not match"):
         bk.bake_displacement(prism, ccjax.refine(prism.cage, 1).cage, 2, levels=2)
     with pytest.raises(ccjax.CageError, match="does not match"):
-        c = cages.cube()
+        c = corpus.cube()
         bk.bake_displacement(prism, ccjax.Cage(c.vertices, c.faces), 2)
 
 
@@ -522,8 +522,8 @@ def test_cli_apps(tmp_path, capsys):
     import trimesh
 
     cage = tmp_path / "prism.obj"
-    ccjax.write_obj(str(cage), ccjax.Surface(ccjax.Cage(cages.capped_prism().vertices,
-                                                        cages.capped_prism().faces)).cage)
+    ccjax.write_obj(str(cage), ccjax.Surface(ccjax.Cage(corpus.capped_prism().vertices,
+                                                        corpus.capped_prism().faces)).cage)
     out = tmp_path / "t.ply"
     assert main(["tessellate", str(cage), "-o", str(out), "--rate", "2"]) == 0
     assert trimesh.load(str(out), process=False).is_watertight

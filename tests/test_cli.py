@@ -16,8 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import cages
-import evalhelp as eh
+import corpus
 import oracle
 
 ccjax = pytest.importorskip("ccjax")
@@ -25,7 +24,6 @@ from ccjax._cli import common as _cli_common  # noqa: E402
 from ccjax._cli import entry as _cli  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-SPOT_BUILTIN = REPO / "ccjax" / "_data" / "cages" / "spot.obj"
 
 
 def run_cli(argv, capsys):
@@ -47,15 +45,15 @@ def run_cli(argv, capsys):
 
 
 def write_case(path, c):
-    ccjax.write_obj(path, eh.to_cage(c), overwrite=True)
+    ccjax.write_obj(path, corpus.to_cage(c), overwrite=True)
     return path
 
 
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
     d = tmp_path_factory.mktemp("cli")
-    torus = write_case(d / "torus.obj", eh.case("torus"))
-    mixed = write_case(d / "mixed.obj", eh.case("planar_irregular"))
+    torus = write_case(d / "torus.obj", corpus.case("torus"))
+    mixed = write_case(d / "mixed.obj", corpus.case("planar_irregular"))
     q = d / "queries.txt"
     q.write_text("# ptexface u v\n"
                  "\n"
@@ -92,7 +90,7 @@ def parse_eval(text, order):
 
 
 def expected_eval(path, queries, order):
-    s = eh.surface_class()(ccjax.read_obj(path))
+    s = corpus.surface_class()(ccjax.read_obj(path))
     out = s.evaluate(*queries, order=order)
     cols = [out.position] + ([out.du, out.dv] if order >= 1 else []) + \
         ([out.duu, out.duv, out.dvv] if order >= 2 else [])
@@ -224,7 +222,7 @@ def test_eval_missing_files(files, capsys):
 
 
 def _valence_hist(path):
-    V, F = cages.read_obj(path)
+    V, F = corpus.read_obj(path)
     val = oracle.vertex_valences(len(V), F)
     bnb = oracle.boundary_neighbours(len(V), F)
     used = {i for f in F for i in f}
@@ -238,7 +236,7 @@ def _valence_hist(path):
 def test_info_builtin_spot(capsys):
     rc, out, err = run_cli(["info", "builtin:spot"], capsys)
     assert rc == 0, err
-    hist = _valence_hist(SPOT_BUILTIN)
+    hist = _valence_hist(corpus.SPOT_PATH)
     assert not hist["boundary"]
     line = next((ln for ln in out.splitlines() if "interior" in ln.lower() and "valence" in ln.lower()), None)
     assert line is not None, out
@@ -247,7 +245,7 @@ def test_info_builtin_spot(capsys):
 
 
 def test_info_open_cage(files, capsys):
-    path = write_case(files["dir"] / "bfan6.obj", eh.case("bfan6"))
+    path = write_case(files["dir"] / "bfan6.obj", corpus.case("bfan6"))
     rc, out, err = run_cli(["info", path], capsys)
     assert rc == 0, err
     hist = _valence_hist(path)
@@ -267,7 +265,7 @@ def test_refine_writes_the_refined_cage(files, capsys):
     np.testing.assert_array_equal(got.face_vertices, want.face_vertices)
     np.testing.assert_array_equal(got.face_offsets, want.face_offsets)
     # and the independent oracle agrees
-    c = eh.case("planar_irregular")
+    c = corpus.case("planar_irregular")
     X, F = oracle.catmull_clark_levels(c.vertices, c.faces, 2)
     np.testing.assert_allclose(got.vertices, X, rtol=0, atol=1e-14)
     assert [list(map(int, f)) for f in got.faces] == F

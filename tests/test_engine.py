@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import ccjax
-import evalhelp as eh
+import corpus
 from ccjax._eval import engine as E
 from ccjax._eval.eigenbasis import evaluate_kernel
 
@@ -43,13 +43,13 @@ def _rel(a, b):
 
 @pytest.mark.parametrize("name", CASES)
 def test_engine_matches_per_query_kernel(name):
-    s = eh.surface(name)
+    s = corpus.surface(name)
     f, u, v = _queries(s)
     X = jnp.asarray(s.cage.vertices)
     for order in (0, 1, 2):
         a, na = E.evaluate_jit(s._engine, X, f, u, v, order=order)
         b, nb = jax.jit(evaluate_kernel, static_argnames="order")(
-            s._data, X, jnp.asarray(f, jnp.int32), jnp.asarray(u), jnp.asarray(v), order=order)
+            s.eigen_layout, X, jnp.asarray(f, jnp.int32), jnp.asarray(u), jnp.asarray(v), order=order)
         err = _rel(a, b)
         # positions and first derivatives to round-off; second derivatives too, except near
         # valence-2 corners, where they grow without bound and both formulations lose digits
@@ -66,7 +66,7 @@ def test_engine_matches_per_query_kernel(name):
 
 @pytest.mark.parametrize("name", ("iev5", "bfan5"))
 def test_float32_matches_float64(name):
-    s = eh.surface(name)
+    s = corpus.surface(name)
     f, u, v = _queries(s, seed=1)
     keep = np.maximum(u, v) > 2.0 ** -50  # float32 has its own 'at the vertex' below 2^-59
     f, u, v = f[keep], u[keep], v[keep]
@@ -78,7 +78,7 @@ def test_float32_matches_float64(name):
 
 
 def test_query_weights_reproduce_values():
-    s = eh.surface("bfan5")
+    s = corpus.surface("bfan5")
     f, u, v = _queries(s, seed=2)
     X = jnp.asarray(s.cage.vertices)
     idx, w = jax.jit(E.query_weights, static_argnames=("order", "dtype"))(
@@ -91,7 +91,7 @@ def test_query_weights_reproduce_values():
 def test_deep_buffer_overflow_same_numbers():
     """More deep queries than the buffer holds: the chunked exact branch gives the same numbers
     as the buffered branch (each query deep, evaluated a few at a time)."""
-    s = eh.surface("iev5")
+    s = corpus.surface("iev5")
     n = 512
     assert n > E.deep_buffer(n)  # more than one chunk: the all-chunks compaction
     rng = np.random.default_rng(3)
@@ -104,13 +104,13 @@ def test_deep_buffer_overflow_same_numbers():
                                                     v[i:i + 32], order=2)[0])
                           for i in range(0, n, 32)])
     ref, _ = jax.jit(evaluate_kernel, static_argnames="order")(
-        s._data, X, jnp.asarray(f, jnp.int32), jnp.asarray(u), jnp.asarray(v), order=2)
+        s.eigen_layout, X, jnp.asarray(f, jnp.int32), jnp.asarray(u), jnp.asarray(v), order=2)
     assert np.array_equal(np.asarray(many), few) or np.all(_rel(many, few) < 1e-15)
     assert np.all(_rel(many, ref)[:3] < 1e-13)
 
 
 def test_two_surfaces_of_one_topology_share_one_executable():
-    c = eh.to_cage(eh.case("iev5"))
+    c = corpus.to_cage(corpus.case("iev5"))
     s1 = ccjax.Surface(c)
     s2 = ccjax.Surface(c.with_vertices(np.asarray(c.vertices) * 2.0 + 1.0))
     traces = []
@@ -127,7 +127,7 @@ def test_two_surfaces_of_one_topology_share_one_executable():
     # the second surface's vertices (a pytree leaf), not the first's
     np.testing.assert_allclose(np.asarray(p2), 2.0 * np.asarray(p1) + 1.0, rtol=1e-14, atol=1e-14)
     assert s1._static == s2._static and hash(s1._static) == hash(s2._static)
-    other = ccjax.Surface(eh.to_cage(eh.case("iev6")))
+    other = ccjax.Surface(corpus.to_cage(corpus.case("iev6")))
     assert other._static != s1._static
 
 
@@ -137,7 +137,7 @@ def _loss(X, surf, f, u, v):
 
 
 def test_gradients_finite_and_match_finite_differences():
-    s = eh.surface("bfan5")
+    s = corpus.surface("bfan5")
     f, u, v = _queries(s, seed=4)
     X = jnp.asarray(s.cage.vertices)
     g = jax.jit(jax.grad(_loss))(X, s, f, u, v)
@@ -155,7 +155,7 @@ def test_gradients_finite_and_match_finite_differences():
 
 
 def test_grad_wrt_uv_is_next_derivative_order():
-    s = eh.surface("iev5")
+    s = corpus.surface("iev5")
     rng = np.random.default_rng(6)
     f = rng.integers(0, s.num_ptex, 64)
     u, v = rng.random(64), rng.random(64)
@@ -173,7 +173,7 @@ def test_grad_wrt_uv_is_next_derivative_order():
 
 
 def test_vmap_over_control_points():
-    s = eh.surface("bfan2")
+    s = corpus.surface("bfan2")
     f, u, v = _queries(s, seed=7)
     X = jnp.asarray(s.cage.vertices)
     Xs = jnp.stack([X, 2.0 * X, X + 1.0])
@@ -186,7 +186,7 @@ def test_vmap_over_control_points():
 def test_high_valence_tables_are_not_padded():
     """A cage with one interior vertex of valence 60 (beyond the shipped tables, generated
     on the fly) next to valence-3 and -5 ones: each configuration keeps its own K."""
-    c = eh.to_cage(eh.case("iev5"))
+    c = corpus.to_cage(corpus.case("iev5"))
     s = ccjax.Surface(ccjax.Cage(*_fan_cage(60)))
     Ks = sorted({g.K for g in s._engine.groups})
     assert Ks[-1] == 2 * 60 + 8 and all(g.idx.shape[1] == g.K for g in s._engine.groups)
@@ -197,16 +197,16 @@ def test_high_valence_tables_are_not_padded():
     X = jnp.asarray(s.cage.vertices)
     a, _ = E.evaluate_jit(s._engine, X, f, u, v, order=1)
     b, _ = jax.jit(evaluate_kernel, static_argnames="order")(
-        s._data, X, jnp.asarray(f, jnp.int32), jnp.asarray(u), jnp.asarray(v), order=1)
+        s.eigen_layout, X, jnp.asarray(f, jnp.int32), jnp.asarray(u), jnp.asarray(v), order=1)
     assert np.all(_rel(a, b) < 1e-13)
     del c
 
 
 def _fan_cage(N):
     """An interior vertex of valence N: a disc of N quads around it and one more ring."""
-    import cages
+    import corpus
 
-    case = cages.interior_ev(N)
+    case = corpus.interior_ev(N)
     return np.asarray(case.vertices, np.float64), case.faces
 
 

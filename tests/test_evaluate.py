@@ -14,17 +14,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import cages
+import corpus
 import evalhelp as eh
 import oracle
 
 ccjax = pytest.importorskip("ccjax")
 
-CASES = eh.case_params(eh.ALL_CASES)
+CASES = corpus.case_params(corpus.ALL_CASES)
 
 
 def _case_or_skip(name):
-    c = eh.case(name)
+    c = corpus.case(name)
     if c is None:
         pytest.skip(f"{name}: shared data folder missing")
     return c
@@ -51,7 +51,7 @@ def test_against_refinement_oracle(name):
     eh.compare(got, ref, eh.bbox_diag(c.vertices))
 
 
-@pytest.mark.parametrize("name", eh.case_params([n for n in eh.ALL_CASES if n not in eh.REGULAR_ONLY]))
+@pytest.mark.parametrize("name", corpus.case_params([n for n in corpus.ALL_CASES if n not in corpus.REGULAR_ONLY]))
 def test_deep_near_extraordinary_vertices(name):
     """Regular faces 2-3 rings from every EV and n-gon centre after k = 4, 6, 9 refinements (the
     mesh cropped around them): (u, v) within a few 2^-k of the EV corner of the ptex face."""
@@ -93,7 +93,7 @@ def test_limit_points(name):
 
 def test_limit_points_cover_every_vertex_and_centre():
     """Sanity of the query construction on a cage with triangles, a pentagon and every EV kind."""
-    c = eh.case("planar_irregular")
+    c = corpus.case("planar_irregular")
     P, U, V, E, who = limit_point_queries("planar_irregular")
     assert set(who[who >= 0]) == set(range(len(c.vertices)))
     assert set(-1 - who[who < 0]) == {fi for fi, f in enumerate(c.faces) if len(f) != 4}
@@ -146,16 +146,16 @@ def test_local_regular_grid_matches_whole_mesh():
 
 
 def test_interior_valence2_refused():
-    c = cages.interior_valence2()
+    c = corpus.interior_valence2()
     with pytest.raises(ccjax.CageError, match=r"(?i)valence[ -]?2|valence 2") as info:
-        eh.surface_class()(eh.to_cage(c))
+        corpus.surface_class()(corpus.to_cage(c))
     assert "8" in str(info.value)          # names the vertex
 
 
 def test_orders_agree():
     """order 0 and 1 give the same fields as order 2 (one mixed cage)."""
     name = "planar_irregular"
-    s = eh.surface(name)
+    s = corpus.surface(name)
     glob = eh.global_reference(name)
     f, u, v = glob.ptex[:256], glob.u[:256], glob.v[:256]
     o2 = eh.evaluate_np(s, f, u, v, order=2)

@@ -12,24 +12,25 @@ import functools
 import numpy as np
 import pytest
 
+import corpus
 import evalhelp as eh
 
 ccjax = pytest.importorskip("ccjax")
 jax = pytest.importorskip("jax")
 import jax.numpy as jnp  # noqa: E402
 
-CASES = eh.case_params(eh.ALL_CASES)
-OPEN_CASES = eh.case_params([n for n in eh.ALL_CASES if n != "spot" and not eh.case(n).closed])
+CASES = corpus.case_params(corpus.ALL_CASES)
+OPEN_CASES = corpus.case_params([n for n in corpus.ALL_CASES if n != "spot" and not corpus.case(n).closed])
 
 
 def _case_or_skip(name):
-    c = eh.case(name)
+    c = corpus.case(name)
     if c is None:
         pytest.skip(f"{name}: shared data folder missing")
     return c
 
 
-topology = eh.topology
+topology = corpus.topology
 edge_queries = eh.edge_queries
 
 
@@ -40,7 +41,7 @@ def edge_evaluation(name):
 
 def random_queries(name, Q=200, seed=1):
     """Random (ptex, u, v) plus exact corners, edges, EV corners and n-gon centres."""
-    s = eh.surface(name)
+    s = corpus.surface(name)
     rng = np.random.default_rng(seed)
     P = s.num_ptex
     f = rng.integers(0, P, Q)
@@ -119,7 +120,7 @@ def test_boundary_is_cubic_bspline(name):
 def test_affine_invariance(name):
     """evaluate(X A^T + t) == evaluate(X) A^T + t (derivatives: A^T only; normals: cofactor)."""
     c = _case_or_skip(name)
-    s = eh.surface(name)
+    s = corpus.surface(name)
     f, u, v = random_queries(name)
     X = np.asarray(c.vertices, dtype=np.float64)
     rng = np.random.default_rng(5)
@@ -147,7 +148,7 @@ def test_limit_stencils(name):
     """Position rows sum to 1, derivative rows to 0 (1e-12 of the row's absolute sum), and
     stencil @ X equals evaluate."""
     c = _case_or_skip(name)
-    s = eh.surface(name)
+    s = corpus.surface(name)
     f, u, v = random_queries(name, Q=256, seed=2)
     st = s.limit_stencils(f, u, v, order=2)
     X = np.asarray(c.vertices, dtype=np.float64)
@@ -170,8 +171,8 @@ def test_limit_stencils(name):
 def test_planar_cage_gives_planar_surface(name):
     """A cage in the z = 0 plane: z == 0 for positions and every derivative, normal +z."""
     _case_or_skip(name)
-    s = eh.surface(name)
-    X = eh.planar_version(name)
+    s = corpus.surface(name)
+    X = corpus.planar_version(name)
     f, u, v = random_queries(name, seed=3)
     got = eh.evaluate_np(s, f, u, v, order=2, control_points=X)
     diag = eh.bbox_diag(X)
@@ -185,7 +186,7 @@ def test_planar_cage_gives_planar_surface(name):
 def test_float32(name):
     """float32 control points give float32 results that agree with float64 to ~1e-5."""
     c = _case_or_skip(name)
-    s = eh.surface(name)
+    s = corpus.surface(name)
     f, u, v = random_queries(name, seed=4)
     X = np.asarray(c.vertices, dtype=np.float64)
     out32 = s.evaluate(f, u, v, order=2, control_points=X.astype(np.float32))
@@ -216,8 +217,8 @@ def ad_queries(name=AD_CASE):
     """(face, u, v, inside): queries at and next to EVs and n-gon centres -- exactly at the EV
     corner, at 1e-300 from it, on the edges u = 0 / v = 0 next to it -- plus a few near and away
     from them; ``inside`` marks those at least 1e-3 inside the domain (finite differences)."""
-    c = eh.case(name)
-    s = eh.surface(name)
+    c = corpus.case(name)
+    s = corpus.surface(name)
     vp, vu, vv, _, who = eh.vertex_corner_queries(name)
     evs = set(eh.ev_targets(c))
     f, u, v, inside = [], [], [], []
@@ -256,8 +257,8 @@ FIELD_COLS = {k: slice(3 * i, 3 * i + 3) for i, k in enumerate(eh.FIELDS + ("nor
 def ad_jacobians(name=AD_CASE):
     """Values (Q, 21) of every field at ad_queries, and their Jacobians w.r.t. (X, u, v) by
     jacfwd and by jacrev (one compilation each, shared by the autodiff tests)."""
-    s = eh.surface(name)
-    X = jnp.asarray(np.asarray(eh.case(name).vertices, dtype=np.float64))
+    s = corpus.surface(name)
+    X = jnp.asarray(np.asarray(corpus.case(name).vertices, dtype=np.float64))
     f, u, v, _ = ad_queries(name)
 
     def fn(Xc, uu, vv):
@@ -274,8 +275,8 @@ def test_autodiff_control_points():
     """jacfwd, jacrev and central finite differences agree w.r.t. the control points (positions,
     derivatives and normals), all finite, EV corners included; the position Jacobian is the limit
     stencil."""
-    s = eh.surface(AD_CASE)
-    X = np.asarray(eh.case(AD_CASE).vertices, dtype=np.float64)
+    s = corpus.surface(AD_CASE)
+    X = np.asarray(corpus.case(AD_CASE).vertices, dtype=np.float64)
     f, u, v, _ = ad_queries()
     _, (Jf, _, _), (Jr, _, _), fn = ad_jacobians()
     assert np.all(np.isfinite(Jf)), "jacfwd w.r.t. X not finite"
@@ -304,7 +305,7 @@ def test_autodiff_uv():
     derivatives (d pos/du == du, d du/du == duu, d du/dv == d dv/du == duv, d dv/dv == dvv) at
     every query, EV corners included (where du, dv are returned as 0 and the position's
     derivative is 0 too); central finite differences agree inside the domain."""
-    s = eh.surface(AD_CASE)
+    s = corpus.surface(AD_CASE)
     f, u, v, inside = ad_queries()
     Q = len(f)
     val, (_, Jfu, Jfv), (_, Jru, Jrv), _ = ad_jacobians()
@@ -363,7 +364,7 @@ JIT_CASE = "planar_irregular"
 
 def _padded_random(name, seed):
     """Random queries padded to a size this cage's kernel was compiled for already."""
-    s = eh.surface(name)
+    s = corpus.surface(name)
     f, u, v = random_queries(name, Q=64, seed=seed)
     seen = sorted(eh._SIZES_SEEN[(id(s), 2)])
     return eh.pad_queries(f, u, v, buckets=tuple(seen[:1]) or eh.BUCKETS)[:3]
@@ -371,8 +372,8 @@ def _padded_random(name, seed):
 
 def test_jit_and_vmap_match_eager():
     name = JIT_CASE
-    s = eh.surface(name)
-    X = np.asarray(eh.case(name).vertices, dtype=np.float64)
+    s = corpus.surface(name)
+    X = np.asarray(corpus.case(name).vertices, dtype=np.float64)
     eh.case_evaluation(name)
     f, u, v = _padded_random(name, 9)
     eager = eh.evaluate_np(s, f, u, v, order=2, control_points=X)
@@ -390,7 +391,7 @@ def test_jit_and_vmap_match_eager():
 
 def test_traced_face_ids_do_not_retrace():
     name = JIT_CASE
-    s = eh.surface(name)
+    s = corpus.surface(name)
     eh.case_evaluation(name)
     traces = 0
 
@@ -428,7 +429,7 @@ BAD = [
 
 @pytest.mark.parametrize("kind,make,index,value", BAD, ids=[b[0] for b in BAD])
 def test_bad_queries_eager(kind, make, index, value):
-    s = eh.surface("torus")
+    s = corpus.surface("torus")
     P = s.num_ptex
     f, u, v = make(P)
     for call in (lambda: s.evaluate(np.array(f), np.array(u), np.array(v), order=1),
@@ -440,8 +441,8 @@ def test_bad_queries_eager(kind, make, index, value):
 
 
 def test_bad_control_points_and_order():
-    s = eh.surface("torus")
-    X = np.asarray(eh.case("torus").vertices)
+    s = corpus.surface("torus")
+    X = np.asarray(corpus.case("torus").vertices)
     f, u, v = np.array([0, 1]), np.array([0.2, 0.3]), np.array([0.4, 0.5])
     for bad in (X[:-1], X[:, :2], X[None]):
         with pytest.raises(ValueError, match=r"shape") as info:
@@ -457,7 +458,7 @@ def test_bad_control_points_and_order():
 def test_bad_queries_under_jit():
     """Under jax.jit the checks go through equinox.error_if: the call fails at run time with the
     hint in the message; good queries still pass through the same compiled function."""
-    s = eh.surface("torus")
+    s = corpus.surface("torus")
     P = s.num_ptex
     j = jax.jit(lambda ff, uu, vv: s.evaluate(ff, uu, vv, order=0).position)
     good = j(np.array([0, 1, 2]), np.array([0.1, 0.2, 0.3]), np.array([0.4, 0.5, 0.6]))

@@ -20,7 +20,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import cages
+import corpus
 import ccjax
 from ccjax._mesh.points import read_points
 
@@ -49,11 +49,11 @@ def _case(c):
 
 
 BUILDERS = {
-    "iev": lambda n: _case(cages.interior_ev(n, m=1)),
-    "bfan": lambda n: _case(cages.boundary_fan(n, m=1)),
+    "iev": lambda n: _case(corpus.interior_ev(n, m=1)),
+    "bfan": lambda n: _case(corpus.boundary_fan(n, m=1)),
     "ngon": _ngon,
-    "closed": lambda n: _case([cages.cube(), cages.tri_pent_mix(), cages.capped_prism()][n % 3]),
-    "two": lambda n: _combine(_case(cages.interior_ev(n, m=1)), _ngon(n)),
+    "closed": lambda n: _case([corpus.cube(), corpus.tri_pent_mix(), corpus.capped_prism()][n % 3]),
+    "two": lambda n: _combine(_case(corpus.interior_ev(n, m=1)), _ngon(n)),
 }
 SIZES = {"iev": (3, 7), "bfan": (2, 6), "ngon": (3, 7), "closed": (0, 2), "two": (3, 5)}
 

@@ -8,12 +8,11 @@ surface object, same static settings), so the file stays well under a minute.
 from __future__ import annotations
 
 import functools
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-import cages
+import corpus
 
 ccjax = pytest.importorskip("ccjax")
 jax = pytest.importorskip("jax")
@@ -22,7 +21,6 @@ import jax.numpy as jnp  # noqa: E402
 from ccjax._integrals import api as I  # noqa: E402
 from ccjax._integrals import quadrature  # noqa: E402
 
-SPOT = Path(ccjax.__file__).resolve().parent / "_data" / "cages" / "spot.obj"
 
 
 # --------------------------------------------------------------------------- fixtures
@@ -30,22 +28,22 @@ SPOT = Path(ccjax.__file__).resolve().parent / "_data" / "cages" / "spot.obj"
 @functools.lru_cache(maxsize=None)
 def surface(name):
     if name == "spot":
-        return ccjax.Surface(ccjax.read_obj(SPOT))
+        return corpus.spot_surface()
     if name == "cube":
-        c = cages.jittered(cages.cube(), scale=0.05, seed=1)
+        c = corpus.jittered(corpus.cube(), scale=0.05, seed=1)
     elif name == "prism":
-        c = cages.jittered(cages.capped_prism(), scale=0.05, seed=2)
+        c = corpus.jittered(corpus.capped_prism(), scale=0.05, seed=2)
     elif name == "planar":  # planar, EVs: interior 5 and 3, boundary 4, corners 2
-        c = cages.planar_irregular()
+        c = corpus.planar_irregular()
         rng = np.random.default_rng(3)
         v = c.vertices.copy()
         v[:, :2] += rng.uniform(-0.08, 0.08, (len(v), 2))
-        c = cages.CageCase(c.name, v, c.faces)
+        c = corpus.CageCase(c.name, v, c.faces)
     elif name == "grid":
-        c = cages.grid(4, 3)
+        c = corpus.grid(4, 3)
     elif name == "box":  # the cube without its top: open, boundary valence 3, interior EVs 3
-        c = cages.jittered(cages.cube(), scale=0.05, seed=4)
-        c = cages.CageCase("box", c.vertices, [f for f in c.faces if f != [4, 5, 6, 7]])
+        c = corpus.jittered(corpus.cube(), scale=0.05, seed=4)
+        c = corpus.CageCase("box", c.vertices, [f for f in c.faces if f != [4, 5, 6, 7]])
     else:
         raise KeyError(name)
     return ccjax.Surface(ccjax.Cage(c.vertices, c.faces))
@@ -190,7 +188,7 @@ def test_rigid_motion_and_scaling():
 
 
 def test_moments_of_a_symmetric_cage():
-    c = cages.cube()
+    c = corpus.cube()
     s = ccjax.Surface(ccjax.Cage(c.vertices, c.faces))
     r = I.integrals(s, quantities=("volume", "volume_moment", "volume_second_moment",
                                    "area", "area_moment", "area_second_moment"), order=8)
@@ -373,7 +371,7 @@ def test_divergence_criteria():
 
 def test_inside_jit_on_a_fresh_surface():
     # the ring integrator's layout is built on first use: that use may be inside a user's jit
-    c = cages.jittered(cages.cube(), scale=0.05, seed=1)
+    c = corpus.jittered(corpus.cube(), scale=0.05, seed=1)
     fresh = ccjax.Surface(ccjax.Cage(c.vertices, c.faces))
     X = jnp.asarray(fresh.cage.vertices, jnp.float64)
     a = jax.jit(lambda X: I.integrals(fresh, X, ("area",), order=4)["area"])(X)

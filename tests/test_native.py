@@ -15,6 +15,7 @@ import functools
 import numpy as np
 import pytest
 
+import corpus
 import evalhelp as eh
 
 ccjax = pytest.importorskip("ccjax")
@@ -43,7 +44,7 @@ ROW_ORDER = (0, 1, 1, 2, 2, 2)
 @functools.lru_cache(maxsize=None)
 def surfaces(name):
     """(xla Surface, native Surface, X (V, 3) float64) of a corpus cage."""
-    cage = eh.to_cage(eh.case(name))
+    cage = corpus.to_cage(corpus.case(name))
     return (ccjax.Surface(cage, backend="xla"), ccjax.Surface(cage, backend="native"),
             np.asarray(cage.vertices, np.float64))
 
@@ -388,7 +389,7 @@ def test_one_thread_same_numbers(monkeypatch):
 
 
 def test_backend_selection(monkeypatch):
-    cage = eh.to_cage(eh.case("iev5"))
+    cage = corpus.to_cage(corpus.case("iev5"))
     monkeypatch.delenv("CCJAX_BACKEND", raising=False)
     default = "native" if jax.default_backend() == "cpu" else "xla"
     assert native.resolve_backend(None) == default

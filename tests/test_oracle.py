@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-import cages
+import corpus
 import oracle as o
 
-VALID = cages.valid_cases()
+VALID = corpus.valid_cases()
 IDS = [c.name for c in VALID]
 
 
@@ -57,8 +57,7 @@ def test_corpus_is_valid(case):
 
 
 def test_closed_cages_outward():
-    spot = cages.spot()
-    for case in VALID + ([spot] if spot is not None else []):
+    for case in VALID + [corpus.spot()]:
         if not case.closed:
             continue
         # signed volume (divergence theorem over fan triangles) is positive for outward faces
@@ -80,7 +79,7 @@ def test_step_structure(case):
     assert len(F) == sum(len(f) for f in case.faces)
     assert all(len(f) == 4 for f in F)
     _check_manifold_oriented(F)
-    fine = cages.CageCase("fine", X, F)
+    fine = corpus.CageCase("fine", X, F)
     assert _euler(fine) == _euler(case)
     # child j of face f starts at the vertex point of corner j and has the face point third
     k = 0
@@ -91,7 +90,7 @@ def test_step_structure(case):
 
 
 def test_grid_refines_to_grid():
-    g = cages.grid(4, 3)
+    g = corpus.grid(4, 3)
     X, F = o.catmull_clark(g.vertices, g.faces)
     assert np.all(X[:, 2] == 0)
     nf, ne = len(g.faces), len(o.edge_list(g.faces)[0])
@@ -117,7 +116,7 @@ def test_planar_stays_planar(case):
 
 @pytest.mark.parametrize("case", VALID[:8], ids=IDS[:8])
 def test_matrix_rows_and_application(case):
-    c = cages.jittered(case, 0.1, seed=3)
+    c = corpus.jittered(case, 0.1, seed=3)
     M = o.subdivision_matrix(c.num_vertices, c.faces)
     X, _ = o.catmull_clark(c.vertices, c.faces)
     np.testing.assert_allclose(M.sum(axis=1), 1.0, atol=1e-15)
@@ -125,7 +124,7 @@ def test_matrix_rows_and_application(case):
 
 
 def test_affine_invariance():
-    c = cages.jittered(cages.capped_prism(), 0.1, seed=1)
+    c = corpus.jittered(corpus.capped_prism(), 0.1, seed=1)
     A = np.array([[1.0, 0.3, -0.2], [0.1, 0.9, 0.4], [-0.5, 0.2, 1.3]])
     t = np.array([0.3, -2.0, 5.0])
     X1, _ = o.catmull_clark(c.vertices @ A.T + t, c.faces)
@@ -138,7 +137,7 @@ def test_affine_invariance():
 @pytest.mark.parametrize("case", VALID, ids=IDS)
 def test_limit_points_invariant_under_refinement(case):
     """The limit mask is the dominant left eigenvector: a vertex point has the same limit point."""
-    c = cages.jittered(case, 0.1, seed=2)
+    c = corpus.jittered(case, 0.1, seed=2)
     L0 = o.limit_points(c.vertices, c.faces)
     X, F = o.catmull_clark(c.vertices, c.faces)
     base = len(c.faces) + len(o.edge_list(c.faces)[0])
@@ -160,11 +159,11 @@ def _freq0_rate(N):
 
 
 @pytest.mark.parametrize("case,vid,levels,rate", [
-    (cages.cube(), 0, 6, _freq0_rate(3)),
-    (cages.jittered(cages.cube(), 0.1), 5, 6, _freq0_rate(3)),
-    (cages.jittered(cages.interior_ev(5), 0.1), 0, 5, _freq0_rate(5)),
-    (cages.jittered(cages.interior_ev(5), 0.1), 10, 5, 0.25),        # a regular interior vertex
-    (cages.jittered(cages.boundary_fan(5), 0.1), 0, 5, 0.25),        # boundary: cubic B-spline
+    (corpus.cube(), 0, 6, _freq0_rate(3)),
+    (corpus.jittered(corpus.cube(), 0.1), 5, 6, _freq0_rate(3)),
+    (corpus.jittered(corpus.interior_ev(5), 0.1), 0, 5, _freq0_rate(5)),
+    (corpus.jittered(corpus.interior_ev(5), 0.1), 10, 5, 0.25),        # a regular interior vertex
+    (corpus.jittered(corpus.boundary_fan(5), 0.1), 0, 5, 0.25),        # boundary: cubic B-spline
 ], ids=["cube", "cube_jit", "iev5_centre", "iev5_regular", "bfan5_centre"])
 def test_vertex_points_converge_to_limit(case, vid, levels, rate):
     L = o.limit_points(case.vertices, case.faces)[vid]
@@ -230,11 +229,11 @@ CORNERS = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
 
 
 @pytest.mark.parametrize("name,case,levels", [
-    ("grid", cages.jittered(cages.grid(5, 4), 0.15, seed=4), 0),
-    ("strip", cages.jittered(cages.grid(5, 1), 0.15, seed=5), 0),
-    ("iev5", cages.jittered(cages.interior_ev(5), 0.1, seed=6), 1),
-    ("bfan4", cages.jittered(cages.boundary_fan(4), 0.1, seed=7), 1),
-    ("prism", cages.jittered(cages.capped_prism(), 0.1, seed=8), 2),
+    ("grid", corpus.jittered(corpus.grid(5, 4), 0.15, seed=4), 0),
+    ("strip", corpus.jittered(corpus.grid(5, 1), 0.15, seed=5), 0),
+    ("iev5", corpus.jittered(corpus.interior_ev(5), 0.1, seed=6), 1),
+    ("bfan4", corpus.jittered(corpus.boundary_fan(4), 0.1, seed=7), 1),
+    ("prism", corpus.jittered(corpus.capped_prism(), 0.1, seed=8), 2),
 ])
 def test_patch_corners_are_limit_points(name, case, levels):
     X, F = o.catmull_clark_levels(case.vertices, case.faces, levels)
@@ -250,11 +249,11 @@ def test_patch_corners_are_limit_points(name, case, levels):
 
 
 @pytest.mark.parametrize("name,case", [
-    ("grid", cages.jittered(cages.grid(5, 4), 0.15, seed=9)),
-    ("strip", cages.jittered(cages.grid(6, 1), 0.15, seed=10)),
-    ("iev6", cages.jittered(cages.interior_ev(6, m=3), 0.1, seed=11)),
-    ("bfan5", cages.jittered(cages.boundary_fan(5, m=3), 0.1, seed=12)),
-    ("annulus", cages.jittered(cages.two_boundary_loops(), 0.1, seed=13)),
+    ("grid", corpus.jittered(corpus.grid(5, 4), 0.15, seed=9)),
+    ("strip", corpus.jittered(corpus.grid(6, 1), 0.15, seed=10)),
+    ("iev6", corpus.jittered(corpus.interior_ev(6, m=3), 0.1, seed=11)),
+    ("bfan5", corpus.jittered(corpus.boundary_fan(5, m=3), 0.1, seed=12)),
+    ("annulus", corpus.jittered(corpus.two_boundary_loops(), 0.1, seed=13)),
 ])
 def test_patch_of_child_is_part_of_parent_patch(name, case):
     """One Catmull-Clark step of a regular patch (phantom boundary rows included) is B-spline
@@ -278,20 +277,20 @@ def test_patch_of_child_is_part_of_parent_patch(name, case):
 
 
 def test_regular_patch_refuses_irregular():
-    g = cages.grid(3, 3)
+    g = corpus.grid(3, 3)
     with pytest.raises(o.OracleError):
         o.regular_patch_points(g.vertices, g.faces, 0)      # valence-2 corner
     o.regular_patch_points(g.vertices, g.faces, 1)          # one boundary edge: fine
     o.regular_patch_points(g.vertices, g.faces, 4)          # interior: fine
-    e = cages.interior_ev(5, m=3)
+    e = corpus.interior_ev(5, m=3)
     with pytest.raises(o.OracleError):
         o.regular_patch_points(e.vertices, e.faces, e.meta["centre_faces"][0])
     with pytest.raises(o.OracleError):
-        o.regular_patch_points(*[cages.capped_prism().vertices, cages.capped_prism().faces], 1)
+        o.regular_patch_points(*[corpus.capped_prism().vertices, corpus.capped_prism().faces], 1)
 
 
 def test_regular_patch_grid_orientation():
-    g = cages.grid(5, 5)
+    g = corpus.grid(5, 5)
     for fi in (7, 12, 13):                                   # interior faces
         P = o.regular_patch_points(g.vertices, g.faces, fi)
         x0, y0 = g.vertices[g.faces[fi][0], :2]
@@ -304,7 +303,7 @@ def test_regular_patch_grid_orientation():
 
 # ------------------------------------------------------------------ domain bookkeeping
 
-@pytest.mark.parametrize("case", [cages.capped_prism(), cages.planar_irregular(), cages.grid(2, 2)],
+@pytest.mark.parametrize("case", [corpus.capped_prism(), corpus.planar_irregular(), corpus.grid(2, 2)],
                          ids=lambda c: c.name)
 @pytest.mark.parametrize("levels", [1, 2])
 def test_face_domain_corners_tile(case, levels):
@@ -323,7 +322,7 @@ def test_face_domain_corners_tile(case, levels):
 def test_face_domain_corners_match_geometry_on_planar_grid(levels):
     """On an affine (grid) cage subdivision of interior faces is bilinear in the domain: the
     fine vertex positions equal the coarse bilinear map of their domain corners."""
-    g = cages.grid(4, 4)
+    g = corpus.grid(4, 4)
     X, F = o.catmull_clark_levels(g.vertices, g.faces, levels)
     ptex, dom = o.face_domain_corners(g.faces, levels)
     for k, (p, D) in enumerate(zip(ptex, dom)):
@@ -335,14 +334,14 @@ def test_face_domain_corners_match_geometry_on_planar_grid(levels):
 
 # ------------------------------------------------------------------ Spot
 
-SPOT = cages.spot()
+SPOT = corpus.spot()
 
 
-@pytest.mark.skipif(SPOT is None, reason="shared data folder missing")
+@pytest.mark.skipif(not corpus.SPOT_QUADS.exists(), reason="shared data folder missing")
 def test_oracle_reproduces_spot_quadrangulated():
     from scipy.spatial import cKDTree
     X, F = o.catmull_clark_levels(SPOT.vertices, SPOT.faces, 2)
-    Q, QF = cages.read_obj(cages.SPOT_DIR / "spot_quadrangulated.obj")
+    Q, QF = corpus.read_obj(corpus.SPOT_QUADS)
     assert X.shape == Q.shape and len(F) == len(QF) == 4 * 732
     size = np.linalg.norm(X.max(0) - X.min(0))
     dist, match = cKDTree(X).query(Q)

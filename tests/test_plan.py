@@ -5,18 +5,15 @@ same leaves in the same order, the same rows of M (same order, same values, to t
 same lookup grid.
 """
 
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-import cages
-import evalhelp as eh
+import corpus
 import plan_reference
 from ccjax import Cage, CageError, analyse, refine
 from ccjax._eval.plan import PatchPlan
 
-SPOT = Path(__file__).resolve().parents[1] / "ccjax" / "_data" / "cages" / "spot.obj"
 
 
 def grid_with_evs(n=40, m=None):
@@ -41,13 +38,13 @@ def grid_with_evs(n=40, m=None):
 
 
 def _corpus():
-    out = [(c.name, Cage(c.vertices, c.faces)) for c in cages.valid_cases() if c.name != "interior_valence2"]
+    out = [(c.name, Cage(c.vertices, c.faces)) for c in corpus.valid_cases() if c.name != "interior_valence2"]
     for name in ("torus", "tube", "spot"):
-        c = eh.case(name)
+        c = corpus.case(name)
         if c is not None:
             out.append((name, Cage(c.vertices, c.faces)))
-    out.append(("spot_data", Cage(*cages.read_obj(SPOT))))
-    out.append(("spot_data_refined", refine(Cage(*cages.read_obj(SPOT)), 1).cage))
+    out.append(("spot_data", Cage(*corpus.read_obj(corpus.SPOT_PATH))))
+    out.append(("spot_data_refined", refine(Cage(*corpus.read_obj(corpus.SPOT_PATH)), 1).cage))
     out.append(("grid_evs", grid_with_evs(40)))
     out.append(("grid_evs_refined", refine(grid_with_evs(12, 9), 1).cage))
     return out
@@ -88,7 +85,7 @@ def test_only_the_faces_around_the_irregular_ones_are_refined():
 
 
 def test_interior_valence2_is_refused_as_before():
-    c = cages.interior_valence2()
+    c = corpus.interior_valence2()
     cage = Cage(c.vertices, c.faces)
     with pytest.raises(CageError) as new:
         PatchPlan(cage)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import scipy.sparse
 
-import cages
+import corpus
 import oracle as o
 from ccjax import Cage, refine
 
@@ -13,8 +13,8 @@ try:
 except ImportError:  # pragma: no cover
     rotation_matrix = None
 
-SPOT = cages.spot()
-VALID = cages.valid_cases() + ([SPOT] if SPOT is not None else [])
+SPOT = corpus.spot()
+VALID = corpus.valid_cases() + [SPOT]
 IDS = [c.name for c in VALID]
 
 
@@ -31,7 +31,7 @@ def _faces_of(cage):
 
 @pytest.mark.parametrize("case", VALID, ids=IDS)
 def test_refine_equals_oracle(case):
-    c = cages.jittered(case, 0.05, seed=21) if case.name != "spot" else case
+    c = corpus.jittered(case, 0.05, seed=21) if case.name != "spot" else case
     r = refine(Cage(c.vertices, c.faces))
     X, F = o.catmull_clark(c.vertices, c.faces)
     assert r.levels == 1
@@ -70,7 +70,7 @@ def test_matrix(case):
 
 
 def test_unused_vertex_keeps_position():
-    case = cages.cube_with_unused()
+    case = corpus.cube_with_unused()
     r = refine(Cage(case.vertices, case.faces))
     base = 6 + 12
     np.testing.assert_array_equal(r.cage.vertices[base + 8], case.vertices[8])
@@ -78,7 +78,7 @@ def test_unused_vertex_keeps_position():
 
 
 def test_levels_zero_is_identity():
-    case = cages.capped_prism()
+    case = corpus.capped_prism()
     cage = Cage(case.vertices, case.faces)
     r = refine(cage, levels=0)
     np.testing.assert_array_equal(r.cage.vertices, cage.vertices)
@@ -93,18 +93,18 @@ def test_planar_stays_planar(case):
 
 
 def test_planar_at_height_stays_at_height():
-    g = cages.grid(3, 3, z=0.7)
+    g = corpus.grid(3, 3, z=0.7)
     r = refine(Cage(g.vertices, g.faces), levels=2)
     np.testing.assert_allclose(r.cage.vertices[:, 2], 0.7, rtol=0, atol=1e-15)
 
 
 # ------------------------------------------------------------------ Spot
 
-@pytest.mark.skipif(SPOT is None, reason="shared data folder missing")
+@pytest.mark.skipif(not corpus.SPOT_QUADS.exists(), reason="shared data folder missing")
 def test_spot_twice_matches_quadrangulated():
     from scipy.spatial import cKDTree
     r = refine(Cage(SPOT.vertices, SPOT.faces), levels=2)
-    Q, QF = cages.read_obj(cages.SPOT_DIR / "spot_quadrangulated.obj")
+    Q, QF = corpus.read_obj(corpus.SPOT_QUADS)
     X = r.cage.vertices
     assert X.shape == Q.shape
     n1 = 160 * 4 + 4 * 3 + 16 * 5
@@ -133,8 +133,8 @@ def _points(num_ptex, rng, k=6):
     return p, uv[:, 0], uv[:, 1]
 
 
-MAP_CASES = [cages.grid(3, 2), cages.capped_prism(), cages.planar_irregular(), cages.tri_pent_mix(),
-             cages.boundary_fan(4)] + ([SPOT] if SPOT is not None else [])
+MAP_CASES = [corpus.grid(3, 2), corpus.capped_prism(), corpus.planar_irregular(), corpus.tri_pent_mix(),
+             corpus.boundary_fan(4)] + ([SPOT] if SPOT is not None else [])
 
 
 @pytest.mark.parametrize("levels", [1, 2, 3])
@@ -222,7 +222,7 @@ def test_map_ptex_two_levels_equals_mapping_twice(case):
 def test_map_ptex_regular_patch_positions_agree():
     """On a regular region the limit surface is a B-spline patch at both levels: the coarse
     patch at (u, v) equals the fine patch at map_ptex(u, v)."""
-    case = cages.jittered(cages.grid(6, 5), 0.15, seed=33)
+    case = corpus.jittered(corpus.grid(6, 5), 0.15, seed=33)
     cage = Cage(case.vertices, case.faces)
     rng = np.random.default_rng(1)
     for levels in (1, 2):

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import ccjax
-import evalhelp as eh
+import corpus
 
 SHAPES = Path(__file__).resolve().parents[2] / "shared" / "reference" / "opensubdiv_shapes"
 
@@ -96,7 +96,7 @@ SCALES64 = [1e-150, 1e-80, 1e80, 1e150]
 
 @pytest.fixture(scope="module")
 def spot_queries():
-    s = eh.surface("capped_prism")
+    s = corpus.surface("capped_prism")
     rng = np.random.default_rng(4)
     f = rng.integers(0, s.num_ptex, 12)
     u, v = rng.random(12), rng.random(12)
@@ -109,8 +109,8 @@ def spot_queries():
 def test_normals_and_curvature_do_not_depend_on_scale(spot_queries, scale):
     """A cage scaled by 1e-150 .. 1e150 (float64) gives the same normals, principal directions
     and scaled curvatures (today's zero / NaN normals at 1e80, 1e200 were the reproducer)."""
-    s = eh.surface("capped_prism")
-    X = np.asarray(eh.case("capped_prism").vertices, np.float64)
+    s = corpus.surface("capped_prism")
+    X = np.asarray(corpus.case("capped_prism").vertices, np.float64)
     f, u, v = spot_queries
     r0, c0 = s.evaluate(f, u, v, order=2), ccjax.curvature(s, f, u, v)
     r = s.evaluate(f, u, v, order=2, control_points=X * scale)
@@ -126,8 +126,8 @@ def test_normals_and_curvature_do_not_depend_on_scale(spot_queries, scale):
 
 @pytest.mark.parametrize("scale", [1e-18, 1e18])
 def test_float32_normals_at_extreme_scales(spot_queries, scale):
-    s = eh.surface("capped_prism")
-    X = np.asarray(eh.case("capped_prism").vertices, np.float64)
+    s = corpus.surface("capped_prism")
+    X = np.asarray(corpus.case("capped_prism").vertices, np.float64)
     f, u, v = spot_queries
     n0 = np.asarray(s.evaluate(f, u, v, order=1).normal)
     n = np.asarray(s.evaluate(f, u, v, order=1,
@@ -222,8 +222,8 @@ def test_project_far_and_extreme_points():
     """Finite far points (1e155, 1e300) project without an IndexError (the KD-tree's squared
     distance overflowed) and report their true distance; a 1e150-scaled cage projects as
     the unscaled one."""
-    s = eh.surface("capped_prism")
-    X = np.asarray(eh.case("capped_prism").vertices, np.float64)
+    s = corpus.surface("capped_prism")
+    X = np.asarray(corpus.case("capped_prism").vertices, np.float64)
     far = np.array([[1e155, 0.0, 0.0], [1e300, -1e300, 0.0]])
     p = ccjax.project(s, far)
     np.testing.assert_allclose(p.distance, [1e155, np.sqrt(2) * 1e300], rtol=1e-6)
@@ -237,13 +237,13 @@ def test_project_far_and_extreme_points():
 
 
 def test_project_refuses_non_numeric_points():
-    s = eh.surface("capped_prism")
+    s = corpus.surface("capped_prism")
     with pytest.raises(ValueError, match="numeric"):
         ccjax.project(s, np.array([["a", "b", "c"]]))
 
 
 def test_fit_never_reports_success_with_non_finite_results():
-    s = eh.surface("capped_prism")
+    s = corpus.surface("capped_prism")
     r = ccjax.fit(s, np.array([[1e200, 0, 0], [0, 1e200, 0.0]]), max_iterations=2)
     assert np.isfinite(r.rms) and np.all(np.isfinite(r.control_points))
     assert not (r.converged and not np.isfinite(r.rms))
@@ -256,8 +256,8 @@ def test_fit_reports_failure_on_non_finite_residual(monkeypatch):
     (it said "residual below atol" with NaN rms and NaN control points before)."""
     import ccjax._fit.api as F
 
-    s = eh.surface("capped_prism")
-    X = np.asarray(eh.case("capped_prism").vertices, np.float64)
+    s = corpus.surface("capped_prism")
+    X = np.asarray(corpus.case("capped_prism").vertices, np.float64)
     real = F.project
 
     def final_nan(surface, pts, X, init=None, **kw):

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-import cages
+import corpus
 import ccjax
 from ccjax._eval.sharding import evaluate_sharded, query_mesh
 
@@ -20,10 +20,11 @@ SCRIPT = textwrap.dedent("""
     jax.config.update("jax_enable_x64", True)
     import numpy as np
     sys.path.insert(0, {tests!r})
-    import cages, ccjax
+    import ccjax
+    import corpus
     from ccjax._eval.sharding import evaluate_sharded
     assert len(jax.devices()) == 4, jax.devices()
-    c = cages.capped_prism()
+    c = corpus.capped_prism()
     s = ccjax.Surface(ccjax.Cage(c.vertices, c.faces))
     rng = np.random.default_rng(0)
     Q = 4099                                   # not a multiple of 4: padding path
@@ -58,7 +59,7 @@ def test_four_simulated_devices_match_one(tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     assert "ok 4" in r.stdout, r.stdout
     z = np.load(out, allow_pickle=False)
-    c = cages.capped_prism()
+    c = corpus.capped_prism()
     s = ccjax.Surface(ccjax.Cage(c.vertices, c.faces))
     ref = s.evaluate(z["f"], z["u"], z["v"], order=2)   # this process: one device
     for k in ("position", "du", "dv", "duu", "duv", "dvv", "normal"):
@@ -66,7 +67,7 @@ def test_four_simulated_devices_match_one(tmp_path):
 
 
 def test_single_device_mesh():
-    c = cages.capped_prism()
+    c = corpus.capped_prism()
     s = ccjax.Surface(ccjax.Cage(c.vertices, c.faces))
     f = np.arange(s.num_ptex)
     u = np.full(f.size, 0.25)

@@ -190,7 +190,7 @@ def test_tessellation_splits_the_creases():
 
 def test_integrals_and_area_sampling_on_creased_cages():
     """The exact integrals (Stam's rings on the cut cage's crease EVs) and the area
-    sampler's Gauss-Legendre cells (rings at the same EVs) agree on creased cages."""
+    sampler's Gauss-Legendre cells (rings at the same EVs) agree on creased corpus."""
     from ccjax._apps.scatter import area_samples, face_areas
 
     for name, tol in (("box_bottom_loop", 1e-8), ("box_edges", 1e-13)):

@@ -6,7 +6,7 @@ import re
 import numpy as np
 import pytest
 
-import cages
+import corpus
 import oracle as o
 from ccjax import Cage, CageError, Topology, analyse
 
@@ -17,8 +17,8 @@ except ImportError:  # pragma: no cover - spec values
 
 UNUSED, REG_INT, REG_BND, INT_EV, BND_EV = 0, 1, 2, 3, 4
 
-SPOT = cages.spot()
-VALID = cages.valid_cases() + ([SPOT] if SPOT is not None else [])
+SPOT = corpus.spot()
+VALID = corpus.valid_cases() + [SPOT]
 IDS = [c.name for c in VALID]
 
 
@@ -42,7 +42,7 @@ def test_vertex_kind_values():
 
 
 def test_returns_frozen_topology():
-    t = topo_of(cages.cube())
+    t = topo_of(corpus.cube())
     assert isinstance(t, Topology)
     with pytest.raises((dataclasses.FrozenInstanceError, AttributeError)):
         t.num_vertices = 3
@@ -63,7 +63,6 @@ def test_counts(case_topo):
     np.testing.assert_array_equal(t.face_offsets, np.cumsum([0] + [len(f) for f in case.faces]))
 
 
-@pytest.mark.skipif(SPOT is None, reason="shared data folder missing")
 def test_spot_ptex_and_valences():
     t = topo_of(SPOT)
     assert t.num_ptex == 160 + 4 * 3 + 16 * 5 == 252
@@ -164,21 +163,21 @@ def test_valences_and_kinds(case_topo):
 
 
 def test_fan_and_grid_valences():
-    g = cages.grid(4, 3)
+    g = corpus.grid(4, 3)
     t = topo_of(g)
     for c in g.meta["corners"]:
         assert t.vertex_valence[c] == 2 and t.vertex_kind[c] == BND_EV
     for N in range(2, 9):
-        t = topo_of(cages.boundary_fan(N))
+        t = topo_of(corpus.boundary_fan(N))
         assert t.vertex_valence[0] == N and t.vertex_boundary[0]
         assert t.vertex_kind[0] == (REG_BND if N == 3 else BND_EV)
     for N in (3, 5, 6, 8, 12):
-        t = topo_of(cages.interior_ev(N))
+        t = topo_of(corpus.interior_ev(N))
         assert t.vertex_valence[0] == N and not t.vertex_boundary[0] and t.vertex_kind[0] == INT_EV
 
 
 def test_unused_vertices_reported_not_refused():
-    t = topo_of(cages.cube_with_unused())
+    t = topo_of(corpus.cube_with_unused())
     np.testing.assert_array_equal(t.unused_vertices, [8, 9])
     assert t.vertex_kind[8] == t.vertex_kind[9] == UNUSED
     assert t.vertex_valence[8] == 0
@@ -186,7 +185,7 @@ def test_unused_vertices_reported_not_refused():
 
 
 def test_interior_valence2_is_valid_topology():
-    t = topo_of(cages.interior_valence2())
+    t = topo_of(corpus.interior_valence2())
     assert t.vertex_valence[8] == 2 and not t.vertex_boundary[8] and t.vertex_kind[8] == INT_EV
 
 
@@ -211,7 +210,7 @@ def test_boundary_loops(case_topo):
 
 
 def test_grid_boundary_loop_runs_counter_clockwise():
-    g = cages.grid(4, 3)
+    g = corpus.grid(4, 3)
     (loop,) = topo_of(g).boundary_loops
     p = g.vertices[np.asarray(loop), :2]
     area = 0.5 * np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1])
@@ -243,8 +242,8 @@ def test_vertex_fans(case_topo):
             assert len(fan) == t.vertex_valence[v]
 
 
-@pytest.mark.parametrize("case", [cages.grid(4, 3), cages.planar_irregular(), cages.interior_ev(5),
-                                  cages.boundary_fan(6), cages.pentagon_flower()], ids=lambda c: c.name)
+@pytest.mark.parametrize("case", [corpus.grid(4, 3), corpus.planar_irregular(), corpus.interior_ev(5),
+                                  corpus.boundary_fan(6), corpus.pentagon_flower()], ids=lambda c: c.name)
 def test_fans_counter_clockwise_geometrically(case):
     """In a planar cage (normal +z) the outgoing edges of a fan turn counter-clockwise."""
     t = topo_of(case)
@@ -285,7 +284,7 @@ def _names(msg, ids):
     return all(i in nums for i in ids)
 
 
-@pytest.mark.parametrize("case", cages.invalid_cases(), ids=lambda c: c.name)
+@pytest.mark.parametrize("case", corpus.invalid_cases(), ids=lambda c: c.name)
 def test_invalid_cage_refused(case):
     with pytest.raises(CageError) as info:
         analyse(Cage(case.vertices, case.faces))
@@ -296,7 +295,7 @@ def test_invalid_cage_refused(case):
 
 
 def test_nan_names_vertex_and_inf_too():
-    c = cages.cube()
+    c = corpus.cube()
     v = c.vertices.copy()
     v[6, 2] = np.inf
     with pytest.raises(CageError, match=r"\b6\b"):
@@ -304,7 +303,7 @@ def test_nan_names_vertex_and_inf_too():
 
 
 def test_non_manifold_edge_names_edge_or_faces():
-    case = cages.non_manifold_edge()
+    case = corpus.non_manifold_edge()
     with pytest.raises(CageError) as info:
         analyse(Cage(case.vertices, case.faces))
     msg = str(info.value)

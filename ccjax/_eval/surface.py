@@ -217,13 +217,13 @@ class Surface:
     """
 
     def tree_flatten(self):
-        return (self._engine, self._X0, self._legacy), self._static
+        return (self._engine, self._X0, self._layout), self._static
 
     @classmethod
     def tree_unflatten(cls, aux, children):
         obj = object.__new__(cls)
         obj._static = aux
-        obj._engine, obj._X0, obj._legacy = children
+        obj._engine, obj._X0, obj._layout = children
         return obj
 
     def __init__(self, cage: Cage, backend: str | None = None):
@@ -252,7 +252,7 @@ class Surface:
         self._static = _Static(topology_digest(cage), backend, cage, topology, plan, holes)
         self._engine = _device(build_engine_data(plan, backend=backend))
         self._X0 = jnp.asarray(cage.vertices)
-        self._legacy = None
+        self._layout = None
 
     cage = property(lambda self: self._static.cage, doc="the ccjax.Cage (host side)")
     topology = property(lambda self: self._static.topology, doc="its Topology (host side)")
@@ -278,14 +278,16 @@ class Surface:
                              f"are holes, e.g. ptex face {int(np.argmax(self.hole_ptex))})")
 
     @property
-    def _data(self):
-        """The per-query eigen layout (``_eval.eigenbasis.SurfaceData``) that the ring integrator
-        (``_integrals``) uses; built on first use, eagerly even when that use is inside a
-        jit (``jax.ensure_compile_time_eval``: the layout is data, never a tracer)."""
-        if self._legacy is None:
+    def eigen_layout(self):
+        """The per-leaf eigen layout (``_eval.eigenbasis.SurfaceData``: leaf frames and the
+        eigenbasis tables of every configuration) that the ring integrator (``_integrals``)
+        and the test oracles use: part of the evaluation layer's internal API. Built on first
+        use, eagerly even when that use is inside a jit (``jax.ensure_compile_time_eval``: the
+        layout is data, never a tracer)."""
+        if self._layout is None:
             with jax.ensure_compile_time_eval():
-                self._legacy = _device(surface_data(self.plan))
-        return self._legacy
+                self._layout = _device(surface_data(self.plan))
+        return self._layout
 
     @property
     def num_ptex(self) -> int:

@@ -133,7 +133,7 @@ def integrals(surface, control_points=None, quantities=("area", "volume"), *, or
                 f"({why}): {desc}{' ...' if len(bad) > 6 else ''}; use {alt} instead")
     ref = _reference(surface, X, reference, need)
     depth = default_depth(surface, need, X.dtype) if depth is None else _check_depth(depth)
-    surface._data  # the ring integrator's layout, built outside the jit
+    surface.eigen_layout  # the ring integrator's layout, built outside the jit
     out, rings = _integrals_jit(surface, X, ref, names=need, order=order, depth=depth,
                                 per_face=bool(per_face), with_rings=bool(return_rings))
     out = {q: out[q] for q in names}
@@ -163,7 +163,7 @@ def integrate(surface, integrand, control_points=None, *, derivatives=1, order=N
     order = _check_order(order)
     X = surface._check_control_points(control_points)
     depth = default_depth(surface, ("area",), X.dtype) if depth is None else _check_depth(depth)
-    surface._data  # the ring integrator's layout, built outside the jit
+    surface.eigen_layout  # the ring integrator's layout, built outside the jit
     tot = _integrate_jit(surface, X, fn=integrand, derivatives=int(derivatives), order=order,
                          depth=depth, per_face=bool(per_face))
     return tot[..., 0] if tot.shape[-1] == 1 else tot

@@ -129,7 +129,7 @@ def _integrand_custom(vals, fn, derivatives):
 
 def _engine(surface, X, ref, *, order, depth, nd, integrand, with_rings):
     """Per-leaf-class integrals: (reg (R, c), eig (E, c), reg ptex, eig ptex, rings (depth, c))."""
-    d = surface._data
+    d = surface.eigen_layout
     plan = surface.plan
     dtype = X.dtype
     order_d = {1: 0, 3: 1, 6: 2}[nd]

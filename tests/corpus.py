@@ -1,10 +1,14 @@
-"""A corpus of small hand-made cages for the tests (no ccjax imports).
+"""The tests' one cage corpus: small hand-made cages, Spot, and the named, jittered cases
+with their Surfaces built once per session (ccjax is imported only by ``to_cage`` /
+``surface`` / ``topology``).
 
 Every builder returns a ``CageCase``: plain ``vertices`` ((V, 3) float array), ``faces`` (list of
 lists of vertex ids, counter-clockwise seen from outside) and metadata. ``valid_cases()`` and
 ``invalid_cases()`` list the corpus; ``jittered(case)`` moves every coordinate by a seeded
-jitter (generic geometry); ``spot()`` reads Keenan Crane's Spot from the shared data folder
-(None where that folder is missing).
+jitter (generic geometry); ``spot()`` reads Keenan Crane's Spot as ccjax ships it (the file
+``builtin:spot`` names, byte-identical to the shared data folder's ``spot_control_mesh.obj``)
+with the corpus's own tiny OBJ reader. ``case(name)`` / ``surface(name)``: the named
+cases of ``CASE_BUILDERS``.
 
 Layout of the fans (``boundary_fan``, ``interior_ev``): N sectors (N - 1 for a boundary vertex
 of valence N), each an m x m grid of quads with its corner (0, 0) at the centre vertex 0 and its
@@ -14,12 +18,17 @@ two sides along spokes k and k + 1. Every vertex but the centre and the outer ri
 from __future__ import annotations
 
 import dataclasses
+import functools
 from pathlib import Path
 
 import numpy as np
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
-SPOT_DIR = SHARED / "data" / "keenan_spot"
+SPOT_DIR = SHARED / "data" / "keenan_spot"  # the original files
+#: Spot refined twice and quadrangulated by its author (a reference for refinement)
+SPOT_QUADS = SPOT_DIR / "spot_quadrangulated.obj"
+#: Spot as ccjax ships it (``builtin:spot``); the one Spot every test reads
+SPOT_PATH = Path(__file__).resolve().parents[1] / "ccjax" / "_data" / "cages" / "spot.obj"
 
 
 @dataclasses.dataclass
@@ -232,11 +241,8 @@ def interior_valence2():
 
 
 def spot():
-    """Keenan Crane's Spot (188 vertices, 180 faces: 160 quads, 4 triangles, 16 pentagons) or None."""
-    path = SPOT_DIR / "spot_control_mesh.obj"
-    if not path.exists():
-        return None
-    v, f = read_obj(path)
+    """Keenan Crane's Spot (188 vertices, 180 faces: 160 quads, 4 triangles, 16 pentagons)."""
+    v, f = read_obj(SPOT_PATH)
     return CageCase("spot", v, f, closed=True, meta={"ptex": 252})
 
 
@@ -336,3 +342,122 @@ def nan_vertex():
 def invalid_cases():
     return [non_manifold_edge(), bow_tie(), flipped_face(), degenerate_face(), repeated_face(),
             nan_vertex()]
+
+
+# --------------------------------------------------------------------------- named cases
+
+def torus(n=6, m=5, R=2.0, r=0.7):
+    """Closed regular quad torus: every vertex interior of valence 4."""
+    vid = lambda i, j: (j % m) * n + (i % n)                                     # noqa: E731
+    V = []
+    for j in range(m):
+        for i in range(n):
+            a, b = 2 * np.pi * i / n, 2 * np.pi * j / m
+            V.append([(R + r * np.cos(b)) * np.cos(a), (R + r * np.cos(b)) * np.sin(a), r * np.sin(b)])
+    F = [[vid(i, j), vid(i + 1, j), vid(i + 1, j + 1), vid(i, j + 1)] for j in range(m) for i in range(n)]
+    return CageCase(f"torus{n}x{m}", np.array(V, dtype=np.float64), F, closed=True)
+
+
+def tube(n=6, m=3, R=1.0, h=0.6):
+    """Open quad cylinder: n around, m rows; boundary vertices valence 3, interior 4 (regular)."""
+    vid = lambda i, j: j * n + (i % n)                                           # noqa: E731
+    V = [[R * np.cos(2 * np.pi * i / n), R * np.sin(2 * np.pi * i / n), h * j]
+         for j in range(m + 1) for i in range(n)]
+    F = [[vid(i, j), vid(i + 1, j), vid(i + 1, j + 1), vid(i, j + 1)] for j in range(m) for i in range(n)]
+    return CageCase(f"tube{n}x{m}", np.array(V, dtype=np.float64), F, boundary_loops=2)
+
+
+def _spot():
+    return jittered(spot(), scale=0.01)
+
+
+CASE_BUILDERS = {
+    "torus": lambda: jittered(torus()),
+    "tube": lambda: jittered(tube()),
+    "cube": lambda: jittered(cube()),
+    **{f"iev{N}": (lambda N=N: jittered(interior_ev(N))) for N in (3, 5, 6, 8, 12)},
+    **{f"bfan{N}": (lambda N=N: jittered(boundary_fan(N))) for N in (2, 3, 4, 5, 6, 7)},
+    "capped_prism": lambda: jittered(capped_prism()),
+    "antiprism": lambda: jittered(tri_pent_mix()),
+    "pentagon_flower": lambda: jittered(pentagon_flower()),
+    "planar_irregular": lambda: jittered(planar_irregular()),
+    "spot": _spot,
+}
+ALL_CASES = tuple(CASE_BUILDERS)
+REGULAR_ONLY = ("torus", "tube")   # cages that need no eigenbasis tables
+SLOW_CASES = ("spot", "iev6", "iev8", "bfan3", "cube", "antiprism")   # each costs a compilation (~2 s) per session
+
+
+def case_params(names):
+    """pytest params for case names, the SLOW_CASES marked slow."""
+    import pytest
+    return [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_CASES else n for n in names]
+
+
+@functools.lru_cache(maxsize=None)
+def case(name):
+    return CASE_BUILDERS[name]()
+
+
+def planar_version(name, seed=3, scale=0.05):
+    """The same topology with vertices in the z = 0 plane (xy jittered) or None if the case is
+    not planar."""
+    base = {"cube": None, "torus": None, "tube": None, "capped_prism": None, "antiprism": None, "spot": None,
+            "pentagon_flower": pentagon_flower, "planar_irregular": planar_irregular}
+    if name.startswith("iev"):
+        c = interior_ev(int(name[3:]))
+    elif name.startswith("bfan"):
+        c = boundary_fan(int(name[4:]))
+    else:
+        b = base[name]
+        if b is None:
+            return None
+        c = b()
+    rng = np.random.default_rng(seed)
+    X = c.vertices.copy()
+    X[:, :2] += rng.uniform(-scale, scale, (len(X), 2))
+    X[:, 2] = 0.0
+    return X
+
+
+def to_cage(c):
+    import ccjax
+    return ccjax.Cage(np.asarray(c.vertices, dtype=np.float64), c.faces)
+
+
+def surface_class():
+    import ccjax
+    S = getattr(ccjax, "Surface", None)
+    if S is None:
+        from ccjax._eval.surface import Surface as S
+    return S
+
+
+@functools.lru_cache(maxsize=None)
+def surface(name):
+    """The ccjax Surface of case ``name`` (built once per test session)."""
+    return surface_class()(to_cage(case(name)))
+
+
+def tables_available():
+    try:
+        import ccjax._eigen.tables  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def needs_tables(name):
+    return name not in REGULAR_ONLY
+
+
+@functools.lru_cache(maxsize=None)
+def topology(name):
+    import ccjax
+    return ccjax.analyse(to_cage(case(name)))
+
+
+@functools.lru_cache(maxsize=None)
+def spot_surface():
+    """The ccjax Surface of Spot as shipped (not jittered), built once per session."""
+    return surface_class()(to_cage(spot()))
