@@ -33,7 +33,7 @@ _EXPORTS = {
     "backend_info": "_eval.native",
     "evaluate_sharded": "_eval.sharding", "query_mesh": "_eval.sharding",
     "Projection": "_apps.project", "project": "_apps.project",
-    "FitResult": "_fit.api", "fit": "_fit.api",
+    "FitResult": "_fit.api", "fit": "_fit.api", "FitOptions": "_fit.options",
 }
 
 __all__ = [*_EXPORTS, "__version__"]
@@ -90,4 +90,5 @@ if TYPE_CHECKING:  # what type checkers and IDEs see: the eager imports
     from ._eval.sharding import evaluate_sharded as evaluate_sharded, query_mesh as query_mesh
     from ._apps.project import Projection as Projection, project as project
     from ._fit.api import FitResult as FitResult, fit as fit
+    from ._fit.options import FitOptions as FitOptions
 

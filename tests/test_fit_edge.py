@@ -101,7 +101,7 @@ def test_edge_model_puts_the_boundary_at_the_data_edge():
     for model in ("cover", "edge"):
         res = fit(s, pts, control_points=X0, regularization=0.0, max_iterations=30,
                   boundary=model)
-        assert res.options["boundary"] == model
+        assert res.options.boundary == model
         assert res.rms <= 1.05 * sigma  # both reach the noise floor ...
         curve = np.asarray(s.evaluate(f2[::10], u2[::10], v2[::10], order=0,
                                       control_points=res.control_points).position)

@@ -124,6 +124,33 @@ def test_alternating_baseline_and_options():
         fit(s, np.full((5, 3), np.nan))
     with pytest.raises(ValueError, match="regularization"):
         fit(s, pts, regularization=-1.0)
+    # the options object gives the same run as the keywords, and carries the resolved run
+    opts = ccjax.FitOptions(method="alternating", regularization=0.0, max_iterations=5)
+    res2 = fit(s, pts, opts, control_points=X0)
+    np.testing.assert_array_equal(res2.control_points, res.control_points)
+    assert res.options == res2.options and res2.options.boundary == "cover"
+    assert fit(s, pts, opts, control_points=X0, max_iterations=0).options.max_iterations == 0
+    with pytest.warns(DeprecationWarning, match="options.NAME"):
+        assert res.options["method"] == "alternating"
+
+
+def test_fit_options_are_checked_on_construction():
+    FitOptions = ccjax.FitOptions
+    assert FitOptions().lifted_schur and FitOptions().boundary == "auto"
+    for bad, match in [(dict(solver="sgd"), "solver"), (dict(linear_solver="lu"), "linear_solver"),
+                       (dict(continuation="on"), "continuation"), (dict(boundary="clamp"), "boundary"),
+                       (dict(boundary="edge", solver="optimistix"), "boundary='edge' needs"),
+                       (dict(method="alternating", continuation=0.1), "continuation needs"),
+                       (dict(method="alternating", reproject_every=5), "reproject_every needs"),
+                       (dict(boundary_samples=0), "boundary_samples"),
+                       (dict(max_iterations=-1), "max_iterations")]:
+        with pytest.raises(ValueError, match=match):
+            FitOptions(**bad)
+    with pytest.raises(TypeError, match="regularisation"):
+        FitOptions.of(None, regularisation=0.1)
+    with pytest.raises(TypeError, match="FitOptions"):
+        FitOptions.of({"method": "lifted"})
+    assert FitOptions.of(FitOptions(ftol=1e-2), atol=0.0) == FitOptions(ftol=1e-2, atol=0.0)
 
 
 def _run(argv, capsys):

@@ -437,7 +437,7 @@ def cmd_fit(args) -> int:
                        cage_vertices=cage.num_vertices, cage_faces=cage.num_faces,
                        ptex_faces=surface.num_ptex,
                        boundary_loops=len(surface.topology.boundary_loops), bbox_diagonal=bbox),
-        "options": dict(result.options, seed=args.seed, max_points=args.max_points,
+        "options": dict(result.options.asdict(), seed=args.seed, max_points=args.max_points,
                         samples=samples if kind != "point cloud" else None),
         "iterations": [_jsonable(e) for e in result.history],
         "final": final,

@@ -24,7 +24,7 @@ def _alternating(ctx, Xn, face, u, v):
     _record(ctx, history, dict(iteration=0, rms=_rms(wts, dist, neff) * scale,
                                max=float(dist[wts > 0].max()) * scale, cost=cost, accepted=True))
     small = 0
-    for it in range(1, opts["max_iterations"] + 1):
+    for it in range(1, opts.max_iterations + 1):
         W = surface.limit_stencils(face, u, v, order=0).position
         A = (W.T @ Wd @ W + beta * LtL).tocsc()
         diag = A.diagonal()
@@ -36,15 +36,15 @@ def _alternating(ctx, Xn, face, u, v):
                      tol=1e-10, walk_tables_=tables)
         face, u, v, dist = pr.face, pr.u, pr.v, pr.distance
         new = float(np.sum(wts * dist ** 2)) + beta * float(np.sum((L @ Xn) ** 2))
-        small = small + 1 if cost - new <= opts["ftol"] * new else 0
+        small = small + 1 if cost - new <= opts.ftol * new else 0
         cost = new
         results.append("alternation")
         _record(ctx, history, dict(iteration=it, rms=_rms(wts, dist, neff) * scale,
                                    max=float(dist[wts > 0].max()) * scale, cost=cost, accepted=True))
-        if np.sqrt(cost / neff) <= opts["atol"]:
+        if np.sqrt(cost / neff) <= opts.atol:
             converged, message = True, "residual below atol"
             break
         if small >= 2:
-            converged, message = True, _ftol_message(opts["ftol"])
+            converged, message = True, _ftol_message(opts.ftol)
             break
     return Xn, face, u, v, history, converged, message, results

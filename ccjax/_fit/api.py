@@ -62,13 +62,11 @@ from .._mesh.checks import check_points, safe_norm
 from .._mesh.walk import walk_tables
 from .alternating import _alternating
 from .edge import EdgeModel
+from .options import FitOptions
 from .problem import _Problem, laplacian
 from .schur import _lifted_schur
 
 
-METHODS = ("lifted", "alternating")
-SOLVERS = ("schur", "optimistix", "optimistix-schur")
-BOUNDARY_MODELS = ("auto", "edge", "cover")
 
 
 # ----------------------------------------------------------------------------- results
@@ -91,7 +89,8 @@ class FitResult:
         message: why it stopped.
         solver_results: optimistix result names of every short solve (``"optimistix"``),
             else the stop reason of every outer iteration.
-        method, solver: what ran; options: the options used; timings: seconds spent in
+        method, solver: what ran; options: the ``FitOptions`` used (boundary resolved to
+            "edge" or "cover"); timings: seconds spent in
             "initial_projection", "solve", "final_projection".
     """
 
@@ -109,7 +108,7 @@ class FitResult:
     solver_results: list
     method: str
     solver: str
-    options: dict
+    options: FitOptions
     timings: dict
 
     @property
@@ -130,13 +129,9 @@ class FitResult:
 
 
 # ----------------------------------------------------------------------------- the fit
-def fit(surface, points, *, control_points=None, method: str = "lifted", solver: str = "schur",
-        regularization: float = 1e-4, max_iterations: int = 100, ftol: float = 1e-3,
-        atol: float = 1e-14, correspondences=None, weights=None, cg_tol: float | None = None,
-        cg_max_iterations: int = 200, short_solve_steps: int = 5, max_uv_step: float = 0.5,
-        tangential_damping: float = 0.1, linear_solver: str = "auto", boundary: str = "auto",
-        boundary_samples: int = 4, continuation="auto", reproject_every=None, callback=None,
-        verbose: bool = False) -> FitResult:
+def fit(surface, points, options: FitOptions | None = None, *, control_points=None,
+        correspondences=None, weights=None, callback=None, verbose: bool = False,
+        **option_keywords) -> FitResult:
     """Fit the control points of ``surface``'s cage to ``points`` (M, 3).
 
     Args:
@@ -144,58 +139,12 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
             ``control_points`` is given, the starting control points).
         points: (M, 3) finite data points.
         control_points: optional (V, 3) starting control points.
-        method: ``"lifted"`` (control points and correspondences together, default) or
-            ``"alternating"`` (closest point / linear solve baseline).
-        solver: for the lifted method, ``"schur"`` (own Levenberg-Marquardt with the
-            per-point blocks eliminated and matrix-free CG, default), ``"optimistix"``
-            (optimistix.LevenbergMarquardt with a lineax.LSMR inner solve) or
-            ``"optimistix-schur"`` (optimistix.LevenbergMarquardt with our lineax solver
-            ``ccjax._fit.lineax_schur.SchurComplement``: the per-point blocks eliminated, CG
-            on the control points).
-        regularization: weight alpha >= 0 of the umbrella-Laplacian smoothness term
-            (mean squared Laplacian of the normalised cage against the mean squared
-            point distance). 0 for exact data.
-        max_iterations: outer iterations (LM steps; short solves times
-            ``short_solve_steps`` for optimistix; alternations).
-        ftol: the convergence test: stop when the objective decreases by less than
-            ftol * objective in two accepted steps in a row (one alternation / short solve
-            for those methods) -- the lifted Schur fit also asks that no control point
-            moved by more than half the RMS distance in those steps -- once any
-            continuation has reached ``regularization``
-            (default 1e-3: the RMS then changes by ~0.05 % per step; measured on the demo,
-            the last 125 of 200 iterations gained 2.6 % in RMS). ``max_iterations`` is the
-            safety net; ``FitResult.converged`` / ``message`` say which stopped the fit.
-            atol: stop when the RMS residual (normalised to the bounding-box diagonal) is
-            below atol.
+        options: how the fit runs (``FitOptions``: method, solver, regularization,
+            tolerances, boundary model, continuation, ...); its fields may also be given
+            as keywords of ``fit`` (``fit(s, pts, regularization=0.0)``), which replace
+            those of ``options``.
         correspondences: optional initial (face, u, v); else ``project``.
         weights: optional (M,) non-negative per-point weights.
-        cg_tol: relative tolerance of the inner CG (default: adaptive, min(1e-2, sqrt of
-            the relative objective), at least 1e-10). cg_max_iterations: its limit.
-        short_solve_steps: optimistix steps between walks.
-        max_uv_step: longest (u, v) step per point per iteration (ptex units).
-        tangential_damping: extra damping (relative) of the control points' moves along the
-            surface, which are nearly free in the lifted problem (schur solver).
-        linear_solver: the Schur system's solve: ``"cg"`` (matrix-free preconditioned
-            conjugate gradients), ``"dense"`` (formed and Cholesky-factored; small cages) or
-            ``"auto"`` (currently cg; dense is exact but slow to form, for tiny cages only).
-        boundary: open cages only. ``"edge"``: the fitted boundary follows the edge of the
-            data, estimated by maximum likelihood from the points near it (uniform density up
-            to the edge plus Gaussian noise; ``ccjax._fit.edge``); ``"cover"``: the surface
-            only has to cover the points, so its boundary may run on past the data's edge;
-            ``"auto"`` (default): ``"edge"`` for the lifted Schur solver, ``"cover"``
-            otherwise (the only model of the optimistix and alternating solvers).
-        boundary_samples: windows per boundary ptex edge for ``"edge"``.
-        continuation: graduated regularisation (schur solver): the fit starts with this
-            regularization weight (e.g. 0.1) and lowers it 10x whenever the fit stops making
-            progress, down to ``regularization``; smoothing irons out folds of a poor starting
-            surface, which the data term alone does not (a folded sheet still passes through
-            the points). ``"auto"`` (default): on, from 0.1, when the starting surface folds
-            over in more than 1 % of its ptex faces (``folded_fraction``), else off;
-            None: off.
-        reproject_every: every that many iterations, replace a point's correspondence by its
-            global closest point (dense samples, KD-tree, Newton; as at the start) where that
-            is closer. None (default): every 10 iterations when continuation is on, else never;
-            0: never.
         callback: called with every history entry (a dict). verbose: print them.
     """
     from .._eval.surface import Surface
@@ -203,34 +152,8 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
     if not isinstance(surface, Surface):
         raise TypeError(f"fit expects a ccjax.Surface, got {type(surface).__name__}")
     surface._refuse_holes("fit")
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if solver not in SOLVERS:
-        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
-    if not (np.isfinite(regularization) and regularization >= 0):
-        raise ValueError(f"regularization must be a finite number >= 0, got {regularization!r}")
-    if linear_solver not in ("auto", "cg", "dense"):
-        raise ValueError(f"linear_solver must be 'auto', 'cg' or 'dense', got {linear_solver!r}")
-    if isinstance(continuation, str):
-        if continuation != "auto":
-            raise ValueError(f"continuation must be 'auto', None or a number, got {continuation!r}")
-    elif continuation is not None and not (np.isfinite(continuation) and continuation >= 0):
-        raise ValueError(f"continuation must be a finite number >= 0, got {continuation!r}")
-    if reproject_every is not None and int(reproject_every) < 0:
-        raise ValueError("reproject_every must be >= 0")
-    if boundary not in BOUNDARY_MODELS:
-        raise ValueError(f"boundary must be one of {BOUNDARY_MODELS}, got {boundary!r}")
-    lifted_schur = method == "lifted" and solver == "schur"
-    if boundary == "edge" and not lifted_schur:
-        raise ValueError("boundary='edge' needs method='lifted' with solver='schur'")
-    if not lifted_schur and not (isinstance(continuation, str) or continuation is None):
-        raise ValueError("continuation needs method='lifted' with solver='schur'")
-    if not lifted_schur and reproject_every is not None:
-        raise ValueError("reproject_every needs method='lifted' with solver='schur'")
-    if int(boundary_samples) < 1:
-        raise ValueError("boundary_samples must be >= 1")
-    if int(max_iterations) < 0:
-        raise ValueError("max_iterations must be >= 0")
+    opts = FitOptions.of(options, **option_keywords)
+    method, solver = opts.method, opts.solver
     pts = check_points(points)
     M = pts.shape[0]
     X0 = np.asarray(surface._check_control_points(control_points), np.float64)
@@ -244,13 +167,6 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
             raise ValueError("weights must be M finite non-negative numbers")
         if not np.any(wts > 0):
             raise ValueError(f"weights are all zero: none of the {M} points would be fitted")
-    options = dict(method=method, solver=solver, regularization=float(regularization),
-                   max_iterations=int(max_iterations), ftol=ftol, atol=atol, cg_tol=cg_tol,
-                   cg_max_iterations=cg_max_iterations, short_solve_steps=short_solve_steps,
-                   max_uv_step=max_uv_step, tangential_damping=tangential_damping,
-                   linear_solver=linear_solver, boundary=boundary,
-                   boundary_samples=int(boundary_samples), continuation=continuation,
-                   reproject_every=reproject_every)
     t_start = time.perf_counter()
     dtype = jnp.result_type(float)
     # normalise: centre of the points' bounding box at 0, diagonal 1
@@ -269,7 +185,7 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
     V = topo.num_vertices
     L = laplacian(topo).tocoo()
     beta_unit = float(np.sum(wts > 0)) / max(np.count_nonzero(topo.vertex_kind), 1)
-    beta = float(regularization) * beta_unit
+    beta = opts.regularization * beta_unit
 
     # initial correspondences
     t0 = time.perf_counter()
@@ -286,12 +202,13 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
         v = np.clip(v.astype(np.float64), 0, 1)
     t_init = time.perf_counter() - t0
 
-    use_edge = (boundary in ("auto", "edge") and lifted_schur and bool(tables.boundary.any()))
-    options["boundary"] = "edge" if use_edge else "cover"
-    edge = EdgeModel(tables, topo, int(boundary_samples)) if use_edge else None
+    use_edge = (opts.boundary in ("auto", "edge") and opts.lifted_schur
+                and bool(tables.boundary.any()))
+    opts = dataclasses.replace(opts, boundary="edge" if use_edge else "cover")
+    edge = EdgeModel(tables, topo, opts.boundary_samples) if use_edge else None
     ctx = _Problem(surface=surface, tables=tables, pn=pn, wts=wts, V=V, L=L, beta=beta,
                    beta_unit=beta_unit, t_start=t_start, callback=callback, verbose=verbose,
-                   options=options, dtype=dtype, scale=scale, edge=edge)
+                   options=opts, dtype=dtype, scale=scale, edge=edge)
     t0 = time.perf_counter()
     if method == "alternating":
         Xn, face, u, v, history, converged, message, results = _alternating(ctx, Xn, face, u, v)
@@ -322,5 +239,5 @@ def fit(surface, points, *, control_points=None, method: str = "lifted", solver:
         control_points=X, cage=surface.cage.with_vertices(X), face=pr.face, u=pr.u, v=pr.v,
         distance=dist, rms=rms, max_distance=float(dist[sel].max()) if sel.any() else 0.0,
         history=history, converged=converged, message=message, solver_results=results,
-        method=method, solver=solver_used, options=options,
+        method=method, solver=solver_used, options=opts,
         timings=dict(initial_projection=t_init, solve=t_solve, final_projection=t_final))

@@ -65,8 +65,8 @@ def lifted_optimistix(ctx, Xn, face, u, v):
     _record(ctx, history, dict(iteration=0, rms=_rms(wts, dist, neff) * scale,
                                max=float(dist[wts > 0].max()) * scale,
                                cost=float(np.sum(wts * dist ** 2)), accepted=True))
-    steps = int(opts["short_solve_steps"])
-    nsolves = max(1, -(-opts["max_iterations"] // steps))
+    steps = int(opts.short_solve_steps)
+    nsolves = max(1, -(-opts.max_iterations // steps))
     names = {}
     for k, item in getattr(optx.RESULTS, "_name_to_item", {}).items():
         try:
@@ -82,7 +82,7 @@ def lifted_optimistix(ctx, Xn, face, u, v):
         (X1, uv1), code, dist, reg = _optx_solve(d, jnp.asarray(Xn, dtype), uvs, f_pad, pj, wj,
                                                  jnp.asarray(h, dtype), jnp.asarray(np.sqrt(beta), dtype),
                                                  *lap, steps=steps, lsmr_steps=lsmr_steps,
-                                                 linear="schur" if opts["solver"] == "optimistix-schur" else "lsmr")
+                                                 linear="schur" if opts.solver == "optimistix-schur" else "lsmr")
         code = int(code)
         results.append(names.get(code, str(code)))
         uv1 = np.asarray(uv1, np.float64)[:M] / h
@@ -95,11 +95,11 @@ def lifted_optimistix(ctx, Xn, face, u, v):
         _record(ctx, history, dict(iteration=k * steps, rms=_rms(wts, dist, neff) * scale,
                                    max=float(dist[wts > 0].max()) * scale, cost=cost,
                                    accepted=True, solver_result=results[-1]))
-        if np.sqrt(cost / neff) <= opts["atol"]:
+        if np.sqrt(cost / neff) <= opts.atol:
             converged, message = True, "residual below atol"
             break
-        if cost_prev is not None and cost_prev - cost <= opts["ftol"] * cost:
-            converged, message = True, _ftol_message(opts["ftol"])
+        if cost_prev is not None and cost_prev - cost <= opts.ftol * cost:
+            converged, message = True, _ftol_message(opts.ftol)
             break
         cost_prev = cost
     return Xn, face, u, v, history, converged, message, results

@@ -34,7 +34,7 @@ class _Problem:
     t_start: float
     callback: object
     verbose: bool
-    options: dict
+    options: object  # FitOptions
     dtype: object
     scale: float
     edge: object

@@ -188,8 +188,8 @@ def _lifted_schur(ctx, Xn, face, u, v):
     # a local minimum the data term alone does not leave), and lower it 10x whenever the fit
     # at the current weight stops making progress, down to the user's
     beta_user = beta
-    alpha = opts["regularization"]
-    cont = opts["continuation"]
+    alpha = opts.regularization
+    cont = opts.continuation
     if isinstance(cont, str):
         folded = folded_fraction(surface, Xn)
         cont = _CONTINUATION_START if folded > _FOLDED_FRACTION else None
@@ -198,11 +198,11 @@ def _lifted_schur(ctx, Xn, face, u, v):
                   f"continuation {'on' if cont else 'off'}", flush=True)
     if cont is not None and float(cont) > alpha:
         alpha = float(cont)
-    active = alpha > opts["regularization"]
+    active = alpha > opts.regularization
     beta = alpha * ctx.beta_unit if active else beta_user
-    k_re = opts["reproject_every"]
+    k_re = opts.reproject_every
     k_re = (_REPROJECT_EVERY if active else 0) if k_re is None else int(k_re)
-    dense = opts["linear_solver"] == "dense"
+    dense = opts.linear_solver == "dense"
     history, results = [], []
     converged, message = False, "maximum number of iterations reached"
     small = 0
@@ -230,18 +230,18 @@ def _lifted_schur(ctx, Xn, face, u, v):
         return (r["face"], r["u"], r["v"], r["pts"], w_rows, r["bsign"], r["metric"], lock)
 
     dist = _distances_host(ctx, Xn, face, u, v)
-    for it in range(1, opts["max_iterations"] + 1):
+    for it in range(1, opts.max_iterations + 1):
         u, v = _nudge_corners(u, v)
         if rows is None:
             rows = build(Xn, face, u, v, dist)
             last_info = rows["info"]
         rel = 1.0 if cost is None else cost / max(cost_first, 1e-300)
-        tol = opts["cg_tol"] if opts["cg_tol"] is not None else float(
+        tol = opts.cg_tol if opts.cg_tol is not None else float(
             np.clip(np.sqrt(rel), 1e-10, 1e-2))
         out = _schur_step(d, jnp.asarray(Xn, dtype), *row_args(rows), jnp.asarray(lam, dtype),
-                          jnp.asarray(min(opts["tangential_damping"], 10.0 * lam), dtype),
+                          jnp.asarray(min(opts.tangential_damping, 10.0 * lam), dtype),
                           jnp.asarray(beta, dtype), *lap, jnp.asarray(tol, dtype),
-                          num_vertices=V, cg_maxiter=int(opts["cg_max_iterations"]),
+                          num_vertices=V, cg_maxiter=int(opts.cg_max_iterations),
                           dense=dense, edge=edge is not None)
         dX, duv, cost0, cost_lin, cg_it, cg_res, dist = out
         dX = np.asarray(dX, np.float64)
@@ -255,13 +255,13 @@ def _lifted_schur(ctx, Xn, face, u, v):
                                        **{"lambda": lam},
                                        accepted=True, cg_iterations=0))
         cost = cost0
-        if np.sqrt(cost0 / neff) <= opts["atol"]:
+        if np.sqrt(cost0 / neff) <= opts.atol:
             converged, message = True, "residual below atol"
             break
         # step, walk
         n = np.hypot(duv[:, 0], duv[:, 1])
-        big = n > opts["max_uv_step"]
-        duv[big] *= (opts["max_uv_step"] / n[big])[:, None]
+        big = n > opts.max_uv_step
+        duv[big] *= (opts.max_uv_step / n[big])[:, None]
         wk = walk(tables, face, u, v, duv[:, 0], duv[:, 1])
         X1 = Xn + dX
         trial = at_state(rows, wk.face, wk.u, wk.v)
@@ -283,14 +283,14 @@ def _lifted_schur(ctx, Xn, face, u, v):
             # than half the RMS distance (at the noise floor the objective is flat while a
             # boundary or a fold can still travel several sigma per step)
             still = np.abs(dX).max() > _STEP_OVER_RMS * _rms(wts, dist1, neff)
-            small = small + 1 if decrease <= opts["ftol"] * cost1 and not still else 0
+            small = small + 1 if decrease <= opts.ftol * cost1 and not still else 0
             shown = dist1
             dist = dist1
             rows = None  # the boundary rows follow the new state
             if beta > beta_user and decrease <= _STAGE_TOL * cost1:
                 alpha = alpha / 10.0
-                if alpha <= max(opts["regularization"], 1e-7):
-                    alpha, beta = opts["regularization"], beta_user
+                if alpha <= max(opts.regularization, 1e-7):
+                    alpha, beta = opts.regularization, beta_user
                 else:
                     beta = alpha * ctx.beta_unit
                 small = 0
@@ -309,7 +309,7 @@ def _lifted_schur(ctx, Xn, face, u, v):
         if last_info is not None:
             entry["boundary_windows"] = last_info["windows"]
         _record(ctx, history, entry)
-        if accepted and np.sqrt(cost / neff) <= opts["atol"]:
+        if accepted and np.sqrt(cost / neff) <= opts.atol:
             converged, message = True, "residual below atol"
             break
         if k_re > 0 and it % k_re == 0:
@@ -327,7 +327,7 @@ def _lifted_schur(ctx, Xn, face, u, v):
                       f"{_rms(wts, cur, neff) * scale:.4e} -> {_rms(wts, dist, neff) * scale:.4e}",
                       flush=True)
         if small >= 2 and beta <= beta_user:
-            converged, message = True, _ftol_message(opts["ftol"], step=True)
+            converged, message = True, _ftol_message(opts.ftol, step=True)
             break
         if lam > 1e12:
             message = "damping exceeded 1e12 (no further progress)"
