@@ -3,6 +3,7 @@ scale-free normals, curvature and projection, normals near boundary valence-2 co
 forward-mode derivatives of normals near extraordinary vertices, fit and project on extreme
 data. Reproducers of the issue are tests here."""
 
+import dataclasses
 from pathlib import Path
 
 import jax
@@ -263,7 +264,7 @@ def test_fit_reports_failure_on_non_finite_residual(monkeypatch):
     def final_nan(surface, pts, X, init=None, **kw):
         pr = real(surface, pts, X, init=init, **kw)
         if init is not None:  # the final warm-started projection
-            pr.distance = np.full_like(pr.distance, np.nan)
+            pr = dataclasses.replace(pr, distance=np.full_like(pr.distance, np.nan))
         return pr
 
     monkeypatch.setattr(F, "project", final_nan)

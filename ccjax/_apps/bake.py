@@ -82,7 +82,7 @@ def _texel_queries(P, res):
     return face, u, v
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class Bake:
     """Baked displacements (NumPy, float64), see the module docstring for the conventions.
 

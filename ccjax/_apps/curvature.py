@@ -31,8 +31,7 @@ ptex face used around the vertex. Everywhere else (arbitrarily close to the vert
 included) the curvature is the true one, finite wherever P_u x P_v != 0.
 """
 
-import dataclasses
-
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
@@ -48,8 +47,7 @@ def _ev_snap(dtype):
     return 2.0 ** -400 if jnp.dtype(dtype) == jnp.float64 else 2.0 ** -50
 
 
-@dataclasses.dataclass
-class Curvature:
+class Curvature(eqx.Module):
     """Curvature at Q points (arrays of the control points' dtype).
 
     k1 >= k2 (Q,) principal curvatures, mean = (k1 + k2) / 2, gaussian = k1 k2 (Q,);
@@ -66,12 +64,6 @@ class Curvature:
     d2: jax.Array
     normal: jax.Array
     at_vertex: jax.Array
-
-
-jax.tree_util.register_pytree_node(
-    Curvature,
-    lambda c: ((c.k1, c.k2, c.mean, c.gaussian, c.d1, c.d2, c.normal, c.at_vertex), None),
-    lambda _, ch: Curvature(*ch))
 
 
 def _dot(a, b):

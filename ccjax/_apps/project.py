@@ -80,7 +80,7 @@ class _Local:
             return np.where(fin, du, 0.0), np.where(fin, dv, 0.0)
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class Projection:
     """Closest points of Q query points on the limit surface.
 

@@ -61,7 +61,7 @@ _FLOATS_PER_SAMPLE = 3 + 6 * 3
 # Samples
 # ----------------------------------------------------------------------------------------------
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class Samples:
     """Points on the limit surface (NumPy arrays, float64).
 

@@ -70,7 +70,7 @@ from .schur import _lifted_schur
 
 
 # ----------------------------------------------------------------------------- results
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class FitResult:
     """The result of ``fit``.
 
