@@ -125,7 +125,10 @@ def test_host_layers_never_import_jax(layer):
 
 
 def test_no_import_cycles():
-    edges = {n: {t for t, _ in GRAPH[n][0] if t != n and t in MODULES} for n in MODULES}
+    # the allowed upward imports are left out: a cycle across layers needs an upward edge, and
+    # those few are the deprecated forwarders (their targets import Surface back for type hints)
+    edges = {n: {t for t, _ in GRAPH[n][0] if t != n and t in MODULES and (n, t) not in ALLOWED_UP}
+             for n in MODULES}
     # the facade's lazy __getattr__ is not an import; a package's __init__ importing its own
     # submodules is (and a submodule importing its package's __init__ then is a cycle)
     state, stack, cycles = {}, [], []

@@ -36,6 +36,10 @@ exact ray-triangle tests), keeps the nearer hit and reports the misses (``hit``
 False, displacement 0, ``misses`` count).
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import dataclasses
 import struct
 import zlib
@@ -49,6 +53,11 @@ from .._mesh.checks import check_memory
 from .._mesh.files import check_output, write_atomic
 from .._mesh.frames import tangent_frame
 from .._mesh.refine import refine
+
+if TYPE_CHECKING:
+    import trimesh
+    from .._eval.surface import Surface
+    from numpy.typing import ArrayLike
 
 
 FORMAT = "ccjax-vector-displacement-1"
@@ -195,8 +204,8 @@ def _to_tangent(d, frame):
     return np.einsum("qkc,qc->qk", frame, d)
 
 
-def bake_displacement(base, detail, res: int, levels=None, control_points=None,
-                      detail_control_points=None) -> Bake:
+def bake_displacement(base: Surface, detail: Cage, res: int, levels: int | None=None, control_points: ArrayLike | None=None,
+                      detail_control_points: ArrayLike | None=None) -> Bake:
     """Vector displacements D - B at res x res texels of every ptex face of ``base``.
 
     base: a ccjax.Surface (B); detail: a ccjax.Surface or Cage (D) with the faces of
@@ -229,7 +238,7 @@ def bake_displacement(base, detail, res: int, levels=None, control_points=None,
                        f"{dcage.num_vertices} vertices")
 
 
-def apply_displacement(base, displacement, space: str = "tangent", control_points=None):
+def apply_displacement(base: Surface, displacement: ArrayLike, space: str = "tangent", control_points: ArrayLike | None=None) -> np.ndarray:
     """Base limit points at the texels plus a (P, res, res, 3) displacement -> positions."""
     d = np.asarray(displacement, np.float64)
     P = base.num_ptex
@@ -305,7 +314,7 @@ def _segment_hits(mesh, origins, dirs, reach, chunk=8192):
     return best
 
 
-def bake_to_mesh(base, mesh, res: int, max_distance=None, control_points=None) -> Bake:
+def bake_to_mesh(base: Surface, mesh: trimesh.Trimesh, res: int, max_distance: float | None=None, control_points: ArrayLike | None=None) -> Bake:
     """Displacements along B's normals to the nearest hit of a triangle mesh (both sides).
 
     From every texel's base point p with unit normal n, the nearest intersection of the
@@ -447,8 +456,8 @@ def _bbox_diagonal(points) -> float:
     return float(np.linalg.norm(p.max(0) - p.min(0))) if len(p) else float("nan")
 
 
-def write_atlas_png(path: str, bake_or_displacement, overwrite: bool = False, *, vmax=None,
-                    size=None, key: bool = False, **kw) -> float:
+def write_atlas_png(path: str, bake_or_displacement: Bake | ArrayLike, overwrite: bool = False, *, vmax: float | None=None,
+                    size: int | None=None, key: bool = False, **kw) -> float:
     """PNG atlas of a Bake's tangent-space displacement (or of a (P, res, res, 3) array).
 
     Colours: RGB = 0.5 + 0.5 d / s of (t, b, n), s from ``colour_scale``: ``vmax`` if given,

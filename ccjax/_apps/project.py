@@ -9,6 +9,10 @@ result of a point beyond the surface's edge is its closest point on the
 boundary curve.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import dataclasses
 import math
 
@@ -21,6 +25,10 @@ from .._eval import evaluate as evaluate_kernel
 from .._eval.batch import bucket, pad
 from .._mesh.checks import check_points, pow2_scale, safe_norm
 from .._mesh.walk import walk, walk_tables
+
+if TYPE_CHECKING:
+    from .._eval.surface import Surface
+    from numpy.typing import ArrayLike
 
 
 @jax.jit
@@ -135,8 +143,8 @@ def initial_correspondences(surface, X, points, per_face=None):
     return sf[k], su[k], sv[k]
 
 
-def project(surface, points, control_points=None, *, init=None, samples_per_face=None,
-            max_iterations: int = 50, tol: float = 1e-12, walk_tables_=None) -> Projection:
+def project(surface: Surface, points: ArrayLike, control_points: ArrayLike | None=None, *, init: tuple | None=None, samples_per_face: int | None=None,
+            max_iterations: int = 50, tol: float = 1e-12, walk_tables_: object=None) -> Projection:
     """Closest points on the limit surface of ``surface`` (optionally with ``control_points``).
 
     points: (Q, 3). init: optional (face, u, v) warm start (else dense samples

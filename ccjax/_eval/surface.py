@@ -1,5 +1,9 @@
 """``ccjax.Surface``: the exact limit surface of a cage, evaluated in JAX."""
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import functools
 import hashlib
 import warnings
@@ -18,6 +22,14 @@ from . import engine as _engine
 from .batch import CHUNK, bucket
 from .eigenbasis import surface_data
 from .plan import PatchPlan
+
+if TYPE_CHECKING:
+    import trimesh
+    from numpy.typing import ArrayLike
+
+    from .._apps.curvature import Curvature  # the deprecated forwarders' results
+    from .._apps.project import Projection
+    from .._apps.scatter import Samples
 
 
 class LimitEvaluation(eqx.Module):
@@ -64,7 +76,7 @@ class LimitStencils:
     """
 
 
-    def __init__(self, surface, face, u, v, order):
+    def __init__(self, surface: Surface, face: ArrayLike, u: ArrayLike, v: ArrayLike, order: int) -> None:
         self.surface = surface
         self.order = order
         self.face, self.u, self.v = face, u, v
@@ -75,7 +87,7 @@ class LimitStencils:
     def num_queries(self) -> int:
         return int(self.face.shape[0])
 
-    def apply(self, X) -> dict:
+    def apply(self, X: ArrayLike) -> dict:
         """{name: (Q, 3) NumPy array} for control points X (V, 3)."""
         s = self.surface
         X = s._check_control_points(X)
@@ -216,7 +228,7 @@ class Surface:
     built and the default device is a CPU, else xla (``ccjax.backend_info()``).
     """
 
-    def tree_flatten(self):
+    def tree_flatten(self) -> tuple:
         return (self._engine, self._X0, self._layout), self._static
 
     @classmethod
@@ -357,7 +369,7 @@ class Surface:
         return _evaluate_packed(self._engine, X, face, jnp.asarray(u, X.dtype),
                                 jnp.asarray(v, X.dtype), order=order)
 
-    def evaluate(self, face, u, v, order: int = 1, control_points=None) -> LimitEvaluation:
+    def evaluate(self, face: ArrayLike, u: ArrayLike, v: ArrayLike, order: int = 1, control_points: ArrayLike | None=None) -> LimitEvaluation:
         """Limit positions (and derivatives for order 1, 2) at ptex (face, u, v).
 
         face: (Q,) int ptex ids; u, v: (Q,) in [0, 1]. Returns a
@@ -383,28 +395,28 @@ class Surface:
     # -- deprecated conveniences: the operations are functions (one way to call each); these
     # -- methods forward to them for one release, with a DeprecationWarning. They are the only
     # -- imports from this layer up into _apps (tests/test_layers.py lists them).
-    def project(self, points, control_points=None, **kw):
+    def project(self, points: ArrayLike, control_points: ArrayLike | None=None, **kw) -> Projection:
         """Deprecated: ``ccjax.project(surface, points, ...)``."""
         from .._apps.project import project
 
         _deprecated("project", "ccjax.project(surface, points, ...)")
         return project(self, points, control_points, **kw)
 
-    def curvature(self, face, u, v, control_points=None):
+    def curvature(self, face: ArrayLike, u: ArrayLike, v: ArrayLike, control_points: ArrayLike | None=None) -> Curvature:
         """Deprecated: ``ccjax.curvature(surface, face, u, v, ...)``."""
         from .._apps.curvature import curvature
 
         _deprecated("curvature", "ccjax.curvature(surface, face, u, v, ...)")
         return curvature(self, face, u, v, control_points)
 
-    def tessellate(self, rate=8, control_points=None, curvature=False):
+    def tessellate(self, rate: int=8, control_points: ArrayLike | None=None, curvature: bool=False) -> trimesh.Trimesh:
         """Deprecated: ``ccjax.tessellate(surface, rate, ...)``."""
         from .._apps.tessellate import tessellate
 
         _deprecated("tessellate", "ccjax.tessellate(surface, rate, ...)")
         return tessellate(self, rate, control_points, curvature=curvature)
 
-    def scatter(self, per_face=None, count=None, seed=0, control_points=None):
+    def scatter(self, per_face: int | None=None, count: int | None=None, seed: int=0, control_points: ArrayLike | None=None) -> Samples:
         """Deprecated: ``ccjax.stratified_samples(surface, per_face, ...)`` (n x n jittered
         samples per ptex face) or ``ccjax.area_samples(surface, count, ...)`` (area-uniform)."""
         from .._apps.scatter import area_samples, stratified_samples
@@ -417,7 +429,7 @@ class Surface:
             return stratified_samples(self, per_face, seed, control_points)
         return area_samples(self, count, seed, control_points)
 
-    def limit_stencils(self, face, u, v, order: int = 1) -> LimitStencils:
+    def limit_stencils(self, face: ArrayLike, u: ArrayLike, v: ArrayLike, order: int = 1) -> LimitStencils:
         """Sparse weights over the cage vertices at fixed queries (see LimitStencils)."""
         if order not in (0, 1, 2):
             raise ValueError(f"order must be 0, 1 or 2, got {order!r}")

@@ -51,6 +51,10 @@ Library code never flips jax_enable_x64: the fit runs in the dtype of the
 cage's control points as JAX sees them (float64 with x64 enabled).
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import dataclasses
 import time
 
@@ -65,6 +69,11 @@ from .edge import EdgeModel
 from .options import FitOptions
 from .problem import _Problem, laplacian
 from .schur import _lifted_schur
+
+if TYPE_CHECKING:
+    from .._eval.surface import Surface
+    from collections.abc import Callable
+    from numpy.typing import ArrayLike
 
 
 
@@ -121,7 +130,7 @@ class FitResult:
         d = np.asarray(self.distance)
         return float(1.482602218505602 * np.median(d)) if d.size else float("nan")
 
-    def surface(self):
+    def surface(self) -> Surface:
         """The fitted limit surface (a new ``Surface``; analyses the cage again)."""
         from .._eval.surface import Surface
 
@@ -129,8 +138,8 @@ class FitResult:
 
 
 # ----------------------------------------------------------------------------- the fit
-def fit(surface, points, options: FitOptions | None = None, *, control_points=None,
-        correspondences=None, weights=None, callback=None, verbose: bool = False,
+def fit(surface: Surface, points: ArrayLike, options: FitOptions | None = None, *, control_points: ArrayLike | None=None,
+        correspondences: tuple | None=None, weights: ArrayLike | None=None, callback: Callable[[dict], None] | None=None, verbose: bool = False,
         **option_keywords) -> FitResult:
     """Fit the control points of ``surface``'s cage to ``points`` (M, 3).
 

@@ -30,6 +30,10 @@ the area, Willmore and thin-plate integrands of a curved surface are not, and
 converge spectrally in ``order``.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -38,6 +42,11 @@ from .._errors import IntegralError
 from .engine import _integrals_jit, _integrate_jit
 from .quadrature import (QUANTITIES, _SOLID, _check_depth, _check_order, _is_closed,
                          _leaf_ptex_host, default_depth, divergent_faces, gauss_legendre)
+
+if TYPE_CHECKING:
+    from .._eval.surface import Surface
+    from collections.abc import Callable, Sequence
+    from numpy.typing import ArrayLike
 
 
 def _check_names(quantities):
@@ -82,8 +91,8 @@ def _reference(surface, X, reference, names):
     return ref
 
 
-def integrals(surface, control_points=None, quantities=("area", "volume"), *, order=None,
-              depth=None, reference=None, per_face=False, return_rings=False):
+def integrals(surface: Surface, control_points: ArrayLike | None=None, quantities: str | Sequence[str]=("area", "volume"), *, order: int | None=None,
+              depth: int | None=None, reference: ArrayLike | None=None, per_face: bool=False, return_rings: bool=False) -> dict:
     """Integrals of the exact limit surface; differentiable in the control points.
 
     surface: a ccjax.Surface (a pytree: pass it through your own jit as an argument).
@@ -142,8 +151,8 @@ def integrals(surface, control_points=None, quantities=("area", "volume"), *, or
     return out
 
 
-def integrate(surface, integrand, control_points=None, *, derivatives=1, order=None,
-              depth=None, per_face=False):
+def integrate(surface: Surface, integrand: Callable, control_points: ArrayLike | None=None, *, derivatives: int=1, order: int | None=None,
+              depth: int | None=None, per_face: bool=False) -> jax.Array:
     """Integral of a user integrand over the parameter domain of every ptex face.
 
     integrand(e) receives one point as a ``LimitEvaluation`` (position, du, dv, normal,
@@ -169,7 +178,7 @@ def integrate(surface, integrand, control_points=None, *, derivatives=1, order=N
     return tot[..., 0] if tot.shape[-1] == 1 else tot
 
 
-def quadrature_points(surface, order=None, depth=None):
+def quadrature_points(surface: Surface, order: int | None=None, depth: int | None=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The integrator's nodes as ptex queries: (face, u, v, weight) NumPy arrays.
 
     sum_i weight_i f(face_i, u_i, v_i) is the rule that ``integrals`` applies to an
@@ -211,17 +220,17 @@ def quadrature_points(surface, order=None, depth=None):
 
 # ---- one function per quantity ----------------------------------------------------------------
 
-def surface_area(surface, control_points=None, **kw):
+def surface_area(surface: Surface, control_points: ArrayLike | None=None, **kw) -> jax.Array:
     """Area of the limit surface (see ``integrals`` for the keywords)."""
     return integrals(surface, control_points, ("area",), **kw)["area"]
 
 
-def enclosed_volume(surface, control_points=None, **kw):
+def enclosed_volume(surface: Surface, control_points: ArrayLike | None=None, **kw) -> jax.Array:
     """Enclosed volume of a closed cage, or the signed cap volume against ``reference``."""
     return integrals(surface, control_points, ("volume",), **kw)["volume"]
 
 
-def centroid(surface, control_points=None, kind="volume", **kw):
+def centroid(surface: Surface, control_points: ArrayLike | None=None, kind: str="volume", **kw) -> jax.Array:
     """(3,) centroid of the enclosed solid (kind='volume') or of the surface (kind='area')."""
     if kind == "volume":
         r = integrals(surface, control_points, ("volume", "volume_moment"), **kw)
@@ -232,7 +241,7 @@ def centroid(surface, control_points=None, kind="volume", **kw):
     raise IntegralError(f"kind must be 'volume' or 'area', got {kind!r}")
 
 
-def second_moments(surface, control_points=None, kind="volume", central=False, **kw):
+def second_moments(surface: Surface, control_points: ArrayLike | None=None, kind: str="volume", central: bool=False, **kw) -> jax.Array:
     """(3, 3) integral of x x^T dV (kind='volume') or dA (kind='area'); central=True: about
     the centroid."""
     if kind not in ("volume", "area"):
@@ -246,17 +255,17 @@ def second_moments(surface, control_points=None, kind="volume", central=False, *
     return r[m2] - r[m0][..., None, None] * c[..., :, None] * c[..., None, :]
 
 
-def thin_plate_energy(surface, control_points=None, **kw):
+def thin_plate_energy(surface: Surface, control_points: ArrayLike | None=None, **kw) -> jax.Array:
     """Parametric thin-plate energy (refused where it diverges; see ``integrals``)."""
     return integrals(surface, control_points, ("thin_plate",), **kw)["thin_plate"]
 
 
-def willmore_energy(surface, control_points=None, **kw):
+def willmore_energy(surface: Surface, control_points: ArrayLike | None=None, **kw) -> jax.Array:
     """Willmore energy: integral of the squared mean curvature over the limit surface."""
     return integrals(surface, control_points, ("willmore",), **kw)["willmore"]
 
 
-def control_net_energy(surface, control_points=None):
+def control_net_energy(surface: Surface, control_points: ArrayLike | None=None) -> jax.Array:
     """A discrete bending energy of the cage itself: sum over vertices of |umbrella Laplacian|^2.
 
     sum_v |mean of v's edge neighbours - X_v|^2 over the used vertices. Finite on every

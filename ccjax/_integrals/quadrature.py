@@ -2,6 +2,10 @@
 the eigen-leaf series from the tables' eigenvalue rates, and the divergence checks (see
 ``api`` for the method)."""
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import functools
 import math
 import warnings
@@ -10,6 +14,9 @@ import numpy as np
 
 from .._errors import IntegralError
 from .._eval.plan_rows import EIGEN
+
+if TYPE_CHECKING:
+    from .._eval.surface import Surface
 
 
 DEFAULT_ORDER = 8
@@ -156,7 +163,7 @@ def default_depth(surface, quantities=("area",), dtype=np.float64) -> int:
     return depth
 
 
-def divergent_faces(surface, quantity):
+def divergent_faces(surface: Surface, quantity: str) -> list:
     """Ptex faces on which ``quantity`` diverges: a list of (ptex face, kind, valence).
 
     'thin_plate': faces at interior EVs of valence >= 5 and boundary EVs of valence >= 4

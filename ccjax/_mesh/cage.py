@@ -3,12 +3,20 @@
 A cage never goes through trimesh (which would triangulate its quads).
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import dataclasses
 import numbers
 
 import numpy as np
 
 from .._errors import CageError, TagError
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+    from numpy.typing import ArrayLike
 
 
 def _is_real(dtype) -> bool:
@@ -133,9 +141,9 @@ class Tags:
     fvar_boundary: int | None = None
     fvar_propagate_corners: int | None = None
 
-    def __init__(self, creases=(), crease_sharpness=(), corners=(), corner_sharpness=(),
-                 holes=(), boundary="edge_only", crease_method="uniform", fvar_boundary=None,
-                 fvar_propagate_corners=None):
+    def __init__(self, creases: ArrayLike=(), crease_sharpness: ArrayLike=(), corners: ArrayLike=(), corner_sharpness: ArrayLike=(),
+                 holes: ArrayLike=(), boundary: str="edge_only", crease_method: str="uniform", fvar_boundary: int | None=None,
+                 fvar_propagate_corners: int | None=None) -> None:
         if boundary not in BOUNDARY_RULES:
             raise TagError(f"boundary rule {boundary!r} is not one of {', '.join(BOUNDARY_RULES)}",
                            "interpolateboundary")
@@ -207,7 +215,7 @@ class Tags:
     def __hash__(self):
         return hash(self._key())
 
-    def check(self, num_vertices, face_vertices, face_offsets):
+    def check(self, num_vertices: int, face_vertices: np.ndarray, face_offsets: np.ndarray) -> None:
         """TagError naming the first entry that does not fit the cage (unknown vertex,
         a crease pair that is no edge, an unknown face, every face a hole); entries are
         numbered as given to the constructor."""
@@ -307,8 +315,8 @@ class Cage:
     face_uvs: np.ndarray | None = None
     tags: Tags = None
 
-    def __init__(self, vertices, faces=None, *, face_vertices=None,
-                 face_offsets=None, uvs=None, face_uvs=None, tags=None):
+    def __init__(self, vertices: ArrayLike, faces: Sequence[Sequence[int]] | None=None, *, face_vertices: ArrayLike | None=None,
+                 face_offsets: ArrayLike | None=None, uvs: ArrayLike | None=None, face_uvs: ArrayLike | None=None, tags: Tags | None=None) -> None:
         if faces is not None:
             if face_vertices is not None or face_offsets is not None:
                 raise CageError("give either faces or face_vertices/face_offsets, not both")
@@ -395,12 +403,12 @@ class Cage:
         """The faces as a list of vertex-id arrays (slow for big cages)."""
         return [self.face_vertices[a:b] for a, b in zip(self.face_offsets[:-1], self.face_offsets[1:])]
 
-    def with_vertices(self, vertices) -> "Cage":
+    def with_vertices(self, vertices: ArrayLike) -> "Cage":
         """The same topology (and UVs) with other vertex positions."""
         return Cage.from_flat(vertices, self.face_vertices, self.face_offsets,
                               uvs=self.uvs, face_uvs=self.face_uvs, tags=self.tags)
 
-    def with_tags(self, tags=None, **changes) -> "Cage":
+    def with_tags(self, tags: Tags | None=None, **changes) -> "Cage":
         """The same cage with other tags: ``tags`` (a Tags, a dict, or None for none), or
         the current tags with some fields replaced (``cage.with_tags(boundary='none')``)."""
         if changes:

@@ -6,7 +6,14 @@ part of (u, v) -> (t, s) for ptex edge m (``walk``: t along the edge, s the dept
 face) and d(child uv) / d(parent uv) / 2 of the quadrant child m of a refined quad
 (``refine``)."""
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 ROT = np.array([[[1, 0], [0, 1]], [[0, 1], [-1, 0]], [[-1, 0], [0, -1]], [[0, -1], [1, 0]]],
                dtype=np.int64)
@@ -18,7 +25,7 @@ SWAP = np.array([[0, 1], [1, 0]], dtype=np.int64)
 SWAP.setflags(write=False)
 
 
-def rotation_matrix(r) -> np.ndarray:
+def rotation_matrix(r: ArrayLike) -> np.ndarray:
     """(..., 2, 2) integer matrices ROT[r % 4]: d(fine uv)/d(coarse uv) = scale * ROT(r)."""
     return ROT[np.asarray(r) % 4]
 

@@ -50,6 +50,10 @@ Every malformed file raises :class:`~ccjax._mesh.cage.CageError` whose message
 starts with ``"<path>, line <n>: "`` (1-based line) and says what is wrong.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import re
 import warnings
 from pathlib import Path
@@ -62,6 +66,9 @@ from .cage import Cage
 from .files import check_output, write_atomic
 from .obj_tags import _TagReader, _check_distinct, _nth_statement_line, _resolve, _tag_lines
 from .text import _FLOAT, _INT, _LINE_BREAK_BYTES, _numbered_lines, _where
+
+if TYPE_CHECKING:
+    import os
 
 
 __all__ = ["read_obj", "read_obj_file", "ObjFile", "write_obj"]
@@ -161,7 +168,7 @@ def _read_text(path):
                         f"(byte {data[e.start]:#04x} at offset {e.start})") from None
 
 
-def read_obj(path, *, ignore_tags: bool = False) -> Cage:
+def read_obj(path: str | os.PathLike, *, ignore_tags: bool = False) -> Cage:
     """Read a polygon cage from a Wavefront OBJ file, keeping every face as written.
 
     Args:
@@ -359,7 +366,7 @@ def _format_floats(array):
     return [" ".join(map(repr, row)) for row in np.asarray(array, dtype=np.float64).tolist()]
 
 
-def write_obj(path, cage: Cage, *, overwrite: bool = False, comment: str | None = None) -> None:
+def write_obj(path: str | os.PathLike, cage: Cage, *, overwrite: bool = False, comment: str | None = None) -> None:
     """Write a cage to a Wavefront OBJ file, every face as one ``f`` line.
 
     Writes ``v x y z`` for all (V, 3) vertices, ``vt u v`` for all (T, 2) uvs

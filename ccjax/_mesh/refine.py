@@ -23,6 +23,10 @@ boundary, corners of valence 2 included (nothing pinned): OpenSubdiv's
 ``VTX_BOUNDARY_EDGE_ONLY`` without creases.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import dataclasses
 
 import numpy as np
@@ -32,6 +36,9 @@ from . import sharp as _sharp
 from .cage import Cage, CageError
 from .checks import check_memory
 from .topology import Topology, VertexKind, analyse
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 #: Peak memory per face of a refined cage (matrix, topology and `ccjax refine`'s OBJ text
 #: included; measured about 1.8 KB on spot refined 6 times).
@@ -151,7 +158,7 @@ class Refinement:
     coarse: Cage
     topologies: tuple
 
-    def map_ptex(self, ptex_face, u, v):
+    def map_ptex(self, ptex_face: ArrayLike, u: ArrayLike, v: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Map coarse (ptex face, u, v) to the refined cage.
 
         Returns ``(fine_face, fu, fv, rotation, scale)`` (NumPy arrays): the fine
