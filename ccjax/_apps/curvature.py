@@ -52,6 +52,11 @@ EV_OFFSET = 2.0 ** -16
 
 
 def _ev_snap(dtype):
+    """Closer than this to an extraordinary vertex (in ptex units) a curvature query is
+    moved EV_OFFSET along the diagonal. Not the evaluator's at-the-vertex threshold
+    (``_eval.kernel.n_cap``: 2^-499 in float64), which is where derivatives are returned
+    as zero: the curvature itself grows like a power of 1 / distance and overflows first
+    (measured at an interior vertex of valence 3: 1e130 at 2^-380, inf from 2^-460 on)."""
     return 2.0 ** -400 if jnp.dtype(dtype) == jnp.float64 else 2.0 ** -50
 
 

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .bspline import num_derivatives, patch_weights
+from .kernel import n_cap as _n_cap
 from .plan_rows import EIGEN, REGULAR
 
 
@@ -107,7 +108,7 @@ def _eigen_coefficients(d: SurfaceData, eidx, x, order, dtype):
     Position and derivatives are ``c @ Chat0`` (Chat0 = T^-1 C0); their weights
     over the configuration points are ``c @ T^-1``. Returns (c, at_vertex).
     """
-    n_cap = 500 if dtype == jnp.float64 else 60
+    n_cap = _n_cap(dtype)
     bits = 9 if dtype == jnp.float64 else 6  # n - 1 < 2^bits
     cfg = d.eig_cfg[eidx]
     lam = d.lam[cfg].astype(dtype)
