@@ -8,7 +8,7 @@ Cage: Keenan Crane's Spot (252 ptex faces, interior EVs of valence 3 and 5, n-go
   including positions, normals and tangent frames, after one warm-up run;
 * projection (closest point, ``ccjax._apps.project.project``) of points scattered at random
   normal offsets (+-0.02) from the surface, points/s, KD-tree start included;
-* sharded evaluation (``ccjax._eval.sharding.evaluate_sharded``) on 4 simulated CPU devices
+* sharded evaluation (``ccjax.evaluate_sharded``) on 4 simulated CPU devices
   (``XLA_FLAGS=--xla_force_host_platform_device_count=4``, in a subprocess) against
   plain ``Surface.evaluate`` in the same process: time and max difference.
 
@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 import ccjax  # noqa: E402
 from ccjax import builtin_cage  # noqa: E402
 from ccjax import project  # noqa: E402
-from ccjax._apps.scatter import AreaSampler, area_samples, stratified_samples  # noqa: E402
+from ccjax import AreaSampler, area_samples, stratified_samples  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(__file__))
 from _machine import machine  # noqa: E402
@@ -53,7 +53,7 @@ SHARD_SCRIPT = textwrap.dedent("""
     jax.config.update("jax_enable_x64", True)
     import numpy as np, ccjax
     from ccjax import builtin_cage
-    from ccjax._eval.sharding import evaluate_sharded
+    from ccjax import evaluate_sharded
     s = ccjax.Surface(ccjax.read_obj(builtin_cage("spot")))
     Q = {Q}
     rng = np.random.default_rng(0)

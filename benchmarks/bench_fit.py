@@ -187,7 +187,7 @@ def boundary(args):
     s = ccjax.Surface(cage)
     rng = np.random.default_rng(1)
     # area-uniform samples, as a scanner gives (the edge model assumes a locally uniform density)
-    from ccjax._apps.scatter import AreaSampler
+    from ccjax import AreaSampler
 
     smp = AreaSampler(s).sample(args.points, seed=1)
     clean = np.asarray(s.evaluate(smp.face, smp.u, smp.v, order=0).position)

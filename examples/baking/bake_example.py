@@ -40,7 +40,7 @@ import ccjax  # noqa: E402
 from ccjax._apps import bake as bk  # noqa: E402
 from ccjax import builtin_cage  # noqa: E402
 from ccjax._eval.batch import evaluate_chunked  # noqa: E402
-from ccjax._apps.tessellate import tessellate  # noqa: E402
+from ccjax import tessellate  # noqa: E402
 
 
 def sculpt(cage):

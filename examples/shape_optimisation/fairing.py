@@ -30,7 +30,6 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import ccjax  # noqa: E402
-from ccjax._integrals import api as integ  # noqa: E402
 import common  # noqa: E402
 
 
@@ -68,7 +67,7 @@ def main(argv=None):
 
     def fn(y, a):
         surface, X0 = a
-        r = integ.integrals(surface, full(y, X0), names)
+        r = ccjax.integrals(surface, full(y, X0), names)
         return r[energy], (r["thin_plate"], r["willmore"], r["area"])
 
     y0 = X0[free_idx]

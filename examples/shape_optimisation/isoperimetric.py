@@ -28,7 +28,6 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import ccjax  # noqa: E402
-from ccjax._integrals import api as integ  # noqa: E402
 import common  # noqa: E402
 
 
@@ -50,7 +49,7 @@ def main(argv=None):
     X0 = jnp.asarray(cage.vertices)
 
     def fn(X, surface):
-        r = integ.integrals(surface, X, ("area", "volume"))
+        r = ccjax.integrals(surface, X, ("area", "volume"))
         A, V = r["area"], r["volume"]
         return A / V ** (2.0 / 3.0), (A, V)
 
@@ -66,7 +65,7 @@ def main(argv=None):
     _, (A1, V1) = jax.jit(fn)(X1, surface)
     c = jnp.mean(X1, axis=0)
     X1 = c + (X1 - c) * (V0 / V1) ** (1.0 / 3.0)
-    r = integ.integrals(surface, X1, ("area", "volume"))
+    r = ccjax.integrals(surface, X1, ("area", "volume"))
     print(f"{len(hist) - 1} BFGS iterations in {dt:.1f} s (including compilation)")
     print(f"start: area {float(A0):.6f}, volume {float(V0):.6f}, ratio {ratio[0]:.6f}")
     print(f"end:   area {float(r['area']):.6f}, volume {float(r['volume']):.6f}, ratio {ratio[-1]:.9f}")
