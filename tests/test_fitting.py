@@ -78,6 +78,9 @@ def test_noise_free_recovery(which):
     # the history is complete and monotone in the accepted steps
     assert res.history[0]["iteration"] == 0 and res.history[-1]["rms"] < res.history[0]["rms"]
     assert res.face.shape == (pts.shape[0],) and np.all((res.u >= 0) & (res.u <= 1))
+    # exact data: the relative gradient norm falls from O(1) at the start to ~0
+    grads = [e["grad"] for e in res.history]
+    assert all(np.isfinite(grads)) and grads[0] > 1e-3 and min(grads) < 1e-6 * grads[0], grads
 
 
 def test_noise_estimate_and_converged_stop():

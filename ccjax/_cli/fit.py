@@ -393,6 +393,7 @@ def cmd_fit(args) -> int:
             eta = (f"   {per:.2f} s/iteration, <= {per * max(iters - k, 0):.1f} s to the cap "
                    f"of {iters}")
         step = f"   step {e['step']:.2g}" if "step" in e else ""
+        step += f"   grad {e['grad']:.1e}" if "grad" in e else ""
         print(f"  iteration {e['iteration']:3d}   RMS {e['rms']:.5g}   max {e['max']:.5g}{step}   "
               f"time {e['time']:7.2f} s{eta}", flush=True)
 

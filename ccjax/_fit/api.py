@@ -93,7 +93,11 @@ class FitResult:
         history: list of per-iteration dicts: iteration, rms, max (distance of the points to
             their correspondences), cost (objective, normalised units), time (s since the
             start of ``fit``), lambda (damping), accepted, cg_iterations (Schur solver),
-            solver_result (optimistix).
+            solver_result (optimistix). The Schur solver also records ``step`` (largest
+            control-point move of the step, input units) and ``grad`` (the objective's gradient
+            norm over the free control-point and (u, v) coordinates, halved and divided by
+            sqrt(number of points), in units of the points' bounding-box diagonal, at the state
+            the iteration started from: 0 at a stationary point).
         converged: whether a convergence test (not the iteration limit) stopped the fit.
         message: why it stopped.
         solver_results: optimistix result names of every short solve (``"optimistix"``),

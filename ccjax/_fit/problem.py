@@ -174,6 +174,8 @@ def _record(ctx, history, entry):
         extra = ""
         if "lambda" in entry:
             extra += f"  lambda {entry['lambda']:.1e}"
+        if "grad" in entry:
+            extra += f"  grad {entry['grad']:.1e}"
         if "cg_iterations" in entry:
             extra += f"  cg {entry['cg_iterations']} ({entry.get('cg_residual', 0.0):.1e})"
         print(f"iter {entry['iteration']:4d}  rms {entry['rms']:.4e}  max {entry['max']:.4e}  "

@@ -53,7 +53,10 @@ def _schur_step(d, X, face, u, v, pts, wts, bsign, metric, lock, lam, mu_t, beta
     Rows: data points (residual S(face, u, v) - pts weighted by ``_row_metric``) and, with
     ``lock``, boundary-term rows at fixed parameters. Returns dX (V, 3), duv (M, 2), cost at the
     current state, cost of the linear model after the step, CG iterations and relative
-    residual, per-row distances |r_i|.
+    residual, per-row distances |r_i|, and the gradient norm at the current state:
+    |grad / 2| / sqrt(rows) = |(J_X^T r + beta L^T L X, J_uv^T r)| / sqrt(rows) over the free
+    coordinates (an active open-boundary bound is not free), in the normalised units of the
+    fit (bounding-box diagonal 1) like an RMS; 0 at a stationary point.
     """
     V = num_vertices
     dtype = X.dtype
@@ -150,7 +153,11 @@ def _schur_step(d, X, face, u, v, pts, wts, bsign, metric, lock, lam, mu_t, beta
     LX1 = LX + Lmv(dX)
     cost_lin = jnp.sum(rlin * rlin) + beta * jnp.sum(LX1 * LX1)
     dist = jnp.sqrt(jnp.sum(r_raw * r_raw, -1))
-    return dX, duv, cost0, cost_lin, cg_it, cg_res, dist
+    gX = JxT(r) + beta * LTmv(LX)
+    guv = g * free
+    rows_used = jnp.maximum(jnp.sum(wts > 0), 1).astype(dtype)
+    grad = jnp.sqrt((jnp.sum(gX * gX) + jnp.sum(guv * guv)) / rows_used)
+    return dX, duv, cost0, cost_lin, cg_it, cg_res, dist, grad
 
 
 _CONTINUATION_START = 1e-1  # regularization weight of the first continuation stage
@@ -243,7 +250,8 @@ def _lifted_schur(ctx, Xn, face, u, v):
                           jnp.asarray(beta, dtype), *lap, jnp.asarray(tol, dtype),
                           num_vertices=V, cg_maxiter=int(opts.cg_max_iterations),
                           dense=dense, edge=edge is not None)
-        dX, duv, cost0, cost_lin, cg_it, cg_res, dist = out
+        dX, duv, cost0, cost_lin, cg_it, cg_res, dist, grad = out
+        grad = float(grad)
         dX = np.asarray(dX, np.float64)
         duv = np.array(duv, np.float64)[:M]
         cost0, cost_lin = float(cost0), float(cost_lin)
@@ -253,7 +261,7 @@ def _lifted_schur(ctx, Xn, face, u, v):
             _record(ctx, history, dict(iteration=0, rms=_rms(wts, dist, neff) * scale,
                                        max=float(dist[wts > 0].max()) * scale, cost=cost0,
                                        **{"lambda": lam},
-                                       accepted=True, cg_iterations=0))
+                                       accepted=True, cg_iterations=0, grad=grad))
         cost = cost0
         if np.sqrt(cost0 / neff) <= opts.atol:
             converged, message = True, "residual below atol"
@@ -305,7 +313,7 @@ def _lifted_schur(ctx, Xn, face, u, v):
                      max=float(shown[wts > 0].max()) * scale, cost=cost,
                      **{"lambda": lam}, accepted=accepted,
                      cg_iterations=int(cg_it), cg_residual=float(cg_res),
-                     step=float(np.abs(dX).max()) * scale)
+                     step=float(np.abs(dX).max()) * scale, grad=grad)
         if last_info is not None:
             entry["boundary_windows"] = last_info["windows"]
         _record(ctx, history, entry)
