@@ -29,7 +29,8 @@ The report (STEM_report.json) holds:
 * ``iterations``: one entry per iteration: iteration, rms and max (distance of the points to
   their correspondences, input units), cost (normalised objective), time (s since the start
   of the fit, compilation included), accepted, and solver-specific fields (lambda,
-  cg_iterations, step: the largest control-point move of the step in input units (lifted
+  cg_iterations, step: the largest control-point move of the step in input units, grad: the
+  gradient norm at the iteration's start, per sqrt(point), in bbox-diagonal units (lifted
   Schur), solver_result);
 * ``final``: rms, max, mean, median, p95 of the distance of every point to the fitted limit
   surface (closest point), rms_over_bbox_diagonal, noise_estimate (1.4826 x the median
