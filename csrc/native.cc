@@ -280,7 +280,7 @@ Leaf<T> Locate(const T* cell_f, const int32_t* cell_i, const T* leaf_deep, const
   return q;
 }
 
-// b[d][i]: the d-th derivative of the i-th uniform cubic B-spline at t (_bspline.cubic_basis);
+// b[d][i]: the d-th derivative of the i-th uniform cubic B-spline at t (ccjax/_eval/bspline.py, cubic_basis);
 // zero for d > 3.
 template <typename T>
 void CubicBasis(T t, int order, T b[kMaxOrder + 1][4]) {

@@ -30,12 +30,16 @@ NO_JAX = ("_errors", "_version", "_mesh", "_eigen")
 #: compiled extension modules (no source to parse)
 EXTENSIONS = {"ccjax._eval._native"}
 JAX_LIBRARIES = {"jax", "jaxlib", "equinox", "optimistix", "lineax"}
-#: the only upward imports: Surface's deprecated forwarding methods (one release; remove them
-#: with the methods)
-ALLOWED_UP = {("ccjax._eval.surface", "ccjax._apps.project"),
-              ("ccjax._eval.surface", "ccjax._apps.curvature"),
-              ("ccjax._eval.surface", "ccjax._apps.tessellate"),
-              ("ccjax._eval.surface", "ccjax._apps.scatter")}
+#: the only upward imports, each in the one place it may be: Surface's deprecated forwarding
+#: methods (one release; remove them with the methods) and the type-only imports of their
+#: results; (module, target, where), where = the enclosing function or "TYPE_CHECKING"
+ALLOWED_UP = {("ccjax._eval.surface", "ccjax._apps.project", "Surface.project"),
+              ("ccjax._eval.surface", "ccjax._apps.curvature", "Surface.curvature"),
+              ("ccjax._eval.surface", "ccjax._apps.tessellate", "Surface.tessellate"),
+              ("ccjax._eval.surface", "ccjax._apps.scatter", "Surface.scatter"),
+              ("ccjax._eval.surface", "ccjax._apps.project", "TYPE_CHECKING"),
+              ("ccjax._eval.surface", "ccjax._apps.curvature", "TYPE_CHECKING"),
+              ("ccjax._eval.surface", "ccjax._apps.scatter", "TYPE_CHECKING")}
 
 
 def _modules():
@@ -53,16 +57,35 @@ MODULES = _modules()
 
 
 def _imports(name):
-    """(target module, line) for every ccjax module ``name`` imports, and the set of
-    top-level third-party packages it imports."""
+    """(target module, line, where) for every ccjax module ``name`` imports (where: the
+    enclosing function, ``Class.method``, "TYPE_CHECKING" for a type-only block, or None at
+    module level), and the set of top-level third-party packages it imports."""
     path, is_pkg = MODULES[name]
     tree = ast.parse(path.read_text(), str(path))
     targets, external = [], set()
-    for node in ast.walk(tree):
+
+    def visit(node, where):
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                inner = child.name if where in (None, "TYPE_CHECKING") else f"{where}.{child.name}"
+                visit(child, inner)
+            elif isinstance(child, ast.ClassDef):
+                visit(child, child.name if where is None else f"{where}.{child.name}")
+            elif (isinstance(child, ast.If) and isinstance(child.test, ast.Name)
+                  and child.test.id == "TYPE_CHECKING"):
+                for stmt in child.body:
+                    visit(ast.Module(body=[stmt], type_ignores=[]), where or "TYPE_CHECKING")
+                for stmt in child.orelse:
+                    visit(ast.Module(body=[stmt], type_ignores=[]), where)
+            else:
+                record(child, where)
+                visit(child, where)
+
+    def record(node, where):
         if isinstance(node, ast.Import):
             for alias in node.names:
                 if alias.name.split(".")[0] == "ccjax":
-                    targets.append((_longest_module(alias.name), node.lineno))
+                    targets.append((_longest_module(alias.name), node.lineno, where))
                 else:
                     external.add(alias.name.split(".")[0])
         elif isinstance(node, ast.ImportFrom):
@@ -70,7 +93,7 @@ def _imports(name):
                 base = node.module
                 if base.split(".")[0] != "ccjax":
                     external.add(base.split(".")[0])
-                    continue
+                    return
             else:
                 pkg = name.split(".") if is_pkg else name.split(".")[:-1]
                 pkg = pkg[:len(pkg) - (node.level - 1)]
@@ -79,7 +102,10 @@ def _imports(name):
                 full = f"{base}.{alias.name}"
                 if full in EXTENSIONS:
                     continue
-                targets.append((full if full in MODULES else _longest_module(base), node.lineno))
+                targets.append((full if full in MODULES else _longest_module(base), node.lineno,
+                                where))
+
+    visit(tree, None)
     return targets, external
 
 
@@ -107,9 +133,9 @@ def test_imports_go_down():
     bad = []
     for name, (targets, _) in GRAPH.items():
         mine = _layer(name)
-        for target, line in targets:
+        for target, line, where in targets:
             theirs = _layer(target)
-            if theirs == mine or (name, target) in ALLOWED_UP:
+            if theirs == mine or (name, target, where) in ALLOWED_UP:
                 continue
             if LAYERS[theirs] >= LAYERS[mine]:
                 bad.append(f"{MODULES[name][0].relative_to(PACKAGE.parent)}:{line}: "
@@ -127,8 +153,8 @@ def test_host_layers_never_import_jax(layer):
 def test_no_import_cycles():
     # the allowed upward imports are left out: a cycle across layers needs an upward edge, and
     # those few are the deprecated forwarders (their targets import Surface back for type hints)
-    edges = {n: {t for t, _ in GRAPH[n][0] if t != n and t in MODULES and (n, t) not in ALLOWED_UP}
-             for n in MODULES}
+    edges = {n: {t for t, _, w in GRAPH[n][0]
+                 if t != n and t in MODULES and (n, t, w) not in ALLOWED_UP} for n in MODULES}
     # the facade's lazy __getattr__ is not an import; a package's __init__ importing its own
     # submodules is (and a submodule importing its package's __init__ then is a cycle)
     state, stack, cycles = {}, [], []
@@ -153,5 +179,6 @@ def test_no_import_cycles():
 def test_the_checker_sees_lazy_and_relative_imports():
     """The parser resolves a function-level relative import (the kind that hid the old
     cycles) to its module."""
-    targets = {t for t, _ in GRAPH["ccjax._eval.surface"][0]}
-    assert {"ccjax._apps.project", "ccjax._mesh.checks", "ccjax._eval.plan"} <= targets
+    targets = {(t, w) for t, _, w in GRAPH["ccjax._eval.surface"][0]}
+    assert {("ccjax._apps.project", "Surface.project"), ("ccjax._mesh.checks", None),
+            ("ccjax._eval.plan", None), ("ccjax._apps.scatter", "TYPE_CHECKING")} <= targets

@@ -67,7 +67,7 @@ def _subpatch(u, v):
 
 
 def eigen_eval(t, C0, u, v):
-    """The eigenbasis formula of DESIGN.md / _tables' docstring: position, d/du, d/dv."""
+    """The eigenbasis formula of DESIGN.md / _eigen.tables' docstring: position, d/du, d/dv."""
     Chat = t.Tinv @ C0
     if u == 0 and v == 0:
         return Chat[0], None, None

@@ -2,7 +2,7 @@
 
 ``add_app_parsers(subparsers)`` adds them to the main parser of ``ccjax._cli.entry``; every
 subcommand sets ``func`` (called with the parsed args, returns the exit status) and
-reads cages through ``ccjax._cli.entry.read_cage`` (so ``builtin:NAME`` works). Building the
+reads cages through ``ccjax._cli.common.read_cage`` (so ``builtin:NAME`` works). Building the
 parsers imports nothing heavy; each handler imports NumPy and the engine itself.
 
 Output formats:

@@ -316,7 +316,7 @@ def cmd_fit(args) -> int:
         raise FitInputError("--tessellation must be at least 1")
     cage_arg = "builtin:demosthenes" if demo else args.cage
     cage_path = _cli.resolve_cage(cage_arg)
-    # the demo's inputs are the built-ins (ccjax._cli.entry.BUILTIN_CAGES / BUILTIN_POINTS)
+    # the demo's inputs are the built-ins (ccjax._mesh.builtin.BUILTIN_CAGES / BUILTIN_POINTS)
     points_path = _cli.resolve_points("builtin:demosthenes" if demo else args.points)
     if demo and args.output is None:
         out_dir = None  # created after the inputs are read

@@ -64,9 +64,13 @@ def chunked(fn, face, u, v, *, what="evaluated"):
 
 def evaluate_chunked(surface, X, face, u, v, order: int = 1):
     """The engine at many host queries, in padded chunks: (vals (Q, nd, 3), normal (Q, 3))
-    NumPy arrays. No range checks here (callers build valid queries); u, v outside [0, 1]
+    float64 NumPy arrays (whatever the control points' dtype). No range checks here (callers build valid queries); u, v outside [0, 1]
     extrapolate."""
     dt = X.dtype
-    return chunked(lambda f, uu, vv: evaluate_jit(surface._engine, X, f, jnp.asarray(uu, dt),
-                                                  jnp.asarray(vv, dt), order=order),
-                   face, u, v)
+    Q = np.asarray(face).size
+    if Q == 0:
+        return np.empty((0, (1, 3, 6)[order], 3)), np.empty((0, 3))
+    vals, normal = chunked(lambda f, uu, vv: evaluate_jit(surface._engine, X, f,
+                                                          jnp.asarray(uu, dt), jnp.asarray(vv, dt),
+                                                          order=order), face, u, v)
+    return np.asarray(vals, np.float64), np.asarray(normal, np.float64)

@@ -54,7 +54,7 @@ class PatchPlan:
         M: scipy.sparse.csr_matrix (n_points, V): control points of all leaves.
         leaf_kind (L,), leaf_A (L, 2, 2), leaf_b (L, 2)
         leaf_index (L,): into reg_idx for REGULAR, into eig_idx for EIGEN leaves
-        reg_idx (R, 16): rows of M, grid order of _bspline
+        reg_idx (R, 16): rows of M, grid order of _eval.bspline
         eig_idx (Eg, Kmax): rows of M (padded with 0), eig_cfg (Eg,) config id
         configs: {(kind, N, j): config id}, config_keys: the keys by id, tables: list of EigenTable
         lookup (P, G, G): leaf id of every ptex cell, G = 2**depth

@@ -19,7 +19,8 @@ from .._mesh.checks import check_queries
 from .._mesh.topology import analyse
 from . import build_engine_data
 from . import engine as _engine
-from .batch import CHUNK, bucket
+from . import batch
+from .batch import bucket
 from .eigenbasis import surface_data
 from .plan import PatchPlan
 
@@ -103,8 +104,8 @@ class LimitStencils:
             M = s.plan.M
             parts = {k: [] for k in self.names}
             Q = self.num_queries
-            for a in range(0, Q, CHUNK):
-                b = min(Q, a + CHUNK)
+            for a in range(0, Q, batch.CHUNK):
+                b = min(Q, a + batch.CHUNK)
                 n = b - a
                 B = bucket(n)
                 f, uu, vv = (jnp.pad(x[a:b], (0, B - n)) for x in (self.face, self.u, self.v))

@@ -27,7 +27,7 @@ SWAP.setflags(write=False)
 
 def rotation_matrix(r: ArrayLike) -> np.ndarray:
     """(..., 2, 2) integer matrices ROT[r % 4]: d(fine uv)/d(coarse uv) = scale * ROT(r)."""
-    return ROT[np.asarray(r) % 4]
+    return ROT[np.asarray(r) % 4].copy()  # the caller's to change, never the table
 
 
 def tangent_frame(du, normal):
