@@ -1,12 +1,7 @@
 """Every exception ccjax raises on purpose, in one module at the bottom of the layers (every
 layer may import it; it imports nothing of ccjax). All are exported as ``ccjax.NAME``."""
 
-from __future__ import annotations
-
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from collections.abc import Iterable
+from collections.abc import Iterable
 
 
 class CageError(ValueError):
@@ -17,7 +12,7 @@ class CageError(ValueError):
     topology checks set it), so that a caller can name their lines in a file.
     """
 
-    def __init__(self, *args, faces: Iterable[int]=()) -> None:
+    def __init__(self, *args, faces: Iterable[int] = ()) -> None:
         super().__init__(*args)
         self.faces = tuple(int(f) for f in faces)
 
@@ -26,7 +21,7 @@ class TagError(CageError):
     """A CageError about one tag entry: ``kind`` ('crease', 'corner', 'hole', ...) and
     ``index`` (its position in the tag arrays as given), so a reader can name its line."""
 
-    def __init__(self, msg: str, kind: str, index: int | None=None) -> None:
+    def __init__(self, msg: str, kind: str, index: int | None = None) -> None:
         super().__init__(msg)
         self.kind, self.index = kind, index
 

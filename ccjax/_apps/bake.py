@@ -204,8 +204,9 @@ def _to_tangent(d, frame):
     return np.einsum("qkc,qc->qk", frame, d)
 
 
-def bake_displacement(base: Surface, detail: Cage, res: int, levels: int | None=None, control_points: ArrayLike | None=None,
-                      detail_control_points: ArrayLike | None=None) -> Bake:
+def bake_displacement(base: Surface, detail: Cage, res: int, levels: int | None = None,
+                      control_points: ArrayLike | None = None,
+                      detail_control_points: ArrayLike | None = None) -> Bake:
     """Vector displacements D - B at res x res texels of every ptex face of ``base``.
 
     base: a ccjax.Surface (B); detail: a ccjax.Surface or Cage (D) with the faces of
@@ -238,7 +239,8 @@ def bake_displacement(base: Surface, detail: Cage, res: int, levels: int | None=
                        f"{dcage.num_vertices} vertices")
 
 
-def apply_displacement(base: Surface, displacement: ArrayLike, space: str = "tangent", control_points: ArrayLike | None=None) -> np.ndarray:
+def apply_displacement(base: Surface, displacement: ArrayLike, space: str = "tangent",
+                       control_points: ArrayLike | None = None) -> np.ndarray:
     """Base limit points at the texels plus a (P, res, res, 3) displacement -> positions."""
     d = np.asarray(displacement, np.float64)
     P = base.num_ptex
@@ -314,7 +316,8 @@ def _segment_hits(mesh, origins, dirs, reach, chunk=8192):
     return best
 
 
-def bake_to_mesh(base: Surface, mesh: trimesh.Trimesh, res: int, max_distance: float | None=None, control_points: ArrayLike | None=None) -> Bake:
+def bake_to_mesh(base: Surface, mesh: trimesh.Trimesh, res: int, max_distance: float | None = None,
+                 control_points: ArrayLike | None = None) -> Bake:
     """Displacements along B's normals to the nearest hit of a triangle mesh (both sides).
 
     From every texel's base point p with unit normal n, the nearest intersection of the
@@ -456,8 +459,9 @@ def _bbox_diagonal(points) -> float:
     return float(np.linalg.norm(p.max(0) - p.min(0))) if len(p) else float("nan")
 
 
-def write_atlas_png(path: str, bake_or_displacement: Bake | ArrayLike, overwrite: bool = False, *, vmax: float | None=None,
-                    size: int | None=None, key: bool = False, **kw) -> float:
+def write_atlas_png(path: str, bake_or_displacement: Bake | ArrayLike, overwrite: bool = False, *,
+                    vmax: float | None = None, size: int | None = None, key: bool = False,
+                    **kw) -> float:
     """PNG atlas of a Bake's tangent-space displacement (or of a (P, res, res, 3) array).
 
     Colours: RGB = 0.5 + 0.5 d / s of (t, b, n), s from ``colour_scale``: ``vmax`` if given,

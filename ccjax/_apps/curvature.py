@@ -31,13 +31,12 @@ ptex face used around the vertex. Everywhere else (arbitrarily close to the vert
 included) the curvature is the true one, finite wherever P_u x P_v != 0.
 """
 
-from __future__ import annotations
-
 from typing import TYPE_CHECKING
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from numpy.typing import ArrayLike
 
 from .._eval import evaluate as evaluate_kernel
 from .._eval.batch import chunked
@@ -45,7 +44,6 @@ from .._mesh.topology import ev_corners
 
 if TYPE_CHECKING:
     from .._eval.surface import Surface
-    from numpy.typing import ArrayLike
 
 
 EV_OFFSET = 2.0 ** -16
@@ -160,7 +158,8 @@ def ev_corner_table(surface):
     return ev_corners(surface.plan.topo)  # the plan's: crease EVs of a cut cage included
 
 
-def curvature(surface: Surface, face: ArrayLike, u: ArrayLike, v: ArrayLike, control_points: ArrayLike | None=None) -> Curvature:
+def curvature(surface: "Surface", face: ArrayLike, u: ArrayLike, v: ArrayLike,
+              control_points: ArrayLike | None = None) -> Curvature:
     """Principal curvatures and directions, mean and Gaussian curvature at ptex queries.
 
     face (Q,) ptex ids, u, v (Q,) in [0, 1] (checked like ``Surface.evaluate``).

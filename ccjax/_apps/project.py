@@ -9,8 +9,6 @@ result of a point beyond the surface's edge is its closest point on the
 boundary curve.
 """
 
-from __future__ import annotations
-
 from typing import TYPE_CHECKING
 
 import dataclasses
@@ -19,6 +17,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 import scipy.spatial
 
 from .._eval import evaluate as evaluate_kernel
@@ -28,7 +27,6 @@ from .._mesh.walk import walk, walk_tables
 
 if TYPE_CHECKING:
     from .._eval.surface import Surface
-    from numpy.typing import ArrayLike
 
 
 @jax.jit
@@ -143,8 +141,10 @@ def initial_correspondences(surface, X, points, per_face=None):
     return sf[k], su[k], sv[k]
 
 
-def project(surface: Surface, points: ArrayLike, control_points: ArrayLike | None=None, *, init: tuple | None=None, samples_per_face: int | None=None,
-            max_iterations: int = 50, tol: float = 1e-12, walk_tables_: object=None) -> Projection:
+def project(surface: "Surface", points: ArrayLike, control_points: ArrayLike | None = None, *,
+            init: tuple | None = None, samples_per_face: int | None = None,
+            max_iterations: int = 50, tol: float = 1e-12,
+            walk_tables_: object = None) -> Projection:
     """Closest points on the limit surface of ``surface`` (optionally with ``control_points``).
 
     points: (Q, 3). init: optional (face, u, v) warm start (else dense samples

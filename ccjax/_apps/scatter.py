@@ -138,7 +138,8 @@ def _check_faces(surface, faces):
     return faces.astype(np.int32)
 
 
-def stratified_samples(surface: Surface, n: int, seed: int = 0, control_points: ArrayLike | None=None, faces: ArrayLike | None=None,
+def stratified_samples(surface: Surface, n: int, seed: int = 0,
+                       control_points: ArrayLike | None = None, faces: ArrayLike | None = None,
                        jitter: bool = True) -> Samples:
     """n x n jittered stratified samples on every ptex face (or on ``faces``), holes left
     out (``faces`` must not name them).
@@ -267,7 +268,8 @@ def _cells(surface, X, order=GL_ORDER, levels=RING_LEVELS):
     return _Cells(face=face, lo=lo, size=size, area=area, bound=bound)
 
 
-def face_areas(surface: Surface, control_points: ArrayLike | None=None, order: int = GL_ORDER) -> np.ndarray:
+def face_areas(surface: Surface, control_points: ArrayLike | None = None,
+               order: int = GL_ORDER) -> np.ndarray:
     """(P,) area of every ptex face of the limit surface (Gauss-Legendre per cell, see
     module); 0 for holes."""
     X = surface._check_control_points(control_points)
@@ -280,7 +282,7 @@ class AreaSampler:
     are computed once (the expensive part, ~P x (16 + 61 per EV corner) cells x 45
     evaluations), then ``sample(count, seed)`` draws as often as needed."""
 
-    def __init__(self, surface: Surface, control_points: ArrayLike | None=None) -> None:
+    def __init__(self, surface: Surface, control_points: ArrayLike | None = None) -> None:
         self.surface = surface
         self.X = surface._check_control_points(control_points)
         self.cells = _cells(surface, self.X)
@@ -301,8 +303,8 @@ class AreaSampler:
         return _area_draw(self.surface, self.X, self.cells, count, seed, max_rounds)
 
 
-def area_samples(surface: Surface, count: int, seed: int = 0, control_points: ArrayLike | None=None,
-                 max_rounds: int = 64) -> Samples:
+def area_samples(surface: Surface, count: int, seed: int = 0,
+                 control_points: ArrayLike | None = None, max_rounds: int = 64) -> Samples:
     """``count`` independent samples, uniform with respect to the area of the limit surface.
 
     For repeated draws on one surface use ``AreaSampler(surface).sample(count, seed)``

@@ -169,7 +169,8 @@ def _grid_uvs(topo, uvs, face_uvs, face, u, v):
     return (1 - u) * (1 - v) * t00 + u * (1 - v) * t10 + u * v * t11 + (1 - u) * v * t01
 
 
-def tessellate(surface: Surface, rate: int = 8, control_points: ArrayLike | None=None, curvature: bool = False) -> trimesh.Trimesh:
+def tessellate(surface: Surface, rate: int = 8, control_points: ArrayLike | None = None,
+               curvature: bool = False) -> trimesh.Trimesh:
     """The limit surface as a ``trimesh.Trimesh`` with shared vertices (see module docstring).
 
     rate: segments per cage edge (>= 1; even if the cage has non-quad faces).

@@ -18,12 +18,12 @@ Output formats:
   line per input point: ``face u v distance Px Py Pz``.
 """
 
-
 import os
 
-from .common import (add_common_options, compiling, naming, note, read_cage, resolve_points,
-                   surface_of, table_text, write_text, xyz)
+from .._mesh.builtin import resolve_points
 from .._mesh.files import check_outputs, write_atomic
+from .common import (add_common_options, compiling, naming, note, read_cage, surface_of,
+                     table_text, write_text, xyz)
 
 
 def _common(p):

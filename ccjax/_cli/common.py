@@ -6,7 +6,7 @@ import contextlib
 import sys
 import weakref
 
-from .._mesh.builtin import resolve_cage, resolve_points  # noqa: F401 (for apps and fit)
+from .._mesh.builtin import resolve_cage
 from .._mesh.files import OVERWRITE_HINT, OutputError, write_atomic
 
 

@@ -121,7 +121,7 @@ def load_points(path, samples=20000, seed=0, vertices=False):
     """(M, 3) float64 points and a description: ``ccjax._mesh.points.read_points`` (a triangle
     mesh's surface is sampled, or its vertices taken; ``builtin:NAME`` too). A bad file raises its
     PointFileError (a ValueError naming the file)."""
-    from .common import resolve_points
+    from .._mesh.builtin import resolve_points
     from .._mesh.points import read_points
 
     path = resolve_points(path)
@@ -297,11 +297,12 @@ def cmd_fit(args) -> int:
     jax.config.update("jax_enable_x64", True)  # the CLI works in float64 (the library never flips it)
     import numpy as np
 
-    from . import common as _cli
+    from .._fit.api import fit
+    from .._mesh.builtin import resolve_cage, resolve_points
+    from .._mesh.checks import check_memory
     from .._mesh.obj import write_obj
     from .._version import __version__
-    from .._mesh.checks import check_memory
-    from .._fit.api import fit
+    from . import common as _cli
     from .._apps.tessellate import export
 
     t_total = time.perf_counter()
@@ -315,9 +316,9 @@ def cmd_fit(args) -> int:
     if args.tessellation < 1:
         raise FitInputError("--tessellation must be at least 1")
     cage_arg = "builtin:demosthenes" if demo else args.cage
-    cage_path = _cli.resolve_cage(cage_arg)
+    cage_path = resolve_cage(cage_arg)
     # the demo's inputs are the built-ins (ccjax._mesh.builtin.BUILTIN_CAGES / BUILTIN_POINTS)
-    points_path = _cli.resolve_points("builtin:demosthenes" if demo else args.points)
+    points_path = resolve_points("builtin:demosthenes" if demo else args.points)
     if demo and args.output is None:
         out_dir = None  # created after the inputs are read
         fitted = None

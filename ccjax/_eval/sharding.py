@@ -38,7 +38,7 @@ if TYPE_CHECKING:
     from numpy.typing import ArrayLike
 
 
-def query_mesh(devices: Sequence | None=None) -> Mesh:
+def query_mesh(devices: Sequence | None = None) -> Mesh:
     """A 1-D mesh with axis name "q" over ``devices`` (default: all of ``jax.devices()``)."""
     devs = np.asarray(jax.devices() if devices is None else list(devices))
     if devs.size == 0:
@@ -68,8 +68,9 @@ def evaluate_sharded_arrays(surface, X, face, u, v, order=1, mesh=None):
     return _sharded_fn(mesh, int(order))(surface._engine, X, face, u, v)
 
 
-def evaluate_sharded(surface: Surface, face: ArrayLike, u: ArrayLike, v: ArrayLike, order: int = 1, control_points: ArrayLike | None=None, devices: Sequence | None=None,
-                     mesh: Mesh | None=None) -> LimitEvaluation:
+def evaluate_sharded(surface: Surface, face: ArrayLike, u: ArrayLike, v: ArrayLike, order: int = 1,
+                     control_points: ArrayLike | None = None, devices: Sequence | None = None,
+                     mesh: Mesh | None = None) -> LimitEvaluation:
     """Like ``Surface.evaluate`` (same checks, same result type), queries split over devices."""
     if order not in (0, 1, 2):
         raise ValueError(f"order must be 0, 1 or 2, got {order!r}")

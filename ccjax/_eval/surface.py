@@ -20,7 +20,6 @@ from .._mesh.topology import analyse
 from . import build_engine_data
 from . import engine as _engine
 from . import batch
-from .batch import bucket
 from .eigenbasis import surface_data
 from .plan import PatchPlan
 
@@ -76,8 +75,8 @@ class LimitStencils:
     chunks; the weights of the position sum to 1 per query, those of the derivatives to 0.
     """
 
-
-    def __init__(self, surface: Surface, face: ArrayLike, u: ArrayLike, v: ArrayLike, order: int) -> None:
+    def __init__(self, surface: Surface, face: ArrayLike, u: ArrayLike, v: ArrayLike,
+                 order: int) -> None:
         self.surface = surface
         self.order = order
         self.face, self.u, self.v = face, u, v
@@ -107,7 +106,7 @@ class LimitStencils:
             for a in range(0, Q, batch.CHUNK):
                 b = min(Q, a + batch.CHUNK)
                 n = b - a
-                B = bucket(n)
+                B = batch.bucket(n)
                 f, uu, vv = (jnp.pad(x[a:b], (0, B - n)) for x in (self.face, self.u, self.v))
                 idx, w = _weights_jit(s._engine, f, uu.astype(dtype), vv.astype(dtype),
                                       order=self.order, dtype=dtype)
@@ -361,7 +360,7 @@ class Surface:
         run at their own size (no copies)."""
         Q = int(face.shape[0])
         if _is_concrete(X, face, u, v) and 0 < Q < PAD_BELOW:
-            B = bucket(Q)
+            B = batch.bucket(Q)
             if B != Q:
                 face, u, v = (np.pad(np.asarray(a), (0, B - Q)) for a in (face, u, v))
             e = _evaluate_packed(self._engine, X, face, jnp.asarray(u, X.dtype),
@@ -370,7 +369,8 @@ class Surface:
         return _evaluate_packed(self._engine, X, face, jnp.asarray(u, X.dtype),
                                 jnp.asarray(v, X.dtype), order=order)
 
-    def evaluate(self, face: ArrayLike, u: ArrayLike, v: ArrayLike, order: int = 1, control_points: ArrayLike | None=None) -> LimitEvaluation:
+    def evaluate(self, face: ArrayLike, u: ArrayLike, v: ArrayLike, order: int = 1,
+                 control_points: ArrayLike | None = None) -> LimitEvaluation:
         """Limit positions (and derivatives for order 1, 2) at ptex (face, u, v).
 
         face: (Q,) int ptex ids; u, v: (Q,) in [0, 1]. Returns a
@@ -394,30 +394,35 @@ class Surface:
         return self._evaluate(X, face, jnp.asarray(u), jnp.asarray(v), order)
 
     # -- deprecated conveniences: the operations are functions (one way to call each); these
-    # -- methods forward to them for one release, with a DeprecationWarning. They are the only
-    # -- imports from this layer up into _apps (tests/test_layers.py lists them).
-    def project(self, points: ArrayLike, control_points: ArrayLike | None=None, **kw) -> Projection:
+    # -- methods forward to them for one release, with a DeprecationWarning. They (and the
+    # -- type-only imports of their results) are the only imports from this layer up into
+    # -- _apps (tests/test_layers.py lists them).
+    def project(self, points: ArrayLike, control_points: ArrayLike | None = None,
+                **kw) -> Projection:
         """Deprecated: ``ccjax.project(surface, points, ...)``."""
         from .._apps.project import project
 
         _deprecated("project", "ccjax.project(surface, points, ...)")
         return project(self, points, control_points, **kw)
 
-    def curvature(self, face: ArrayLike, u: ArrayLike, v: ArrayLike, control_points: ArrayLike | None=None) -> Curvature:
+    def curvature(self, face: ArrayLike, u: ArrayLike, v: ArrayLike,
+                  control_points: ArrayLike | None = None) -> Curvature:
         """Deprecated: ``ccjax.curvature(surface, face, u, v, ...)``."""
         from .._apps.curvature import curvature
 
         _deprecated("curvature", "ccjax.curvature(surface, face, u, v, ...)")
         return curvature(self, face, u, v, control_points)
 
-    def tessellate(self, rate: int=8, control_points: ArrayLike | None=None, curvature: bool=False) -> trimesh.Trimesh:
+    def tessellate(self, rate: int = 8, control_points: ArrayLike | None = None,
+                   curvature: bool = False) -> trimesh.Trimesh:
         """Deprecated: ``ccjax.tessellate(surface, rate, ...)``."""
         from .._apps.tessellate import tessellate
 
         _deprecated("tessellate", "ccjax.tessellate(surface, rate, ...)")
         return tessellate(self, rate, control_points, curvature=curvature)
 
-    def scatter(self, per_face: int | None=None, count: int | None=None, seed: int=0, control_points: ArrayLike | None=None) -> Samples:
+    def scatter(self, per_face: int | None = None, count: int | None = None, seed: int = 0,
+                control_points: ArrayLike | None = None) -> Samples:
         """Deprecated: ``ccjax.stratified_samples(surface, per_face, ...)`` (n x n jittered
         samples per ptex face) or ``ccjax.area_samples(surface, count, ...)`` (area-uniform)."""
         from .._apps.scatter import area_samples, stratified_samples
@@ -430,7 +435,8 @@ class Surface:
             return stratified_samples(self, per_face, seed, control_points)
         return area_samples(self, count, seed, control_points)
 
-    def limit_stencils(self, face: ArrayLike, u: ArrayLike, v: ArrayLike, order: int = 1) -> LimitStencils:
+    def limit_stencils(self, face: ArrayLike, u: ArrayLike, v: ArrayLike,
+                       order: int = 1) -> LimitStencils:
         """Sparse weights over the cage vertices at fixed queries (see LimitStencils)."""
         if order not in (0, 1, 2):
             raise ValueError(f"order must be 0, 1 or 2, got {order!r}")

@@ -142,9 +142,10 @@ class FitResult:
 
 
 # ----------------------------------------------------------------------------- the fit
-def fit(surface: Surface, points: ArrayLike, options: FitOptions | None = None, *, control_points: ArrayLike | None=None,
-        correspondences: tuple | None=None, weights: ArrayLike | None=None, callback: Callable[[dict], None] | None=None, verbose: bool = False,
-        **option_keywords) -> FitResult:
+def fit(surface: Surface, points: ArrayLike, options: FitOptions | None = None, *,
+        control_points: ArrayLike | None = None, correspondences: tuple | None = None,
+        weights: ArrayLike | None = None, callback: Callable[[dict], None] | None = None,
+        verbose: bool = False, **option_keywords) -> FitResult:
     """Fit the control points of ``surface``'s cage to ``points`` (M, 3).
 
     Args:

@@ -119,8 +119,7 @@ class FitOptions:
             raise ValueError("boundary_samples must be >= 1")
         if int(self.max_iterations) < 0:
             raise ValueError("max_iterations must be >= 0")
-        for name in ("regularization",):
-            object.__setattr__(self, name, float(getattr(self, name)))
+        object.__setattr__(self, "regularization", float(self.regularization))
         for name in ("max_iterations", "boundary_samples"):
             object.__setattr__(self, name, int(getattr(self, name)))
 

@@ -141,9 +141,11 @@ class Tags:
     fvar_boundary: int | None = None
     fvar_propagate_corners: int | None = None
 
-    def __init__(self, creases: ArrayLike=(), crease_sharpness: ArrayLike=(), corners: ArrayLike=(), corner_sharpness: ArrayLike=(),
-                 holes: ArrayLike=(), boundary: str="edge_only", crease_method: str="uniform", fvar_boundary: int | None=None,
-                 fvar_propagate_corners: int | None=None) -> None:
+    def __init__(self, creases: ArrayLike = (), crease_sharpness: ArrayLike = (),
+                 corners: ArrayLike = (), corner_sharpness: ArrayLike = (), holes: ArrayLike = (),
+                 boundary: str = "edge_only", crease_method: str = "uniform",
+                 fvar_boundary: int | None = None,
+                 fvar_propagate_corners: int | None = None) -> None:
         if boundary not in BOUNDARY_RULES:
             raise TagError(f"boundary rule {boundary!r} is not one of {', '.join(BOUNDARY_RULES)}",
                            "interpolateboundary")
@@ -315,8 +317,10 @@ class Cage:
     face_uvs: np.ndarray | None = None
     tags: Tags = None
 
-    def __init__(self, vertices: ArrayLike, faces: Sequence[Sequence[int]] | None=None, *, face_vertices: ArrayLike | None=None,
-                 face_offsets: ArrayLike | None=None, uvs: ArrayLike | None=None, face_uvs: ArrayLike | None=None, tags: Tags | None=None) -> None:
+    def __init__(self, vertices: ArrayLike, faces: Sequence[Sequence[int]] | None = None, *,
+                 face_vertices: ArrayLike | None = None, face_offsets: ArrayLike | None = None,
+                 uvs: ArrayLike | None = None, face_uvs: ArrayLike | None = None,
+                 tags: Tags | None = None) -> None:
         if faces is not None:
             if face_vertices is not None or face_offsets is not None:
                 raise CageError("give either faces or face_vertices/face_offsets, not both")
@@ -408,7 +412,7 @@ class Cage:
         return Cage.from_flat(vertices, self.face_vertices, self.face_offsets,
                               uvs=self.uvs, face_uvs=self.face_uvs, tags=self.tags)
 
-    def with_tags(self, tags: Tags | None=None, **changes) -> "Cage":
+    def with_tags(self, tags: Tags | None = None, **changes) -> "Cage":
         """The same cage with other tags: ``tags`` (a Tags, a dict, or None for none), or
         the current tags with some fields replaced (``cage.with_tags(boundary='none')``)."""
         if changes:

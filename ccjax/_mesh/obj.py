@@ -366,7 +366,8 @@ def _format_floats(array):
     return [" ".join(map(repr, row)) for row in np.asarray(array, dtype=np.float64).tolist()]
 
 
-def write_obj(path: str | os.PathLike, cage: Cage, *, overwrite: bool = False, comment: str | None = None) -> None:
+def write_obj(path: str | os.PathLike, cage: Cage, *, overwrite: bool = False,
+              comment: str | None = None) -> None:
     """Write a cage to a Wavefront OBJ file, every face as one ``f`` line.
 
     Writes ``v x y z`` for all (V, 3) vertices, ``vt u v`` for all (T, 2) uvs

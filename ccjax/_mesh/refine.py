@@ -158,7 +158,8 @@ class Refinement:
     coarse: Cage
     topologies: tuple
 
-    def map_ptex(self, ptex_face: ArrayLike, u: ArrayLike, v: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def map_ptex(self, ptex_face: ArrayLike, u: ArrayLike,
+                 v: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Map coarse (ptex face, u, v) to the refined cage.
 
         Returns ``(fine_face, fu, fv, rotation, scale)`` (NumPy arrays): the fine

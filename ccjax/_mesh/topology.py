@@ -124,7 +124,7 @@ class Topology:
         """(P,) the sub-face (corner) index within its face; 0 for quads."""
         return np.arange(self.num_ptex) - self.ptex_offsets[self.ptex_face]
 
-    def ptex_id(self, face: int, subface: int=0) -> np.ndarray:
+    def ptex_id(self, face: int, subface: int = 0) -> np.ndarray:
         """Ptex id of sub-face ``subface`` of cage face ``face`` (Far::PtexIndices)."""
         return self.ptex_offsets[np.asarray(face)] + np.asarray(subface)
 
