@@ -4,6 +4,7 @@
     .venv/bin/python benchmarks/bench_fit.py basin [--points 2000] [--seeds 4] [--replot]
     .venv/bin/python benchmarks/bench_fit.py boundary [--points 100000] [--boundary cover,edge]
     .venv/bin/python benchmarks/bench_fit.py solvers [--points 2000]
+    .venv/bin/python benchmarks/bench_fit.py truth [--cages bob,blub-open,...] [--seeds 2] [--table]
 
 noise-floor: Spot's cage refined ``--levels`` times (2: 2,882 control points) is the truth;
 ``--points`` exact limit samples plus isotropic Gaussian noise (sigma = 1e-3 of the bounding
@@ -24,6 +25,18 @@ area-uniform samples; distance of the fitted limit boundary curve to the true on
 
 solvers: one small problem through the Schur solver, optimistix LM + lineax.LSMR and optimistix
 LM + our lineax Schur-complement solver.
+truth (issue 17): recovery of a known surface with the default options, as a user runs
+``ccjax fit INIT.obj POINTS.npy``. The truth is a cage of ../shared/data (Bob, Blub, Penguin,
+Spot; "-open": with a disk of ~8 % of its faces removed around its lowest face);
+``--points`` area-uniform limit samples plus isotropic Gaussian noise (sigma = ``--noise`` x
+the bounding-box diagonal); the start is the true cage moved by a smooth random field (six
+random sine waves of one to two periods over the diagonal) scaled to a largest move of
+``--amplitude`` x the diagonal. Scores: forward = RMS distance of 40,000 area-uniform samples
+of the fitted limit surface to the true one (closest points), reverse = the same from the
+true to the fitted, both in sigma; uncovered = share of the true surface farther than
+3 sigma from the fit; maxima and the folded ptex faces of the fit beside them. Merges
+the rows into benchmarks/fit_truth.json; ``truth --table`` prints them as a markdown table
+(the worst seed of every score).
 Results are printed as JSON lines.
 """
 
@@ -70,7 +83,7 @@ def noise_floor(args):
     for rep in range(args.repeats):
         t0 = time.perf_counter()
         res = fit(s, pts, control_points=X0, regularization=0.0, max_iterations=args.iterations,
-                  ftol=1e-6, verbose=args.verbose)
+                  ftol=1e-6, continuation=None, verbose=args.verbose)  # start near the truth
         wall = time.perf_counter() - t0
         # time to reach the floor (first iteration with RMS of residuals <= 1.05 sigma)
         reach = next((e["time"] for e in res.history if e["rms"] <= 1.05 * sigma), None)
@@ -198,7 +211,8 @@ def boundary(args):
     for model in args.boundary.split(","):
         t0 = time.perf_counter()
         res = fit(s, pts, control_points=X0, regularization=0.0, max_iterations=args.iterations,
-                  ftol=1e-7, boundary=model, verbose=args.verbose)
+                  ftol=1e-7, boundary=model, continuation=None,  # start near the truth
+                  verbose=args.verbose)
         _boundary_report(s, res, args, cage, sigma, model, time.perf_counter() - t0)
 
 
@@ -238,15 +252,161 @@ def solvers(args):
         for rep in range(2):
             t0 = time.perf_counter()
             res = fit(s, pts, control_points=X0, solver=solver, regularization=0.0,
-                      max_iterations=args.iterations)
+                      max_iterations=args.iterations,
+                      **(dict(continuation=None) if solver == "schur" else {}))
             emit(part="solvers", solver=solver, run=rep, wall_s=time.perf_counter() - t0,
                  rms_over_diag=res.rms / diag, iterations=res.history[-1]["iteration"],
                  message=res.message, last_result=res.solver_results[-1])
 
 
+SHARED = ROOT.parent / "shared" / "data"
+TRUTH_CAGES = {"bob": "keenan_bob/bob_controlmesh.obj", "blub": "keenan_blub/blub_control_mesh.obj",
+               "spot": "keenan_spot/spot_control_mesh.obj",
+               "penguin": "oded_stein_penguin/penguin_control_mesh.obj"}
+TRUTH_JSON = ROOT / "benchmarks" / "fit_truth.json"
+
+
+def opened(cage, fraction=0.08):
+    """The cage with a disk of about ``fraction`` of its faces removed: grown by edge adjacency
+    from the face with the lowest centroid (y), lowest first, skipping any face whose removal
+    would leave a bow-tie vertex."""
+    from ccjax._mesh.topology import analyse
+
+    V = cage.vertices
+    faces = [list(f) for f in cage.faces]
+    centre_y = np.array([V[f].mean(0)[1] for f in faces])
+    by_edge = {}
+    for k, f in enumerate(faces):
+        for a, b in zip(f, f[1:] + f[:1]):
+            by_edge.setdefault(frozenset((a, b)), []).append(k)
+
+    def without(removed):
+        keep = [f for k, f in enumerate(faces) if k not in removed]
+        used = sorted({i for f in keep for i in f})
+        new = {old: i for i, old in enumerate(used)}
+        return ccjax.Cage(V[used], [[new[i] for i in f] for f in keep])
+
+    removed, tried = {int(np.argmin(centre_y))}, set()
+    target = max(2, round(fraction * len(faces)))
+    while len(removed) < target:
+        ring = {n for k in removed for a, b in zip(faces[k], faces[k][1:] + faces[k][:1])
+                for n in by_edge[frozenset((a, b))]} - removed - tried
+        if not ring:
+            break
+        k = min(ring, key=lambda k: centre_y[k])
+        tried.add(k)
+        try:
+            analyse(without(removed | {k}))
+            removed.add(k)
+        except ccjax.CageError:
+            pass
+    return without(removed)
+
+
+def smooth_field(V, amplitude, rng, waves=6):
+    """A smooth random displacement of the points V: ``waves`` random sine waves (one to two
+    periods over the bounding-box diagonal, random directions, phases and amplitudes), scaled
+    so that the largest move is ``amplitude`` x the diagonal."""
+    diag = np.linalg.norm(np.ptp(V, axis=0))
+    d = np.zeros_like(V)
+    for _ in range(waves):
+        k = rng.normal(size=3)
+        k *= 2 * np.pi * rng.uniform(1, 2) / (diag * np.linalg.norm(k))
+        d += rng.normal(size=3) * np.sin(V @ k + rng.uniform(0, 2 * np.pi))[:, None]
+    return d * (amplitude * diag / np.linalg.norm(d, axis=1).max())
+
+
+def _one_way(src, X_src, dst, X_dst, count, seed):
+    """Distances of ``count`` area-uniform samples of (src, X_src) to (dst, X_dst)."""
+    from ccjax import AreaSampler
+
+    smp = AreaSampler(src, X_src).sample(count, seed=seed)
+    pos = np.asarray(src.evaluate(smp.face, smp.u, smp.v, order=0, control_points=X_src).position)
+    return np.asarray(ccjax.project(dst, pos, X_dst).distance)
+
+
+def truth_case(name, seed, args):
+    """One run of the protocol: cage ``name`` ("-open" suffix: opened), seed -> result dict."""
+    from ccjax import AreaSampler
+    from ccjax._fit.problem import folded_faces
+
+    cage = ccjax.read_obj(SHARED / TRUTH_CAGES[name.removesuffix("-open")], ignore_tags=True)
+    if name.endswith("-open"):
+        cage = opened(cage)
+    s = ccjax.Surface(cage)
+    rng = np.random.default_rng(1000 + seed)
+    smp = AreaSampler(s).sample(args.points, seed=seed)
+    clean = np.asarray(s.evaluate(smp.face, smp.u, smp.v, order=0).position)
+    diag = float(np.linalg.norm(np.ptp(clean, axis=0)))
+    sigma = args.noise * diag
+    pts = clean + rng.normal(scale=sigma, size=clean.shape)
+    X0 = cage.vertices + smooth_field(cage.vertices, args.amplitude, rng)
+    t0 = time.perf_counter()
+    res = fit(s, pts, control_points=X0, verbose=args.verbose)
+    wall = time.perf_counter() - t0
+    fwd = _one_way(s, res.control_points, s, None, 40000, seed + 1) / sigma
+    rev = _one_way(s, None, s, res.control_points, 40000, seed + 2) / sigma
+    return dict(cage=name, seed=seed, points=args.points, amplitude=args.amplitude,
+                control_points=cage.num_vertices, ptex_faces=s.num_ptex,
+                forward=float(np.sqrt(np.mean(fwd ** 2))), reverse=float(np.sqrt(np.mean(rev ** 2))),
+                uncovered=float(np.mean(rev > 3)), forward_max=float(fwd.max()),
+                reverse_max=float(rev.max()), forward_p99=float(np.quantile(fwd, 0.99)),
+                reverse_p99=float(np.quantile(rev, 0.99)), data_rms=res.rms / sigma,
+                noise_estimate=res.noise_estimate / sigma,
+                folded_faces=int(folded_faces(s, res.control_points).sum()),
+                starting_folded_faces=int(folded_faces(s, X0).sum()),
+                wall_s=wall, iterations=res.history[-1]["iteration"], converged=res.converged,
+                message=res.message)
+
+
+def truth_table(saved):
+    """The saved rows as a markdown table (``truth --table``), one line per cage and
+    amplitude: the worst over the seeds of every score."""
+    groups = {}
+    for r in saved["rows"]:
+        groups.setdefault((r["amplitude"], r["cage"]), []).append(r)
+    lines = ["| cage | start | seeds | forward (sigma) | reverse (sigma) | uncovered | "
+             "forward / reverse max (sigma) | iterations | wall time (s) | stop |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for (amp, cage), rows in sorted(groups.items()):
+        worst = lambda k: max(r[k] for r in rows)  # noqa: E731
+        stops = "converged" if all(r["converged"] for r in rows) else (
+            f"{sum(not r['converged'] for r in rows)} capped")
+        lines.append(
+            f"| {cage} | {100 * amp:g} % | {len(rows)} | {worst('forward'):.2f} | "
+            f"{worst('reverse'):.2f} | {100 * worst('uncovered'):.2f} % | "
+            f"{worst('forward_max'):.1f} / {worst('reverse_max'):.1f} | "
+            f"{min(r['iterations'] for r in rows)}-{worst('iterations')} | "
+            f"{min(r['wall_s'] for r in rows):.0f}-{worst('wall_s'):.0f} | {stops} |")
+    return "\n".join(lines)
+
+
+def truth(args):
+    """Runs the protocol for every cage and seed; the rows are merged into fit_truth.json
+    (a row replaces the saved one of the same cage, seed and amplitude), each with the
+    machine and command it ran with."""
+    if args.table:
+        print(truth_table(json.loads(TRUTH_JSON.read_text())))
+        return
+    where, command = _machine(), "python " + " ".join(sys.argv)
+    saved = json.loads(TRUTH_JSON.read_text()) if TRUTH_JSON.exists() else dict(rows=[])
+    for name in args.cages.split(","):
+        for seed in range(args.seeds):
+            row = dict(truth_case(name, seed, args), machine=where, command=command)
+            emit(part="truth", **row)
+            key = (row["cage"], row["seed"], row["amplitude"])
+            saved["rows"] = [r for r in saved["rows"]
+                             if (r["cage"], r["seed"], r["amplitude"]) != key] + [row]
+            TRUTH_JSON.write_text(json.dumps(saved, indent=1) + "\n")
+            # every case compiles its own kernels: drop them (a process that compiles
+            # without end runs out of memory mappings, vm.max_map_count)
+            jax.clear_caches()
+    emit(part="truth", saved=str(TRUTH_JSON))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("part", choices=("noise-floor", "basin", "boundary", "solvers"))
+    ap.add_argument("part", choices=("noise-floor", "basin", "boundary", "solvers", "truth"))
     ap.add_argument("--points", type=int, default=None)
     ap.add_argument("--levels", type=int, default=2)
     ap.add_argument("--iterations", type=int, default=60)
@@ -256,15 +416,26 @@ def main():
     ap.add_argument("--sizes", default="0.005,0.01,0.02,0.05,0.1")
     ap.add_argument("--boundary", default="cover,edge",
                     help="boundary models to compare (boundary part)")
+    ap.add_argument("--cages", default="bob,bob-open,blub,blub-open,penguin,spot,spot-open",
+                    help="truth: the cages (names of TRUTH_CAGES, '-open' for opened)")
+    ap.add_argument("--noise", type=float, default=2e-3,
+                    help="truth: noise sigma as a fraction of the bounding-box diagonal")
+    ap.add_argument("--amplitude", type=float, default=0.03,
+                    help="truth: largest move of the smooth start field (fraction of the diagonal)")
     ap.add_argument("--verbose", action="store_true")
+    ap.add_argument("--table", action="store_true",
+                    help="truth: print the markdown table of fit_truth.json without fitting")
     ap.add_argument("--replot", action="store_true",
                     help="basin: redraw fit_basin.png from fit_basin.json without fitting")
     args = ap.parse_args()
-    default_points = {"noise-floor": 100000, "basin": 2000, "boundary": 100000, "solvers": 2000}
+    default_points = {"noise-floor": 100000, "basin": 2000, "boundary": 100000, "solvers": 2000,
+                      "truth": 20000}
+    if args.part == "truth" and "--seeds" not in sys.argv:
+        args.seeds = 2
     if args.points is None:
         args.points = default_points[args.part]
-    {"noise-floor": noise_floor, "basin": basin, "boundary": boundary, "solvers": solvers}[
-        args.part](args)
+    {"noise-floor": noise_floor, "basin": basin, "boundary": boundary, "solvers": solvers,
+     "truth": truth}[args.part](args)
 
 
 if __name__ == "__main__":

@@ -100,7 +100,7 @@ def test_edge_model_puts_the_boundary_at_the_data_edge():
     out = {}
     for model in ("cover", "edge"):
         res = fit(s, pts, control_points=X0, regularization=0.0, max_iterations=30,
-                  boundary=model)
+                  boundary=model, continuation=None)  # a start near the data
         assert res.options.boundary == model
         assert res.rms <= 1.05 * sigma  # both reach the noise floor ...
         curve = np.asarray(s.evaluate(f2[::10], u2[::10], v2[::10], order=0,
@@ -122,8 +122,8 @@ def test_continuation_recovers_a_folded_start():
     X0 = cage.vertices + np.random.default_rng(100).normal(scale=0.02 * diag,
                                                            size=cage.vertices.shape)
     assert folded_fraction(s, cage.vertices) == 0.0
-    assert folded_fraction(s, X0) > 0.01  # the start folds over: "auto" turns continuation on
-    res = fit(s, pts, control_points=X0, regularization=0.0, max_iterations=150, ftol=1e-12)
+    assert folded_fraction(s, X0) > 0.01  # the start folds over ("auto": continuation on)
+    res = fit(s, pts, control_points=X0, regularization=0.0, max_iterations=300, ftol=1e-12)
     assert res.rms <= 1e-10 * diag, res.rms / diag
     assert folded_fraction(s, res.control_points) == 0.0
 
@@ -165,3 +165,45 @@ def test_edge_windows_skip_zero_weight_points():
     half = E.rows(s, X, pts, f, u, v, 1e-3, wts=w)[-1]["points"]
     assert 0 < half < counted
     assert E.rows(s, X, pts, f, u, v, 1e-3, wts=np.zeros(400))[-1]["points"] == 0
+
+
+def test_coverage_rows_zero_on_the_data_and_the_excess_distance_off_it():
+    """The surface-to-data rows (``_fit.coverage``): a surface through dense data has no row
+    beyond reach (the term is exactly zero there); the same flat sheet lifted by delta along
+    its normal above its data has every sample beyond reach, each row's residual the excess
+    distance delta - reach along the normal, and the row weights sum to ``weight`` x the
+    data weights."""
+    import jax.numpy as jnp
+
+    from ccjax._fit.coverage import REACH, Coverage
+
+    g = np.linspace(0, 1, 5)
+    X, Y = np.meshgrid(g, g, indexing="ij")
+    v = np.stack([X.ravel(), Y.ravel(), 0 * X.ravel()], 1)
+    f = [[i * 5 + j, (i + 1) * 5 + j, (i + 1) * 5 + j + 1, i * 5 + j + 1]
+         for i in range(4) for j in range(4)]
+    s = ccjax.Surface(ccjax.Cage(v, f))
+    smp = AreaSampler(s).sample(4000, seed=3)
+    pts = np.asarray(s.evaluate(smp.face, smp.u, smp.v, order=0).position)
+    wts = np.ones(len(pts))
+    cov = Coverage(s, pts, wts, weight=2.0)
+    assert 0.005 < cov.spacing < 0.02 and cov.reach == REACH * cov.spacing
+    assert np.all(cov.local_reach >= cov.reach) and np.median(cov.local_reach) < 3 * cov.reach
+    _, metric, info = cov.rows(s, jnp.asarray(v))
+    assert info["far"] == 0 and not metric.any()
+    delta = 10 * cov.reach
+    lifted = v + [0.0, 0.0, delta]
+    target, metric, info = cov.rows(s, jnp.asarray(lifted))
+    pos = np.asarray(s.evaluate(cov.face, cov.u, cov.v, order=0, control_points=lifted).position)
+    inner = (pos[:, 0] > 0.1) & (pos[:, 0] < 0.9) & (pos[:, 1] > 0.1) & (pos[:, 1] < 0.9)
+    assert info["far"] == cov.size
+    r = np.einsum("kij,kj->ki", metric, pos - target)
+    k = np.einsum("kii->k", metric) ** 2  # metric = sqrt(k) n n^T, trace sqrt(k)
+    np.testing.assert_allclose(np.sum(k), 2.0 * wts.sum(), rtol=1e-9)
+    excess = np.linalg.norm(r, axis=1) / np.sqrt(k)
+    # the data lie in the plane z = 0, the sheet in z = delta: a sample at distance d from
+    # its nearest point has n . (S - p) = delta, so its residual is delta (1 - reach / d)
+    d, near = scipy.spatial.cKDTree(pts).query(pos)
+    reach = cov.local_reach[near]
+    np.testing.assert_allclose(excess, delta * (1 - reach / d), rtol=1e-9)
+    assert np.all(excess[inner] > 0.5 * delta)

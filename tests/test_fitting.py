@@ -71,7 +71,9 @@ def test_noise_free_recovery(which):
     pts = _samples(s, 1000 if which == "closed" else 1500, seed=1)
     diag = np.linalg.norm(np.ptp(pts, axis=0))
     X0 = cage.vertices + 0.01 * diag * np.random.default_rng(2).normal(size=cage.vertices.shape)
-    res = fit(s, pts, control_points=X0, regularization=0.0, max_iterations=200)
+    # a start 1 % from the truth: no continuation needed
+    res = fit(s, pts, control_points=X0, regularization=0.0, max_iterations=200,
+              continuation=None)
     assert res.converged, res.message
     assert res.rms <= 1e-10 * diag
     assert surface_distance(s, res.control_points) <= 1e-8
@@ -245,3 +247,65 @@ def test_cli_bad_inputs(tmp_path, capsys):
         assert words in err, (argv, err)
         assert "Traceback" not in err
     assert exists.read_text() == "# already here\n"
+
+
+def _bench_fit():
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import bench_fit
+
+    return bench_fit
+
+
+def _distance_to(surface, X, pts, per_face=48):
+    """Distances of ``pts`` to the limit surface (surface, X) without ``project``: a dense
+    grid of surface samples, the nearest one (KD-tree), and the distance to its tangent plane
+    (error ~ spacing^2 x curvature / 8: ~1e-5 of the diagonal here, 1 % of sigma)."""
+    import scipy.spatial
+
+    P = surface.num_ptex
+    g = (np.arange(per_face) + 0.5) / per_face
+    uu, vv = np.meshgrid(g, g)
+    f = np.repeat(np.arange(P), per_face ** 2)
+    u, v = np.tile(uu.ravel(), P), np.tile(vv.ravel(), P)
+    ev = surface.evaluate(f, u, v, order=1, control_points=X)
+    pos, n = np.asarray(ev.position), np.asarray(ev.normal)
+    _, k = scipy.spatial.cKDTree(pos).query(pts)
+    return np.abs(np.sum((pts - pos[k]) * n[k], axis=1))
+
+
+@pytest.mark.parametrize("which", ["closed", "open"])
+def test_truth_recovered_with_the_defaults(which):
+    """The benchmark's protocol (benchmarks/bench_fit.py truth) in small: area-uniform limit
+    samples of a known cage plus isotropic Gaussian noise (sigma = 0.2 % of the diagonal),
+    the start moved by a smooth field of 3 % of the diagonal, ``fit`` with its defaults.
+    The fitted limit surface is within 0.5 sigma RMS of the truth both ways (fitted to true
+    and true to fitted: a one-sided score hides flaps and membranes), nothing of the truth is
+    left uncovered beyond 3 sigma, and the fit stops by its convergence test."""
+    bf = _bench_fit()
+    cage = jittered_cube() if which == "closed" else notched_open_cube()
+    s = ccjax.Surface(cage)
+    rng = np.random.default_rng(11)
+    smp = ccjax.AreaSampler(s).sample(3000, seed=11)
+    clean = np.asarray(s.evaluate(smp.face, smp.u, smp.v, order=0).position)
+    sigma = 2e-3 * np.linalg.norm(np.ptp(clean, axis=0))
+    pts = clean + rng.normal(scale=sigma, size=clean.shape)
+    X0 = cage.vertices + bf.smooth_field(cage.vertices, 0.03, rng)
+    res = fit(s, pts, control_points=X0)
+    assert res.converged, res.message
+    fitted = ccjax.AreaSampler(s, res.control_points).sample(4000, seed=12)
+    fitted = np.asarray(s.evaluate(fitted.face, fitted.u, fitted.v, order=0,
+                                   control_points=res.control_points).position)
+    true = ccjax.AreaSampler(s).sample(4000, seed=13)
+    true = np.asarray(s.evaluate(true.face, true.u, true.v, order=0).position)
+    forward = _distance_to(s, None, fitted) / sigma
+    reverse = _distance_to(s, res.control_points, true) / sigma
+    rms = lambda a: float(np.sqrt(np.mean(a ** 2)))  # noqa: E731
+    assert rms(forward) <= 0.5 and rms(reverse) <= 0.5, (rms(forward), rms(reverse))
+    assert np.mean(reverse > 3) <= 0.002, np.mean(reverse > 3)
+    # the oracle agrees with project (the benchmark's score) where both apply: away from
+    # the ptex edges (beyond an open boundary the tangent-plane distance drops the overshoot)
+    pr = project(s, fitted[:400])
+    inside = (np.minimum(pr.u, pr.v) > 0.02) & (np.maximum(pr.u, pr.v) < 0.98)
+    assert inside.sum() > 300
+    np.testing.assert_allclose(forward[:400][inside] * sigma, pr.distance[inside],
+                               atol=0.02 * sigma)

@@ -31,7 +31,9 @@ The report (STEM_report.json) holds:
   of the fit, compilation included), accepted, and solver-specific fields (lambda,
   cg_iterations, step: the largest control-point move of the step in input units, grad: the
   gradient norm at the iteration's start, per sqrt(point), in bbox-diagonal units (lifted
-  Schur), solver_result);
+  Schur), far_samples and surface_to_data_max (the coverage term's samples beyond reach
+  of the data, and the largest distance of a sample to its nearest data point, input
+  units; lifted Schur), solver_result);
 * ``final``: rms, max, mean, median, p95 of the distance of every point to the fitted limit
   surface (closest point), rms_over_bbox_diagonal, noise_estimate (1.4826 x the median
   distance: ``FitResult.noise_estimate``), converged, message, iterations, and
@@ -89,13 +91,18 @@ def add_fit_parser(subparsers, cage_help="polygon OBJ file, or builtin:NAME"):
                         "cover the points); auto (default): edge for the schur solver")
     p.add_argument("--continuation", default=None, metavar="auto|off|W",
                    help="graduated regularisation: start at weight W and lower it 10x whenever "
-                        "progress stalls (irons out folds of the fit); auto: when the start "
-                        "is folded (default; the demo uses 1e-2)")
+                        "progress stalls, re-projecting the points globally every 5 iterations "
+                        "(irons out folds and twists of a displaced start); auto: from 1 "
+                        "(default; the demo uses 1e-2); off: a start already near the data")
+    p.add_argument("--coverage", type=float, default=None, metavar="W",
+                   help="weight of the surface-to-data term (default 1; 0: off): parts of the "
+                        "fitted surface farther than a few point spacings from the data are "
+                        "pulled back to it along their normal (schur solver)")
     p.add_argument("--regularization", type=float, default=None,
                    help="weight of the cage-Laplacian smoothness term (default 1e-3 for the "
                         "demo, 1e-4 otherwise; 0 for exact data)")
     p.add_argument("--iterations", type=int, default=None,
-                   help="at most this many iterations (default 100, a safety net: the fit stops "
+                   help="at most this many iterations (default 200, a safety net: the fit stops "
                         "when the objective falls by less than 0.1 %% per step)")
     p.add_argument("--samples", type=int, default=20000,
                    help="points sampled on a triangle mesh's surface (default 20000)")
@@ -352,7 +359,7 @@ def cmd_fit(args) -> int:
     reg = args.regularization
     if reg is None:
         reg = 1e-3 if demo else 1e-4
-    iters = 100 if args.iterations is None else args.iterations  # a safety net: ftol stops
+    iters = 200 if args.iterations is None else args.iterations  # a safety net: ftol stops
     cont = args.continuation
     if cont is None:
         # the demo's template is coarse and its fit folds over without graduated
@@ -396,11 +403,14 @@ def cmd_fit(args) -> int:
                    f"of {iters}")
         step = f"   step {e['step']:.2g}" if "step" in e else ""
         step += f"   grad {e['grad']:.1e}" if "grad" in e else ""
+        if "surface_to_data_max" in e:
+            step += f"   surface-to-data max {e['surface_to_data_max']:.5g}"
         print(f"  iteration {e['iteration']:3d}   RMS {e['rms']:.5g}   max {e['max']:.5g}{step}   "
               f"time {e['time']:7.2f} s{eta}", flush=True)
 
     result = fit(surface, points, method=args.method, solver=args.solver, regularization=reg,
                  max_iterations=iters, boundary=args.boundary, continuation=cont,
+                 **({} if args.coverage is None else dict(coverage=args.coverage)),
                  callback=progress)
     X = result.control_points
     d = result.distance

@@ -65,6 +65,7 @@ from .._apps.project import project
 from .._mesh.checks import check_points, safe_norm
 from .._mesh.walk import walk_tables
 from .alternating import _alternating
+from .coverage import Coverage
 from .edge import EdgeModel
 from .options import FitOptions
 from .problem import _Problem, laplacian
@@ -220,9 +221,11 @@ def fit(surface: Surface, points: ArrayLike, options: FitOptions | None = None, 
                 and bool(tables.boundary.any()))
     opts = dataclasses.replace(opts, boundary="edge" if use_edge else "cover")
     edge = EdgeModel(tables, topo, opts.boundary_samples) if use_edge else None
+    coverage = (Coverage(surface, pn, wts, opts.coverage)
+                if opts.lifted_schur and opts.coverage > 0 else None)
     ctx = _Problem(surface=surface, tables=tables, pn=pn, wts=wts, V=V, L=L, beta=beta,
                    beta_unit=beta_unit, t_start=t_start, callback=callback, verbose=verbose,
-                   options=opts, dtype=dtype, scale=scale, edge=edge)
+                   options=opts, dtype=dtype, scale=scale, edge=edge, coverage=coverage)
     t0 = time.perf_counter()
     if method == "alternating":
         Xn, face, u, v, history, converged, message, results = _alternating(ctx, Xn, face, u, v)

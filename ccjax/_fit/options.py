@@ -61,19 +61,27 @@ class FitOptions:
         regularization weight (e.g. 0.1) and lowers it 10x whenever the fit stops making
         progress, down to ``regularization``; smoothing irons out folds of a poor starting
         surface, which the data term alone does not (a folded sheet still passes through
-        the points). ``"auto"`` (default): on, from 0.1, when the starting surface folds
-        over in more than 1 % of its ptex faces (``folded_fraction``), else off;
-        None: off.
+        the points) and keeps a displaced start from twisting thin parts (fins, flippers)
+        whose points first project onto the wrong side. ``"auto"`` (default): on, from 1;
+        None: off (a start already near the data: fewer iterations).
     reproject_every: every that many iterations, replace a point's correspondence by its
-        global closest point (dense samples, KD-tree, Newton; as at the start) where that
-        is closer. None (default): every 10 iterations when continuation is on, else never;
-        0: never.
+        global closest point (dense samples and a KD-tree; Newton for the points that have
+        a closer sample elsewhere) where that is closer. None (default): every 5 iterations
+        when continuation is on, else never; 0: never.
+    coverage: weight of the surface-to-data term (lifted Schur solver; the other solvers
+        ignore it; 0: off): samples of the fitted surface farther than a few point spacings
+        from every data point are pulled back towards the data along the surface normal,
+        weighted by the area they stand for as if it carried points at the data's density
+        (1, the default: as much as those points would), so that no part of the surface --
+        a sheet spanning a concavity of the scan -- sits far from the data while the
+        data-to-surface RMS looks fine. Where the surface runs through the data the term is
+        zero (``_fit.coverage``).
     """
 
     method: str = "lifted"
     solver: str = "schur"
     regularization: float = 1e-4
-    max_iterations: int = 100
+    max_iterations: int = 200
     ftol: float = 1e-3
     atol: float = 1e-14
     cg_tol: float | None = None
@@ -86,6 +94,7 @@ class FitOptions:
     boundary_samples: int = 4
     continuation: float | str | None = "auto"
     reproject_every: int | None = None
+    coverage: float = 1.0
 
     def __post_init__(self):
         method, solver, continuation = self.method, self.solver, self.continuation
@@ -115,11 +124,14 @@ class FitOptions:
             raise ValueError("continuation needs method='lifted' with solver='schur'")
         if not self.lifted_schur and self.reproject_every is not None:
             raise ValueError("reproject_every needs method='lifted' with solver='schur'")
+        if not (np.isfinite(self.coverage) and self.coverage >= 0):
+            raise ValueError(f"coverage must be a finite number >= 0, got {self.coverage!r}")
         if int(self.boundary_samples) < 1:
             raise ValueError("boundary_samples must be >= 1")
         if int(self.max_iterations) < 0:
             raise ValueError("max_iterations must be >= 0")
-        object.__setattr__(self, "regularization", float(self.regularization))
+        for name in ("regularization", "coverage"):
+            object.__setattr__(self, name, float(getattr(self, name)))
         for name in ("max_iterations", "boundary_samples"):
             object.__setattr__(self, name, int(getattr(self, name)))
 

@@ -10,8 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
+import scipy.spatial
 
-from .._apps.project import _Local, face_grid, project
+from .._apps.project import _Local, face_grid, project, surface_samples
 from .._eval import evaluate as evaluate_kernel
 
 
@@ -21,7 +22,8 @@ class _Problem:
 
     pn: (M, 3) points in normalised coordinates (bounding-box centre 0, diagonal ``scale``
     -> 1); wts: (M,) weights; L: (V, V) Laplacian (COO); beta = regularization * beta_unit;
-    edge: the boundary term (``EdgeModel``) or None."""
+    edge: the boundary term (``EdgeModel``) or None; coverage: the surface-to-data term
+    (``Coverage``) or None."""
 
     surface: object
     tables: object
@@ -38,6 +40,7 @@ class _Problem:
     dtype: object
     scale: float
     edge: object
+    coverage: object = None
 
     @functools.cached_property
     def neff(self) -> float:
@@ -187,8 +190,8 @@ def _distances_host(ctx, Xn, face, u, v):
     return loc.dist
 
 
-def folded_fraction(surface, X, n: int = 4) -> float:
-    """Fraction of ptex faces where the limit surface of control points X folds over.
+def folded_faces(surface, X, n: int = 4) -> np.ndarray:
+    """(P,) bool: the ptex faces where the limit surface of control points X folds over.
 
     The normals of an n x n grid of samples of every ptex face are compared with their grid
     neighbours; a reversal (negative dot product) marks a fold line through the face (on a
@@ -200,10 +203,33 @@ def folded_fraction(surface, X, n: int = 4) -> float:
     N = _Local(surface, X, face, u, v, np.zeros((face.size, 3))).normal.reshape(P, n, n, 3)
     d = np.minimum(np.sum(N[:, 1:] * N[:, :-1], -1).min(axis=(1, 2)),
                    np.sum(N[:, :, 1:] * N[:, :, :-1], -1).min(axis=(1, 2)))
-    return float(np.mean(d < 0))
+    return d < 0
 
 
-def _global_reproject(ctx, Xn):
-    pr = project(ctx.surface, ctx.pn, jnp.asarray(Xn, ctx.dtype), max_iterations=20,
-                 tol=1e-10, walk_tables_=ctx.tables)
-    return pr.face, pr.u, pr.v, pr.distance
+def folded_fraction(surface, X, n: int = 4) -> float:
+    """Fraction of ptex faces where the limit surface of control points X folds over
+    (``folded_faces``)."""
+    return float(np.mean(folded_faces(surface, X, n)))
+
+
+def _global_reproject(ctx, Xn, face, u, v, dist):
+    """Global closest points for the points with a closer place elsewhere on the surface.
+
+    Dense samples of the surface of Xn and a KD-tree give every point its nearest sample; the
+    points whose sample is closer than their current correspondence (distance ``dist``) are
+    the ones attached to the wrong part of the surface, and only they are projected (Newton
+    from that sample), so the cost is one sampling and one tree query, not a projection of
+    all the points. Returns (face, u, v, dist) with the moved points' new ones.
+    """
+    X = jnp.asarray(Xn, ctx.dtype)
+    M = ctx.pn.shape[0]
+    per_face = int(np.clip(np.ceil(np.sqrt(4.0 * M / max(ctx.surface.num_ptex, 1))), 4, 10))
+    sf, su, sv, spos = surface_samples(ctx.surface, X, per_face)
+    d, k = scipy.spatial.cKDTree(spos).query(ctx.pn, workers=-1)
+    cand = np.flatnonzero(np.isfinite(d) & (k < spos.shape[0]) & (d < dist))
+    face, u, v, dist = face.copy(), u.copy(), v.copy(), dist.copy()
+    if cand.size:
+        pr = project(ctx.surface, ctx.pn[cand], X, init=(sf[k[cand]], su[k[cand]], sv[k[cand]]),
+                     max_iterations=20, tol=1e-10, walk_tables_=ctx.tables)
+        face[cand], u[cand], v[cand], dist[cand] = pr.face, pr.u, pr.v, pr.distance
+    return face, u, v, dist

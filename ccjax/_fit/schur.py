@@ -160,10 +160,9 @@ def _schur_step(d, X, face, u, v, pts, wts, bsign, metric, lock, lam, mu_t, beta
     return dX, duv, cost0, cost_lin, cg_it, cg_res, dist, grad
 
 
-_CONTINUATION_START = 1e-1  # regularization weight of the first continuation stage
-_FOLDED_FRACTION = 0.01  # "auto" continuation: starting surface folded in > 1 % of ptex faces
+_CONTINUATION_START = 1.0  # regularization weight of the first continuation stage ("auto")
 _STAGE_TOL = 1e-3  # a stage ends at an accepted step with relative decrease below this
-_REPROJECT_EVERY = 10  # global re-projection period (iterations) when continuation is on
+_REPROJECT_EVERY = 5  # global re-projection period (iterations) when continuation is on
 
 
 def _lifted_schur(ctx, Xn, face, u, v):
@@ -174,10 +173,12 @@ def _lifted_schur(ctx, Xn, face, u, v):
     edge = ctx.edge
     # rows: the M data points, then the boundary term's J rows (fixed parameters on the
     # boundary curve, targets and weights re-estimated at every accepted state; _fit.edge)
-    if edge is not None:
-        ef, eu, ev = edge.face, edge.u, edge.v
-    else:
-        ef, eu, ev = np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
+    # and the coverage rows (fixed samples of the surface, pulled towards the data where they
+    # are far from it; _fit.coverage)
+    cover = ctx.coverage
+    fixed = [m for m in (edge, cover) if m is not None]
+    ef, eu, ev = (np.concatenate([getattr(m, k) for m in fixed] + [np.zeros(0, dt)])
+                  for k, dt in (("face", np.int64), ("u", float), ("v", float)))
     J = ef.size
     size = bucket(M + J)
 
@@ -198,11 +199,10 @@ def _lifted_schur(ctx, Xn, face, u, v):
     alpha = opts.regularization
     cont = opts.continuation
     if isinstance(cont, str):
-        folded = folded_fraction(surface, Xn)
-        cont = _CONTINUATION_START if folded > _FOLDED_FRACTION else None
+        cont = _CONTINUATION_START
         if ctx.verbose:
-            print(f"  starting surface folded in {100 * folded:.1f} % of its ptex faces: "
-                  f"continuation {'on' if cont else 'off'}", flush=True)
+            print(f"  starting surface folded in {100 * folded_fraction(surface, Xn):.1f} % of "
+                  f"its ptex faces; continuation from {cont:g}", flush=True)
     if cont is not None and float(cont) > alpha:
         alpha = float(cont)
     active = alpha > opts.regularization
@@ -214,16 +214,25 @@ def _lifted_schur(ctx, Xn, face, u, v):
     converged, message = False, "maximum number of iterations reached"
     small = 0
     cost = cost_first = None
-    rows = last_info = None
+    rows = last_info = last_cover = None
 
     def build(Xn, face, u, v, dist):
         """Row arrays at the state (Xn, face, u, v)."""
-        r = dict(pts=pts0, metric=metric0, info=None)
+        r = dict(pts=pts0, metric=metric0, info=None, cover=None)
+        Xj = jnp.asarray(Xn, dtype)
+        tg, mt = [], []
         if edge is not None:
-            tg, mt, r["info"] = edge.rows(surface, jnp.asarray(Xn, dtype), pn, face, u, v,
-                                          edge.noise(face, dist, wts), wts)
-            r["pts"] = pts0.at[M:M + J].set(jnp.asarray(tg, dtype))
-            r["metric"] = metric0.at[M:M + J].set(jnp.asarray(mt, dtype))
+            t, m, r["info"] = edge.rows(surface, Xj, pn, face, u, v,
+                                        edge.noise(face, dist, wts), wts)
+            tg.append(t)
+            mt.append(m)
+        if cover is not None:
+            t, m, r["cover"] = cover.rows(surface, Xj)
+            tg.append(t)
+            mt.append(m)
+        if tg:
+            r["pts"] = pts0.at[M:M + J].set(jnp.asarray(np.concatenate(tg), dtype))
+            r["metric"] = metric0.at[M:M + J].set(jnp.asarray(np.concatenate(mt), dtype))
         return at_state(r, face, u, v)
 
     def at_state(r, face, u, v):
@@ -241,7 +250,7 @@ def _lifted_schur(ctx, Xn, face, u, v):
         u, v = _nudge_corners(u, v)
         if rows is None:
             rows = build(Xn, face, u, v, dist)
-            last_info = rows["info"]
+            last_info, last_cover = rows["info"], rows["cover"]
         rel = 1.0 if cost is None else cost / max(cost_first, 1e-300)
         tol = opts.cg_tol if opts.cg_tol is not None else float(
             np.clip(np.sqrt(rel), 1e-10, 1e-2))
@@ -316,6 +325,9 @@ def _lifted_schur(ctx, Xn, face, u, v):
                      step=float(np.abs(dX).max()) * scale, grad=grad)
         if last_info is not None:
             entry["boundary_windows"] = last_info["windows"]
+        if last_cover is not None:
+            entry["far_samples"] = last_cover["far"]
+            entry["surface_to_data_max"] = last_cover["max"] * scale
         _record(ctx, history, entry)
         if accepted and np.sqrt(cost / neff) <= opts.atol:
             converged, message = True, "residual below atol"
@@ -323,8 +335,8 @@ def _lifted_schur(ctx, Xn, face, u, v):
         if k_re > 0 and it % k_re == 0:
             # global closest points for the current X (dense samples + KD-tree + Newton):
             # a point takes them where they are closer, which can only lower the cost
-            nf, nu_, nv_, ndist = _global_reproject(ctx, Xn)
             cur = _distances_host(ctx, Xn, face, u, v)
+            nf, nu_, nv_, ndist = _global_reproject(ctx, Xn, face, u, v, cur)
             better = ndist < cur * (1 - 1e-9)
             if better.any():
                 face, u, v = (np.where(better, a, b) for a, b in ((nf, face), (nu_, u), (nv_, v)))
