@@ -36,8 +36,6 @@ exact ray-triangle tests), keeps the nearer hit and reports the misses (``hit``
 False, displacement 0, ``misses`` count).
 """
 
-from __future__ import annotations
-
 from typing import TYPE_CHECKING
 
 import dataclasses
@@ -54,10 +52,11 @@ from .._mesh.files import check_output, write_atomic
 from .._mesh.frames import tangent_frame
 from .._mesh.refine import refine
 
+from numpy.typing import ArrayLike
+
 if TYPE_CHECKING:
     import trimesh
     from .._eval.surface import Surface
-    from numpy.typing import ArrayLike
 
 
 FORMAT = "ccjax-vector-displacement-1"
@@ -204,7 +203,7 @@ def _to_tangent(d, frame):
     return np.einsum("qkc,qc->qk", frame, d)
 
 
-def bake_displacement(base: Surface, detail: Cage, res: int, levels: int | None = None,
+def bake_displacement(base: "Surface", detail: Cage, res: int, levels: int | None = None,
                       control_points: ArrayLike | None = None,
                       detail_control_points: ArrayLike | None = None) -> Bake:
     """Vector displacements D - B at res x res texels of every ptex face of ``base``.
@@ -239,7 +238,7 @@ def bake_displacement(base: Surface, detail: Cage, res: int, levels: int | None 
                        f"{dcage.num_vertices} vertices")
 
 
-def apply_displacement(base: Surface, displacement: ArrayLike, space: str = "tangent",
+def apply_displacement(base: "Surface", displacement: ArrayLike, space: str = "tangent",
                        control_points: ArrayLike | None = None) -> np.ndarray:
     """Base limit points at the texels plus a (P, res, res, 3) displacement -> positions."""
     d = np.asarray(displacement, np.float64)
@@ -316,7 +315,8 @@ def _segment_hits(mesh, origins, dirs, reach, chunk=8192):
     return best
 
 
-def bake_to_mesh(base: Surface, mesh: trimesh.Trimesh, res: int, max_distance: float | None = None,
+def bake_to_mesh(base: "Surface", mesh: "trimesh.Trimesh", res: int,
+                 max_distance: float | None = None,
                  control_points: ArrayLike | None = None) -> Bake:
     """Displacements along B's normals to the nearest hit of a triangle mesh (both sides).
 

@@ -37,8 +37,6 @@ Evaluation runs in fixed-size padded chunks (``_eval.batch.evaluate_chunked``) s
 jitted kernel compiles for a handful of shapes only.
 """
 
-from __future__ import annotations
-
 from typing import TYPE_CHECKING
 
 import dataclasses
@@ -50,9 +48,10 @@ from .._mesh.checks import check_memory
 from .._mesh.frames import tangent_frame
 from .._mesh.topology import ev_corners
 
+from numpy.typing import ArrayLike
+
 if TYPE_CHECKING:
     from .._eval.surface import Surface
-    from numpy.typing import ArrayLike
 
 
 #: Dyadic ring levels cut at an extraordinary corner for area sampling.
@@ -138,7 +137,7 @@ def _check_faces(surface, faces):
     return faces.astype(np.int32)
 
 
-def stratified_samples(surface: Surface, n: int, seed: int = 0,
+def stratified_samples(surface: "Surface", n: int, seed: int = 0,
                        control_points: ArrayLike | None = None, faces: ArrayLike | None = None,
                        jitter: bool = True) -> Samples:
     """n x n jittered stratified samples on every ptex face (or on ``faces``), holes left
@@ -268,7 +267,7 @@ def _cells(surface, X, order=GL_ORDER, levels=RING_LEVELS):
     return _Cells(face=face, lo=lo, size=size, area=area, bound=bound)
 
 
-def face_areas(surface: Surface, control_points: ArrayLike | None = None,
+def face_areas(surface: "Surface", control_points: ArrayLike | None = None,
                order: int = GL_ORDER) -> np.ndarray:
     """(P,) area of every ptex face of the limit surface (Gauss-Legendre per cell, see
     module); 0 for holes."""
@@ -282,7 +281,7 @@ class AreaSampler:
     are computed once (the expensive part, ~P x (16 + 61 per EV corner) cells x 45
     evaluations), then ``sample(count, seed)`` draws as often as needed."""
 
-    def __init__(self, surface: Surface, control_points: ArrayLike | None = None) -> None:
+    def __init__(self, surface: "Surface", control_points: ArrayLike | None = None) -> None:
         self.surface = surface
         self.X = surface._check_control_points(control_points)
         self.cells = _cells(surface, self.X)
@@ -303,7 +302,7 @@ class AreaSampler:
         return _area_draw(self.surface, self.X, self.cells, count, seed, max_rounds)
 
 
-def area_samples(surface: Surface, count: int, seed: int = 0,
+def area_samples(surface: "Surface", count: int, seed: int = 0,
                  control_points: ArrayLike | None = None, max_rounds: int = 64) -> Samples:
     """``count`` independent samples, uniform with respect to the area of the limit surface.
 

@@ -26,8 +26,6 @@ walking the ptex faces, i, then j. ``vertex_normals`` are the exact limit normal
 the diagonal of the face the vertex was taken from).
 """
 
-from __future__ import annotations
-
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -37,10 +35,11 @@ from .._eval.plan import first_appearance
 from .._mesh.checks import check_memory
 from .._mesh.files import check_output, write_atomic
 
+from numpy.typing import ArrayLike
+
 if TYPE_CHECKING:
     import trimesh
     from .._eval.surface import Surface
-    from numpy.typing import ArrayLike
 
 
 # key types
@@ -169,8 +168,8 @@ def _grid_uvs(topo, uvs, face_uvs, face, u, v):
     return (1 - u) * (1 - v) * t00 + u * (1 - v) * t10 + u * v * t11 + (1 - u) * v * t01
 
 
-def tessellate(surface: Surface, rate: int = 8, control_points: ArrayLike | None = None,
-               curvature: bool = False) -> trimesh.Trimesh:
+def tessellate(surface: "Surface", rate: int = 8, control_points: ArrayLike | None = None,
+               curvature: bool = False) -> "trimesh.Trimesh":
     """The limit surface as a ``trimesh.Trimesh`` with shared vertices (see module docstring).
 
     rate: segments per cage edge (>= 1; even if the cage has non-quad faces).
