@@ -126,11 +126,16 @@ def _positions(surface, X, face, u, v):
                   np.zeros((np.size(face), 3))).pos
 
 
+def samples_per_face(surface, num_points: int) -> int:
+    """Samples per side of every ptex face for a global closest-point search of num_points
+    points: about four samples per point, 4 to 10 per side."""
+    return int(np.clip(math.ceil(math.sqrt(4.0 * num_points / max(surface.num_ptex, 1))), 4, 10))
+
+
 def initial_correspondences(surface, X, points, per_face=None):
     """Nearest dense sample of the surface for every point: (face, u, v)."""
-    M = points.shape[0]
     if per_face is None:
-        per_face = int(np.clip(math.ceil(math.sqrt(4.0 * M / max(surface.num_ptex, 1))), 4, 10))
+        per_face = samples_per_face(surface, points.shape[0])
     sf, su, sv, spos = surface_samples(surface, X, per_face)
     tree = scipy.spatial.cKDTree(spos)
     d, k = tree.query(points, workers=-1)

@@ -12,7 +12,7 @@ import scipy.sparse
 import scipy.sparse.linalg
 import scipy.spatial
 
-from .._apps.project import _Local, face_grid, project, surface_samples
+from .._apps.project import _Local, face_grid, project, samples_per_face, surface_samples
 from .._eval import evaluate as evaluate_kernel
 
 
@@ -222,8 +222,7 @@ def _global_reproject(ctx, Xn, face, u, v, dist):
     all the points. Returns (face, u, v, dist) with the moved points' new ones.
     """
     X = jnp.asarray(Xn, ctx.dtype)
-    M = ctx.pn.shape[0]
-    per_face = int(np.clip(np.ceil(np.sqrt(4.0 * M / max(ctx.surface.num_ptex, 1))), 4, 10))
+    per_face = samples_per_face(ctx.surface, ctx.pn.shape[0])
     sf, su, sv, spos = surface_samples(ctx.surface, X, per_face)
     d, k = scipy.spatial.cKDTree(spos).query(ctx.pn, workers=-1)
     cand = np.flatnonzero(np.isfinite(d) & (k < spos.shape[0]) & (d < dist))
