@@ -207,3 +207,11 @@ def test_coverage_rows_zero_on_the_data_and_the_excess_distance_off_it():
     reach = cov.local_reach[near]
     np.testing.assert_allclose(excess, delta * (1 - reach / d), rtol=1e-9)
     assert np.all(excess[inner] > 0.5 * delta)
+    # with the edge model: no samples on the faces touching the boundary (the 4 x 4 grid's
+    # middle 4 faces keep theirs), the weights still sum to weight x the data weights
+    mid = Coverage(s, pts, wts, weight=2.0, skip_boundary=True)
+    assert sorted(set(mid.face.tolist())) == [5, 6, 9, 10]
+    assert mid.size == 4 * mid.per_face ** 2 == 4 * cov.size / 16
+    metric = mid.rows(s, jnp.asarray(lifted))[1]
+    np.testing.assert_allclose(np.sum(np.einsum("kii->k", metric) ** 2), 2.0 * wts.sum(),
+                               rtol=1e-9)

@@ -221,7 +221,7 @@ def fit(surface: Surface, points: ArrayLike, options: FitOptions | None = None, 
                 and bool(tables.boundary.any()))
     opts = dataclasses.replace(opts, boundary="edge" if use_edge else "cover")
     edge = EdgeModel(tables, topo, opts.boundary_samples) if use_edge else None
-    coverage = (Coverage(surface, pn, wts, opts.coverage)
+    coverage = (Coverage(surface, pn, wts, opts.coverage, skip_boundary=use_edge)
                 if opts.lifted_schur and opts.coverage > 0 else None)
     ctx = _Problem(surface=surface, tables=tables, pn=pn, wts=wts, V=V, L=L, beta=beta,
                    beta_unit=beta_unit, t_start=t_start, callback=callback, verbose=verbose,

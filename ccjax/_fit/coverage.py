@@ -22,6 +22,11 @@ data are, the term is exactly zero and biases nothing. The row weights are the s
 sum of the data weights: a stretch of surface beyond reach weighs as much as the points it
 would carry at the data's density. Targets and weights are re-found at every accepted
 state (nearest neighbours from a KD-tree of the points).
+
+With the ``"edge"`` boundary model, the ptex faces of the cage faces that touch the boundary
+have no samples: the edge model decides where the rim goes, and samples there pulled the rim
+towards the data sideways and held it in a bad state (the opened Blub, seed 0, of the
+known-truth benchmark ended at 1.7 / 2.7 sigma with them, 0.21 / 0.18 without).
 """
 
 import numpy as np
@@ -39,9 +44,13 @@ class Coverage:
 
     per_face: samples per side of every ptex face (default: 4, fewer when the surface has
     more ptex faces than a sixteenth of the points, so that the rows never outnumber them).
+    skip_boundary: no samples on the ptex faces of cage faces that touch a boundary vertex
+    (the fit passes it with the ``"edge"`` boundary model, which decides where the boundary
+    goes: a sample there pulls the rim sideways towards points of its own edge model).
     """
 
-    def __init__(self, surface, pn, wts, weight: float, per_face: int | None = None):
+    def __init__(self, surface, pn, wts, weight: float, per_face: int | None = None,
+                 skip_boundary: bool = False):
         keep = wts > 0
         self.points = np.asarray(pn[keep], np.float64)
         self.tree = scipy.spatial.cKDTree(self.points)
@@ -62,6 +71,12 @@ class Coverage:
             per_face = int(np.clip(np.floor(np.sqrt(self.points.shape[0] / P)), 1, 4))
         self.per_face = per_face
         self.face, self.u, self.v = face_grid(P, per_face)
+        if skip_boundary:
+            topo = surface.topology
+            touches = np.logical_or.reduceat(topo.vertex_boundary[topo.face_vertices],
+                                             topo.face_offsets[:-1])
+            inner = ~touches[topo.ptex_face[self.face]]
+            self.face, self.u, self.v = self.face[inner], self.u[inner], self.v[inner]
         self.total = float(weight) * float(np.sum(wts[keep]))
 
     @property
@@ -82,9 +97,5 @@ class Coverage:
             target = near + np.where(far, reach / np.where(far, dist, 1.0), 0.0)[:, None] * off
         k = self.total * area / max(float(area.sum()), 1e-300)
         n = loc.normal
-        import os
-        if os.environ.get("P2P"):
-            metric = np.sqrt(np.where(far, k, 0.0))[:, None, None] * np.eye(3)
-        else:
-            metric = np.sqrt(np.where(far, k, 0.0))[:, None, None] * (n[:, :, None] * n[:, None, :])
+        metric = np.sqrt(np.where(far, k, 0.0))[:, None, None] * (n[:, :, None] * n[:, None, :])
         return target, metric, dict(far=int(far.sum()), max=float(dist.max()) if dist.size else 0.0)

@@ -75,7 +75,8 @@ class FitOptions:
         (1, the default: as much as those points would), so that no part of the surface --
         a sheet spanning a concavity of the scan -- sits far from the data while the
         data-to-surface RMS looks fine. Where the surface runs through the data the term is
-        zero (``_fit.coverage``).
+        zero. With the ``"edge"`` boundary model the faces at the boundary are left to that
+        model (``_fit.coverage``).
     """
 
     method: str = "lifted"
