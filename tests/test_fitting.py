@@ -206,7 +206,26 @@ def test_cli_demo_tiny(tmp_path, monkeypatch, capsys):
     brute = np.linalg.norm(pos[some, None] - pts[None], axis=2).min(1)
     np.testing.assert_allclose(ply["distance_to_data"][some], brute, rtol=1e-12)
     assert rep["final"]["surface_to_data"]["max"] == pytest.approx(ply["distance_to_data"].max())
-    assert {"ptex_face", "ptex_u", "ptex_v", "data_rms_of_face", "red", "alpha"} <= set(ply)
+    assert {"ptex_face", "ptex_u", "ptex_v", "data_rms_of_face", "data_distance_nearby", "red",
+            "alpha"} <= set(ply)
+    near = ply["data_distance_nearby"]
+    assert np.isfinite(near).mean() > 0.5 and np.nanmax(near) <= rep["final"]["max"] * (1 + 1e-12)
+
+
+def test_nearby_rms_against_brute_force():
+    """The smooth data-to-surface shading of the distance figure: the RMS of the distances
+    of the points whose foot lies within the radius, NaN where none does."""
+    from ccjax._cli.fit import _nearby_rms
+
+    rng = np.random.default_rng(3)
+    verts, feet, dist = rng.random((60, 3)), rng.random((200, 3)), rng.random(200)
+    verts[0] = 5.0  # nothing near it
+    got = _nearby_rms(verts, feet, dist, 0.15)
+    inside = np.linalg.norm(verts[:, None] - feet[None], axis=2) <= 0.15
+    with np.errstate(invalid="ignore"):
+        want = np.sqrt((inside * dist ** 2).sum(1) / inside.sum(1))
+    assert np.isnan(got[0]) and inside.any(1).sum() > 40  # both cases are exercised
+    np.testing.assert_allclose(got, want, rtol=1e-13)
 
 
 def test_cli_bad_inputs(tmp_path, capsys):

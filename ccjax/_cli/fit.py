@@ -49,6 +49,7 @@ import argparse
 import json
 import sys
 import time
+import warnings
 from pathlib import Path
 
 from .._mesh.files import check_outputs, write_atomic
@@ -170,19 +171,47 @@ def _face_distance(surface, result):
         return np.sqrt(s / c)
 
 
-def _limit_mesh(surface, X, rate, points, face_rms):
+def _nearby_rms(vertices, feet, distance, radius):
+    """(N,) RMS of ``distance`` over the data points whose closest surface point (``feet``)
+    lies within ``radius`` of each of ``vertices``; NaN where none does."""
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(np.asarray(vertices)).sparse_distance_matrix(
+        cKDTree(np.asarray(feet)), radius, output_type="ndarray")
+    n = len(vertices)
+    s = np.bincount(pairs["i"], weights=np.asarray(distance)[pairs["j"]] ** 2, minlength=n)
+    c = np.bincount(pairs["i"], minlength=n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.sqrt(s / c)
+
+
+def _limit_mesh(surface, X, rate, points, result, face_rms):
     """The fitted limit surface tessellated (``ccjax.tessellate``, welded) with per-vertex
-    'distance_to_data' (to the nearest data point: the surface-to-data side) and
-    'data_rms_of_face' (the data-to-surface RMS of the vertex's ptex face, NaN without data)."""
+    'distance_to_data' (to the nearest data point: the surface-to-data side),
+    'data_distance_nearby' (the data-to-surface side, smooth: the RMS distance of the data
+    points whose closest surface point lies within the shading radius of the vertex, NaN
+    where none does) and 'data_rms_of_face' (the data-to-surface RMS of the vertex's ptex
+    face, NaN without data). The shading radius (``mesh.metadata["data_shading_radius"]``)
+    is the larger of the mesh's median edge length and twice the data's median spacing."""
     import numpy as np
     from scipy.spatial import cKDTree
 
     from .._apps.tessellate import tessellate
 
     mesh = tessellate(surface, rate, control_points=X)
-    d, _ = cKDTree(points).query(np.asarray(mesh.vertices))
+    verts = np.asarray(mesh.vertices)
+    d, _ = cKDTree(points).query(verts)
     mesh.vertex_attributes["distance_to_data"] = d
     mesh.vertex_attributes["data_rms_of_face"] = face_rms[mesh.vertex_attributes["ptex_face"]]
+    feet = np.asarray(surface.evaluate(result.face, result.u, result.v, order=0,
+                                       control_points=X).position)
+    edges = np.linalg.norm(verts[mesh.edges_unique[:, 0]] - verts[mesh.edges_unique[:, 1]], axis=1)
+    spacing = cKDTree(feet).query(feet, k=2)[0][:, 1] if len(feet) > 1 else np.zeros(1)
+    radius = max(float(np.median(edges)), 2 * float(np.median(spacing)))
+    mesh.vertex_attributes["data_distance_nearby"] = _nearby_rms(verts, feet, result.distance,
+                                                                 radius)
+    mesh.metadata["data_shading_radius"] = radius
     return mesh
 
 
@@ -236,11 +265,16 @@ def _plots(paths, result, mesh, face_rms, bbox_diag, overwrite, title):
     pos = np.asarray(mesh.vertices)
     tris = np.asarray(mesh.faces)
     attr = mesh.vertex_attributes
-    # data -> surface: per ptex face (the face of a triangle's first corner); NaN: no data
-    face_val = np.asarray(attr["data_rms_of_face"])[tris[:, 0]]
-    # surface -> data: per vertex, shaded as the mean of each triangle's corners
+    # both sides per vertex, each triangle shaded with the mean of its corners; data ->
+    # surface: NaN (grey) where no data point's closest point lies within the radius
+    near = np.asarray(attr["data_distance_nearby"])[tris]
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN triangles stay NaN
+        face_val = np.nanmean(near, axis=1)
     surf_val = np.asarray(attr["distance_to_data"])[tris].mean(1)
-    rows = [(face_val, "data to surface: RMS distance of the data points on each ptex face"),
+    radius = mesh.metadata["data_shading_radius"]
+    rows = [(face_val, "data to surface: RMS distance of the data points within "
+                       f"{radius:.3g} of each place"),
             (surf_val, "surface to data: distance of the limit surface to the nearest data "
                        "point")]
     vmax = max(float(np.nanpercentile(v, 98)) if np.isfinite(v).any() else 0.0
@@ -278,8 +312,10 @@ def _plots(paths, result, mesh, face_rms, bbox_diag, overwrite, title):
                                                 lambda y: y * bbox_diag / 100))
     sec.set_ylabel("% of the bbox diagonal")
     n_empty = int(np.isnan(face_rms).sum())
-    fig.legend(handles=[Patch(color=(0.6, 0.6, 0.6), label=f"no data on the face "
-                              f"({n_empty} ptex faces)")], loc="lower left", fontsize=9)
+    fig.legend(handles=[Patch(color=(0.6, 0.6, 0.6),
+                              label=f"no data point's closest point within {radius:.3g} "
+                                    f"({n_empty} ptex faces without data)")],
+               loc="lower left", fontsize=9)
     fig.suptitle(f"{title}: fitted limit surface, both ways (colour scale to the 98th "
                  f"percentile, {vmax:.3g})")
     written.append(_save_figure(plt, fig, paths["distance_plot"], overwrite))
@@ -416,6 +452,7 @@ def cmd_fit(args) -> int:
     d = result.distance
     final = dict(rms=result.rms, max=result.max_distance, mean=float(d.mean()),
                  median=float(np.median(d)), p95=float(np.percentile(d, 95)),
+                 p99=float(np.percentile(d, 99)),
                  rms_over_bbox_diagonal=result.rms / bbox if bbox > 0 else None,
                  noise_estimate=result.noise_estimate,
                  converged=result.converged, message=result.message,
@@ -426,7 +463,7 @@ def cmd_fit(args) -> int:
                             f"(RMS {result.rms:.6g}, max {result.max_distance:.6g})")
     written = {"cage": str(paths["cage"])}
     face_rms = _face_distance(surface, result)
-    mesh = _limit_mesh(surface, X, args.tessellation, points, face_rms)
+    mesh = _limit_mesh(surface, X, args.tessellation, points, result, face_rms)
     to_data = mesh.vertex_attributes["distance_to_data"]
     vmax = float(np.percentile(to_data, 98)) or 1.0
     export(mesh, str(paths["limit_surface"]), args.overwrite, colours=_colours(to_data, vmax))
@@ -434,10 +471,12 @@ def cmd_fit(args) -> int:
     final["surface_to_data"] = dict(rms=float(np.sqrt(np.mean(to_data ** 2))),
                                     max=float(to_data.max()),
                                     p95=float(np.percentile(to_data, 95)),
+                                    p99=float(np.percentile(to_data, 99)),
                                     ptex_faces_without_data=int(np.isnan(face_rms).sum()))
     if not args.no_plots:
-        shown = _plots(paths, result, _limit_mesh(surface, X, 4, points, face_rms), face_rms,
-                       bbox, args.overwrite, Path(points_path).stem)
+        small = _limit_mesh(surface, X, 4, points, result, face_rms)
+        shown = _plots(paths, result, small, face_rms, bbox, args.overwrite,
+                       Path(points_path).stem)
         for p in shown:
             written["convergence_plot" if p.endswith("_convergence.png") else "distance_plot"] = p
     timings = dict(result.timings)
