@@ -42,10 +42,9 @@ def test_schur_complement_solves_the_damped_least_squares_problem():
     assert np.max(np.abs(got - ref)) <= 1e-10 * np.max(np.abs(ref))
 
 
-def test_optimistix_fits_with_either_inner_solver_agree():
-    """fit(solver="optimistix") (LSMR) and "optimistix-schur" take the same LM steps."""
+def _cube_problem():
+    """The unit cube's cage refined once, 500 exact limit points, a 1 % start."""
     import ccjax
-    from ccjax import fit
 
     v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
                   [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)
@@ -55,11 +54,36 @@ def test_optimistix_fits_with_either_inner_solver_agree():
     rng = np.random.default_rng(1)
     pts = np.asarray(s.evaluate(rng.integers(0, s.num_ptex, 500), rng.random(500),
                                 rng.random(500), order=0).position)
-    X0 = cage.vertices + 0.01 * rng.normal(size=cage.vertices.shape)
+    return s, pts, cage.vertices + 0.01 * rng.normal(size=cage.vertices.shape)
+
+
+def test_optimistix_fits_with_either_inner_solver_agree():
+    """fit(solver="optimistix") (LSMR) and "optimistix-schur" take the same LM steps."""
+    from ccjax import fit
+
+    s, pts, X0 = _cube_problem()
     res = {sv: fit(s, pts, control_points=X0, solver=sv, regularization=0.0, max_iterations=10)
            for sv in ("optimistix", "optimistix-schur")}
     a, b = res["optimistix"], res["optimistix-schur"]
     assert b.solver == "optimistix-schur" and len(b.history) == len(a.history)
     assert b.rms < 0.2 * b.history[0]["rms"]
     assert abs(a.rms - b.rms) <= 1e-4 * b.rms
-    assert np.max(np.abs(a.control_points - b.control_points)) <= 1e-6
+    # the damping falls to ~1e-4 within 10 steps: the inner solves' tolerances (LSMR 1e-8,
+    # CG 1e-10) show in the control points at the 1e-5 level
+    assert np.max(np.abs(a.control_points - b.control_points)) <= 2e-5
+
+
+def test_optimistix_damping_carries_over_between_short_solves():
+    """The optimistix path's accuracy: its trust region starts every short solve where the
+    last one ended (``_fit.optx._WarmTrustRegion``), so lambda falls across the solves and the
+    exact data are fitted to 3e-7 in 60 steps (restarted at lambda = 1 every 5 steps, as
+    before: 9e-5). The Schur LM reaches round-off on the same problem (1e-16): the optimistix
+    path stalls near 3e-7, see ``_fit.optx``."""
+    from ccjax import fit
+
+    s, pts, X0 = _cube_problem()
+    res = fit(s, pts, control_points=X0, solver="optimistix", regularization=0.0,
+              max_iterations=60)
+    lam = [e["lambda"] for e in res.history[1:]]
+    assert lam[-1] < 1e-4 and lam[-1] < 1e-3 * lam[0]
+    assert res.rms <= 1e-6  # the start: 7e-3

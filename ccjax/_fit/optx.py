@@ -5,10 +5,23 @@ about unit size: LM damping is lambda I in absolute units), with either ``lineax
 the whole damped system or our ``SchurComplement`` (``_fit.lineax_schur``), in short solves:
 integer face ids cannot live in the solver state, so points walk between ptex faces between
 solves. Shares the problem set-up and the history records with ``_fit.api``.
+
+The damping carries over from one short solve to the next: optimistix's trust region starts
+every solve at step size 1 (lambda = 1), which on this problem is far too strong once the fit
+is near its solution, so that each restarted solve spent its few steps winding lambda down
+again. ``_WarmTrustRegion`` is optimistix's ``ClassicalTrustRegion`` started at the step size
+the previous solve ended with. Measured on the solver benchmark (``bench_fit.py solvers``:
+Spot, 2,000 exact points, 1 % start, 60 steps): RMS 1.6e-4 of the diagonal before, 2.1e-7
+with it (the Schur LM: 6e-15). It then stalls near 1.5e-7: the points left farthest lie
+around valence-5 vertices with residuals normal to the surface (their (u, v) are converged,
+the control points not), while lambda keeps falling; a tighter LSMR (1e-12) or a more eager
+trust region (0.75 / 10) changed neither the rate nor the floor.
 """
 
 import functools
+from typing import Any
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -21,9 +34,29 @@ from .lineax_schur import SchurComplement
 from .problem import _distances_host, _ftol_message, _nudge_corners, _record, _rms, _seg
 
 
+@functools.cache
+def _warm_trust_region():
+    """``ClassicalTrustRegion`` whose first step size is a field (the class is built on
+    first use: optimistix is imported lazily)."""
+    import optimistix as optx
+
+    class _WarmTrustRegion(optx.ClassicalTrustRegion):
+        initial: Any = 1.0
+
+        def init(self, y, f_info_struct):
+            state = super().init(y, f_info_struct)
+            return eqx.tree_at(lambda st: st.step_size, state,
+                               jnp.asarray(self.initial, state.step_size.dtype))
+
+    return _WarmTrustRegion
+
+
 @functools.partial(jax.jit, static_argnames=("steps", "lsmr_steps", "linear"))
-def _optx_solve(d, Xn, uvs, face, pts, wts, hscale, sqrt_beta, lap_r, lap_c, lap_v, steps,
-                lsmr_steps, linear="lsmr"):
+def _optx_solve(d, Xn, uvs, face, pts, wts, hscale, sqrt_beta, lap_r, lap_c, lap_v, step_size,
+                steps, lsmr_steps, linear="lsmr"):
+    """``steps`` optimistix LM steps from (Xn, uvs), the trust region started at
+    ``step_size`` (1 / lambda): (X, uv), result code, distances, regulariser cost, and the
+    step size the solve ended with."""
     import lineax as lx
     import optimistix as optx
 
@@ -41,9 +74,11 @@ def _optx_solve(d, Xn, uvs, face, pts, wts, hscale, sqrt_beta, lap_r, lap_c, lap
     else:
         inner = lx.LSMR(rtol=1e-8, atol=1e-8, max_steps=lsmr_steps)
     solver = optx.LevenbergMarquardt(rtol=1e-12, atol=1e-14, linear_solver=inner)
+    solver = eqx.tree_at(lambda sv: sv.search, solver, _warm_trust_region()(initial=step_size))
     sol = optx.least_squares(fn, solver, (Xn, uvs), max_steps=steps, throw=False)
     r, reg = fn(sol.value, None)
-    return sol.value, sol.result._value, jnp.sqrt(jnp.sum(r * r, -1)), jnp.sum(reg * reg)
+    return (sol.value, sol.result._value, jnp.sqrt(jnp.sum(r * r, -1)), jnp.sum(reg * reg),
+            sol.state.search_state.step_size)
 
 
 def lifted_optimistix(ctx, Xn, face, u, v):
@@ -76,13 +111,14 @@ def lifted_optimistix(ctx, Xn, face, u, v):
     converged, message = False, "maximum number of iterations reached"
     cost_prev = None
     lsmr_steps = int(max(10 * (3 * V + 2 * M), 1000))
+    step_size = jnp.asarray(1.0, dtype)
     for k in range(1, nsolves + 1):
         f_pad = jnp.asarray(pad(face, size), jnp.int32)
         uvs = jnp.asarray(pad(np.stack([u, v], 1), size, 0.5) * h, dtype)
-        (X1, uv1), code, dist, reg = _optx_solve(d, jnp.asarray(Xn, dtype), uvs, f_pad, pj, wj,
-                                                 jnp.asarray(h, dtype), jnp.asarray(np.sqrt(beta), dtype),
-                                                 *lap, steps=steps, lsmr_steps=lsmr_steps,
-                                                 linear="schur" if opts.solver == "optimistix-schur" else "lsmr")
+        (X1, uv1), code, dist, reg, step_size = _optx_solve(
+            d, jnp.asarray(Xn, dtype), uvs, f_pad, pj, wj, jnp.asarray(h, dtype),
+            jnp.asarray(np.sqrt(beta), dtype), *lap, step_size, steps=steps,
+            lsmr_steps=lsmr_steps, linear="schur" if opts.solver == "optimistix-schur" else "lsmr")
         code = int(code)
         results.append(names.get(code, str(code)))
         uv1 = np.asarray(uv1, np.float64)[:M] / h
@@ -94,7 +130,8 @@ def lifted_optimistix(ctx, Xn, face, u, v):
         cost = float(np.sum(wts * dist ** 2)) + float(reg)
         _record(ctx, history, dict(iteration=k * steps, rms=_rms(wts, dist, neff) * scale,
                                    max=float(dist[wts > 0].max()) * scale, cost=cost,
-                                   accepted=True, solver_result=results[-1]))
+                                   accepted=True, solver_result=results[-1],
+                                   **{"lambda": 1.0 / float(step_size)}))
         if np.sqrt(cost / neff) <= opts.atol:
             converged, message = True, "residual below atol"
             break
