@@ -208,8 +208,30 @@ def test_cli_demo_tiny(tmp_path, monkeypatch, capsys):
     assert rep["final"]["surface_to_data"]["max"] == pytest.approx(ply["distance_to_data"].max())
     assert {"ptex_face", "ptex_u", "ptex_v", "data_rms_of_face", "data_distance_nearby", "red",
             "alpha"} <= set(ply)
+    sd = rep["final"]["surface_to_data"]
+    far = ply["distance_to_data"] > sd["far_threshold"]
+    assert sd["far_vertices"] == far.sum()
+    assert sd["far_ptex_faces"] == sorted(set(ply["ptex_face"][far].tolist()))
+    assert sd["far_threshold"] >= 0.01 * rep["inputs"]["bbox_diagonal"]
     near = ply["data_distance_nearby"]
     assert np.isfinite(near).mean() > 0.5 and np.nanmax(near) <= rep["final"]["max"] * (1 + 1e-12)
+
+
+def test_far_from_data_threshold():
+    """The vertices the command warns about: farther than the larger of 1 % of the diagonal
+    and 3 median point spacings from every point."""
+    from types import SimpleNamespace
+
+    from ccjax._cli.fit import _far_from_data
+
+    g = np.arange(11) * 0.1
+    pts = np.stack(np.meshgrid(g, g, [0.0], indexing="ij"), -1).reshape(-1, 3)  # spacing 0.1
+    d = np.array([0.0, 0.29, 0.31, 0.5, 0.31])
+    mesh = SimpleNamespace(vertex_attributes=dict(distance_to_data=d,
+                                                  ptex_face=np.array([0, 1, 2, 3, 2])))
+    got = _far_from_data(mesh, pts, bbox=1.0)  # 1 % of 1 < 3 x 0.1
+    assert got == dict(far_threshold=pytest.approx(0.3), far_vertices=3, far_ptex_faces=[2, 3])
+    assert _far_from_data(mesh, pts, bbox=40.0)["far_vertices"] == 1  # 1 % of 40 = 0.4
 
 
 def test_nearby_rms_against_brute_force():

@@ -34,11 +34,13 @@ The report (STEM_report.json) holds:
   Schur), far_samples and surface_to_data_max (the coverage term's samples beyond reach
   of the data, and the largest distance of a sample to its nearest data point, input
   units; lifted Schur), solver_result);
-* ``final``: rms, max, mean, median, p95 of the distance of every point to the fitted limit
-  surface (closest point), rms_over_bbox_diagonal, noise_estimate (1.4826 x the median
+* ``final``: rms, max, mean, median, p95, p99 of the distance of every point to the fitted
+  limit surface (closest point), rms_over_bbox_diagonal, noise_estimate (1.4826 x the median
   distance: ``FitResult.noise_estimate``), converged, message, iterations, and
-  surface_to_data: rms, max, p95 of the distance of the STEM_limit.ply vertices to their
-  nearest data point, ptex_faces_without_data;
+  surface_to_data: rms, max, p95, p99 of the distance of the STEM_limit.ply vertices to their
+  nearest data point, ptex_faces_without_data, and far_vertices / far_ptex_faces: the
+  vertices farther than far_threshold (the larger of 1 % of the bbox diagonal and 3 median
+  point spacings) from every point, and their ptex faces (the command warns about them);
 * ``solver_results``: the result of every outer iteration / optimistix short solve;
 * ``timings``: initial_projection, solve, final_projection, total (s);
 * ``outputs``: the paths written.
@@ -213,6 +215,23 @@ def _limit_mesh(surface, X, rate, points, result, face_rms):
                                                                  radius)
     mesh.metadata["data_shading_radius"] = radius
     return mesh
+
+
+def _far_from_data(mesh, points, bbox):
+    """The limit mesh's vertices far from the data: farther than the larger of 1 % of the
+    bounding-box diagonal and 3 median point spacings (below that, the nearest-point
+    distance of a surface through the data is sampling, not misfit) from every point."""
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points)
+    spacing = (float(np.median(cKDTree(pts).query(pts, k=2)[0][:, 1]))
+               if len(pts) > 1 else 0.0)
+    threshold = max(0.01 * bbox, 3 * spacing)
+    far = np.asarray(mesh.vertex_attributes["distance_to_data"]) > threshold
+    faces = np.unique(np.asarray(mesh.vertex_attributes["ptex_face"])[far])
+    return dict(far_threshold=threshold, far_vertices=int(far.sum()),
+                far_ptex_faces=[int(f) for f in faces])
 
 
 def _colours(values, vmax):
@@ -473,6 +492,7 @@ def cmd_fit(args) -> int:
                                     p95=float(np.percentile(to_data, 95)),
                                     p99=float(np.percentile(to_data, 99)),
                                     ptex_faces_without_data=int(np.isnan(face_rms).sum()))
+    final["surface_to_data"].update(_far_from_data(mesh, points, bbox))
     if not args.no_plots:
         small = _limit_mesh(surface, X, 4, points, result, face_rms)
         shown = _plots(paths, result, small, face_rms, bbox, args.overwrite,
@@ -509,6 +529,18 @@ def cmd_fit(args) -> int:
               f"point): RMS "
               f"{sd['rms']:.5g}, max {sd['max']:.5g}; {sd['ptex_faces_without_data']} ptex "
               "faces without data")
+        far = sd["far_vertices"]
+        if far:
+            faces = sd["far_ptex_faces"]
+            shown = ", ".join(map(str, faces[:12])) + (", ..." if len(faces) > 12 else "")
+            print(f"ccjax fit: WARNING: {far} of the {len(to_data)} limit-surface vertices "
+                  f"({100 * far / len(to_data):.1f} %) lie farther than {sd['far_threshold']:.4g} "
+                  f"(the larger of 1 % of the bbox diagonal and 3 point spacings) from every "
+                  f"data point, up to {sd['max']:.4g} ({100 * sd['max'] / bbox:.2g} % of the "
+                  f"diagonal), on {len(faces)} ptex faces ({shown}): there the surface does not "
+                  "follow the data (a cage too coarse for a concavity, or a hole in the data); "
+                  f"see {paths.get('distance_plot', paths['limit_surface']).name}",
+                  file=sys.stderr)
         print(f"ccjax fit: wrote {', '.join(str(p) for p in report['outputs'].values())}")
         print(f"ccjax fit: total {timings['total']:.1f} s")
     return 0
