@@ -167,10 +167,12 @@ def _run(argv, capsys):
 def test_cli_demo_tiny(tmp_path, monkeypatch, capsys):
     """`ccjax fit` with no inputs runs the built-in demo into a fresh directory each time."""
     monkeypatch.chdir(tmp_path)
+    errs = []
     for _ in range(2):
         code, out, err = _run(["--max-points", 400, "--iterations", 3, "--tessellation", 2],
                               capsys)
         assert code == 0, err
+        errs.append(err)
         assert "iteration   1" in out and "RMS" in out and "max" in out and "time" in out
     dirs = sorted(tmp_path.glob("ccjax_fit_demo_*"))
     assert len(dirs) == 2
@@ -213,6 +215,9 @@ def test_cli_demo_tiny(tmp_path, monkeypatch, capsys):
     assert sd["far_vertices"] == far.sum()
     assert sd["far_ptex_faces"] == sorted(set(ply["ptex_face"][far].tolist()))
     assert sd["far_threshold"] >= 0.01 * rep["inputs"]["bbox_diagonal"]
+    assert ("WARNING" in errs[0]) == (sd["far_vertices"] > 0)
+    if sd["far_vertices"]:
+        assert f"{sd['far_vertices']} of the {len(pos)} limit-surface vertices" in errs[0]
     near = ply["data_distance_nearby"]
     assert np.isfinite(near).mean() > 0.5 and np.nanmax(near) <= rep["final"]["max"] * (1 + 1e-12)
 

@@ -529,20 +529,20 @@ def cmd_fit(args) -> int:
               f"point): RMS "
               f"{sd['rms']:.5g}, max {sd['max']:.5g}; {sd['ptex_faces_without_data']} ptex "
               "faces without data")
-        far = sd["far_vertices"]
-        if far:
-            faces = sd["far_ptex_faces"]
-            shown = ", ".join(map(str, faces[:12])) + (", ..." if len(faces) > 12 else "")
-            print(f"ccjax fit: WARNING: {far} of the {len(to_data)} limit-surface vertices "
-                  f"({100 * far / len(to_data):.1f} %) lie farther than {sd['far_threshold']:.4g} "
-                  f"(the larger of 1 % of the bbox diagonal and 3 point spacings) from every "
-                  f"data point, up to {sd['max']:.4g} ({100 * sd['max'] / bbox:.2g} % of the "
-                  f"diagonal), on {len(faces)} ptex faces ({shown}): there the surface does not "
-                  "follow the data (a cage too coarse for a concavity, or a hole in the data); "
-                  f"see {paths.get('distance_plot', paths['limit_surface']).name}",
-                  file=sys.stderr)
         print(f"ccjax fit: wrote {', '.join(str(p) for p in report['outputs'].values())}")
         print(f"ccjax fit: total {timings['total']:.1f} s")
+    sd = final["surface_to_data"]
+    if sd["far_vertices"]:  # a warning: printed with --quiet too
+        far, faces = sd["far_vertices"], sd["far_ptex_faces"]
+        listed = ", ".join(map(str, faces[:12])) + (", ..." if len(faces) > 12 else "")
+        print(f"ccjax fit: WARNING: {far} of the {len(to_data)} limit-surface vertices "
+              f"({100 * far / len(to_data):.1f} %) lie farther than {sd['far_threshold']:.4g} "
+              f"(the larger of 1 % of the bbox diagonal and 3 point spacings) from every "
+              f"data point, up to {sd['max']:.4g} ({100 * sd['max'] / bbox:.2g} % of the "
+              f"diagonal), on {len(faces)} ptex faces ({listed}): there the surface does not "
+              "follow the data (a cage too coarse for a concavity, or a hole in the data); "
+              f"see {paths.get('distance_plot', paths['limit_surface']).name}",
+              file=sys.stderr)
     return 0
 
 
