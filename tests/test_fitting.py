@@ -319,11 +319,13 @@ def _distance_to(surface, X, pts, per_face=48):
     return np.abs(np.sum((pts - pos[k]) * n[k], axis=1))
 
 
-@pytest.mark.parametrize("which", ["closed", "open"])
-def test_truth_recovered_with_the_defaults(which):
+@pytest.mark.parametrize("which, amplitude", [("closed", 0.03), ("open", 0.03),
+                                               ("closed", 0.1)])
+def test_truth_recovered_with_the_defaults(which, amplitude):
     """The benchmark's protocol (benchmarks/bench_fit.py truth) in small: area-uniform limit
     samples of a known cage plus isotropic Gaussian noise (sigma = 0.2 % of the diagonal),
-    the start moved by a smooth field of 3 % of the diagonal, ``fit`` with its defaults.
+    the start moved by a smooth field of 3 % (and 10 %: the basin) of the diagonal, ``fit``
+    with its defaults.
     The fitted limit surface is within 0.5 sigma RMS of the truth both ways (fitted to true
     and true to fitted: a one-sided score hides flaps and membranes), nothing of the truth is
     left uncovered beyond 3 sigma, and the fit stops by its convergence test."""
@@ -335,7 +337,7 @@ def test_truth_recovered_with_the_defaults(which):
     clean = np.asarray(s.evaluate(smp.face, smp.u, smp.v, order=0).position)
     sigma = 2e-3 * np.linalg.norm(np.ptp(clean, axis=0))
     pts = clean + rng.normal(scale=sigma, size=clean.shape)
-    X0 = cage.vertices + bf.smooth_field(cage.vertices, 0.03, rng)
+    X0 = cage.vertices + bf.smooth_field(cage.vertices, amplitude, rng)
     res = fit(s, pts, control_points=X0)
     assert res.converged, res.message
     fitted = ccjax.AreaSampler(s, res.control_points).sample(4000, seed=12)
