@@ -5,6 +5,8 @@
     .venv/bin/python benchmarks/bench_fit.py boundary [--points 100000] [--boundary cover,edge]
     .venv/bin/python benchmarks/bench_fit.py solvers [--points 2000]
     .venv/bin/python benchmarks/bench_fit.py truth [--cages bob,blub-open,...] [--seeds 2] [--table]
+    .venv/bin/python benchmarks/bench_fit.py truth --cages spot,blub --amplitude 0.1 --seeds 3
+        [--method alternating] [--plot]
 
 noise-floor: Spot's cage refined ``--levels`` times (2: 2,882 control points) is the truth;
 ``--points`` exact limit samples plus isotropic Gaussian noise (sigma = 1e-3 of the bounding
@@ -36,7 +38,10 @@ of the fitted limit surface to the true one (closest points), reverse = the same
 true to the fitted, both in sigma; uncovered = share of the true surface farther than
 3 sigma from the fit; maxima and the folded ptex faces of the fit beside them. Merges
 the rows into benchmarks/fit_truth.json; ``truth --table`` prints them as a markdown table
-(the worst seed of every score).
+(the worst seed of every score, lifted fits). ``--method alternating``: the closest-point
+baseline on the same cases; ``truth --plot`` draws benchmarks/fit_truth_basin.png from the
+JSON, the share of seeds recovered (forward and reverse <= 0.5 sigma, uncovered <= 0.2 %)
+against the start's amplitude, per cage and method.
 Results are printed as JSON lines.
 """
 
@@ -252,8 +257,7 @@ def solvers(args):
         for rep in range(2):
             t0 = time.perf_counter()
             res = fit(s, pts, control_points=X0, solver=solver, regularization=0.0,
-                      max_iterations=args.iterations,
-                      **(dict(continuation=None) if solver == "schur" else {}))
+                      max_iterations=args.iterations, continuation=None)
             emit(part="solvers", solver=solver, run=rep, wall_s=time.perf_counter() - t0,
                  rms_over_diag=res.rms / diag, iterations=res.history[-1]["iteration"],
                  message=res.message, last_result=res.solver_results[-1])
@@ -342,11 +346,13 @@ def truth_case(name, seed, args):
     pts = clean + rng.normal(scale=sigma, size=clean.shape)
     X0 = cage.vertices + smooth_field(cage.vertices, args.amplitude, rng)
     t0 = time.perf_counter()
-    res = fit(s, pts, control_points=X0, verbose=args.verbose)
+    res = fit(s, pts, control_points=X0, verbose=args.verbose,
+              **({} if args.method == "lifted" else dict(method=args.method)))
     wall = time.perf_counter() - t0
     fwd = _one_way(s, res.control_points, s, None, 40000, seed + 1) / sigma
     rev = _one_way(s, None, s, res.control_points, 40000, seed + 2) / sigma
     return dict(cage=name, seed=seed, points=args.points, amplitude=args.amplitude,
+                method=args.method,
                 control_points=cage.num_vertices, ptex_faces=s.num_ptex,
                 forward=float(np.sqrt(np.mean(fwd ** 2))), reverse=float(np.sqrt(np.mean(rev ** 2))),
                 uncovered=float(np.mean(rev > 3)), forward_max=float(fwd.max()),
@@ -361,11 +367,13 @@ def truth_case(name, seed, args):
 
 def truth_table(saved):
     """The saved rows as a markdown table (``truth --table``), one line per cage and
-    amplitude: the worst over the seeds of every score."""
+    amplitude: the seeds recovered (``recovered``) and the worst over the seeds of every
+    score."""
     groups = {}
     for r in saved["rows"]:
-        groups.setdefault((r["amplitude"], r["cage"]), []).append(r)
-    lines = ["| cage | start | seeds | forward (sigma) | reverse (sigma) | uncovered | "
+        if r.get("method", "lifted") == "lifted":
+            groups.setdefault((r["amplitude"], r["cage"]), []).append(r)
+    lines = ["| cage | start | recovered | forward (sigma) | reverse (sigma) | uncovered | "
              "forward / reverse max (sigma) | iterations | wall time (s) | stop |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for (amp, cage), rows in sorted(groups.items()):
@@ -373,12 +381,63 @@ def truth_table(saved):
         stops = "converged" if all(r["converged"] for r in rows) else (
             f"{sum(not r['converged'] for r in rows)} capped")
         lines.append(
-            f"| {cage} | {100 * amp:g} % | {len(rows)} | {worst('forward'):.2f} | "
+            f"| {cage} | {100 * amp:g} % | {sum(map(recovered, rows))} / {len(rows)} | "
+            f"{worst('forward'):.2f} | "
             f"{worst('reverse'):.2f} | {100 * worst('uncovered'):.2f} % | "
             f"{worst('forward_max'):.1f} / {worst('reverse_max'):.1f} | "
             f"{min(r['iterations'] for r in rows)}-{worst('iterations')} | "
             f"{min(r['wall_s'] for r in rows):.0f}-{worst('wall_s'):.0f} | {stops} |")
     return "\n".join(lines)
+
+
+def _key(row):
+    return row["cage"], row["seed"], row["amplitude"], row.get("method", "lifted")
+
+
+def recovered(row):
+    """A truth fit's success: forward and reverse <= 0.5 sigma, uncovered <= 0.2 %."""
+    return row["forward"] <= 0.5 and row["reverse"] <= 0.5 and row["uncovered"] <= 0.002
+
+
+def plot_truth(saved):
+    """fit_truth_basin.png: the share of seeds recovered vs the start's amplitude, per cage
+    and method, from fit_truth.json (``truth --plot``)."""
+    try:
+        import matplotlib
+    except ImportError:
+        return
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = {}
+    for r in saved["rows"]:
+        groups.setdefault((r["cage"], r.get("method", "lifted")), {}).setdefault(
+            r["amplitude"], []).append(r)
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    for (cage, method), by_amp in sorted(groups.items()):
+        amps = sorted(by_amp)
+        if len(amps) < 2 and method == "lifted" and cage not in ("spot", "blub"):
+            continue  # the 3 % table's cages: no curve
+        style = "o-" if method == "lifted" else "s--"
+        rate = [np.mean([recovered(r) for r in by_amp[a]]) for a in amps]
+        worst = [max(max(r["forward"], r["reverse"]) for r in by_amp[a]) for a in amps]
+        label = f"{cage}, {method} ({', '.join(str(len(by_amp[a])) for a in amps)} seeds)"
+        ax[0].plot([100 * a for a in amps], rate, style, label=label)
+        ax[1].semilogy([100 * a for a in amps], worst, style, label=label)
+    ax[0].set_ylim(-0.05, 1.05)
+    ax[0].set_ylabel("share of seeds recovered\n(forward, reverse <= 0.5 sigma, uncovered <= 0.2 %)")
+    ax[1].axhline(0.5, color="0.5", lw=0.8, ls=":")
+    ax[1].set_ylabel("worst seed: max(forward, reverse) RMS (sigma)")
+    for a in ax:
+        a.set_xlabel("start: truth + smooth field, largest move (% of the bbox diagonal)")
+        a.grid(True, alpha=0.3)
+        a.legend(fontsize=7)
+    fig.suptitle("Known-truth fits (20,000 noisy points, sigma = 0.2 % of the diagonal): "
+                 "basin of the smooth start", fontsize=10)
+    fig.tight_layout()
+    out = ROOT / "benchmarks" / "fit_truth_basin.png"
+    fig.savefig(out, dpi=100)
+    emit(part="truth", figure=str(out))
 
 
 def truth(args):
@@ -388,15 +447,16 @@ def truth(args):
     if args.table:
         print(truth_table(json.loads(TRUTH_JSON.read_text())))
         return
+    if args.plot:
+        plot_truth(json.loads(TRUTH_JSON.read_text()))
+        return
     where, command = _machine(), "python " + " ".join(sys.argv)
     saved = json.loads(TRUTH_JSON.read_text()) if TRUTH_JSON.exists() else dict(rows=[])
     for name in args.cages.split(","):
         for seed in range(args.seeds):
             row = dict(truth_case(name, seed, args), machine=where, command=command)
             emit(part="truth", **row)
-            key = (row["cage"], row["seed"], row["amplitude"])
-            saved["rows"] = [r for r in saved["rows"]
-                             if (r["cage"], r["seed"], r["amplitude"]) != key] + [row]
+            saved["rows"] = [r for r in saved["rows"] if _key(r) != _key(row)] + [row]
             TRUTH_JSON.write_text(json.dumps(saved, indent=1) + "\n")
             # every case compiles its own kernels: drop them (a process that compiles
             # without end runs out of memory mappings, vm.max_map_count)
@@ -422,6 +482,10 @@ def main():
                     help="truth: noise sigma as a fraction of the bounding-box diagonal")
     ap.add_argument("--amplitude", type=float, default=0.03,
                     help="truth: largest move of the smooth start field (fraction of the diagonal)")
+    ap.add_argument("--method", default="lifted", choices=("lifted", "alternating"),
+                    help="truth: the fitting method (the alternating baseline for the basin)")
+    ap.add_argument("--plot", action="store_true",
+                    help="truth: draw fit_truth_basin.png from fit_truth.json without fitting")
     ap.add_argument("--verbose", action="store_true")
     ap.add_argument("--table", action="store_true",
                     help="truth: print the markdown table of fit_truth.json without fitting")

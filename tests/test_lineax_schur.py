@@ -62,7 +62,8 @@ def test_optimistix_fits_with_either_inner_solver_agree():
     from ccjax import fit
 
     s, pts, X0 = _cube_problem()
-    res = {sv: fit(s, pts, control_points=X0, solver=sv, regularization=0.0, max_iterations=10)
+    res = {sv: fit(s, pts, control_points=X0, solver=sv, regularization=0.0, max_iterations=10,
+                   continuation=None)
            for sv in ("optimistix", "optimistix-schur")}
     a, b = res["optimistix"], res["optimistix-schur"]
     assert b.solver == "optimistix-schur" and len(b.history) == len(a.history)
@@ -83,7 +84,26 @@ def test_optimistix_damping_carries_over_between_short_solves():
 
     s, pts, X0 = _cube_problem()
     res = fit(s, pts, control_points=X0, solver="optimistix", regularization=0.0,
-              max_iterations=60)
+              max_iterations=60, continuation=None)
     lam = [e["lambda"] for e in res.history[1:]]
     assert lam[-1] < 1e-4 and lam[-1] < 1e-3 * lam[0]
     assert res.rms <= 1e-6  # the start: 7e-3
+
+
+def test_optimistix_continuation_and_coverage():
+    """The optimistix path runs the graduated regularisation of the Schur solver (the weight
+    lowered 10x between short solves whenever one stalls, down to ``regularization``) and the
+    coverage rows: from a start blown up 1.6x about its centre, samples of the surface lie
+    beyond reach of the exact data at first; the fit ends at the user's weight, with the data
+    fitted and no sample beyond reach."""
+    from ccjax import fit
+
+    s, pts, X0 = _cube_problem()
+    c = X0.mean(0)
+    res = fit(s, pts, control_points=c + 1.6 * (X0 - c), solver="optimistix",
+              regularization=1e-6, continuation=0.01, max_iterations=100)
+    alphas = [e["regularization"] for e in res.history[1:]]
+    assert alphas[0] == 0.01 and alphas[-1] == 1e-6
+    assert all(b <= a for a, b in zip(alphas, alphas[1:]))
+    assert res.history[1]["far_samples"] > 0 and res.history[-1]["far_samples"] == 0
+    assert res.rms <= 1e-5 and res.converged, res.message

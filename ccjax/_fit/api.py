@@ -25,7 +25,8 @@ Methods.
   the (u, v) steps follow per point. Damping is Marquardt's (lambda times the
   diagonal of J^T J: scale-free). ``solver="optimistix"``: optimistix's
   LevenbergMarquardt with a matrix-free lineax.LSMR inner solve, in short
-  solves (face ids cannot live in the solver state).
+  solves (face ids cannot live in the solver state; the damping and the
+  continuation stage carry over between them, ``_fit.optx``).
   Between steps (or short solves) every point whose (u, v) left [0, 1]^2 walks
   into the neighbouring ptex face (``_mesh.walk``); at an open boundary it stays on
   the boundary, and a point on a boundary edge whose descent direction points
@@ -41,8 +42,11 @@ Methods.
   A starting surface that folds over (``folded_fraction``) is a local minimum
   the data term does not leave (the folded sheet still passes through the
   points): ``continuation`` starts from a strong Laplacian weight and lowers it
-  10x whenever progress stalls, with a global re-projection of the
-  correspondences (closest points from a dense sampling) every 10 iterations.
+  10x whenever progress stalls (from 1 by default, down to ``regularization``),
+  with a global re-projection of the correspondences (closest points from a
+  dense sampling, Schur solver) every 5 iterations. The coverage rows
+  (``_fit.coverage``) pull samples of the surface far from every data point
+  back along their normal.
 * ``"alternating"``: the classic baseline. Closest points (``project``), then
   the linear least-squares solve for X with those correspondences fixed
   (limit stencils, one sparse factorisation for the three coordinates).
@@ -94,7 +98,9 @@ class FitResult:
         history: list of per-iteration dicts: iteration, rms, max (distance of the points to
             their correspondences), cost (objective, normalised units), time (s since the
             start of ``fit``), lambda (damping), accepted, cg_iterations (Schur solver),
-            solver_result (optimistix). The Schur solver also records ``step`` (largest
+            solver_result, regularization (the continuation stage's weight; optimistix),
+            far_samples and surface_to_data_max (coverage: samples beyond reach, the
+            largest sample-to-data distance). The Schur solver also records ``step`` (largest
             control-point move of the step, input units) and ``grad`` (the objective's gradient
             norm over the free control-point and (u, v) coordinates, halved and divided by
             sqrt(number of points), in units of the points' bounding-box diagonal, at the state
@@ -222,7 +228,7 @@ def fit(surface: Surface, points: ArrayLike, options: FitOptions | None = None, 
     opts = dataclasses.replace(opts, boundary="edge" if use_edge else "cover")
     edge = EdgeModel(tables, topo, opts.boundary_samples) if use_edge else None
     coverage = (Coverage(surface, pn, wts, opts.coverage, skip_boundary=use_edge)
-                if opts.lifted_schur and opts.coverage > 0 else None)
+                if method == "lifted" and opts.coverage > 0 else None)
     ctx = _Problem(surface=surface, tables=tables, pn=pn, wts=wts, V=V, L=L, beta=beta,
                    beta_unit=beta_unit, t_start=t_start, callback=callback, verbose=verbose,
                    options=opts, dtype=dtype, scale=scale, edge=edge, coverage=coverage)

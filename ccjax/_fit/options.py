@@ -57,7 +57,8 @@ class FitOptions:
         ``"auto"`` (default): ``"edge"`` for the lifted Schur solver, ``"cover"``
         otherwise (the only model of the optimistix and alternating solvers).
     boundary_samples: windows per boundary ptex edge for ``"edge"``.
-    continuation: graduated regularisation (schur solver): the fit starts with this
+    continuation: graduated regularisation (lifted method, either solver; optimistix lowers
+        the weight between its short solves): the fit starts with this
         regularization weight (e.g. 0.1) and lowers it 10x whenever the fit stops making
         progress, down to ``regularization``; smoothing irons out folds of a poor starting
         surface, which the data term alone does not (a folded sheet still passes through
@@ -68,8 +69,9 @@ class FitOptions:
         global closest point (dense samples and a KD-tree; Newton for the points that have
         a closer sample elsewhere) where that is closer. None (default): every 5 iterations
         when continuation is on, else never; 0: never.
-    coverage: weight of the surface-to-data term (lifted Schur solver; the other solvers
-        ignore it; 0: off): samples of the fitted surface farther than a few point spacings
+    coverage: weight of the surface-to-data term (lifted method, either solver: the rows
+        are fixed during each optimistix short solve; the alternating method ignores it;
+        0: off): samples of the fitted surface farther than a few point spacings
         from every data point are pulled back towards the data along the surface normal,
         weighted by the area they stand for as if it carried points at the data's density
         (1, the default: as much as those points would), so that no part of the surface --
@@ -121,8 +123,8 @@ class FitOptions:
             raise ValueError(f"boundary must be one of {BOUNDARY_MODELS}, got {self.boundary!r}")
         if self.boundary == "edge" and not self.lifted_schur:
             raise ValueError("boundary='edge' needs method='lifted' with solver='schur'")
-        if not self.lifted_schur and not (isinstance(continuation, str) or continuation is None):
-            raise ValueError("continuation needs method='lifted' with solver='schur'")
+        if method != "lifted" and not (isinstance(continuation, str) or continuation is None):
+            raise ValueError("continuation needs method='lifted'")
         if not self.lifted_schur and self.reproject_every is not None:
             raise ValueError("reproject_every needs method='lifted' with solver='schur'")
         if not (np.isfinite(self.coverage) and self.coverage >= 0):
@@ -138,8 +140,8 @@ class FitOptions:
 
     @property
     def lifted_schur(self) -> bool:
-        """The lifted method with the Schur solver (the only one with the edge model,
-        continuation and re-projection)."""
+        """The lifted method with the Schur solver (the only one with the edge model and
+        re-projection)."""
         return self.method == "lifted" and self.solver == "schur"
 
     @classmethod

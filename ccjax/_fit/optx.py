@@ -32,6 +32,7 @@ from .._eval.batch import bucket, pad
 from .._mesh.walk import walk
 from .lineax_schur import SchurComplement
 from .problem import _distances_host, _ftol_message, _nudge_corners, _record, _rms, _seg
+from .schur import _CONTINUATION_START, _STAGE_TOL
 
 
 @functools.cache
@@ -52,11 +53,13 @@ def _warm_trust_region():
 
 
 @functools.partial(jax.jit, static_argnames=("steps", "lsmr_steps", "linear"))
-def _optx_solve(d, Xn, uvs, face, pts, wts, hscale, sqrt_beta, lap_r, lap_c, lap_v, step_size,
-                steps, lsmr_steps, linear="lsmr"):
+def _optx_solve(d, Xn, uvs, face, pts, wts, hscale, sqrt_beta, lap_r, lap_c, lap_v, cover,
+                step_size, steps, lsmr_steps, linear="lsmr"):
     """``steps`` optimistix LM steps from (Xn, uvs), the trust region started at
-    ``step_size`` (1 / lambda): (X, uv), result code, distances, regulariser cost, and the
-    step size the solve ended with."""
+    ``step_size`` (1 / lambda); ``cover``: the coverage rows (face, u, v, targets, metrics),
+    fixed during the solve. Returns (X, uv), result code, distances, regulariser cost,
+    coverage cost, and the step size the solve ended with."""
+    cf, cu, cv, ct, cm = cover
     import lineax as lx
     import optimistix as optx
 
@@ -67,7 +70,9 @@ def _optx_solve(d, Xn, uvs, face, pts, wts, hscale, sqrt_beta, lap_r, lap_c, lap
         vals, _ = evaluate_kernel(d, X, face, uv[:, 0] / hscale, uv[:, 1] / hscale, order=0)
         r = (vals[:, 0] - pts) * wts[:, None]
         reg = sqrt_beta * _seg(lap_v[:, None] * X[lap_c], lap_r, V)
-        return r, reg
+        cvals, _ = evaluate_kernel(d, X, cf, cu, cv, order=0)
+        rc = jnp.einsum("kij,kj->ki", cm, cvals[:, 0] - ct)
+        return r, (reg, rc)  # the per-point rows first (lineax_schur.SchurComplement)
 
     if linear == "schur":
         inner = SchurComplement(rtol=1e-10, atol=1e-14, max_steps=lsmr_steps)
@@ -76,9 +81,9 @@ def _optx_solve(d, Xn, uvs, face, pts, wts, hscale, sqrt_beta, lap_r, lap_c, lap
     solver = optx.LevenbergMarquardt(rtol=1e-12, atol=1e-14, linear_solver=inner)
     solver = eqx.tree_at(lambda sv: sv.search, solver, _warm_trust_region()(initial=step_size))
     sol = optx.least_squares(fn, solver, (Xn, uvs), max_steps=steps, throw=False)
-    r, reg = fn(sol.value, None)
+    r, (reg, rc) = fn(sol.value, None)
     return (sol.value, sol.result._value, jnp.sqrt(jnp.sum(r * r, -1)), jnp.sum(reg * reg),
-            sol.state.search_state.step_size)
+            jnp.sum(rc * rc), sol.state.search_state.step_size)
 
 
 def lifted_optimistix(ctx, Xn, face, u, v):
@@ -112,12 +117,36 @@ def lifted_optimistix(ctx, Xn, face, u, v):
     cost_prev = None
     lsmr_steps = int(max(10 * (3 * V + 2 * M), 1000))
     step_size = jnp.asarray(1.0, dtype)
+    # continuation as the Schur solver's (``_fit.schur``), stage by stage of short solves
+    beta_user, alpha, cont = beta, opts.regularization, opts.continuation
+    if isinstance(cont, str):
+        cont = _CONTINUATION_START
+    if cont is not None and float(cont) > alpha:
+        alpha = float(cont)
+        beta = alpha * ctx.beta_unit
+    cover = ctx.coverage
+    csize = bucket(max(cover.size if cover is not None else 0, 1))
+
+    def cover_rows(Xn):
+        """The coverage rows at Xn (zero rows without the term), padded; and their info."""
+        if cover is None or cover.size == 0:
+            z = np.zeros(csize)
+            return (jnp.zeros(csize, jnp.int32), jnp.asarray(z + 0.5, dtype),
+                    jnp.asarray(z + 0.5, dtype), jnp.zeros((csize, 3), dtype),
+                    jnp.zeros((csize, 3, 3), dtype)), None
+        t, m, info = cover.rows(surface, jnp.asarray(Xn, dtype))
+        return (jnp.asarray(pad(cover.face, csize), jnp.int32),
+                jnp.asarray(pad(cover.u, csize, 0.5), dtype),
+                jnp.asarray(pad(cover.v, csize, 0.5), dtype), jnp.asarray(pad(t, csize), dtype),
+                jnp.asarray(pad(m, csize), dtype)), info
+
     for k in range(1, nsolves + 1):
         f_pad = jnp.asarray(pad(face, size), jnp.int32)
         uvs = jnp.asarray(pad(np.stack([u, v], 1), size, 0.5) * h, dtype)
-        (X1, uv1), code, dist, reg, step_size = _optx_solve(
+        rows, info = cover_rows(Xn)
+        (X1, uv1), code, dist, reg, creg, step_size = _optx_solve(
             d, jnp.asarray(Xn, dtype), uvs, f_pad, pj, wj, jnp.asarray(h, dtype),
-            jnp.asarray(np.sqrt(beta), dtype), *lap, step_size, steps=steps,
+            jnp.asarray(np.sqrt(beta), dtype), *lap, rows, step_size, steps=steps,
             lsmr_steps=lsmr_steps, linear="schur" if opts.solver == "optimistix-schur" else "lsmr")
         code = int(code)
         results.append(names.get(code, str(code)))
@@ -127,15 +156,29 @@ def lifted_optimistix(ctx, Xn, face, u, v):
         face, u, v = wk.face, wk.u, wk.v
         u, v = _nudge_corners(u, v)
         dist = _distances_host(ctx, Xn, face, u, v)
-        cost = float(np.sum(wts * dist ** 2)) + float(reg)
-        _record(ctx, history, dict(iteration=k * steps, rms=_rms(wts, dist, neff) * scale,
-                                   max=float(dist[wts > 0].max()) * scale, cost=cost,
-                                   accepted=True, solver_result=results[-1],
-                                   **{"lambda": 1.0 / float(step_size)}))
+        cost = float(np.sum(wts * dist ** 2)) + float(reg) + float(creg)
+        entry = dict(iteration=k * steps, rms=_rms(wts, dist, neff) * scale,
+                     max=float(dist[wts > 0].max()) * scale, cost=cost, accepted=True,
+                     solver_result=results[-1], regularization=alpha,
+                     **{"lambda": 1.0 / float(step_size)})
+        if info is not None:
+            entry.update(far_samples=info["far"], surface_to_data_max=info["max"] * scale)
+        _record(ctx, history, entry)
         if np.sqrt(cost / neff) <= opts.atol:
             converged, message = True, "residual below atol"
             break
-        if cost_prev is not None and cost_prev - cost <= opts.ftol * cost:
+        stalled = cost_prev is not None and cost_prev - cost <= opts.ftol * cost
+        if beta > beta_user and cost_prev is not None and cost_prev - cost <= _STAGE_TOL * cost:
+            alpha = alpha / 10.0
+            if alpha <= max(opts.regularization, 1e-7):
+                alpha, beta = opts.regularization, beta_user
+            else:
+                beta = alpha * ctx.beta_unit
+            if ctx.verbose:
+                print(f"  continuation: regularization -> {alpha:.1e}", flush=True)
+            cost_prev = None  # the objective changed
+            continue
+        if stalled and beta <= beta_user:
             converged, message = True, _ftol_message(opts.ftol)
             break
         cost_prev = cost
