@@ -413,23 +413,26 @@ def plot_truth(saved):
     for r in saved["rows"]:
         groups.setdefault((r["cage"], r.get("method", "lifted")), {}).setdefault(
             r["amplitude"], []).append(r)
-    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
+    colours = {}
     for (cage, method), by_amp in sorted(groups.items()):
         amps = sorted(by_amp)
-        if len(amps) < 2 and method == "lifted" and cage not in ("spot", "blub"):
-            continue  # the 3 % table's cages: no curve
-        style = "o-" if method == "lifted" else "s--"
+        if len(amps) < 2 and method == "lifted":
+            continue  # the 3 % table's other cages: no curve
+        colour = colours.setdefault(cage, f"C{len(colours)}")
+        style = dict(color=colour, marker="o" if method == "lifted" else "s",
+                     ls="-" if method == "lifted" else "--")
         rate = [np.mean([recovered(r) for r in by_amp[a]]) for a in amps]
         worst = [max(max(r["forward"], r["reverse"]) for r in by_amp[a]) for a in amps]
         label = f"{cage}, {method} ({', '.join(str(len(by_amp[a])) for a in amps)} seeds)"
-        ax[0].plot([100 * a for a in amps], rate, style, label=label)
-        ax[1].semilogy([100 * a for a in amps], worst, style, label=label)
+        ax[0].plot([100 * a for a in amps], rate, label=label, **style)
+        ax[1].semilogy([100 * a for a in amps], worst, label=label, **style)
     ax[0].set_ylim(-0.05, 1.05)
     ax[0].set_ylabel("share of seeds recovered\n(forward, reverse <= 0.5 sigma, uncovered <= 0.2 %)")
     ax[1].axhline(0.5, color="0.5", lw=0.8, ls=":")
     ax[1].set_ylabel("worst seed: max(forward, reverse) RMS (sigma)")
     for a in ax:
-        a.set_xlabel("start: truth + smooth field, largest move (% of the bbox diagonal)")
+        a.set_xlabel("start: truth + smooth field; largest move (% of the diagonal)")
         a.grid(True, alpha=0.3)
         a.legend(fontsize=7)
     fig.suptitle("Known-truth fits (20,000 noisy points, sigma = 0.2 % of the diagonal): "
