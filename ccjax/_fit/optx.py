@@ -59,19 +59,21 @@ def _optx_solve(d, Xn, uvs, face, pts, wts, hscale, sqrt_beta, lap_r, lap_c, lap
     ``step_size`` (1 / lambda); ``cover``: the coverage rows (face, u, v, targets, metrics),
     fixed during the solve. Returns (X, uv), result code, distances, regulariser cost,
     coverage cost, and the step size the solve ended with."""
-    cf, cu, cv, ct, cm = cover
     import lineax as lx
     import optimistix as optx
 
-    V = Xn.shape[0]
+    V, M = Xn.shape[0], face.shape[0]
+    cf, cu, cv, ct, cm = cover
 
     def fn(y, args):
         X, uv = y
-        vals, _ = evaluate_kernel(d, X, face, uv[:, 0] / hscale, uv[:, 1] / hscale, order=0)
-        r = (vals[:, 0] - pts) * wts[:, None]
+        # one evaluation for the points and the coverage samples (one set of control grids)
+        vals, _ = evaluate_kernel(d, X, jnp.concatenate([face, cf]),
+                                  jnp.concatenate([uv[:, 0] / hscale, cu]),
+                                  jnp.concatenate([uv[:, 1] / hscale, cv]), order=0)
+        r = (vals[:M, 0] - pts) * wts[:, None]
         reg = sqrt_beta * _seg(lap_v[:, None] * X[lap_c], lap_r, V)
-        cvals, _ = evaluate_kernel(d, X, cf, cu, cv, order=0)
-        rc = jnp.einsum("kij,kj->ki", cm, cvals[:, 0] - ct)
+        rc = jnp.einsum("kij,kj->ki", cm, vals[M:, 0] - ct)
         return r, (reg, rc)  # the per-point rows first (lineax_schur.SchurComplement)
 
     if linear == "schur":
@@ -128,13 +130,17 @@ def lifted_optimistix(ctx, Xn, face, u, v):
     csize = bucket(max(cover.size if cover is not None else 0, 1))
 
     def cover_rows(Xn):
-        """The coverage rows at Xn (zero rows without the term), padded; and their info."""
-        if cover is None or cover.size == 0:
-            z = np.zeros(csize)
-            return (jnp.zeros(csize, jnp.int32), jnp.asarray(z + 0.5, dtype),
-                    jnp.asarray(z + 0.5, dtype), jnp.zeros((csize, 3), dtype),
-                    jnp.zeros((csize, 3, 3), dtype)), None
-        t, m, info = cover.rows(surface, jnp.asarray(Xn, dtype))
+        """The coverage rows at Xn, padded, and their info. Without the term, or while no
+        sample is beyond reach (every row is then exactly zero), one zero row instead: the
+        solve then costs what it costs without coverage (a second compilation at most)."""
+        info = None
+        if cover is not None and cover.size:
+            t, m, info = cover.rows(surface, jnp.asarray(Xn, dtype))
+        if info is None or info["far"] == 0:
+            one = 1
+            return (jnp.zeros(one, jnp.int32), jnp.full(one, 0.5, dtype),
+                    jnp.full(one, 0.5, dtype), jnp.zeros((one, 3), dtype),
+                    jnp.zeros((one, 3, 3), dtype)), info
         return (jnp.asarray(pad(cover.face, csize), jnp.int32),
                 jnp.asarray(pad(cover.u, csize, 0.5), dtype),
                 jnp.asarray(pad(cover.v, csize, 0.5), dtype), jnp.asarray(pad(t, csize), dtype),
