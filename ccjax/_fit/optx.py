@@ -15,7 +15,11 @@ Spot, 2,000 exact points, 1 % start, 60 steps): RMS 1.6e-4 of the diagonal befor
 with it (the Schur LM: 6e-15). It then stalls near 1.5e-7: the points left farthest lie
 around valence-5 vertices with residuals normal to the surface (their (u, v) are converged,
 the control points not), while lambda keeps falling; a tighter LSMR (1e-12) or a more eager
-trust region (0.75 / 10) changed neither the rate nor the floor.
+trust region (0.75 / 10) changed neither the rate nor the floor. The plateau is an
+ill-conditioned valley, not a stationary point: from it the Schur LM reaches round-off in
+about 30 iterations while the control points move by 1,500x the residual (they slide along
+the surface and the correspondences follow, nearly free directions), which optimistix's
+lambda I damping does not take; Marquardt's diagonal scaling (the Schur LM's) does.
 """
 
 import functools
