@@ -35,8 +35,8 @@ from .._eval import evaluate as evaluate_kernel
 from .._eval.batch import bucket, pad
 from .._mesh.walk import walk
 from .lineax_schur import SchurComplement
-from .problem import _distances_host, _ftol_message, _nudge_corners, _record, _rms, _seg
-from .schur import _CONTINUATION_START, _STAGE_TOL
+from .problem import (_Continuation, _distances_host, _ftol_message, _nudge_corners, _record,
+                      _rms, _seg)
 
 
 @functools.cache
@@ -96,7 +96,7 @@ def lifted_optimistix(ctx, Xn, face, u, v):
     import optimistix as optx
 
     surface, tables, pn, wts, opts = ctx.surface, ctx.tables, ctx.pn, ctx.wts, ctx.options
-    dtype, V, beta, scale, neff, lap = ctx.dtype, ctx.V, ctx.beta, ctx.scale, ctx.neff, ctx.lap
+    dtype, V, scale, neff, lap = ctx.dtype, ctx.V, ctx.scale, ctx.neff, ctx.lap
     M = pn.shape[0]
     size = bucket(M)
     d = surface._engine
@@ -123,13 +123,7 @@ def lifted_optimistix(ctx, Xn, face, u, v):
     cost_prev = None
     lsmr_steps = int(max(10 * (3 * V + 2 * M), 1000))
     step_size = jnp.asarray(1.0, dtype)
-    # continuation as the Schur solver's (``_fit.schur``), stage by stage of short solves
-    beta_user, alpha, cont = beta, opts.regularization, opts.continuation
-    if isinstance(cont, str):
-        cont = _CONTINUATION_START
-    if cont is not None and float(cont) > alpha:
-        alpha = float(cont)
-        beta = alpha * ctx.beta_unit
+    stages = _Continuation(ctx)  # as the Schur solver's, stage by stage of short solves
     cover = ctx.coverage
     csize = bucket(max(cover.size if cover is not None else 0, 1))
 
@@ -141,10 +135,8 @@ def lifted_optimistix(ctx, Xn, face, u, v):
         if cover is not None and cover.size:
             t, m, info = cover.rows(surface, jnp.asarray(Xn, dtype))
         if info is None or info["far"] == 0:
-            one = 1
-            return (jnp.zeros(one, jnp.int32), jnp.full(one, 0.5, dtype),
-                    jnp.full(one, 0.5, dtype), jnp.zeros((one, 3), dtype),
-                    jnp.zeros((one, 3, 3), dtype)), info
+            return (jnp.zeros(1, jnp.int32), jnp.full(1, 0.5, dtype), jnp.full(1, 0.5, dtype),
+                    jnp.zeros((1, 3), dtype), jnp.zeros((1, 3, 3), dtype)), info
         return (jnp.asarray(pad(cover.face, csize), jnp.int32),
                 jnp.asarray(pad(cover.u, csize, 0.5), dtype),
                 jnp.asarray(pad(cover.v, csize, 0.5), dtype), jnp.asarray(pad(t, csize), dtype),
@@ -156,7 +148,7 @@ def lifted_optimistix(ctx, Xn, face, u, v):
         rows, info = cover_rows(Xn)
         (X1, uv1), code, dist, reg, creg, step_size = _optx_solve(
             d, jnp.asarray(Xn, dtype), uvs, f_pad, pj, wj, jnp.asarray(h, dtype),
-            jnp.asarray(np.sqrt(beta), dtype), *lap, rows, step_size, steps=steps,
+            jnp.asarray(np.sqrt(stages.beta), dtype), *lap, rows, step_size, steps=steps,
             lsmr_steps=lsmr_steps, linear="schur" if opts.solver == "optimistix-schur" else "lsmr")
         code = int(code)
         results.append(names.get(code, str(code)))
@@ -169,7 +161,7 @@ def lifted_optimistix(ctx, Xn, face, u, v):
         cost = float(np.sum(wts * dist ** 2)) + float(reg) + float(creg)
         entry = dict(iteration=k * steps, rms=_rms(wts, dist, neff) * scale,
                      max=float(dist[wts > 0].max()) * scale, cost=cost, accepted=True,
-                     solver_result=results[-1], regularization=alpha,
+                     solver_result=results[-1], regularization=stages.alpha,
                      **{"lambda": 1.0 / float(step_size)})
         if info is not None:
             entry.update(far_samples=info["far"], surface_to_data_max=info["max"] * scale)
@@ -177,18 +169,11 @@ def lifted_optimistix(ctx, Xn, face, u, v):
         if np.sqrt(cost / neff) <= opts.atol:
             converged, message = True, "residual below atol"
             break
-        stalled = cost_prev is not None and cost_prev - cost <= opts.ftol * cost
-        if beta > beta_user and cost_prev is not None and cost_prev - cost <= _STAGE_TOL * cost:
-            alpha = alpha / 10.0
-            if alpha <= max(opts.regularization, 1e-7):
-                alpha, beta = opts.regularization, beta_user
-            else:
-                beta = alpha * ctx.beta_unit
-            if ctx.verbose:
-                print(f"  continuation: regularization -> {alpha:.1e}", flush=True)
+        if cost_prev is not None and stages.stage_ends(cost_prev - cost, cost):
+            stages.lower(ctx.verbose)
             cost_prev = None  # the objective changed
             continue
-        if stalled and beta <= beta_user:
+        if cost_prev is not None and cost_prev - cost <= opts.ftol * cost and stages.done:
             converged, message = True, _ftol_message(opts.ftol)
             break
         cost_prev = cost

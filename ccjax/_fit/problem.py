@@ -162,6 +162,47 @@ def _rms(wts, dist, neff):
 _STEP_OVER_RMS = 0.5
 
 
+#: regularization weight of the first continuation stage (``continuation="auto"``)
+_CONTINUATION_START = 1.0
+#: a continuation stage ends when the objective falls by less than this of itself
+_STAGE_TOL = 1e-3
+
+
+class _Continuation:
+    """The graduated regularisation of the lifted solvers (Schur and optimistix): the weight
+    ``alpha`` starts at ``options.continuation`` ("auto": ``_CONTINUATION_START``) where that
+    exceeds ``options.regularization``, and ``lower`` divides it by 10 per stage down to it;
+    ``beta`` is the Laplacian weight in the objective's units (``ctx.beta`` at the user's)."""
+
+    def __init__(self, ctx):
+        opts = ctx.options
+        self.user, self.unit, self.beta_user = opts.regularization, ctx.beta_unit, ctx.beta
+        cont = _CONTINUATION_START if isinstance(opts.continuation, str) else opts.continuation
+        self.alpha = (float(cont) if cont is not None and float(cont) > self.user
+                      else self.user)
+        self.active = self.alpha > self.user  # at the start: whether continuation runs
+
+    @property
+    def beta(self) -> float:
+        return self.alpha * self.unit if self.alpha > self.user else self.beta_user
+
+    @property
+    def done(self) -> bool:
+        """At the user's weight: the convergence tests may stop the fit."""
+        return self.beta <= self.beta_user
+
+    def stage_ends(self, decrease: float, cost: float) -> bool:
+        return not self.done and decrease <= _STAGE_TOL * cost
+
+    def lower(self, verbose: bool = False) -> None:
+        """The next stage: the weight 10x lower, the user's once below max(it, 1e-7)."""
+        self.alpha /= 10.0
+        if self.alpha <= max(self.user, 1e-7):
+            self.alpha = self.user
+        if verbose:
+            print(f"  continuation: regularization -> {self.alpha:.1e}", flush=True)
+
+
 def _ftol_message(ftol, step=False):
     return (f"converged: the objective fell by less than {ftol:g} of itself per step (ftol)"
             + (f" and no control point moved more than {_STEP_OVER_RMS:g} x the RMS distance"

@@ -11,7 +11,8 @@ import numpy as np
 from .._eval import points as all_points, query_weights
 from .._eval.batch import bucket, pad
 from .._mesh.walk import walk
-from .problem import (_STEP_OVER_RMS, _boundary_sign, _distances_host, _ftol_message,
+from .problem import (_STEP_OVER_RMS, _Continuation, _boundary_sign, _distances_host,
+                      _ftol_message,
                       _global_reproject, _nudge_corners, _record, _reg_cost, _rms, _row_cost,
                       _row_metric, _seg, folded_fraction)
 
@@ -160,8 +161,6 @@ def _schur_step(d, X, face, u, v, pts, wts, bsign, metric, lock, lam, mu_t, beta
     return dX, duv, cost0, cost_lin, cg_it, cg_res, dist, grad
 
 
-_CONTINUATION_START = 1.0  # regularization weight of the first continuation stage ("auto")
-_STAGE_TOL = 1e-3  # a stage ends at an accepted step with relative decrease below this
 _REPROJECT_EVERY = 5  # global re-projection period (iterations) when continuation is on
 
 
@@ -195,20 +194,13 @@ def _lifted_schur(ctx, Xn, face, u, v):
     # irons out folds of the starting surface (a folded sheet still passes through the points,
     # a local minimum the data term alone does not leave), and lower it 10x whenever the fit
     # at the current weight stops making progress, down to the user's
-    beta_user = beta
-    alpha = opts.regularization
-    cont = opts.continuation
-    if isinstance(cont, str):
-        cont = _CONTINUATION_START
-        if ctx.verbose:
-            print(f"  starting surface folded in {100 * folded_fraction(surface, Xn):.1f} % of "
-                  f"its ptex faces; continuation from {cont:g}", flush=True)
-    if cont is not None and float(cont) > alpha:
-        alpha = float(cont)
-    active = alpha > opts.regularization
-    beta = alpha * ctx.beta_unit if active else beta_user
+    stages = _Continuation(ctx)
+    if isinstance(opts.continuation, str) and ctx.verbose:
+        print(f"  starting surface folded in {100 * folded_fraction(surface, Xn):.1f} % of "
+              f"its ptex faces; continuation from {stages.alpha:g}", flush=True)
+    beta = stages.beta
     k_re = opts.reproject_every
-    k_re = (_REPROJECT_EVERY if active else 0) if k_re is None else int(k_re)
+    k_re = (_REPROJECT_EVERY if stages.active else 0) if k_re is None else int(k_re)
     dense = opts.linear_solver == "dense"
     history, results = [], []
     converged, message = False, "maximum number of iterations reached"
@@ -304,15 +296,10 @@ def _lifted_schur(ctx, Xn, face, u, v):
             shown = dist1
             dist = dist1
             rows = None  # the boundary rows follow the new state
-            if beta > beta_user and decrease <= _STAGE_TOL * cost1:
-                alpha = alpha / 10.0
-                if alpha <= max(opts.regularization, 1e-7):
-                    alpha, beta = opts.regularization, beta_user
-                else:
-                    beta = alpha * ctx.beta_unit
+            if stages.stage_ends(decrease, cost1):
+                stages.lower(ctx.verbose)
+                beta = stages.beta
                 small = 0
-                if ctx.verbose:
-                    print(f"  continuation: regularization -> {alpha:.1e}", flush=True)
         else:
             lam *= nu
             nu *= 2.0
@@ -346,7 +333,7 @@ def _lifted_schur(ctx, Xn, face, u, v):
                 print(f"  reprojection: {int(better.sum())} points moved, rms "
                       f"{_rms(wts, cur, neff) * scale:.4e} -> {_rms(wts, dist, neff) * scale:.4e}",
                       flush=True)
-        if small >= 2 and beta <= beta_user:
+        if small >= 2 and stages.done:
             converged, message = True, _ftol_message(opts.ftol, step=True)
             break
         if lam > 1e12:
