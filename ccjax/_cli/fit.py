@@ -188,14 +188,29 @@ def _nearby_rms(vertices, feet, distance, radius):
         return np.sqrt(s / c)
 
 
-def _limit_mesh(surface, X, rate, points, result, face_rms):
+def _data_feet(surface, X, result):
+    """(positions, spacing, distances): the data points' closest points on the fitted
+    surface (their final correspondences), the median distance between neighbouring ones and
+    the points' distances to them; what ``_limit_mesh`` shades the data-to-surface side
+    with (computed once for both tessellations)."""
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    feet = np.asarray(surface.evaluate(result.face, result.u, result.v, order=0,
+                                       control_points=X).position)
+    spacing = float(np.median(cKDTree(feet).query(feet, k=2)[0][:, 1])) if len(feet) > 1 else 0.0
+    return feet, spacing, np.asarray(result.distance)
+
+
+def _limit_mesh(surface, X, rate, points, feet, face_rms):
     """The fitted limit surface tessellated (``ccjax.tessellate``, welded) with per-vertex
     'distance_to_data' (to the nearest data point: the surface-to-data side),
     'data_distance_nearby' (the data-to-surface side, smooth: the RMS distance of the data
     points whose closest surface point lies within the shading radius of the vertex, NaN
     where none does) and 'data_rms_of_face' (the data-to-surface RMS of the vertex's ptex
-    face, NaN without data). The shading radius (``mesh.metadata["data_shading_radius"]``)
-    is the larger of the mesh's median edge length and twice the data's median spacing."""
+    face, NaN without data). ``feet``: ``_data_feet``. The shading radius
+    (``mesh.metadata["data_shading_radius"]``) is the larger of the mesh's median edge
+    length and twice the feet's median spacing."""
     import numpy as np
     from scipy.spatial import cKDTree
 
@@ -206,13 +221,10 @@ def _limit_mesh(surface, X, rate, points, result, face_rms):
     d, _ = cKDTree(points).query(verts)
     mesh.vertex_attributes["distance_to_data"] = d
     mesh.vertex_attributes["data_rms_of_face"] = face_rms[mesh.vertex_attributes["ptex_face"]]
-    feet = np.asarray(surface.evaluate(result.face, result.u, result.v, order=0,
-                                       control_points=X).position)
+    pos, spacing, distance = feet
     edges = np.linalg.norm(verts[mesh.edges_unique[:, 0]] - verts[mesh.edges_unique[:, 1]], axis=1)
-    spacing = cKDTree(feet).query(feet, k=2)[0][:, 1] if len(feet) > 1 else np.zeros(1)
-    radius = max(float(np.median(edges)), 2 * float(np.median(spacing)))
-    mesh.vertex_attributes["data_distance_nearby"] = _nearby_rms(verts, feet, result.distance,
-                                                                 radius)
+    radius = max(float(np.median(edges)), 2 * spacing)
+    mesh.vertex_attributes["data_distance_nearby"] = _nearby_rms(verts, pos, distance, radius)
     mesh.metadata["data_shading_radius"] = radius
     return mesh
 
@@ -482,7 +494,8 @@ def cmd_fit(args) -> int:
                             f"(RMS {result.rms:.6g}, max {result.max_distance:.6g})")
     written = {"cage": str(paths["cage"])}
     face_rms = _face_distance(surface, result)
-    mesh = _limit_mesh(surface, X, args.tessellation, points, result, face_rms)
+    feet = _data_feet(surface, X, result)
+    mesh = _limit_mesh(surface, X, args.tessellation, points, feet, face_rms)
     to_data = mesh.vertex_attributes["distance_to_data"]
     vmax = float(np.percentile(to_data, 98)) or 1.0
     export(mesh, str(paths["limit_surface"]), args.overwrite, colours=_colours(to_data, vmax))
@@ -494,7 +507,7 @@ def cmd_fit(args) -> int:
                                     ptex_faces_without_data=int(np.isnan(face_rms).sum()))
     final["surface_to_data"].update(_far_from_data(mesh, points, bbox))
     if not args.no_plots:
-        small = _limit_mesh(surface, X, 4, points, result, face_rms)
+        small = _limit_mesh(surface, X, 4, points, feet, face_rms)
         shown = _plots(paths, result, small, face_rms, bbox, args.overwrite,
                        Path(points_path).stem)
         for p in shown:
