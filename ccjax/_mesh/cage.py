@@ -3,20 +3,14 @@
 A cage never goes through trimesh (which would triangulate its quads).
 """
 
-from __future__ import annotations
-
-from typing import TYPE_CHECKING
-
 import dataclasses
 import numbers
+from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._errors import CageError, TagError
-
-if TYPE_CHECKING:
-    from collections.abc import Sequence
-    from numpy.typing import ArrayLike
 
 
 def _is_real(dtype) -> bool:

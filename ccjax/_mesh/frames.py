@@ -6,14 +6,8 @@ part of (u, v) -> (t, s) for ptex edge m (``walk``: t along the edge, s the dept
 face) and d(child uv) / d(parent uv) / 2 of the quadrant child m of a refined quad
 (``refine``)."""
 
-from __future__ import annotations
-
-from typing import TYPE_CHECKING
-
 import numpy as np
-
-if TYPE_CHECKING:
-    from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike
 
 ROT = np.array([[[1, 0], [0, 1]], [[0, 1], [-1, 0]], [[-1, 0], [0, -1]], [[0, -1], [1, 0]]],
                dtype=np.int64)

@@ -23,22 +23,16 @@ boundary, corners of valence 2 included (nothing pinned): OpenSubdiv's
 ``VTX_BOUNDARY_EDGE_ONLY`` without creases.
 """
 
-from __future__ import annotations
-
-from typing import TYPE_CHECKING
-
 import dataclasses
 
 import numpy as np
 import scipy.sparse
+from numpy.typing import ArrayLike
 
 from . import sharp as _sharp
 from .cage import Cage, CageError
 from .checks import check_memory
 from .topology import Topology, VertexKind, analyse
-
-if TYPE_CHECKING:
-    from numpy.typing import ArrayLike
 
 #: Peak memory per face of a refined cage (matrix, topology and `ccjax refine`'s OBJ text
 #: included; measured about 1.8 KB on spot refined 6 times).
