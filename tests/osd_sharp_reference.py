@@ -101,6 +101,67 @@ def cases():
     }
 
 
+SHAPES = ROOT.parent / "shared" / "reference" / "opensubdiv_shapes"
+NEAR = (2.0 ** -9.5, 2.0 ** -8)  # the near-corner queries' distance range (OpenSubdiv exact)
+
+
+def _bumpy(case, seed, lift=0.0):
+    """A corpus case as a Cage with its z lifted by a smooth bump plus noise (not planar),
+    vertex 0 by ``lift`` more."""
+    import ccjax
+
+    v = np.array(case.vertices, float)
+    rng = np.random.default_rng(seed)
+    v[:, 2] = 0.3 * np.sin(1.7 * v[:, 0] + 0.4) * np.cos(1.3 * v[:, 1]) \
+        + 0.03 * rng.normal(size=len(v))
+    v[0, 2] += lift
+    return ccjax.Cage(v, case.faces)
+
+
+def dart_cases():
+    """{name: tagged Cage} of the configurations without rotational symmetry (issue 16):
+    darts, sharp corners with sectors of several faces, sharp vertices without sharp edges
+    (cone points), and three OpenSubdiv regression shapes that have them. Their queries are
+    half uniform, half near a ptex corner (``NEAR``): the eigen expansion at levels 8-10."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import corpus
+    import ccjax
+
+    inf = dict(crease_sharpness=10.0)
+
+    def spokes(case, which):
+        ids = []
+        for k in which:  # spoke k of corpus._fan: the centre, then ("s", k, i) outwards
+            ray = [0] + [i for i in range(len(case.vertices))
+                         if np.allclose(np.cross(case.vertices[i], _dir(case, k)), 0)
+                         and case.vertices[i] @ _dir(case, k) > 1e-9]
+            ray.sort(key=lambda i: case.vertices[i] @ _dir(case, k))
+            ids += list(zip(ray[:-1], ray[1:]))
+        return ids
+
+    out = {}
+    f5, f6, f7 = corpus.interior_ev(5, 3), corpus.interior_ev(6, 3), corpus.interior_ev(7, 3)
+    out["fan5_dart"] = _bumpy(f5, 1).with_tags(creases=spokes(f5, [0]), **inf)
+    out["fan7_dart"] = _bumpy(f7, 2).with_tags(creases=spokes(f7, [2]), **inf)
+    out["fan6_corner"] = _bumpy(f6, 3).with_tags(creases=spokes(f6, [0, 2, 3]), **inf)
+    out["fan5_cone"] = _bumpy(f5, 4, lift=0.6).with_tags(corners=[0], corner_sharpness=[10.0])
+    g = corpus.grid(6, 6)
+    vid = lambda i, j: j * 7 + i  # noqa: E731
+    cr = [(vid(i, 3), vid(i + 1, 3)) for i in range(3)]  # boundary to a dart at (3, 3)
+    cr += [(vid(i, 1), vid(i + 1, 1)) for i in range(3, 6)] + [(vid(4, 1), vid(4, 2))]  # a tee
+    out["grid_dart_tee"] = _bumpy(g, 5).with_tags(creases=cr, corners=[vid(2, 5)],
+                                                   corner_sharpness=[10.0], **inf)
+    for name in ("catmark_inf_crease0", "catmark_inf_crease1", "catmark_cube_corner4"):
+        out[name] = ccjax.read_obj(SHAPES / f"{name}.obj")
+    return out
+
+
+def _dir(case, k):
+    N = case.meta["valence"]
+    a = 2 * np.pi * k / N
+    return np.array([np.cos(a), np.sin(a), 0.0])
+
+
 def load(name):
     """(tagged Cage, npz) of a stored case."""
     import ccjax
@@ -127,16 +188,30 @@ def through_refine(cage, levels, face, u, v):
     return out
 
 
-def main():
+def _queries(rng, P, near):
+    f = rng.integers(0, P, QUERIES)
+    u = LOW + (1 - LOW) * rng.random(QUERIES)
+    v = LOW + (1 - LOW) * rng.random(QUERIES)
+    if near:  # the second half near a ptex corner, NEAR away from it in both directions
+        h = QUERIES // 2
+        d = np.exp(rng.uniform(np.log(NEAR[0]), np.log(NEAR[1]), (2, QUERIES - h)))
+        cu, cv = rng.integers(0, 2, (2, QUERIES - h))
+        u[h:] = np.where(cu == 1, 1.0 - d[0], d[0])
+        v[h:] = np.where(cv == 1, 1.0 - d[1], d[1])
+    return f, u, v
+
+
+def main(which="all"):
     import ccjax
 
     DATA.mkdir(parents=True, exist_ok=True)
-    for k, (name, cage) in enumerate(sorted(cases().items())):
-        rng = np.random.default_rng(100 + k)
+    todo = [] if which == "darts" else [(100 + k, name, cage, False)
+                                         for k, (name, cage) in enumerate(sorted(cases().items()))]
+    todo += [(300 + k, name, cage, True) for k, (name, cage) in enumerate(sorted(dart_cases().items()))]
+    for seed, name, cage, near in todo:
+        rng = np.random.default_rng(seed)
         P = int(ccjax.analyse(cage).num_ptex)
-        f = rng.integers(0, P, QUERIES)
-        u = LOW + (1 - LOW) * rng.random(QUERIES)
-        v = LOW + (1 - LOW) * rng.random(QUERIES)
+        f, u, v = _queries(rng, P, near)
         t = cage.tags
         with tempfile.TemporaryDirectory() as tmp:
             obj, q, out = (str(Path(tmp) / n) for n in ("c.obj", "q.txt", "o.txt"))
@@ -160,4 +235,4 @@ if __name__ == "__main__":
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    main()
+    main(sys.argv[1] if len(sys.argv) > 1 else "all")

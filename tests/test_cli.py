@@ -384,19 +384,25 @@ def test_info_prints_a_tag_summary(tmp_path, capsys):
 
 
 def test_info_names_sharp_tags_it_cannot_evaluate(tmp_path, capsys):
-    """An infinitely sharp vertex with three faces around it: info says why (the vertex and
-    its sector), as Surface would refuse it."""
-    path = tmp_path / "corner.obj"
-    path.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\n"
-                    "f 1 4 3 2\nf 5 6 7 8\nf 1 2 6 5\nf 2 3 7 6\nf 3 4 8 7\nf 4 1 5 8\n"
-                    "t corner 1/1/0 0 10\n")
+    """A cube with one infinitely sharp edge, both its ends darts: info says why (the edge,
+    and that one level of refine makes it exact), as Surface would refuse it; a sharp
+    vertex without sharp edges (a cone point) is evaluated."""
+    cube = ("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\n"
+            "f 1 4 3 2\nf 5 6 7 8\nf 1 2 6 5\nf 2 3 7 6\nf 3 4 8 7\nf 4 1 5 8\n")
+    path = tmp_path / "dart.obj"
+    path.write_text(cube + "t crease 2/1/0 0 1 10\n")
     rc, out, err = run_cli(["info", path], capsys)
     assert rc == 0 and err == "", err
-    assert ("'ccjax refine' honours them): vertex 0: a corner (three or more sharp edges, "
-            "boundary edges included, or a sharp vertex) with a sector of 3 faces between its "
-            "sharp edges is not evaluated exactly yet (sectors of one face are)\n") in out, out
+    assert ("'ccjax refine' honours them): edge (0, 1) is an infinitely sharp edge with darts "
+            "at both ends (1 such edges), which ccjax.Surface does not evaluate as it is\n") \
+        in out, out
     rc, out, err = run_cli(["eval", path], capsys)
-    assert rc == 2 and "vertex 0: a corner" in err and err.count("\n") == 1, err
+    assert rc == 2 and "edge (0, 1) is an infinitely sharp edge" in err \
+        and err.count("\n") == 1, err
+    cone = tmp_path / "cone.obj"
+    cone.write_text(cube + "t corner 1/1/0 0 10\n")
+    rc, out, err = run_cli(["info", cone], capsys)
+    assert rc == 0 and err == "" and "not evaluated exactly" not in out, (out, err)
 
 
 @pytest.mark.parametrize("cmd", [["eval"], ["tessellate", "-o", "{tmp}/t.obj"],

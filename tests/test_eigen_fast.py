@@ -196,6 +196,7 @@ class _Fake:
         self.K = len(lam)
         self.eigenvalues = np.asarray(lam, float)
         self.jordan = jordan
+        self.rotation = -1
         self.G = np.random.default_rng(seed).standard_normal((3, 16, self.K))
 
 

@@ -1,7 +1,8 @@
 """Sharp features evaluated exactly (issue 16): the ``edge_and_corner`` boundary rule
-(boundary vertices of one face are sharp corners) and infinitely sharp creases and corners
-(the cage cut open along them, corners pinned), against OpenSubdiv's limit surface (stored
-references, tests/osd_sharp_reference.py)."""
+(boundary vertices of one face are sharp corners), infinitely sharp creases and corners
+(the cage cut open along them, corners pinned), darts, corners with sectors of several
+faces and sharp vertices without sharp edges (their own numerically decomposed tables),
+against OpenSubdiv's limit surface (stored references, tests/osd_sharp_reference.py)."""
 
 import sys
 from pathlib import Path
@@ -16,6 +17,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import osd_sharp_reference as ref_mod  # noqa: E402
 
 NAMES = sorted(p.stem for p in ref_mod.DATA.glob("*.npz"))
+DART_NAMES = sorted(ref_mod.dart_cases())
 
 
 def _case(name):
@@ -25,16 +27,24 @@ def _case(name):
 @pytest.mark.parametrize("name", NAMES)
 def test_sharp_features_match_opensubdiv(name):
     """Positions to round-off of the bounding box and first derivatives to round-off of
-    their size; the untagged surface is far from it, so the test can fail."""
-    assert len(NAMES) == 9
+    their size; the untagged surface is far from it, so the test can fail. The dart cases'
+    second half of queries lies 2^-9.5 .. 2^-8 from a ptex corner (levels 8-10 of the eigen
+    expansion at the darts, corners and cone points): derivatives there to 1e-11 of their
+    size (they grow or vanish like lambda^n 2^n towards the vertex)."""
+    assert len(NAMES) == 17 and set(DART_NAMES) <= set(NAMES)
     cage, z = _case(name)
     s = Surface(cage)
     ev = s.evaluate(z["face"], z["u"], z["v"], order=1)
     diag = np.linalg.norm(np.ptp(cage.vertices, axis=0))
     assert np.abs(np.asarray(ev.position) - z["position"]).max() <= 1e-14 * diag
     for d in ("du", "dv"):
-        ref = z[d]
-        assert np.abs(np.asarray(getattr(ev, d)) - ref).max() <= 1e-13 * np.abs(ref).max(), d
+        ref, got = z[d], np.asarray(getattr(ev, d))
+        if name in DART_NAMES:  # relative to each query's own derivative
+            size = np.linalg.norm(ref, axis=1)
+            tol = np.where(np.arange(size.size) >= size.size // 2, 1e-11, 1e-13)
+            assert np.all(np.linalg.norm(got - ref, axis=1) <= tol * size), d
+        else:
+            assert np.abs(got - ref).max() <= 1e-13 * np.abs(ref).max(), d
     smooth = Surface(cage.with_tags(None)).evaluate(z["face"], z["u"], z["v"], order=0).position
     assert np.abs(np.asarray(smooth) - z["position"]).max() > 1e-3 * diag
 
@@ -101,8 +111,9 @@ def test_edge_and_corner_with_semi_sharp_creases_goes_through_refine():
 
 def test_infinitely_sharp_creases():
     """Across a crease the surface is continuous and its normals differ; a crease vertex's
-    limit lies on the crease curve; darts and corners with sectors of several faces are
-    refused naming the vertex, and sharp tags go through refine with semi-sharp ones."""
+    limit lies on the crease curve; a sharp edge with darts at both ends is refused naming
+    it (one level of refine makes it exact), and sharp tags go through refine with
+    semi-sharp ones."""
     cage, _ = _case("box_edges")
     s = Surface(cage)
     topo = s.topology
@@ -128,11 +139,16 @@ def test_infinitely_sharp_creases():
     # refusals
     b3, lat = ref_mod.box()
     edges = [tuple(map(int, x)) for x in ccjax.analyse(b3).edges]
-    with pytest.raises(ccjax.CageError, match="a dart"):
-        Surface(b3.with_tags(creases=[edges[0]], crease_sharpness=10.0))
-    with pytest.raises(ccjax.CageError, match=r"vertex \d+: a corner .* a sector of 2 faces"):
-        Surface(b3.with_tags(creases=_case("box_bottom_loop")[0].tags.creases.tolist(),
-                             crease_sharpness=10.0, corners=[0], corner_sharpness=10.0))
+    lone = b3.with_tags(creases=[edges[0]], crease_sharpness=10.0)
+    a, b = sorted(edges[0])
+    with pytest.raises(ccjax.CageError, match=rf"edge \({a}, {b}\) is an infinitely sharp edge "
+                       r"with darts at both ends .* Surface\(ccjax.refine\(cage, 1\).cage\)"):
+        Surface(lone)
+    rng = np.random.default_rng(3)
+    f = rng.integers(0, 54, 30)
+    u, v = rng.random(30), rng.random(30)
+    pos = ref_mod.through_refine(lone, (1, 2), f, u, v)  # exact from one level on
+    np.testing.assert_allclose(pos[0], pos[1], rtol=0, atol=1e-14)
     # semi-sharp and infinitely sharp together: refine by the semi-sharp levels only
     loop = _case("box_equator")[0].tags
     c = b3.with_tags(creases=loop.creases.tolist() + [list(_case("box_bottom_loop")[0].tags

@@ -109,11 +109,11 @@ def test_surface_refuses_tags_that_change_it(tags, what):
     assert "the cage's tags change its limit surface, which ccjax.Surface does not evaluate " \
            "exactly yet: " + what in msg, msg
     assert "ignore_tags=True (--ignore-tags on the command line)" in msg
-    if "sharpness 3" in what:  # finite sharpness only: the exact route through refine
-        assert "the surface is exactly the limit of ccjax.refine(cage, 3).cage ('ccjax refine " \
-               "--levels 3')" in msg, msg
-    else:
-        assert "ccjax.refine(cage, levels)" in msg
+    # the exact route through refine: 3 levels use the corner up; 1 level the 0.5 crease and
+    # splits the infinitely sharp edge (9, 10), whose ends are both darts
+    levels = 3 if "sharpness 3" in what else 1
+    assert (f"the surface is exactly the limit of ccjax.refine(cage, {levels}).cage ('ccjax "
+            f"refine --levels {levels}')") in msg, msg
     assert "\n" not in msg
 
 
@@ -148,7 +148,7 @@ def test_semi_sharp_cage_is_exactly_a_refined_one():
     assert exact_levels(cage, ccjax.analyse(cage)) == 2
     assert exact_levels(Cage(cube_v, cube_f), ccjax.analyse(Cage(cube_v, cube_f))) == 0
     inf = Cage(cube_v, cube_f, tags=dict(creases=[[4, 5]], crease_sharpness=10.0))
-    assert exact_levels(inf, ccjax.analyse(inf)) is None
+    assert exact_levels(inf, ccjax.analyse(inf)) == 1  # darts at both ends: one level splits it
     with pytest.raises(CageError, match=r"ccjax.refine\(cage, 2\).cage"):
         Surface(cage)
     with pytest.raises(CageError, match="sharpness 0.5"):   # 1.5 - 1 left after one level

@@ -56,7 +56,7 @@ def _cmd_info(args):
         print(f"tags: {cage.tags.summary()}")
         problems = [f"{what}: {n}" for what, n, _ in unevaluated_tags(cage, topo)]
         try:
-            cut_sharp(cage, topo)  # the infinitely sharp tags: darts, corners of wide sectors
+            cut_sharp(cage, topo)  # the infinitely sharp tags: a sharp edge with two dart ends
         except CageError as exc:
             problems.append(str(exc).split(";")[0])
         if problems:

@@ -12,6 +12,20 @@ Configurations (the conventions are spelled out in ``ccjax._eigen.tables``):
 * ``boundary`` valence N >= 2, face index j in 0 .. floor(N/2) - 1: the face
   f_j at a boundary vertex with N - 1 faces around it, K = 2N + 6 (j = 0),
   2N + 7 (inner faces) or 9 (N = 2).
+* ``dart`` valence N >= 3, face index k in 0 .. N - 1 (issue 16): the face (v0, e_0, f_0,
+  e_1) at an interior vertex v0 of valence N whose ray k (v0 -> e_k) is an infinitely sharp
+  edge and the only one at v0 (a dart: v0 keeps the smooth rule), continuing straight
+  beyond e_k. K = 2N + 8, less the outer point beyond the crease where it runs along an edge
+  of the face (k = 0: (2, -1); k = 1: (-1, 2)); the sub-patch along that edge takes phantom
+  points across the crease, as at a boundary (each side of an infinitely sharp edge
+  subdivides on its own).
+* ``corner`` valence N >= 3, face index j in 0 .. N - 2: the face f_j of a sector of N - 1
+  faces between two sharp (or boundary) edges at a sharp corner v0 (v' = v0 at every level):
+  the boundary configuration with v0 pinned, K as there; no mirror rule (every j has its
+  own configuration).
+* ``cone`` valence N >= 3: the face at an interior vertex v0 of valence N that is a sharp
+  corner with no sharp edge (an infinitely sharp vertex: v' = v0 at every level, the surface
+  a cone point there): the interior configuration with v0 pinned, K = 2N + 8.
 
 Nothing here is typed by hand. For every configuration the matrices A (K x K,
 C1 = A C0), Abar (K + m, K: C1 followed by the m extra level-1 points that the
@@ -60,12 +74,15 @@ _SECTOR = 3
 
 MIN_INTERIOR = 3
 MIN_BOUNDARY = 2
+KINDS = ("interior", "boundary", "dart", "corner", "cone")
+SHARP_KINDS = ("dart", "corner", "cone")
 
 
 def check_valence(kind: str, valence) -> int:
     """Validate (kind, valence); raises CageError (a ValueError) with the reason."""
-    if kind not in ("interior", "boundary"):
-        raise CageError(f"configuration kind must be 'interior' or 'boundary', got {kind!r}")
+    if kind not in KINDS:
+        raise CageError(f"configuration kind must be one of {', '.join(map(repr, KINDS))}, "
+                        f"got {kind!r}")
     if isinstance(valence, bool) or not isinstance(valence, (int, np.integer)):
         raise CageError(f"valence must be an integer, got {valence!r}")
     n = int(valence)
@@ -77,12 +94,18 @@ def check_valence(kind: str, valence) -> int:
             f"Jordan construction does not cover)")
     if kind == "boundary" and n < MIN_BOUNDARY:
         raise CageError(f"boundary vertices have valence >= {MIN_BOUNDARY}, got {n}")
+    if kind in SHARP_KINDS and n < 3:
+        raise CageError(f"{kind} configurations have valence >= 3, got {n}"
+                        + (" (a sharp corner with one face is a regular patch)"
+                           if kind == "corner" else ""))
     return n
 
 
 def num_faces(kind: str, valence: int) -> int:
-    """Number of distinct face indices: 1 (interior) or floor(N/2) (boundary)."""
-    return 1 if kind == "interior" else valence // 2
+    """Number of distinct face indices: 1 (interior), floor(N/2) (boundary), N (dart: the
+    sharp ray) or N - 1 (corner: the face of the sector)."""
+    return {"interior": 1, "boundary": valence // 2, "dart": valence,
+            "corner": valence - 1, "cone": 1}[kind]
 
 
 def face_type(kind: str, valence: int, face_index: int) -> str:
@@ -90,8 +113,8 @@ def face_type(kind: str, valence: int, face_index: int) -> str:
 
     Configurations of one type share S12 and hence W1 for every valence.
     """
-    if kind == "interior":
-        return "interior"
+    if kind in ("interior",) + SHARP_KINDS:
+        return kind
     if valence == 2:
         return "corner"
     return "f0" if face_index == 0 else "inner"
@@ -111,10 +134,13 @@ class _LocalMesh:
     f_i the point (1, 1) of sector i.
     """
 
-    def __init__(self, kind: str, valence: int):
+    def __init__(self, kind: str, valence: int, sharp_ray=None, pinned=False):
+        """kind 'interior' or 'boundary'; sharp_ray: ray made infinitely sharp out to the
+        mesh's edge (a dart at v0); pinned: v0 an infinitely sharp vertex (a corner)."""
         self.kind = kind
         self.N = valence
         self.nsect = valence if kind == "interior" else valence - 1
+        self.sharp_ray = sharp_ray
         self.ids: dict = {}
         faces = []
         for s in range(self.nsect):
@@ -126,6 +152,15 @@ class _LocalMesh:
                                   self._vertex(s, x, y + 1, create=True)])
         nv = len(self.ids)
         cage = Cage(np.zeros((nv, 3)), faces)
+        tags = {}
+        if sharp_ray is not None:
+            ray = [self.ids[(0,)]] + [self.ids[("r", sharp_ray, x)] for x in range(1, _SECTOR + 1)]
+            tags.update(creases=np.array([ray[:-1], ray[1:]]).T,
+                        crease_sharpness=np.full(_SECTOR, 10.0))
+        if pinned:
+            tags.update(corners=np.array([self.ids[(0,)]]), corner_sharpness=np.array([10.0]))
+        if tags:
+            cage = cage.with_tags(**tags)
         ref = refine(cage, 1)
         topo = ref.topologies[0]
         self.matrix = ref.matrix.tocsr()
@@ -225,7 +260,7 @@ class Configuration:
     rule's weights (N - 2)/N, 1/N^2, 1/(4 N^2) (rounded; rows sum to 1 within 4e-15).
 
     Attributes:
-        kind, valence, face_index, type: see ``face_type``.
+        kind, valence, face_index, type: see ``face_type`` (dart: face_index is the sharp ray).
         K: number of control points; ns: size of S (2N + 1 interior, 2N boundary).
         outer: grid coordinates of the outer points present (a sub-tuple of OUTER).
         extra: level-1 grid coordinates of the extra rows of Abar (a sub-tuple of EXTRA).
@@ -270,7 +305,13 @@ def _ring_grid(mesh: _LocalMesh, j: int):
 
 
 @functools.lru_cache(maxsize=4)
-def _mesh(kind: str, valence: int) -> _LocalMesh:
+def _mesh(kind: str, valence: int, face_index: int = 0) -> _LocalMesh:
+    if kind == "dart":
+        return _LocalMesh("interior", valence, sharp_ray=face_index)
+    if kind == "corner":
+        return _LocalMesh("boundary", valence, pinned=True)
+    if kind == "cone":
+        return _LocalMesh("interior", valence, pinned=True)
     return _LocalMesh(kind, valence)
 
 
@@ -293,7 +334,9 @@ def configuration(kind: str, valence: int, face_index: int = 0) -> Configuration
     """The configuration (kind, valence, face index): its exact A, Abar and P_k."""
     N = check_valence(kind, valence)
     j = check_face_index(kind, N, face_index)
-    return _configuration(_mesh(kind, N), j)
+    if kind == "dart":  # the face is always face 0; the index is the sharp ray
+        return _configuration(_mesh(kind, N, j), 0, kind=kind, face_index=j)
+    return _configuration(_mesh(kind, N), j, kind=kind)
 
 
 def configurations(kind: str, valence: int) -> tuple:
@@ -302,11 +345,19 @@ def configurations(kind: str, valence: int) -> tuple:
     return tuple(configuration(kind, N, j) for j in range(num_faces(kind, N)))
 
 
-def _configuration(mesh: _LocalMesh, j: int) -> Configuration:
-    N, kind = mesh.N, mesh.kind
+def _configuration(mesh: _LocalMesh, j: int, kind=None, face_index=None) -> Configuration:
+    N, mkind = mesh.N, mesh.kind
+    label = mkind if kind is None else kind
+    face_index = j if face_index is None else face_index
     ring = mesh.ring()
     ns = len(ring)
-    outer = tuple(c for c in OUTER if mesh.grid0(j, *c) is not None)
+    # a dart's crease along an edge of the face: the points beyond it are not this side's
+    ray = mesh.sharp_ray
+
+    def across(a, b):
+        return (ray == 0 and b < 0) or (ray == 1 and a < 0)
+
+    outer = tuple(c for c in OUTER if mesh.grid0(j, *c) is not None and not across(*c))
     cols0 = ring + [mesh.grid0(j, *c) for c in outer]
     K = len(cols0)
     assert len(set(cols0)) == K
@@ -318,7 +369,7 @@ def _configuration(mesh: _LocalMesh, j: int) -> Configuration:
         e, f = mesh._vertex(i, 1, 0), mesh._vertex(i, 1, 1)
         e1 = mesh._vertex(i, 0, 1)
         rows1 += [mesh.edge_point(v0, e), mesh.face_point([v0, e, f, e1])]
-    if kind == "boundary":
+    if mkind == "boundary":
         rows1.append(mesh.edge_point(v0, ring[-1]))
     rows1 += [mesh.level1(j, *c) for c in outer]
 
@@ -330,11 +381,11 @@ def _configuration(mesh: _LocalMesh, j: int) -> Configuration:
     for i, c in enumerate(outer):
         grid1[c] = ns + i
     for c, r in grid1.items():  # consistency of the two descriptions of C1
-        assert mesh.level1(j, *c) == rows1[r], (kind, N, j, c)
+        assert mesh.level1(j, *c) == rows1[r], (label, N, j, c)
     extra = []
     for c in EXTRA:
         r = mesh.level1(j, *c)
-        if r is not None:
+        if r is not None and not across(*c):
             grid1[c] = K + len(extra)
             rows1.append(r)
             extra.append(c)
@@ -355,7 +406,7 @@ def _configuration(mesh: _LocalMesh, j: int) -> Configuration:
     for k, (ox, oy) in enumerate(SUBPATCH_OFFSET):
         for g, (i, jj) in enumerate(PATCH_GRID):
             a, b = ox + i, oy + jj
-            if (a, b) in grid1:
+            if (a, b) in grid1 and not across(a, b):
                 P[k, g, grid1[(a, b)]] = 1.0
                 continue
             phantom[k, g] = True
@@ -368,5 +419,6 @@ def _configuration(mesh: _LocalMesh, j: int) -> Configuration:
                 raise AssertionError(f"unexpected missing point {(a, b)}")
             for c, w in src:
                 P[k, g, grid1[c]] += w
-    return Configuration(kind=kind, valence=N, face_index=j, type=face_type(kind, N, j), K=K,
+    return Configuration(kind=label, valence=N, face_index=face_index,
+                         type=face_type(label, N, face_index), K=K,
                          ns=ns, outer=outer, extra=extra, A=A, Abar=Abar, P=P, phantom=phantom)

@@ -74,7 +74,7 @@ def decompose_s12(S12, type_) -> TypeDecomposition:
     return TypeDecomposition(type=type_, mu=mu, W1=W1, W1inv=np.linalg.inv(W1))
 
 
-def solve_u1(S11, S12, lam, U0, jordan, mu):
+def solve_u1(S11, S12, lam, U0, jordan, mu, rotation=()):
     """Columns of U1: (S12 - lam_i I) u_i = -S11 U0_i (+ u_(i-1) for the column after v_r).
 
     Where lam_i is also an eigenvalue of S12 (1/8 and 1/16 at some valences)
@@ -91,7 +91,14 @@ def solve_u1(S11, S12, lam, U0, jordan, mu):
     generalised = np.zeros(ns, dtype=bool)
     generalised[[r + 1 for r in jordan]] = True
     U1 = np.zeros((m, ns))
-    plain = ~shared & ~generalised
+    rotated = np.zeros(ns, dtype=bool)
+    for q, theta in rotation:  # the complex pair: (S12 - lam I) u = -S11 v, u = U1_q + i U1_(q+1)
+        rotated[[q, q + 1]] = True
+        z = lam[q] * np.exp(1j * theta)
+        u = np.linalg.solve(S12 - z * I, -S11 @ (U0[:, q] + 1j * U0[:, q + 1]))
+        U1[:, q], U1[:, q + 1] = u.real, u.imag
+    shared &= ~rotated
+    plain = ~shared & ~generalised & ~rotated
     if plain.any():
         Mb = S12[None] - lam[plain, None, None] * I  # (p, m, m)
         U1[:, plain] = np.linalg.solve(Mb, rhs[:, plain].T[..., None])[..., 0].T
@@ -147,8 +154,21 @@ def type_arrays(type_: str) -> dict:
     return {"mu": dec.mu, "W1": dec.W1}
 
 
+def _times_j(U, lam, jordan, rotation):
+    """U J for J = diag(lam) plus the Jordan entries (r, r+1) and rotation blocks at (q, q+1)
+    (``dense.eig_decomposition``), as column operations: O(n^2)."""
+    UJ = U * lam[None, :]
+    for r in jordan:
+        UJ[:, r + 1] += U[:, r]
+    for q, theta in rotation:
+        c, s_ = lam[q] * np.cos(theta), lam[q] * np.sin(theta)
+        UJ[:, q] = c * U[:, q] - s_ * U[:, q + 1]
+        UJ[:, q + 1] = s_ * U[:, q] + c * U[:, q + 1]
+    return UJ
+
+
 def complete(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
-             check: bool = True, U0inv=None) -> dict:
+             check: bool = True, U0inv=None, rotation=()) -> dict:
     """Everything the evaluator needs for one configuration, from the two decompositions.
 
     Returns a dict: eigenvalues (K,) in decreasing order, jordan (int r with
@@ -156,7 +176,10 @@ def complete(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
     order (K,): column i of the result is column order[i] of the block form
     T = [[U0, 0], [U1, W1]], and the blocks U0inv, L (= -W1^-1 U1 U0^-1),
     W1inv of T^-1. Column 0 (eigenvalue 1) of T is exactly all ones and
-    G[:, :, 0] exactly 1.0.
+    G[:, :, 0] exactly 1.0. rotation: the complex pairs of S as (q, theta) (sharp
+    configurations; ``dense.eig_decomposition(rotations=True)``); the result's 'rotation' is
+    the position of the (at most one) pair in the sorted order, -1 if none, and 'angle' its
+    theta.
 
     check: verify that U0 and W1 decompose this configuration's S and S12
     (catches tables made for other subdivision matrices or mangled data).
@@ -172,13 +195,14 @@ def complete(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
     if lam.shape != (ns,) or U0.shape != (ns, ns) or mu.shape != (K - ns,) \
             or W1.shape != (K - ns, K - ns):
         raise ValueError(f"{kind} valence {valence}: decomposition arrays have the wrong shapes")
+    rotation = tuple((int(q), float(t)) for q, t in rotation)
     if len(jordan) > 1:
         raise ValueError("more than one Jordan block is not supported")
+    if len(rotation) > 1:
+        raise ValueError("more than one complex eigenvalue pair is not supported")
     if check:
-        # S U0 - U0 J with S sparse and J applied as a column scaling: O(N^2), not O(N^3)
-        UJ = U0 * lam[None, :]
-        for r in jordan:
-            UJ[:, r + 1] += U0[:, r]
+        # S U0 - U0 J with S sparse and J applied as column operations: O(N^2), not O(N^3)
+        UJ = _times_j(U0, lam, jordan, rotation)
         res_s = np.abs(_sparse(cfg.S) @ U0 - UJ).max() / max(1.0, np.abs(U0).max())
         res_w = np.abs(cfg.S12 @ W1 - W1 * mu[None, :]).max() / max(1.0, np.abs(W1).max())
         if not (res_s < 1e-10 and res_w < 1e-12) or lam[0] != 1.0 or np.any(U0[:, 0] != 1.0):
@@ -187,7 +211,7 @@ def complete(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
                              f"{res_w:.1e})")
     U0inv = np.linalg.inv(U0) if U0inv is None else np.asarray(U0inv, dtype=np.float64)
     W1inv = np.linalg.inv(W1)
-    U1 = solve_u1(cfg.S11, cfg.S12, lam, U0, jordan, mu)
+    U1 = solve_u1(cfg.S11, cfg.S12, lam, U0, jordan, mu, rotation)
     if np.abs(U1[:, 0] - 1.0).max() > 1e-12:
         raise ValueError("the eigenvalue-1 column of U1 is not all ones")
     U1[:, 0] = 1.0
@@ -205,8 +229,39 @@ def complete(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
     if jordan:
         r = int(np.flatnonzero(order == jordan[0])[0])
         assert order[r + 1] == jordan[0] + 1
+    q, angle = -1, 0.0
+    if rotation:
+        q = int(np.flatnonzero(order == rotation[0][0])[0])
+        angle = rotation[0][1]
+        if order[q + 1] != rotation[0][0] + 1:
+            raise ValueError("a complex pair's modulus equals another eigenvalue")
     assert order[0] == 0 and ev[0] == 1.0
     G = G[:, :, order]
     G[:, :, 0] = 1.0
     return {"eigenvalues": ev[order], "jordan": r, "T": T[:, order], "Tinv": Tinv[order],
-            "G": G, "order": order, "U0inv": U0inv, "L": L, "W1inv": W1inv}
+            "G": G, "order": order, "U0inv": U0inv, "L": L, "W1inv": W1inv,
+            "rotation": q, "angle": angle}
+
+
+def sharp_arrays(kind: str, valence: int, face_index: int) -> dict:
+    """``complete``'s dict for a sharp configuration (dart, corner), decomposed on the fly:
+    S by ``eig_decomposition(rotations=True)`` (no symmetry: complex pairs and Jordan
+    blocks beside semisimple copies occur), S12 likewise (it must be diagonalisable with
+    real eigenvalues)."""
+    from .dense import eig_decomposition as _eig
+
+    cfg = configuration(kind, valence, face_index)
+    lam, U0, jordan, rotation = _eig(cfg.S, rotations=True)
+    if abs(lam[0] - 1.0) > 1e-12 or (len(lam) > 1 and lam[1] > 1.0 - 1e-9) or 0 in jordan \
+            or any(q == 0 for q, _ in rotation):
+        raise ValueError(f"{kind} valence {valence}: eigenvalue 1 is not simple and dominant")
+    u = U0[:, 0] / U0[0, 0]
+    if np.abs(u - 1.0).max() > 1e-10:
+        raise ValueError("the eigenvalue-1 eigenvector is not constant")
+    lam[0] = 1.0
+    U0[:, 0] = 1.0
+    mu, W1, jm, rm = _eig(cfg.S12, rotations=True)
+    if jm or rm:
+        raise ValueError(f"S12 of {kind} valence {valence} face {face_index} is defective or "
+                         f"has complex eigenvalues")
+    return complete(kind, valence, face_index, lam, U0, jordan, mu, W1, rotation=rotation)

@@ -25,10 +25,11 @@ def _real_vector(v):
     return v.real
 
 
-def _canonical_sign(U, pairs=()):
-    """Flip columns so that each one's largest entry in magnitude is positive (Jordan pairs too)."""
+def _canonical_sign(U, pairs=(), rotations=()):
+    """Flip columns so that each one's largest entry in magnitude is positive (Jordan pairs too;
+    a rotation pair (q, q + 1) keeps its signs: flipping one column would reverse its angle)."""
     U = U.copy()
-    skip = {r + 1 for r in pairs}
+    skip = {r + 1 for r in pairs} | set(rotations)
     for c in range(U.shape[1]):
         if c in skip:
             continue
@@ -39,7 +40,7 @@ def _canonical_sign(U, pairs=()):
     return U
 
 
-def eig_decomposition(M, *, exact_dyadic=False):
+def eig_decomposition(M, *, exact_dyadic=False, rotations=False):
     """Real Jordan decomposition M = U J U^-1 with at most 2 x 2 Jordan blocks.
 
     Returns (lam, U, jordan): lam (n,) real eigenvalues in decreasing order,
@@ -51,6 +52,14 @@ def eig_decomposition(M, *, exact_dyadic=False):
     M - lam_r I (SVD) and w = pinv(M - lam_r I) v_r, the shortest solution.
     exact_dyadic: every eigenvalue is known to be k / 2^p (the small blocks
     S12): snap to it.
+    rotations: allow complex pairs rho exp(+-i theta) (the sharp configurations, which lack
+    the rotational symmetry that keeps the others real): each becomes two real columns
+    [Re v, Im v] (v the eigenvector of rho exp(+i theta)) with J's block
+    rho [[cos theta, sin theta], [-sin theta, cos theta]], both eigenvalue entries rho; the
+    result then has a fourth entry, the tuple of (q, theta) with the block at (q, q + 1).
+    Clusters of three or more equal eigenvalues with one eigenvector missing (a 2 x 2 Jordan
+    block beside semisimple copies) are resolved too: the chain is w in null((M - lam I)^2)
+    orthogonal to null(M - lam I), v = (M - lam I) w.
     """
     M = np.asarray(M, dtype=np.float64)
     n = M.shape[0]
@@ -58,7 +67,7 @@ def eig_decomposition(M, *, exact_dyadic=False):
     lam, V = np.linalg.eig(M)
     order = np.lexsort((-lam.imag, -lam.real))
     lam, V = lam[order], V[:, order]
-    vals, cols, jordan = [], [], []
+    vals, cols, jordan, rot = [], [], [], []
     i = 0
     while i < n:
         j = i + 1
@@ -67,6 +76,17 @@ def eig_decomposition(M, *, exact_dyadic=False):
         cl = lam[i:j]
         Vc = V[:, i:j]
         m = j - i
+        if m == 1 and rotations and cl[0].imag > 1e-10:
+            if j >= n or abs(lam[j] - np.conj(cl[0])) > 1e-9 * scale:
+                raise ValueError(f"complex eigenvalue {cl[0]} without its conjugate next to it")
+            v = Vc[:, 0] / np.linalg.norm(Vc[:, 0])
+            k = int(np.argmax(np.abs(v)))
+            v = v * (np.abs(v[k]) / v[k])  # a fixed phase: the largest entry real
+            rot.append((len(vals), float(np.angle(cl[0]))))
+            vals += [float(np.abs(cl[0]))] * 2
+            cols += [v.real, v.imag]
+            i = j + 1
+            continue
         if m == 1:
             if abs(cl[0].imag) > 1e-10:
                 raise ValueError(f"complex eigenvalue {cl[0]} (not expected for these matrices)")
@@ -116,6 +136,17 @@ def eig_decomposition(M, *, exact_dyadic=False):
             else:
                 raise ValueError(f"eigenvalues {cl}: singular values {s_[-3:]} of M - lam I "
                                  f"show neither a 2 x 2 Jordan block nor a double eigenvalue")
+        elif rotations:
+            chain = _cluster_chain(M, float(cl.real.mean()), m, scale)
+            if chain is None:
+                raise ValueError(f"eigenvalue cluster {cl} with dependent eigenvectors: not a "
+                                 f"case this construction handles")
+            lam_r, simple, v, w = chain
+            vals += [lam_r] * len(simple)
+            cols += simple
+            jordan.append(len(vals))
+            vals += [lam_r, lam_r]
+            cols += [v, w]
         else:
             raise ValueError(f"eigenvalue cluster {cl} with dependent eigenvectors: not a case "
                              f"this construction handles")
@@ -127,8 +158,45 @@ def eig_decomposition(M, *, exact_dyadic=False):
         if np.any(snapped != lam) and not np.allclose(snapped, lam, atol=1e-10):
             raise ValueError("eigenvalues are not dyadic rationals")
         lam = snapped
-    U = _canonical_sign(U, tuple(jordan))
+    U = _canonical_sign(U, tuple(jordan) + tuple(q for q, _ in rot), rotations=tuple(q for q, _ in rot))
+    if rotations:
+        return lam, U, tuple(jordan), tuple(rot)
     return lam, U, tuple(jordan)
+
+
+def _null_space(B, dim, scale):
+    """Orthonormal basis (n, dim) of the null space of B, or None unless B has a clear gap
+    after exactly ``dim`` (numerically) zero singular values."""
+    _, s, vh = np.linalg.svd(B)
+    if dim == 0 or s[-dim] > 1e-11 * scale or (dim < s.size and s[-dim - 1] < 1e-7 * scale):
+        return None
+    return vh[-dim:].T
+
+
+def _cluster_chain(M, mean, m, scale):
+    """An m-fold eigenvalue (m >= 3) with m - 1 eigenvectors: (lam, [m - 2 eigenvectors
+    orthonormal to v], v, w) with (M - lam I) w = v, |v| = 1, w orthogonal to the
+    eigenvectors; None when the cluster is not of that form."""
+    n = M.shape[0]
+    lam_r = _snap_dyadic(mean, 1e-7)
+    B = M - lam_r * np.eye(n)
+    N1 = _null_space(B, m - 1, scale)
+    N2 = _null_space(B @ B, m, scale * scale)
+    if N1 is None or N2 is None:
+        return None
+    rest = N2 - N1 @ (N1.T @ N2)  # N2 with the eigenvectors projected out: rank one
+    u_, s_, _ = np.linalg.svd(rest, full_matrices=False)
+    if s_[0] < 1e-6 or (s_.size > 1 and s_[1] > 1e-8):
+        return None
+    w = u_[:, 0]
+    v = B @ w
+    nv = np.linalg.norm(v)
+    v, w = v / nv, w / nv
+    # the other eigenvectors: an orthonormal basis of N1 orthogonal to v
+    P = N1 - np.outer(v, v @ N1)
+    uu, sv, _ = np.linalg.svd(P, full_matrices=False)
+    simple = [uu[:, c] for c in range(m - 2)]
+    return lam_r, simple, v, w
 
 
 def jordan_matrix(lam, jordan):

@@ -145,6 +145,12 @@ class EigenTable:
         T: (K, K) float64 (tests; A = T J Tinv).
         outer: grid positions of the outer points, in C0 order (C0[2N+1:] or C0[2N:]).
         order: (K,) int64, column i of T is column order[i] of the block form.
+        rotation: q of a complex pair rho exp(+-i angle) (sharp configurations only), -1 if
+            none: eigenvalues[q] == eigenvalues[q+1] == rho and J's block at (q, q+1) is
+            rho [[cos angle, sin angle], [-sin angle, cos angle]], so
+            [y J^m]_q = rho^m (y_q cos m angle - y_(q+1) sin m angle),
+            [y J^m]_(q+1) = rho^m (y_q sin m angle + y_(q+1) cos m angle).
+        angle: see rotation (0.0 if none).
     """
 
     kind: str
@@ -158,6 +164,8 @@ class EigenTable:
     T: np.ndarray
     outer: tuple
     order: np.ndarray
+    rotation: int = -1
+    angle: float = 0.0
 
     def __post_init__(self):
         K = self.K
@@ -177,7 +185,12 @@ class EigenTable:
         r = self.jordan
         if r != -1 and not (0 < r < K - 1 and ev[r] == ev[r + 1]):
             raise ValueError(f"invalid Jordan block position {r}")
-        if len(self.outer) != K - 2 * self.valence - (1 if self.kind == "interior" else 0):
+        q = self.rotation
+        if q != -1 and not (0 < q < K - 1 and ev[q] == ev[q + 1] and q not in (r, r + 1)
+                            and 0.0 < abs(self.angle) < np.pi):
+            raise ValueError(f"invalid rotation block position {q}")
+        ring = 2 * self.valence + (1 if self.kind in ("interior", "dart", "cone") else 0)
+        if len(self.outer) != K - ring:
             raise ValueError("outer points do not match K")
 
     @property
@@ -186,6 +199,10 @@ class EigenTable:
         J = np.diag(self.eigenvalues)
         if self.jordan >= 0:
             J[self.jordan, self.jordan + 1] = 1.0
+        q = self.rotation
+        if q >= 0:
+            c, s = self.eigenvalues[q] * np.cos(self.angle), self.eigenvalues[q] * np.sin(self.angle)
+            J[q, q], J[q, q + 1], J[q + 1, q], J[q + 1, q + 1] = c, s, -s, c
         return J
 
 
@@ -391,6 +408,30 @@ def boundary_table(valence, face_index) -> EigenTable:
     N = check_valence("boundary", valence)
     j = check_face_index("boundary", N, face_index)
     return _table("boundary", N, j)
+
+
+@functools.lru_cache(maxsize=None)
+def sharp_table(kind: str, valence, face_index) -> EigenTable:
+    """The table of a sharp configuration (``config``: 'dart' with its sharp ray k, 'corner'
+    with its face j, 'cone'), decomposed on first use and cached per process (dense, O(K^3): about
+    a millisecond at valence 10); not shipped, so the result follows this machine's LAPACK
+    like the generated valences beyond the shipped range."""
+    from .decompose import sharp_arrays
+
+    if kind not in ("dart", "corner", "cone"):
+        raise TableError(f"sharp_table: kind must be 'dart', 'corner' or 'cone', got {kind!r}")
+    N = check_valence(kind, valence)
+    j = check_face_index(kind, N, face_index)
+    try:
+        d = sharp_arrays(kind, N, j)
+    except ValueError as exc:
+        raise TableError(f"{kind} valence {N} face {j}: the subdivision matrix could not be "
+                         f"decomposed ({exc})") from None
+    cfg = configuration(kind, N, j)
+    return EigenTable(kind=kind, valence=N, face_index=j, K=cfg.K,
+                      eigenvalues=d["eigenvalues"], jordan=int(d["jordan"]), Tinv=d["Tinv"],
+                      G=d["G"], T=d["T"], outer=cfg.outer, order=d["order"],
+                      rotation=int(d["rotation"]), angle=float(d["angle"]))
 
 
 def shipped_configurations():

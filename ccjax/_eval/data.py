@@ -19,7 +19,7 @@ import equinox as eqx
 import jax
 import numpy as np
 
-from .eigenbasis import limit_normal_weights
+from .eigenbasis import limit_normal_weights, rotation_arrays
 from .plan import EIGEN, REGULAR
 
 #: levels of precomputed eigen grids; a query deeper than this (a fraction ~4^-L of an
@@ -68,6 +68,8 @@ class EngineData(eqx.Module):
     coef: jax.Array  # (C, 3, 16, Kmax) G_k per configuration, zero-padded (deep queries)
     lam: jax.Array  # (C, Kmax) eigenvalues, zero-padded
     jordan: jax.Array  # (C,) r of the 2x2 Jordan block, -1 if none
+    rot: jax.Array  # (C,) q of the complex-pair rotation block, -1 if none
+    angle: jax.Array  # (C,) its angle
     eig_cfg: jax.Array  # (E,) configuration of every eigen leaf (sorted order)
     chat_base: jax.Array  # (E,) int32 offset of the leaf's K rows in the flat Chat0 array
     leaf_deep: jax.Array  # (E,) per eigen leaf: queries with max(x) below this are DEEP (exact)
@@ -89,10 +91,15 @@ def level_stencils(table, L: int) -> np.ndarray:
     G = np.asarray(table.G, np.float64)  # (3, 16, K)
     G48 = G.reshape(48, K)
     GJ = np.empty((L, 48, K))
+    q, angle = int(table.rotation), float(table.angle)
     for n in range(1, L + 1):  # G_k J^(n-1): J is diagonal plus the Jordan entry (r, r+1)
         GJ[n - 1] = G48 * lam ** (n - 1)
         if r >= 0 and n >= 2:
             GJ[n - 1, :, r + 1] += G48[:, r] * ((n - 1) * lam[r] ** (n - 2))
+        if q >= 0:  # and the rotation block of a complex pair (EigenTable.rotation)
+            cs, sn, pw = np.cos((n - 1) * angle), np.sin((n - 1) * angle), lam[q] ** (n - 1)
+            GJ[n - 1, :, q] = pw * (G48[:, q] * cs - G48[:, q + 1] * sn)
+            GJ[n - 1, :, q + 1] = pw * (G48[:, q] * sn + G48[:, q + 1] * cs)
     GJ[:, :, 0] = 0.0  # the lambda = 1 term (the limit point) is added apart
     # one (L 48 x K) @ (K x K) product: O(L K^2) per configuration
     return (GJ.reshape(L * 48, K) @ Tinv).reshape(L, 3, 16, K)
@@ -155,6 +162,7 @@ def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> Engin
         coef[c, :, :, :t.K] = t.G
         lam[c, :t.K] = t.eigenvalues
         jordan[c] = t.jordan
+    rot, angle = rotation_arrays(plan.tables, C)
     corner = np.array([t.kind == "boundary" and t.valence == 2 for t in plan.tables] or [False])
     cfg_deep = np.where(corner, 2.0 ** -CORNER_LEVELS, 2.0 ** -L)
     leaf_deep = cfg_deep[cfg_sorted] if E else np.full(1, 2.0 ** -L)
@@ -170,6 +178,6 @@ def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> Engin
         groups=tuple(groups), stencil_flat=np.concatenate(stencils),
         tinv_flat=np.concatenate(tinvs), cfg_sbase=cfg_sbase, cfg_tbase=cfg_tbase, cfg_K=cfg_K,
         cell_f=cell_f.astype(np.float64), cell_i=cell_i, coef=coef, lam=lam,
-        jordan=jordan, eig_cfg=(cfg_sorted if E else np.zeros(1, np.int32)).astype(np.int32),
+        jordan=jordan, rot=rot, angle=angle, eig_cfg=(cfg_sorted if E else np.zeros(1, np.int32)).astype(np.int32),
         chat_base=chat_base, leaf_deep=leaf_deep, num_points=int(plan.M.shape[0]), grid=int(plan.lookup.shape[1]),
         levels=L, num_regular=int(reg_idx.shape[0]), num_eigen=E, kmax=int(K), backend=backend)

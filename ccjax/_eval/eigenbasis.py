@@ -48,6 +48,8 @@ class SurfaceData(eqx.Module):
     eig_cfg: jax.Array  # (E,)
     lam: jax.Array  # (C, Kmax) eigenvalues, padded with 0
     jordan: jax.Array  # (C,) r of the 2x2 Jordan block, -1 if none
+    rot: jax.Array  # (C,) q of the complex-pair rotation block, -1 if none (sharp configurations)
+    angle: jax.Array  # (C,) its angle
     tinv: jax.Array  # (C, Kmax, Kmax)
     coef: jax.Array  # (C, 3, 16, Kmax)
     wnormal: jax.Array  # (C, Kmax, Kmax) limit-normal pair weights
@@ -63,6 +65,7 @@ def surface_data(plan) -> SurfaceData:
     K = plan.kmax
     lam = np.zeros((C, K))
     jordan = np.full(C, -1, dtype=np.int32)
+    rot, angle = rotation_arrays(plan.tables, C)
     tinv = np.zeros((C, K, K))
     coef = np.zeros((C, 3, 16, K))
     wnormal = np.zeros((C, K, K))
@@ -80,8 +83,17 @@ def surface_data(plan) -> SurfaceData:
         leaf_kind=plan.leaf_kind, leaf_A=plan.leaf_A, leaf_b=plan.leaf_b,
         leaf_index=plan.leaf_index, reg_idx=reg_idx, eig_idx=eig_idx,
         eig_cfg=plan.eig_cfg if plan.eig_cfg.size else np.zeros(1, np.int32),
-        lam=lam, jordan=jordan, tinv=tinv, coef=coef, wnormal=wnormal,
+        lam=lam, jordan=jordan, rot=rot, angle=angle, tinv=tinv, coef=coef, wnormal=wnormal,
         num_points=int(plan.M.shape[0]), grid=int(plan.lookup.shape[1]), kmax=int(K))
+
+
+def rotation_arrays(tables, C):
+    """(C,) int32 rotation positions (-1: none) and (C,) float64 angles of the tables."""
+    rot = np.full(C, -1, dtype=np.int32)
+    angle = np.zeros(C)
+    for c, t in enumerate(tables):
+        rot[c], angle[c] = t.rotation, t.angle
+    return rot, angle
 
 
 def _ipow(x, n, bits: int):
@@ -136,6 +148,15 @@ def _eigen_coefficients(d: SurfaceData, eidx, x, order, dtype):
     jt = jnp.where((r >= 0) & (nm1 >= 1),
                    nm1.astype(dtype) * _ipow(lam[rr], jnp.maximum(nm1 - 1, 0), bits), 0.0)
     c = y * p[None, :] + ((idx == r + 1) & (r >= 0))[None, :] * (y[:, rr] * jt)[:, None]
+    # rotation block at (q, q+1) (a complex pair rho e^(+-i angle)):
+    # [y J^m]_q = rho^m (y_q cos m angle - y_(q+1) sin m angle), _(q+1): (y_q sin + y_(q+1) cos)
+    q = d.rot[cfg]
+    qq = jnp.maximum(q, 0)
+    turn = nm1.astype(dtype) * d.angle[cfg].astype(dtype)
+    cs, sn = jnp.cos(turn), jnp.sin(turn)
+    yq, yq1, pq = y[:, qq], y[:, qq + 1], p[qq]
+    c = jnp.where(((idx == qq) & (q >= 0))[None, :], (pq * (yq * cs - yq1 * sn))[:, None], c)
+    c = jnp.where(((idx == qq + 1) & (q >= 0))[None, :], (pq * (yq * sn + yq1 * cs))[:, None], c)
     nd = num_derivatives(order)
     row = jnp.arange(nd)[:, None]
     # lambda = 1 term: exactly 1 in the position, exactly 0 in every derivative
@@ -228,6 +249,7 @@ def limit_normal_weights(table, tol=1e-10):
     # the terms: (index of Chat, lambda, polynomial degree, a^u, a^v)
     idx = np.flatnonzero(lam[1:] != 0) + 1
     t_i, t_l, t_p, t_u, t_v = idx, lam[idx], np.zeros(idx.size, np.int64), yu[idx], yv[idx]
+    q = table.rotation  # a complex pair: must stay below the leading pair (checked below)
     r = table.jordan
     if r >= 0 and lam[r] != 0:
         t_i = np.append(t_i, r + 1)
@@ -249,6 +271,9 @@ def limit_normal_weights(table, tol=1e-10):
     group = growth >= top * (1 - 1e-9)
     sel = group & (deg == deg[group].max())
     i, j = t_i[a[sel]], t_i[c[sel]]
+    if q >= 0 and np.isin([q, q + 1], np.concatenate([i, j])).any():
+        raise ValueError(f"{table.kind} valence {table.valence}: a complex eigenvalue pair "
+                         f"leads the tangents, so the normal at the vertex has no limit")
     np.add.at(W, (i, j), w[sel])
     np.add.at(W, (j, i), -w[sel])
     return W / 2.0

@@ -38,13 +38,14 @@ import numpy as np
 import scipy.sparse
 
 from .._eigen.config import OUTER  # grid positions of a configuration's outer points
+from .._eigen.config import configuration as _configuration
 from .._mesh.cage import Cage, CageError
 from .._mesh.frames import OFF, ROT, SWAP
 from .._mesh.refine import _child_faces, subdivision_matrix
 from .._mesh.topology import Topology, VertexKind, analyse
-from .plan_rows import (EIGEN, MAX_DEPTH, REGULAR, _RINGS, _UNIT, _child_pinned, _level,
-                        _neighbourhood, _outer_points, _phantoms, _pin_rows, _regular_grid,
-                        _regular_quads, _ring, first_appearance)
+from .plan_rows import (EIGEN, MAX_DEPTH, REGULAR, _RINGS, _UNIT, _child_pinned, _dart_rows,
+                        _level, _neighbourhood, _outer_points, _phantoms, _pin_rows,
+                        _regular_grid, _regular_quads, _ring, first_appearance)
 
 
 class PatchPlan:
@@ -71,12 +72,13 @@ class PatchPlan:
         self._src = None  # cut vertex -> cage vertex, when cut
         self._num_cage_vertices = topo.num_vertices
         pinned = np.zeros(topo.num_vertices, dtype=bool)
+        dart = None
         if not cage.tags.empty:
             from .._mesh import sharp as _sharp
 
             cut = _sharp.cut_sharp(cage, topo)
             if cut is not None:
-                cut_cage, self._src, pinned = cut
+                cut_cage, self._src, pinned, dart = cut
                 topo = analyse(cut_cage, check_coordinates=False)
             else:
                 pinned = _sharp.rule_corners(topo, cage.tags.boundary)
@@ -88,12 +90,15 @@ class PatchPlan:
                 f"vertices {val2[:10].tolist()} are interior vertices of valence 2: their subdivision "
                 f"matrix is defective in a way the eigenbasis method does not cover; remove or merge "
                 f"the two faces around each")
-        self.levels = [_level(topo, 0, pinned)]
+        self.levels = [_level(topo, 0, pinned, dart)]
         self.mats = []  # R_L: level L -> L+1 of the sub-cage (sparse)
         self._sub = None  # (sub-cage topology, its vertices' cage ids, cage face -> sub-cage face)
         P = topo.num_ptex
         fsz, pface = topo.face_sizes, topo.ptex_face
-        fast, fast_codes = _regular_quads(topo, self.levels[0].quad_ok, pface, fsz[pface] == 4)
+        # sharp corners and darts of regular valence are not regular: the per-face classifier
+        lev0 = self.levels[0]
+        fast, fast_codes = _regular_quads(topo, lev0.quad_ok & ~lev0.pinned & (lev0.dart == 0),
+                                          pface, fsz[pface] == 4)
         slow = np.ones(P, dtype=bool)
         slow[fast] = False
         trees = {}  # ptex face -> its leaves [(leaf, depth, cell origin)] in leaf order
@@ -175,17 +180,17 @@ class PatchPlan:
         while len(self.levels) <= lev:
             if len(self.levels) == 1:  # the sub-cage around the faces to refine
                 t, ids = self._sub[0], self._sub[1]
-                pin = self.levels[0].pinned[ids]
+                pin, dart = self.levels[0].pinned[ids], self.levels[0].dart[ids]
             else:
-                t, pin = self.levels[-1].topo, self.levels[-1].pinned
-            R = _pin_rows(subdivision_matrix(t), t, pin)
+                t, pin, dart = self.levels[-1].topo, self.levels[-1].pinned, self.levels[-1].dart
+            R = _dart_rows(_pin_rows(subdivision_matrix(t), t, pin), t, dart)
             faces = _child_faces(t)
             nv = R.shape[0]
             cage = Cage.from_flat(np.zeros((nv, 3)), faces.reshape(-1), np.arange(0, faces.size + 1, 4))
             self.mats.append(R)
             code0 = self.levels[-1].code0 + self.levels[-1].num_codes
             self.levels.append(_level(analyse(cage, check_coordinates=False), code0,
-                                      _child_pinned(t, pin)))
+                                      _child_pinned(t, pin), _child_pinned(t, dart)))
 
     def _code(self, lev, v, inner=None):
         """Row code of vertex v of level lev, or of the phantom point 2 v - inner."""
@@ -212,6 +217,10 @@ class PatchPlan:
         if not L.quad_ok[verts].all():
             return None
         kinds = t.vertex_kind[verts]
+        nfan = t.vertex_fan_offsets[verts + 1] - t.vertex_fan_offsets[verts]
+        special = (L.pinned[verts] & (nfan >= 2)) | (L.dart[verts] > 0)
+        if special.any():  # a dart, or a sharp corner with a sector of several faces
+            return self._classify_sharp(lev, corners, verts, special, A, b)
         ev = np.flatnonzero((kinds >= VertexKind.INTERIOR_EV) & ~L.pinned[verts])
         if ev.size == 0:
             full = _phantoms(_regular_grid(t, c), L.pinned)
@@ -280,6 +289,49 @@ class PatchPlan:
             key = ("boundary", N, jm)
         return dict(kind=EIGEN, A=A2, b=b2, codes=[self._code(lev, p) for p in pts], key=key)
 
+    def _classify_sharp(self, lev, corners, verts, special, A, b):
+        """The EIGEN leaf of a face whose one irregular corner is a dart, a sharp corner with
+        a sector of several faces or a sharp vertex with no sharp edge (``_eigen.config``:
+        kinds 'dart', 'corner', 'cone'), or None."""
+        L = self.levels[lev]
+        t = L.topo
+        if special.sum() != 1:
+            return None
+        m = int(np.flatnonzero(special)[0])
+        others = [verts[(m + k) % 4] for k in (1, 2, 3)]
+        if L.pinned[others].any() or L.dart[others].any():
+            return None
+        c0 = corners[m]
+        v0 = verts[m]
+        fan, pos, e, f, last = _ring(t, c0)
+        RB, RI = VertexKind.REGULAR_BOUNDARY, VertexKind.REGULAR_INTERIOR
+        if L.dart[v0]:
+            N = int(L.dart[v0])
+            k = (N - pos) % N  # the sharp spoke e[0] (cut copy e[0] / last) seen from the face
+            need = (RB if k == 0 else RI, RI, RB if k == 1 else RI)
+            ring = [v0] + [x for i in range(N) for x in (e[(pos + i) % N], f[(pos + i) % N])]
+            key = ("dart", N, k)
+        elif not t.vertex_boundary[v0]:  # a sharp vertex with no sharp edge: a cone point
+            N = len(fan)
+            need = (RI, RI, RI)
+            ring = [v0] + [x for i in range(N) for x in (e[(pos + i) % N], f[(pos + i) % N])]
+            key = ("cone", N, 0)
+        else:
+            N = len(fan) + 1
+            j = pos
+            need = (RB if j == 0 else RI, RI, RB if j == N - 2 else RI)
+            ring = [v0] + [x for i in range(N - 1) for x in (e[i], f[i])] + [last]
+            key = ("corner", N, j)
+        if tuple(t.vertex_kind[o] for o in others) != need:
+            return None
+        outer = _outer_points(t, c0)
+        wanted = _configuration(*key).outer
+        if not all(w in outer for w in wanted):
+            return None
+        pts = ring + [outer[w] for w in wanted]
+        return dict(kind=EIGEN, A=ROT[m] @ A, b=ROT[m] @ b + OFF[m],
+                    codes=[self._code(lev, p) for p in pts], key=key)
+
     # -- assembly ------------------------------------------------------------------------
     def _assemble(self, fast, fast_codes, trees):
         """Number the leaves (ptex order, each tree depth-first) and the rows of M (first use),
@@ -324,7 +376,8 @@ class PatchPlan:
             from .._eigen import tables as _tables
 
             self.tables = [_tables.interior_table(N) if shape == "interior" else
-                           _tables.boundary_table(N, j) for shape, N, j in keys]
+                           _tables.boundary_table(N, j) if shape == "boundary" else
+                           _tables.sharp_table(shape, N, j) for shape, N, j in keys]
         kmax = max([t.K for t in self.tables], default=1)
         self.kmax = kmax
         if any(self.tables[c].K != size[i] for c, i in zip(cfg.tolist(), eig.tolist())):

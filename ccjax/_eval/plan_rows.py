@@ -30,6 +30,7 @@ class _Level:
     quad_ok: np.ndarray  # (V,) every face around the vertex is a quad
     code0: int  # row code of the level's vertex 0 (see PatchPlan._code)
     pinned: np.ndarray  # (V,) sharp corners (edge_and_corner: boundary vertices of one face)
+    dart: np.ndarray  # (V,) int: the valence of a dart (its whole, cut-open fan), 0 elsewhere
 
     @property
     def num_codes(self) -> int:  # vertices, then phantom points (b, i) as V + b V + i
@@ -37,20 +38,54 @@ class _Level:
         return n + n * n
 
 
-def _level(topo, code0, pinned=None):
+def _level(topo, code0, pinned=None, dart=None):
     quad_face = topo.face_sizes == 4
     ok = np.ones(topo.num_vertices, dtype=bool)
     ok[topo.face_vertices[~quad_face[topo.corner_face]]] = False
     if pinned is None:
         pinned = np.zeros(topo.num_vertices, dtype=bool)
-    return _Level(topo=topo, quad_ok=ok, code0=code0, pinned=pinned)
+    if dart is None:
+        dart = np.zeros(topo.num_vertices, dtype=np.int64)
+    return _Level(topo=topo, quad_ok=ok, code0=code0, pinned=pinned, dart=dart)
 
 
 def _child_pinned(topo, pinned):
-    """The sharp corners of the next level: the vertex points (rows F + E + v) of ``pinned``."""
-    out = np.zeros(topo.num_faces + topo.num_edges + topo.num_vertices, dtype=bool)
+    """The sharp corners (or darts) of the next level: the vertex points (rows F + E + v) of
+    ``pinned`` (a bool or int mask: the values are carried)."""
+    out = np.zeros(topo.num_faces + topo.num_edges + topo.num_vertices, dtype=pinned.dtype)
     out[topo.num_faces + topo.num_edges:] = pinned
     return out
+
+
+def _dart_rows(R, topo, dart):
+    """The refinement matrix R of a cut topology with the vertex point of every dart given
+    the smooth rule of its uncut ring, v' = (Q + 2 M + (N - 3) v) / N (Q the mean of its N
+    face points, M of its N spoke midpoints, the sharp spoke's two cut copies counted once)
+    instead of the boundary rule the cut gives it. Darts whose fan is not whole here (on the
+    rim of a sub-cage, whose rows are not used) keep their row."""
+    if not dart.any():
+        return R
+    F, E = topo.num_faces, topo.num_edges
+    src, nxt = topo.face_vertices, topo.corner_next
+    R = R.tolil()
+    Rc = R.tocsr()
+    for v in np.flatnonzero(dart).tolist():
+        fan = topo.fan(v)
+        N = int(dart[v])
+        if fan.size != N:
+            continue
+        row = {v: (N - 3.0) / N + 1.0 / N}  # the spokes' midpoints give v a weight 1 / N
+        for face in topo.corner_face[fan].tolist():
+            r = Rc.getrow(face)
+            for c, w in zip(r.indices.tolist(), r.data.tolist()):
+                row[c] = row.get(c, 0.0) + w / (N * N)
+        for e in src[nxt[fan]].tolist():  # the N spokes (the sharp one's first copy)
+            row[e] = row.get(e, 0.0) + 1.0 / (N * N)
+        r = F + E + v
+        cols = sorted(row)
+        R.rows[r] = cols
+        R.data[r] = [row[c] for c in cols]
+    return R.tocsr()
 
 
 def _pin_rows(R, topo, pinned):

@@ -199,8 +199,10 @@ class Surface:
     queries on them are refused (``hole_ptex``). The boundary rule ``edge_and_corner``
     (boundary vertices of one face are sharp corners) is evaluated exactly
     (``_eval.plan``: the corner phantom), and so are infinitely sharp creases and corners
-    (the plan cuts the cage open along them, ``_mesh.sharp.cut_sharp``; darts and corners with
-    sectors of several faces are refused). Semi-sharp sharpness on an interior edge or a
+    (the plan cuts the cage open along them, ``_mesh.sharp.cut_sharp``), darts, corners with
+    sectors of several faces and sharp vertices without sharp edges (eigenbases of their own,
+    ``_eigen.config`` kinds 'dart', 'corner', 'cone'); an infinitely sharp edge with darts at
+    both ends is refused (one level of ``ccjax.refine`` makes it exact). Semi-sharp sharpness on an interior edge or a
     used vertex is not evaluated exactly yet: ``Surface`` refuses
     them with a CageError naming each kind (count and first id). Read the cage with
     ``ignore_tags=True`` for the smooth surface, or ``ccjax.refine`` it (refine honours the

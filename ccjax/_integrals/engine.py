@@ -165,6 +165,14 @@ def _engine(surface, X, ref, *, order, depth, nd, integrand, with_rings):
         r = d.jordan[cfg]
         K = d.kmax
         jmask = ((jnp.arange(K)[None, :] == r[:, None]) & (r[:, None] >= 0)).astype(dtype)
+        # a complex pair's rotation block at (q, q+1): (J c)_q = rho (cos c_q + sin c_(q+1)),
+        # (J c)_(q+1) = rho (-sin c_q + cos c_(q+1))
+        q = d.rot[cfg]
+        qmask = (jnp.arange(K)[None, :] == q[:, None]) & (q[:, None] >= 0)
+        q1mask = (jnp.arange(K)[None, :] == q[:, None] + 1) & (q[:, None] >= 0)
+        rho = jnp.take_along_axis(lam, jnp.maximum(q, 0)[:, None], axis=1)[:, 0]
+        rc = (rho * jnp.cos(d.angle[cfg].astype(dtype)))[:, None]
+        rs = (rho * jnp.sin(d.angle[cfg].astype(dtype)))[:, None]
         coef = d.coef[cfg].astype(dtype)  # (E, 3, 16, K)
         dscale = jnp.asarray([0, 1, 1, 2, 2, 2][:nd])
 
@@ -179,6 +187,10 @@ def _engine(surface, X, ref, *, order, depth, nd, integrand, with_rings):
             wn = 1.0 / (s * s)
             contrib = jnp.einsum("ekqc,q,e->ec", f, wq, wn / det)
             c_next = lam[:, :, None] * c + jmask[:, :, None] * jnp.roll(c, -1, axis=1)
+            cq = jnp.sum(jnp.where(qmask[:, :, None], c, 0.0), axis=1)  # (E, 3)
+            cq1 = jnp.sum(jnp.where(q1mask[:, :, None], c, 0.0), axis=1)
+            c_next = jnp.where(qmask[:, :, None], (rc * cq + rs * cq1)[:, None, :], c_next)
+            c_next = jnp.where(q1mask[:, :, None], (-rs * cq + rc * cq1)[:, None, :], c_next)
             return c_next, contrib
 
         # rematerialise each level in the backward pass: its residuals (values at every node of

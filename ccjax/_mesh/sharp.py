@@ -11,7 +11,9 @@ What one refinement level does (``ccjax.refine`` with a tagged cage):
 * Vertex rule from the sharpness: a sharp vertex (> 0) or 3 or more sharp edges (> 0):
   corner; 2: crease; 1: dart; 0: smooth.
 * Face points: centroids. Edge points: s <= 0 the smooth rule, s >= 1 the midpoint,
-  0 < s < 1 ``s * midpoint + (1 - s) * smooth``.
+  0 < s < 1 ``s * midpoint + (1 - s) * smooth``; with the Chaikin method the midpoint
+  where both halves stay sharp, else that blend with s itself as the weight (as
+  OpenSubdiv's ``ComputeEdgeVertexMask``: s may exceed 1 there).
 * Vertex points: the rule of the vertex (parent rule) gives the mask (dart and smooth: the
   smooth mask; crease: ``(a + 6 v + b) / 8`` with a, b the far ends of its two sharp edges;
   corner: v). When the rule of its child (from the decremented sharpness) differs, the
@@ -21,7 +23,11 @@ What one refinement level does (``ccjax.refine`` with a tagged cage):
 * Child sharpness (uniform method): s > 1 and s < 10 become s - 1; s >= 10 becomes 10
   (infinite); s <= 1 becomes 0 (smooth). Both halves of a sharp edge carry it; the child of
   a corner vertex carries it; edges inside faces and new vertices are smooth. Children of
-  holes are holes.
+  holes are holes. Chaikin method (``t creasemethod chaikin``, edges only; vertices stay
+  uniform): the half of a semi-sharp edge e at its end v takes 0.75 s_e + 0.25 (the mean of
+  the other semi-sharp edges at v), when there are any, less 1 (0 if that is <= 0), so the
+  two halves of an edge can differ; the vertex rules' child side and the transitional
+  weight (the sharpness values that become smooth) use the halves at the vertex.
 
 Everything is linear in the control points: one sparse matrix per level.
 
@@ -46,6 +52,36 @@ def decrement(s):
     """Child sharpness, uniform crease method (``Sdc::Crease::SubdivideUniformSharpness``)."""
     s = np.asarray(s, dtype=np.float64)
     return np.where(s >= INFINITE_SHARPNESS, INFINITE_SHARPNESS, np.where(s > 1.0, s - 1.0, 0.0))
+
+
+def child_edge_sharpness(topo: Topology, edge, method: str = "uniform",
+                         around=None) -> np.ndarray:
+    """(E, 2) the child sharpness of every edge's half at its end 0 and at its end 1
+    (``Sdc::Crease::SubdivideEdgeSharpnessAtVertex``; see the module docstring). ``around``:
+    the sharpness the Chaikin mean is taken over (default ``edge``)."""
+    edge = np.asarray(edge, dtype=np.float64)
+    if method == "uniform":
+        c = decrement(edge)
+        return np.stack([c, c], axis=1)
+    nb = edge if around is None else np.asarray(around, dtype=np.float64)
+    semi_nb = (nb > 0) & (nb < INFINITE_SHARPNESS)
+    semi = (edge > 0) & (edge < INFINITE_SHARPNESS)
+    ends = topo.edges
+    count = np.zeros(topo.num_vertices)
+    total = np.zeros(topo.num_vertices)
+    for k in (0, 1):
+        np.add.at(count, ends[semi_nb, k], 1.0)
+        np.add.at(total, ends[semi_nb, k], nb[semi_nb])
+    out = np.empty((edge.size, 2))
+    own = np.where(semi_nb, nb, 0.0)  # this edge's own share of the sums
+    for k in (0, 1):
+        c = count[ends[:, k]] - semi_nb
+        t = total[ends[:, k]] - own
+        others = t / np.maximum(c, 1.0)
+        s = np.where(semi & (c > 0), 0.75 * edge + 0.25 * others, edge) - 1.0
+        out[:, k] = np.where(edge >= INFINITE_SHARPNESS, INFINITE_SHARPNESS,
+                             np.where(semi & (s > 0), s, 0.0))
+    return out
 
 
 def _edge_keys(edges, num_vertices):
@@ -114,28 +150,39 @@ def _effective(topo, sharp, boundary):
 
 
 def _rules(topo, edge, vertex):
-    """(V,) rule per vertex, (V,) number of sharp edges."""
-    ends = topo.edges[edge > 0].reshape(-1)
-    count = np.bincount(ends, minlength=topo.num_vertices)
+    """(V,) rule per vertex, (V,) number of sharp edges; ``edge`` (E,) or (E, 2), the
+    sharpness seen from each end."""
+    edge = np.asarray(edge)
+    if edge.ndim == 1:
+        edge = np.stack([edge, edge], axis=1)
+    count = np.zeros(topo.num_vertices, np.int64)
+    for k in (0, 1):
+        count += np.bincount(topo.edges[edge[:, k] > 0, k], minlength=topo.num_vertices)
     rule = np.minimum(count, 3)
     rule = np.where(vertex > 0, CORNER, rule)
     return rule, count
 
 
 def sharp_subdivision_matrix(topo: Topology, smooth: scipy.sparse.csr_matrix,
-                             sharp: LevelSharpness, boundary: str) -> scipy.sparse.csr_matrix:
+                             sharp: LevelSharpness, boundary: str,
+                             method: str = "uniform") -> scipy.sparse.csr_matrix:
     """One Catmull-Clark step with Sdc's sharp rules, in ``_mesh.refine``'s vertex order (face
-    points, edge points, vertex points), from the edge-only matrix ``smooth`` of ``topo``."""
+    points, edge points, vertex points), from the edge-only matrix ``smooth`` of ``topo``;
+    ``method`` the crease method ('uniform' or 'chaikin')."""
     F, E, V = topo.num_faces, topo.num_edges, topo.num_vertices
     edge, vertex = _effective(topo, sharp, boundary)
-    child_edge, child_vertex = decrement(edge), decrement(vertex)
+    child_edge, child_vertex = child_edge_sharpness(topo, edge, method), decrement(vertex)
     scale = np.ones(F + E + V)
     rows, cols, vals = [], [], []
 
     # Edge points of sharp interior edges (boundary rows are midpoints already).
     interior = topo.edge_corners[:, 1] >= 0
     sel = np.flatnonzero(interior & (edge > 0))
-    w = np.minimum(edge[sel], 1.0)
+    # the midpoint where the child stays sharp (uniform: s >= 1; Chaikin: both halves > 0),
+    # else the blend with weight s (OpenSubdiv's, unclamped: Chaikin halves can fall to 0
+    # from s > 1)
+    stays = (child_edge[sel] > 0).all(axis=1) if method != "uniform" else edge[sel] >= 1.0
+    w = np.where(stays, 1.0, edge[sel])
     scale[F + sel] = 1.0 - w
     for end in (0, 1):
         rows.append(F + sel)
@@ -152,8 +199,8 @@ def sharp_subdivision_matrix(topo: Topology, smooth: scipy.sparse.csr_matrix,
         # transitional weight: mean of the sharpness values that become smooth, clamped to 1
         trans_sum = np.where((vertex > 0) & (vertex <= 1), vertex, 0.0)
         trans_cnt = ((vertex > 0) & (vertex <= 1)).astype(np.float64)
-        fading = np.flatnonzero((edge > 0) & (edge <= 1))
-        for end in (0, 1):
+        for end in (0, 1):  # the edges whose half at this end becomes smooth
+            fading = np.flatnonzero((edge > 0) & (child_edge[:, end] <= 0))
             np.add.at(trans_sum, topo.edges[fading, end], edge[fading])
             np.add.at(trans_cnt, topo.edges[fading, end], 1.0)
         blend = c_rule != p_rule
@@ -162,7 +209,9 @@ def sharp_subdivision_matrix(topo: Topology, smooth: scipy.sparse.csr_matrix,
             raise CageError("internal error: a vertex rule changes with no sharpness fading")
         vp = F + E
         # parent mask (crease or corner) with weight pw, child mask with 1 - pw
-        for rule_of, weight, sharp_edges in ((p_rule, pw, edge), (c_rule, 1.0 - pw, child_edge)):
+        parent_edge = np.stack([edge, edge], axis=1)
+        for rule_of, weight, sharp_edges in ((p_rule, pw, parent_edge),
+                                             (c_rule, 1.0 - pw, child_edge)):
             r = rule_of[special]
             crease_v = special[r == CREASE]
             corner_v = special[r == CORNER]
@@ -171,8 +220,8 @@ def sharp_subdivision_matrix(topo: Topology, smooth: scipy.sparse.csr_matrix,
             vals += [0.75 * weight[crease_v], weight[corner_v]]
             is_crease = np.zeros(V, bool)
             is_crease[crease_v] = True
-            sharp_e = np.flatnonzero(sharp_edges > 0)
-            for end in (0, 1):
+            for end in (0, 1):  # the edges sharp as seen from this end
+                sharp_e = np.flatnonzero(sharp_edges[:, end] > 0)
                 v = topo.edges[sharp_e, end]
                 far = topo.edges[sharp_e, 1 - end]
                 keep = is_crease[v]
@@ -198,13 +247,14 @@ def child_tags(cage: Cage, topo: Topology, sharp: LevelSharpness) -> Tags:
     """The tags of the refined cage (``_mesh.refine``'s child numbering)."""
     F, E = topo.num_faces, topo.num_edges
     tags = cage.tags
-    # creases: both halves of every tagged edge whose sharpness stays > 0
-    cs = decrement(sharp.edge)
-    keep = np.flatnonzero(cs > 0)
-    a, b = topo.edges[keep, 0], topo.edges[keep, 1]
-    ep = F + keep
-    creases = np.concatenate([np.stack([F + E + a, ep], 1), np.stack([ep, F + E + b], 1)])
-    crease_s = np.concatenate([cs[keep], cs[keep]])
+    # creases: the halves of the tagged edges whose sharpness stays > 0 (Chaikin: each
+    # half its own, from its end vertex's neighbourhood)
+    cs = child_edge_sharpness(topo, sharp.edge, tags.crease_method,
+                              around=_effective(topo, sharp, tags.boundary)[0])
+    k0, k1 = np.flatnonzero(cs[:, 0] > 0), np.flatnonzero(cs[:, 1] > 0)
+    creases = np.concatenate([np.stack([F + E + topo.edges[k0, 0], F + k0], 1),
+                              np.stack([F + k1, F + E + topo.edges[k1, 1]], 1)])
+    crease_s = np.concatenate([cs[k0, 0], cs[k1, 1]])
     vs = decrement(sharp.vertex)
     vkeep = np.flatnonzero(vs > 0)
     hole = sharp.hole | rule_holes(topo, sharp, tags.boundary)
@@ -241,18 +291,20 @@ def unevaluated_tags(cage: Cage, topo: Topology):
 
 def cut_sharp(cage: Cage, topo: Topology):
     """The cage cut open along its infinitely sharp interior edges: ``(cut cage, src,
-    pinned)`` with ``src`` (Vc,) the cage vertex of every cut vertex and ``pinned`` (Vc,)
-    the cut vertices that are sharp corners; None when the cage has no infinitely sharp
-    edge or vertex.
+    pinned, dart)`` with ``src`` (Vc,) the cage vertex of every cut vertex, ``pinned`` (Vc,)
+    the cut vertices that are sharp corners and ``dart`` (Vc,) int the darts' valence (0
+    elsewhere); None when the cage has no infinitely sharp edge or vertex.
 
     Each side of an infinitely sharp edge subdivides on its own, exactly like an edge-only
     boundary (a crease vertex, two sharp edges: (a + 6 v + b) / 8 along the crease, the
     boundary rule of each side), so the limit surface is that of the cut cage with the
     control points shared. Corners (three or more sharp edges counting boundary edges, an
     infinitely sharp vertex, or edge_and_corner's vertices of one face) keep their position
-    (pinned) in every sector. Refused (CageError): darts (one sharp edge ending inside the
-    surface) and corners with a sector of more than one face between sharp edges, whose
-    subdivision is not covered by the tables yet."""
+    (pinned) in every sector. A dart (one sharp edge ending inside the surface) is not cut:
+    its one cut vertex has its whole fan, open at the sharp edge (whose far end is cut),
+    and keeps the smooth rule of its uncut ring (the plan overrides the boundary rule the cut
+    topology would give it). Refused (CageError): a sharp edge with darts at both ends, which
+    the cut cannot open (one level of ``ccjax.refine`` splits it at its midpoint)."""
     tags = cage.tags
     sharp = level_sharpness(cage, topo)
     interior = topo.edge_corners[:, 1] >= 0
@@ -265,22 +317,26 @@ def cut_sharp(cage: Cage, topo: Topology):
     k = np.bincount(topo.edges[inf_e].reshape(-1), minlength=V)
     bnd = topo.vertex_boundary
     dart = (k == 1) & ~bnd & ~inf_v
-    if dart.any():
-        d = np.flatnonzero(dart)
-        raise CageError(f"vertex {d[0]}: a dart (one infinitely sharp edge ends inside the "
-                        f"surface) is not evaluated exactly yet ({d.size} darts); read the cage "
-                        "with ignore_tags=True (--ignore-tags) for the smooth surface, or "
-                        "ccjax.refine it for a refined approximation")
+    both = inf_e & dart[topo.edges[:, 0]] & dart[topo.edges[:, 1]]
+    if both.any():
+        e = np.flatnonzero(both)
+        a, b = topo.edges[e[0]]
+        raise CageError(f"edge ({min(a, b)}, {max(a, b)}) is an infinitely sharp edge with darts "
+                        f"at both ends ({e.size} such edges), which ccjax.Surface does not "
+                        f"evaluate as it is; after one level of ccjax.refine its midpoint is a "
+                        f"crease vertex, so Surface(ccjax.refine(cage, 1).cage) is exact "
+                        f"(Refinement.map_ptex maps the queries)")
     corner = (k + np.where(bnd, 2, 0) >= 3) | inf_v | rule_corners(topo, tags.boundary)
     ce = topo.corner_edge
     prev = topo.corner_prev
     new_id = np.empty(topo.face_vertices.size, np.int64)
-    src, pinned = [], []
+    src, pinned, darts = [], [], []
     for v in range(V):
         fan = topo.fan(v)
         if fan.size == 0:
             src.append(v)
             pinned.append(False)
+            darts.append(0)
             continue
         if k[v] == 0:
             sectors = [fan]
@@ -293,18 +349,12 @@ def cut_sharp(cage: Cage, topo: Topology):
             ends = np.flatnonzero(cut_after[:-1]) + 1
             sectors = np.split(fan, ends)
         for sec in sectors:
-            if corner[v] and sec.size > 1:
-                raise CageError(
-                    f"vertex {v}: a corner (three or more sharp edges, boundary edges included, "
-                    f"or a sharp vertex) with a sector of {sec.size} faces between its sharp "
-                    "edges is not evaluated exactly yet (sectors of one face are); read the "
-                    "cage with ignore_tags=True (--ignore-tags) for the smooth surface, or "
-                    "ccjax.refine it for a refined approximation")
             new_id[sec] = len(src)
             src.append(v)
             pinned.append(bool(corner[v]))
+            darts.append(int(fan.size) if dart[v] else 0)
     cut = Cage.from_flat(np.asarray(cage.vertices)[src], new_id, cage.face_offsets)
-    return cut, np.array(src, np.int64), np.array(pinned, bool)
+    return cut, np.array(src, np.int64), np.array(pinned, bool), np.array(darts, np.int64)
 
 
 def surface_holes(cage: Cage, topo: Topology) -> np.ndarray:
@@ -326,8 +376,8 @@ def exact_levels(cage: Cage, topo: Topology):
     levels, so ``refine(cage, ceil(s))`` leaves a cage whose Catmull-Clark limit surface is
     this cage's tagged one (holes and the faces ``none`` removes are carried as holes,
     ``edge_and_corner`` stays); the infinitely sharp tags that stay must cut the cage
-    (``cut_sharp``: no darts, corners with sectors of one face). 0 when ``Surface``
-    evaluates the tags as they are."""
+    (``cut_sharp``; a sharp edge with darts at both ends needs one level). 0 when
+    ``Surface`` evaluates the tags as they are."""
     tags = cage.tags
     if tags.empty:
         return 0
@@ -339,13 +389,14 @@ def exact_levels(cage: Cage, topo: Topology):
                           corners=tags.corners[inf_v], corner_sharpness=tags.corner_sharpness[inf_v])
     try:
         cut_sharp(rest, topo)
+        floor = 0
     except CageError:
-        return None
+        floor = 1  # a sharp edge with darts at both ends: split by one level
     sharp = level_sharpness(cage, topo)
     interior = topo.edge_corners[:, 1] >= 0
     s = np.concatenate([sharp.edge[interior], sharp.vertex[topo.vertex_kind != VertexKind.UNUSED]])
     s = s[s < INFINITE_SHARPNESS]
-    return int(np.ceil(s.max())) if s.size else 0
+    return max(int(np.ceil(s.max())) if s.size else 0, floor)
 
 
 def refusal(problems, levels=None) -> str:
