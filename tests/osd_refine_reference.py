@@ -40,6 +40,8 @@ STORED = {
     "catmark_hole_test4": "a hole at the boundary",
     "catmark_pyramid_creases1": "triangles, creases and corners",
     "catmark_tent_creases1": "boundary creases and a corner, edge_and_corner",
+    "catmark_chaikin1": "Chaikin crease method: semi-sharp creases meeting at vertices",
+    "catmark_chaikin2": "Chaikin crease method, fewer creases",
 }
 
 

@@ -163,6 +163,25 @@ def test_infinitely_sharp_creases():
     np.testing.assert_allclose(pos[0], pos[1], rtol=0, atol=1e-14)
 
 
+def test_chaikin_creases_through_refine():
+    """Semi-sharp creases with the Chaikin method: Surface's refusal names the levels after
+    which they are used up, and from there on refining further leaves the surface as it is;
+    it differs from the uniform method's."""
+    b3, _ = ref_mod.box()
+    loop = _case("box_bottom_loop")[0].tags.creases.tolist()
+    c = b3.with_tags(creases=loop, crease_sharpness=np.linspace(0.6, 1.9, len(loop)),
+                     crease_method="chaikin")
+    with pytest.raises(ccjax.CageError, match=r"ccjax.refine\(cage, 2\).cage"):
+        Surface(c)
+    rng = np.random.default_rng(9)
+    f = rng.integers(0, 54, 40)
+    u, v = rng.random(40), rng.random(40)
+    pos = ref_mod.through_refine(c, (2, 3), f, u, v)
+    np.testing.assert_allclose(pos[0], pos[1], rtol=0, atol=1e-14)
+    uniform = ref_mod.through_refine(c.with_tags(crease_method="uniform"), (2,), f, u, v)[0]
+    assert np.abs(uniform - pos[0]).max() > 1e-4
+
+
 def test_tags_are_part_of_the_jit_key():
     """Two Surfaces of one connectivity with different tags never share a trace: a jitted
     function of the surface gives each its own answer."""

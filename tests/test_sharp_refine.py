@@ -83,7 +83,7 @@ def test_every_small_tagged_shape_matches_the_harness():
             ccjax.analyse(cage)
         except CageError:
             continue  # hierarchical edits, smooth triangles, non-manifold
-        if cage.num_faces > 60 or cage.tags.crease_method != "uniform":
+        if cage.num_faces > 60:
             continue
         cage = osd.float32_sharpness(cage)
         ref = {}
@@ -95,6 +95,36 @@ def test_every_small_tagged_shape_matches_the_harness():
             assert err <= 1e-12 and holes_agree, (path.name, level, err, holes_agree)
         seen += 1
     assert seen >= 35, seen
+
+
+@needs_harness
+def test_random_chaikin_grids_match_the_harness(tmp_path):
+    """Random semi-sharp creases (0.2 .. 4, float32 values) on a 5 x 5 grid with the Chaikin
+    method, levels 1..3: within 1e-8 of the diagonal (OpenSubdiv computes the new sharpness
+    in float32: ~1e-9 here), while the uniform method is >= 1e-3 away."""
+    rng = np.random.default_rng(0)
+    n = 5
+    vid = lambda i, j: j * (n + 1) + i  # noqa: E731
+    V = np.array([[i, j, 0.0] for j in range(n + 1) for i in range(n + 1)])
+    V[:, 2] = 0.3 * rng.normal(size=len(V))
+    F = [[vid(i, j), vid(i + 1, j), vid(i + 1, j + 1), vid(i, j + 1)]
+         for j in range(n) for i in range(n)]
+    edges = [tuple(e) for e in ccjax.analyse(Cage(V, F)).edges.tolist()]
+    for trial in range(4):
+        pick = rng.choice(len(edges), 14, replace=False)
+        sharp = rng.uniform(0.2, 4.0, 14).astype(np.float32).astype(float)
+        cage = Cage(V, F).with_tags(creases=[edges[k] for k in pick], crease_sharpness=sharp,
+                                    crease_method="chaikin")
+        path = tmp_path / f"c{trial}.obj"
+        ccjax.write_obj(path, cage)
+        ref = {}
+        for level in osd.LEVELS:
+            points, faces, holes = osd.run_harness(path, level)
+            ref.update({f"points{level}": points, f"faces{level}": faces,
+                        f"holes{level}": holes})
+            err, holes_agree = osd.compare(cage, ref, level)
+            assert err <= 1e-8 and holes_agree, (trial, level, err)
+        assert osd.compare(cage.with_tags(crease_method="uniform"), ref, 3)[0] > 1e-3
 
 
 # ---------------------------------------------------------------- rules by hand
@@ -225,9 +255,49 @@ def test_boundary_rules():
     assert ccjax.refine(c, 1).cage.tags.holes.size == 0
 
 
-def test_chaikin_refused():
-    with pytest.raises(CageError, match="crease method 'chaikin' is not supported"):
-        ccjax.refine(grid(creases=[[5, 6]], crease_sharpness=1, crease_method="chaikin"), 1)
+def test_chaikin_child_sharpness_and_edge_points():
+    """Chaikin: the half of a semi-sharp edge at a vertex takes 3/4 of its sharpness plus 1/4
+    of the mean of the other semi-sharp edges there, less 1 (worked by hand: edges of
+    sharpness 1, 2, 3 meeting at vertex 5 of the grid); the edge point is the midpoint only
+    where both halves stay sharp, else the blend with weight s itself (OpenSubdiv's, even
+    for s > 1); uniform creasing is unchanged."""
+    s1, s2, s3 = 1.0, 2.0, 3.0
+    tags = dict(creases=[[5, 6], [5, 9], [1, 5]], crease_sharpness=[s1, s2, s3])
+    r = ccjax.refine(grid(crease_method="chaikin", **tags), 1)
+    topo = r.topologies[0]
+    F, E = topo.num_faces, topo.num_edges
+    edge_id = {tuple(sorted(e)): k for k, e in enumerate(topo.edges.tolist())}
+    got = {tuple(map(int, c)): float(x) for c, x in zip(r.cage.tags.creases,
+                                                       r.cage.tags.crease_sharpness)}
+    at5 = {(5, 6): 0.75 * 1 + 0.25 * 2.5 - 1, (5, 9): 0.75 * 2 + 0.25 * 2.0 - 1,
+           (1, 5): 0.75 * 3 + 0.25 * 1.5 - 1}  # 0.375, 1.0, 1.625
+    far = {(5, 6): 0.0, (5, 9): 1.0, (1, 5): 2.0}  # one semi-sharp edge there: s - 1
+    for (a, b), want in at5.items():
+        ep = F + edge_id[tuple(sorted((a, b)))]
+        assert got.get((F + E + 5, ep), got.get((ep, F + E + 5), 0.0)) == pytest.approx(want, abs=1e-15)
+        other = a if b == 5 else b
+        half = got.get((F + E + other, ep), got.get((ep, F + E + other), 0.0))
+        assert half == pytest.approx(far[(a, b)], abs=1e-15)
+    # edge points: (5, 6) (s = 1, its far half falls to 0) and (5, 9) (s = 2, both stay)
+    smooth = ccjax.refine(grid(), 1).cage.vertices
+    P, X = np.asarray(r.cage.vertices), grid().vertices
+    for (a, b), w in (((5, 6), 1.0), ((5, 9), 1.0), ((1, 5), 1.0)):
+        ep = F + edge_id[tuple(sorted((a, b)))]
+        mid = 0.5 * (X[a] + X[b])
+        np.testing.assert_allclose(P[ep], w * mid + (1 - w) * smooth[ep], atol=1e-15)
+    c = grid(crease_method="chaikin", creases=[[5, 6], [5, 9]], crease_sharpness=[1.5, 0.5])
+    r = ccjax.refine(c, 1)  # (5, 6): at 5: 0.75 * 1.5 + 0.25 * 0.5 - 1 = 0.25; at 6: 0.5
+    ep = F + edge_id[(5, 6)]
+    np.testing.assert_allclose(np.asarray(r.cage.vertices)[ep], 0.5 * (X[5] + X[6]), atol=1e-15)
+    c = grid(crease_method="chaikin", creases=[[5, 6], [5, 9]], crease_sharpness=[1.5, 3.5])
+    r = ccjax.refine(c, 1)  # (5, 6): at 5: 1.125 + 0.875 - 1 = 1; at 6: 0.5: both sharp
+    np.testing.assert_allclose(np.asarray(r.cage.vertices)[ep], 0.5 * (X[5] + X[6]), atol=1e-15)
+    c = grid(crease_method="chaikin", creases=[[5, 6], [6, 7]], crease_sharpness=[1.2, 0.2])
+    r = ccjax.refine(c, 1)  # (5, 6): at 6: 0.9 + 0.05 - 1 < 0: the blend with w = 1.2
+    np.testing.assert_allclose(np.asarray(r.cage.vertices)[ep],
+                               1.2 * 0.5 * (X[5] + X[6]) - 0.2 * smooth[ep], atol=1e-14)
+    u = ccjax.refine(grid(creases=[[5, 6], [6, 7]], crease_sharpness=[1.2, 0.2]), 1)
+    np.testing.assert_allclose(np.asarray(u.cage.vertices)[ep], 0.5 * (X[5] + X[6]), atol=1e-15)
 
 
 def test_refine_cli_keeps_tags(tmp_path):

@@ -202,7 +202,8 @@ def refine(cage: Cage, levels: int = 1) -> Refinement:
     one face. The refined cage carries the child tags (decremented sharpness, holes as the
     children of holes, the faces ``none`` removes marked as holes, the same rules), so
     refining it again continues the same surface. Every face is refined, holes included
-    (their vertices shape their neighbours). The Chaikin crease method is refused.
+    (their vertices shape their neighbours). The Chaikin crease method (``crease_method=
+    'chaikin'``) changes only how edge sharpness falls (``_mesh.sharp``).
     Without tags the rules are the edge-only ones above, unchanged.
     """
     if not isinstance(levels, (int, np.integer)) or levels < 0:
@@ -212,10 +213,6 @@ def refine(cage: Cage, levels: int = 1) -> Refinement:
         check_memory(faces, _BYTES_PER_REFINED_FACE, f"faces ({levels} levels of {cage!r})",
                      hint="ask for fewer levels")
     tagged = not cage.tags.empty
-    if tagged and cage.tags.crease_method != "uniform":
-        raise CageError(f"refine: crease method {cage.tags.crease_method!r} is not supported "
-                        "(only 'uniform', OpenSubdiv's default); set the cage's "
-                        "crease_method to 'uniform' (cage.with_tags(crease_method='uniform'))")
     current = cage
     total = scipy.sparse.identity(cage.num_vertices, format="csr")
     topos = []
@@ -225,7 +222,8 @@ def refine(cage: Cage, levels: int = 1) -> Refinement:
         kw = {}
         if tagged:
             sharp = _sharp.level_sharpness(current, topo)
-            m = _sharp.sharp_subdivision_matrix(topo, m, sharp, current.tags.boundary)
+            m = _sharp.sharp_subdivision_matrix(topo, m, sharp, current.tags.boundary,
+                                                current.tags.crease_method)
             kw["tags"] = _sharp.child_tags(current, topo, sharp)
         faces = _child_faces(topo)
         verts = m @ np.asarray(current.vertices, dtype=np.float64)

@@ -373,16 +373,16 @@ def surface_holes(cage: Cage, topo: Topology) -> np.ndarray:
 def exact_levels(cage: Cage, topo: Topology):
     """The number of refinement levels after which ``Surface`` evaluates the cage's tags
     exactly, or None when it cannot: semi-sharp sharpness s < 10 falls to 0 after ceil(s)
-    levels, so ``refine(cage, ceil(s))`` leaves a cage whose Catmull-Clark limit surface is
-    this cage's tagged one (holes and the faces ``none`` removes are carried as holes,
+    levels (with either crease method), so ``refine(cage, ceil(s))`` leaves a cage whose
+    Catmull-Clark limit surface is this cage's tagged one (holes and the faces ``none`` removes are carried as holes,
     ``edge_and_corner`` stays); the infinitely sharp tags that stay must cut the cage
     (``cut_sharp``; a sharp edge with darts at both ends needs one level). 0 when
     ``Surface`` evaluates the tags as they are."""
     tags = cage.tags
     if tags.empty:
         return 0
-    if tags.crease_method != "uniform":
-        return None
+    # (Chaikin too: a half's child sharpness is at most the largest semi-sharp value at its
+    # vertex less 1, so ceil(max s) levels use every semi-sharp tag up as well)
     inf_c = tags.crease_sharpness >= INFINITE_SHARPNESS
     inf_v = tags.corner_sharpness >= INFINITE_SHARPNESS
     rest = cage.with_tags(creases=tags.creases[inf_c], crease_sharpness=tags.crease_sharpness[inf_c],
