@@ -221,8 +221,7 @@ def jnp_half():
 
 
 def test_holes_in_the_applications(holed):
-    """tessellate, scatter, area sampling and the integrals leave the holes out; the apps
-    that search the surface (project, fit, bake) refuse them for now."""
+    """tessellate, scatter, area sampling, the integrals and the bakes leave the holes out."""
     import ccjax
     from ccjax._integrals.api import IntegralError
     from ccjax._apps.scatter import area_samples, stratified_samples
@@ -247,10 +246,63 @@ def test_holes_in_the_applications(holed):
     with pytest.raises(IntegralError, match="holes"):
         ccjax.enclosed_volume(s)
     assert np.isfinite(float(ccjax.enclosed_volume(s, reference=np.zeros(3))))
-    pts = np.asarray(plain.evaluate([0, 1], [0.3, 0.3], [0.3, 0.3]).position)
-    for call in (lambda: ccjax.project(s, pts), lambda: ccjax.fit(s, pts)):
-        with pytest.raises(ValueError, match="does not support surfaces with holes yet"):
-            call()
+    # bakes: the texels on the holes are not baked (hit False, displacement 0, base point NaN);
+    # the others are those of the surface without holes
+    detail = ccjax.refine(plain.cage, 1).cage
+    dv = np.asarray(detail.vertices).copy()
+    dv[:, 2] += 0.01 * np.sin(3 * dv[:, 0])
+    detail = ccjax.Cage.from_flat(dv, detail.face_vertices, detail.face_offsets)
+    b, ref = ccjax.bake_displacement(s, detail, 3), ccjax.bake_displacement(plain, detail, 3)
+    assert (~b.hit[s.hole_ptex]).all() and b.hit[keep].all() and b.misses == 3 * 9
+    np.testing.assert_array_equal(b.world[keep], ref.world[keep])
+    assert not b.world[s.hole_ptex].any() and np.isnan(b.base_position[s.hole_ptex]).all()
+    pos = ccjax.apply_displacement(s, b.tangent)
+    np.testing.assert_allclose(pos[keep], ccjax.apply_displacement(plain, ref.tangent)[keep],
+                               rtol=0, atol=1e-15)
+    m = ccjax.tessellate(plain, 4)
+    bm = ccjax.bake_to_mesh(s, m, 3)
+    assert (~bm.hit[s.hole_ptex]).all() and bm.hit[keep].mean() > 0.9
+
+
+def test_project_and_fit_on_a_surface_with_holes(holed):
+    """The closest points on a holed surface lie on the rest of it: for points off the other
+    faces they are those of the surface without holes; for points over a hole they are on
+    the rest, no farther than its nearest dense sample (brute force) and no nearer than the
+    whole surface's closest point. A fit (no smoothing) to points of the rest stays at the
+    cage (RMS ~ 0) with no correspondence on a hole; coverage samples skip the holes."""
+    import ccjax
+    from ccjax._apps.project import face_grid
+
+    s, plain = holed
+    holes = np.flatnonzero(s.hole_ptex)
+    rng = np.random.default_rng(5)
+    face = rng.integers(0, s.num_ptex, 60)
+    u, v = rng.uniform(0.1, 0.9, (2, 60))
+    ev = plain.evaluate(face, u, v, order=1)
+    pts = np.asarray(ev.position) + 0.05 * np.asarray(ev.normal)
+    got = ccjax.project(s, pts)
+    ref = ccjax.project(plain, pts)
+    assert not np.isin(got.face, holes).any() and got.converged.all()
+    np.testing.assert_allclose(got.position, np.asarray(s.evaluate(got.face, got.u, got.v,
+                                                                    order=0).position),
+                               rtol=0, atol=1e-14)
+    on_rest = ~np.isin(ref.face, holes)
+    np.testing.assert_allclose(got.distance[on_rest], ref.distance[on_rest], rtol=1e-9, atol=1e-12)
+    over = np.isin(ref.face, holes)
+    assert over.sum() >= 5
+    sf, su, sv = face_grid(s.num_ptex, 24)
+    keep = ~s.hole_ptex[sf]
+    dense = np.asarray(plain.evaluate(sf[keep], su[keep], sv[keep], order=0).position)
+    brute = np.min(np.linalg.norm(pts[over][:, None] - dense[None], axis=2), axis=1)
+    assert np.all(got.distance[over] <= brute + 1e-9)
+    assert np.all(got.distance[over] >= ref.distance[over] - 1e-12)
+    assert np.all(got.distance[over] > ref.distance[over] + 1e-3)  # the hole matters
+    data = np.asarray(plain.evaluate(face[~np.isin(face, holes)], u[~np.isin(face, holes)],
+                                     v[~np.isin(face, holes)], order=0).position)
+    res = ccjax.fit(s, data, max_iterations=3, regularization=0.0, continuation=None)
+    assert not np.isin(res.face, holes).any()
+    assert res.rms < 1e-8, res.rms
+    np.testing.assert_allclose(res.control_points, s.cage.vertices, rtol=0, atol=1e-6)
 
 
 def test_boundary_rule_none_removes_the_boundary_faces():

@@ -95,7 +95,9 @@ class Bake:
     """Baked displacements (NumPy, float64), see the module docstring for the conventions.
 
     tangent, world: (P, res, res, 3); base_position, base_frame ((P, res, res, 3, 3):
-    rows t, b, n); hit (P, res, res) bool (all True for surface-to-surface baking);
+    rows t, b, n); hit (P, res, res) bool (surface-to-surface baking: True except on the
+    base's holes, whose texels are not part of the surface: displacement 0, base position
+    and frame NaN);
     misses: number of texels without a hit; levels: refinement levels between base and
     detail (-1 for a mesh); source: a description.
     """
@@ -190,13 +192,20 @@ def check_common_structure(base: Cage, detail: Cage, levels=None):
 
 
 def _base_texels(base, res, control_points):
+    """Every texel's (face, u, v), base point and frame, and (Q,) bool ``on``: the texels
+    on the surface (NaN point and frame on its holes, which are not part of it)."""
     X = base._check_control_points(control_points)
     P = base.num_ptex
     check_memory(P * res * res, 8 * 3 * 9, "texels")
     face, u, v = _texel_queries(P, res)
-    vals, nrm = evaluate_chunked(base, X, face, u, v, order=1)
+    on = ~np.asarray(base.hole_ptex)[face] if getattr(base, "has_holes", False) \
+        else np.ones(face.size, bool)
+    vals, nrm = evaluate_chunked(base, X, face[on], u[on], v[on], order=1)
     t, b = tangent_frame(vals[:, 1], nrm)
-    return face, u, v, vals[:, 0], np.stack([t, b, nrm], axis=1)
+    pos = np.full((face.size, 3), np.nan)
+    frame = np.full((face.size, 3, 3), np.nan)
+    pos[on], frame[on] = vals[:, 0], np.stack([t, b, nrm], axis=1)
+    return face, u, v, pos, frame, on
 
 
 def _to_tangent(d, frame):
@@ -209,13 +218,12 @@ def bake_displacement(base: "Surface", detail: Cage, res: int, levels: int | Non
     """Vector displacements D - B at res x res texels of every ptex face of ``base``.
 
     base: a ccjax.Surface (B); detail: a ccjax.Surface or Cage (D) with the faces of
-    ``refine(B.cage, levels)`` (levels found from the face count when None).
+    ``refine(B.cage, levels)`` (levels found from the face count when None). Texels on B's
+    holes are not baked (``Bake.hit`` False there).
     """
     from .._eval.surface import Surface
 
     res = _check_res(res)
-    if getattr(base, "has_holes", False):
-        base._refuse_holes("bake_displacement")
     dsurf = detail if isinstance(detail, Surface) else None
     dcage = detail.cage if dsurf is not None else detail
     if not isinstance(dcage, Cage):
@@ -223,24 +231,28 @@ def bake_displacement(base: "Surface", detail: Cage, res: int, levels: int | Non
     r = check_common_structure(base.cage, dcage, levels)
     if dsurf is None:
         dsurf = Surface(dcage)
-    face, u, v, pos, frame = _base_texels(base, res, control_points)
-    ff, fu, fv, _, _ = r.map_ptex(face, u, v)
+    face, u, v, pos, frame, on = _base_texels(base, res, control_points)
+    ff, fu, fv, _, _ = r.map_ptex(face[on], u[on], v[on])
     XD = dsurf._check_control_points(detail_control_points)
     dvals, _ = evaluate_chunked(dsurf, XD, ff, fu, fv, order=0)
-    d = dvals[:, 0] - pos
+    d = np.zeros((face.size, 3))
+    d[on] = dvals[:, 0] - pos[on]
     P = base.num_ptex
     shape = (P, res, res, 3)
-    return Bake(res=res, levels=r.levels, tangent=_to_tangent(d, frame).reshape(shape),
+    tan = np.zeros_like(d)
+    tan[on] = _to_tangent(d[on], frame[on])
+    return Bake(res=res, levels=r.levels, tangent=tan.reshape(shape),
                 world=d.reshape(shape), base_position=pos.reshape(shape),
                 base_frame=frame.reshape(P, res, res, 3, 3),
-                hit=np.ones((P, res, res), bool),
+                hit=on.reshape(P, res, res),
                 source=f"detail surface: base refined {r.levels} time(s), "
                        f"{dcage.num_vertices} vertices")
 
 
 def apply_displacement(base: "Surface", displacement: ArrayLike, space: str = "tangent",
                        control_points: ArrayLike | None = None) -> np.ndarray:
-    """Base limit points at the texels plus a (P, res, res, 3) displacement -> positions."""
+    """Base limit points at the texels plus a (P, res, res, 3) displacement -> positions
+    (NaN at the texels on the base's holes, which are not part of the surface)."""
     d = np.asarray(displacement, np.float64)
     P = base.num_ptex
     if d.ndim != 4 or d.shape[0] != P or d.shape[1] != d.shape[2] or d.shape[3] != 3:
@@ -250,7 +262,7 @@ def apply_displacement(base: "Surface", displacement: ArrayLike, space: str = "t
     if space not in ("tangent", "world"):
         raise ValueError(f"space must be 'tangent' or 'world', got {space!r}")
     res = d.shape[1]
-    _, _, _, pos, frame = _base_texels(base, res, control_points)
+    _, _, _, pos, frame, _ = _base_texels(base, res, control_points)
     dd = d.reshape(-1, 3)
     if space == "tangent":
         dd = np.einsum("qkc,qk->qc", frame, dd)
@@ -324,13 +336,11 @@ def bake_to_mesh(base: "Surface", mesh: "trimesh.Trimesh", res: int,
     segment p + s n, |s| <= max_distance (default: 10 % of the diagonal of the base
     limit surface's bounding box at the texels) with the mesh gives d = s n
     (tangent components (0, 0, s)). Texels with no hit get d = 0 and hit = False;
-    ``Bake.misses`` counts them.
+    ``Bake.misses`` counts them (and the texels on B's holes, which are not cast).
     """
     import trimesh
 
     res = _check_res(res)
-    if getattr(base, "has_holes", False):
-        base._refuse_holes("bake_to_mesh")
     if not isinstance(mesh, trimesh.Trimesh):
         raise ValueError(f"mesh must be a trimesh.Trimesh, got {type(mesh).__name__}")
     if len(mesh.faces) == 0:
@@ -339,14 +349,15 @@ def bake_to_mesh(base: "Surface", mesh: "trimesh.Trimesh", res: int,
         raise ValueError("mesh vertices contain NaN or infinite coordinates")
     if max_distance is not None and not (np.isfinite(max_distance) and max_distance > 0):
         raise ValueError(f"max_distance must be a positive number, got {max_distance!r}")
-    face, u, v, pos, frame = _base_texels(base, res, control_points)
+    face, u, v, pos, frame, on = _base_texels(base, res, control_points)
     if max_distance is None:
-        max_distance = 0.1 * float(np.linalg.norm(pos.max(0) - pos.min(0)))
+        max_distance = 0.1 * float(np.linalg.norm(pos[on].max(0) - pos[on].min(0)))
     n = frame[:, 2]
-    signed = _segment_hits(mesh, pos, n, float(max_distance))
+    signed = np.full(face.size, np.nan)
+    signed[on] = _segment_hits(mesh, pos[on], n[on], float(max_distance))
     hit = np.isfinite(signed)
     signed = np.where(hit, signed, 0.0)
-    d = signed[:, None] * n
+    d = np.where(hit[:, None], signed[:, None] * n, 0.0)
     P = base.num_ptex
     Q = pos.shape[0]
     shape = (P, res, res, 3)

@@ -23,7 +23,7 @@ import scipy.spatial
 from .._eval import evaluate as evaluate_kernel
 from .._eval.batch import bucket, pad
 from .._mesh.checks import check_points, pow2_scale, safe_norm
-from .._mesh.walk import walk, walk_tables
+from .._mesh.walk import on_boundary, walk, walk_tables
 
 if TYPE_CHECKING:
     from .._eval.surface import Surface
@@ -63,8 +63,10 @@ class _Local:
         for k in ("pos", "tu", "tv", "normal", "hr", "dist", "g"):
             getattr(self, k)[idx] = getattr(other, k)
 
-    def step(self, mu):
-        """Damped Newton step (Gauss-Newton where the Hessian is not positive definite)."""
+    def step(self, mu, fix_u=None, fix_v=None):
+        """Damped Newton step (Gauss-Newton where the Hessian is not positive definite);
+        ``fix_u`` / ``fix_v``: (Q,) bool, coordinates held (a point on an open boundary whose
+        descent leaves the surface there): the step is the Newton step in the other one."""
         # far points (1e300) overflow the products: such a point takes no step
         with np.errstate(over="ignore", invalid="ignore"):
             a = np.sum(self.tu * self.tu, -1)
@@ -82,6 +84,10 @@ class _Local:
             g = self.g
             du = np.where(ok, -(hc * g[:, 0] - hb * g[:, 1]) / det, 0.0)
             dv = np.where(ok, -(ha * g[:, 1] - hb * g[:, 0]) / det, 0.0)
+            if fix_u is not None:
+                fu, fv = fix_u & ~fix_v, fix_v & ~fix_u
+                du = np.where(fix_u, 0.0, np.where(fv, -g[:, 0] / np.where(ha > 0, ha, 1.0), du))
+                dv = np.where(fix_v, 0.0, np.where(fu, -g[:, 1] / np.where(hc > 0, hc, 1.0), dv))
             fin = np.isfinite(du) & np.isfinite(dv)
             return np.where(fin, du, 0.0), np.where(fin, dv, 0.0)
 
@@ -115,9 +121,29 @@ def face_grid(num_ptex: int, per_face: int):
 
 
 def surface_samples(surface, X, per_face: int):
-    """Cell-centre samples of every ptex face: (face, u, v, position) NumPy arrays."""
-    face, u, v = face_grid(surface.num_ptex, per_face)
+    """Cell-centre samples of every ptex face that is part of the surface (holes left out):
+    (face, u, v, position) NumPy arrays."""
+    face, u, v = without_holes(surface, *face_grid(surface.num_ptex, per_face))
     return face, u, v, _positions(surface, X, face, u, v)
+
+
+def without_holes(surface, face, u, v):
+    """The (face, u, v) samples that do not lie on a hole (``Surface.hole_ptex``)."""
+    if not surface.has_holes:
+        return face, u, v
+    keep = ~surface.hole_ptex[face]
+    return face[keep], u[keep], v[keep]
+
+
+def surface_walk_tables(surface):
+    """``walk_tables`` of a surface's cage, its holes as open boundaries (walks slide along
+    their rims and never enter them)."""
+    if not surface.has_holes:
+        return walk_tables(surface.topology)
+    topo = surface.topology
+    holes = np.zeros(topo.num_faces, dtype=bool)
+    holes[topo.ptex_face[surface.hole_ptex]] = True
+    return walk_tables(topo, holes=holes)
 
 
 def _positions(surface, X, face, u, v):
@@ -156,9 +182,9 @@ def project(surface: "Surface", points: ArrayLike, control_points: ArrayLike | N
     and a KD-tree, ``samples_per_face`` per side of every ptex face, default
     from the number of points). Newton iterations stop when every point's step
     is below ``tol`` (in (u, v)) or after ``max_iterations``. Runs in the dtype
-    of the control points. Never flips jax_enable_x64.
+    of the control points. Never flips jax_enable_x64. On a surface with holes the closest
+    points lie on the rest of it (the walk slides along a hole's rim).
     """
-    surface._refuse_holes("project")
     X = surface._check_control_points(control_points)
     pts = check_points(points)
     # Solve the problem divided by a power of two near the cage's largest coordinate (exact
@@ -168,7 +194,7 @@ def project(surface: "Surface", points: ArrayLike, control_points: ArrayLike | N
     if s != 1.0:
         pts = pts / s
         X = X / jnp.asarray(s, X.dtype)
-    tables = walk_tables_ if walk_tables_ is not None else walk_tables(surface.topology)
+    tables = walk_tables_ if walk_tables_ is not None else surface_walk_tables(surface)
     if init is None:
         face, u, v = initial_correspondences(surface, X, pts, samples_per_face)
     else:
@@ -194,7 +220,13 @@ def _newton_loop(surface, X, tables, pts, face, u, v, max_iterations, tol, max_s
             it -= 1
             break
         cur = loc.take(act)
-        du, dv = cur.step(mu[act])
+        # on an open boundary (or a hole's rim) whose descent points out of the surface: hold
+        # that coordinate and take the Newton step along the rim
+        ua, va, g = u[act], v[act], cur.g
+        ob = on_boundary(tables, face[act], ua, va)
+        fix_u = ob[:, 0] & (((ua <= 0) & (g[:, 0] > 0)) | ((ua >= 1) & (g[:, 0] < 0)))
+        fix_v = ob[:, 1] & (((va <= 0) & (g[:, 1] > 0)) | ((va >= 1) & (g[:, 1] < 0)))
+        du, dv = cur.step(mu[act], fix_u, fix_v)
         step = np.hypot(du, dv)
         big = step > max_step
         du = np.where(big, du * max_step / np.maximum(step, 1e-300), du)

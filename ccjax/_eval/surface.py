@@ -202,9 +202,9 @@ class Surface:
     (the plan cuts the cage open along them, ``_mesh.sharp.cut_sharp``), darts, corners with
     sectors of several faces and sharp vertices without sharp edges (eigenbases of their own,
     ``_eigen.config`` kinds 'dart', 'corner', 'cone'); an infinitely sharp edge with darts at
-    both ends is refused (one level of ``ccjax.refine`` makes it exact). Semi-sharp sharpness on an interior edge or a
-    used vertex is not evaluated exactly yet: ``Surface`` refuses
-    them with a CageError naming each kind (count and first id). Read the cage with
+    both ends is refused (one level of ``ccjax.refine`` makes it exact). Semi-sharp
+    sharpness on an interior edge or a used vertex is not evaluated exactly yet: ``Surface``
+    refuses them with a CageError naming each kind (count and first id). Read the cage with
     ``ignore_tags=True`` for the smooth surface, or ``ccjax.refine`` it (refine honours the
     tags) for a refined approximation. For semi-sharp tags (< 10) the approximation is
     exact: after ``ceil(max semi-sharp sharpness)`` levels only the smooth rules and the

@@ -65,9 +65,8 @@ import time
 import jax.numpy as jnp
 import numpy as np
 
-from .._apps.project import project
+from .._apps.project import project, surface_walk_tables
 from .._mesh.checks import check_points, safe_norm
-from .._mesh.walk import walk_tables
 from .alternating import _alternating
 from .coverage import Coverage
 from .edge import EdgeModel
@@ -172,7 +171,6 @@ def fit(surface: Surface, points: ArrayLike, options: FitOptions | None = None, 
 
     if not isinstance(surface, Surface):
         raise TypeError(f"fit expects a ccjax.Surface, got {type(surface).__name__}")
-    surface._refuse_holes("fit")
     opts = FitOptions.of(options, **option_keywords)
     method, solver = opts.method, opts.solver
     pts = check_points(points)
@@ -202,7 +200,7 @@ def fit(surface: Surface, points: ArrayLike, options: FitOptions | None = None, 
     pn = (pts - centre) / scale
     Xn = (X0 - centre) / scale
     topo = surface.topology
-    tables = walk_tables(topo)
+    tables = surface_walk_tables(surface)
     V = topo.num_vertices
     L = laplacian(topo).tocoo()
     beta_unit = float(np.sum(wts > 0)) / max(np.count_nonzero(topo.vertex_kind), 1)

@@ -32,7 +32,7 @@ known-truth benchmark ended at 1.7 / 2.7 sigma with them, 0.21 / 0.18 without).
 import numpy as np
 import scipy.spatial
 
-from .._apps.project import _Local, face_grid
+from .._apps.project import _Local, face_grid, without_holes
 
 #: reach = REACH x the local point spacing at the nearest data point
 REACH = 3.0
@@ -70,7 +70,7 @@ class Coverage:
         if per_face is None:
             per_face = int(np.clip(np.floor(np.sqrt(self.points.shape[0] / P)), 1, 4))
         self.per_face = per_face
-        self.face, self.u, self.v = face_grid(P, per_face)
+        self.face, self.u, self.v = without_holes(surface, *face_grid(P, per_face))
         if skip_boundary:
             topo = surface.topology
             touches = np.logical_or.reduceat(topo.vertex_boundary[topo.face_vertices],

@@ -239,18 +239,22 @@ def folded_faces(surface, X, n: int = 4) -> np.ndarray:
     smooth surface neighbouring normals at this spacing agree).
     """
     P = surface.num_ptex
-    face, u, v = face_grid(P, n)
+    part = np.flatnonzero(~surface.hole_ptex)  # holes are not part of the surface: no folds
+    face, u, v = face_grid(part.size, n)
+    face = part[face]
     X = jnp.asarray(X, jnp.result_type(float))
-    N = _Local(surface, X, face, u, v, np.zeros((face.size, 3))).normal.reshape(P, n, n, 3)
+    N = _Local(surface, X, face, u, v, np.zeros((face.size, 3))).normal.reshape(-1, n, n, 3)
     d = np.minimum(np.sum(N[:, 1:] * N[:, :-1], -1).min(axis=(1, 2)),
                    np.sum(N[:, :, 1:] * N[:, :, :-1], -1).min(axis=(1, 2)))
-    return d < 0
+    out = np.zeros(P, dtype=bool)
+    out[part] = d < 0
+    return out
 
 
 def folded_fraction(surface, X, n: int = 4) -> float:
     """Fraction of ptex faces where the limit surface of control points X folds over
     (``folded_faces``)."""
-    return float(np.mean(folded_faces(surface, X, n)))
+    return float(np.mean(folded_faces(surface, X, n)[~surface.hole_ptex]))
 
 
 def _global_reproject(ctx, Xn, face, u, v, dist):

@@ -82,8 +82,10 @@ class WalkTables:
         return self.kind == _BOUNDARY
 
 
-def walk_tables(topo: Topology) -> WalkTables:
-    """Build the crossing tables of a cage's ptex faces from its topology."""
+def walk_tables(topo: Topology, holes=None) -> WalkTables:
+    """Build the crossing tables of a cage's ptex faces from its topology. ``holes``: optional
+    (F,) bool cage faces that are not part of the surface: their edges with the other faces
+    are open boundaries there (a walk slides along them and never enters a hole)."""
     P = topo.num_ptex
     pf = topo.ptex_face
     sub = topo.ptex_subface
@@ -118,6 +120,10 @@ def walk_tables(topo: Topology) -> WalkTables:
     tw = np.full((P, 4), -1, dtype=np.int64)
     tw[has] = topo.corner_twin[corner[has]]
     kind[(kind == _CAGE) & (tw < 0)] = _BOUNDARY
+    if holes is not None and np.any(holes):
+        into = np.zeros((P, 4), dtype=bool)
+        into[has] = np.asarray(holes, bool)[topo.corner_face[np.maximum(tw[has], 0)]] & (tw[has] >= 0)
+        kind[(kind == _CAGE) & into] = _BOUNDARY
     return WalkTables(kind=kind, corner=corner, alpha=alpha, beta=beta, internal=internal,
                       twin=topo.corner_twin.copy(), corner_face=topo.corner_face.copy(),
                       corner_index=topo.corner_index.copy(), face_sizes=topo.face_sizes.copy(),
