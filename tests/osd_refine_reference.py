@@ -61,6 +61,15 @@ def run_harness(obj, level):
     return points, np.array(faces, np.int32), np.array(holes, bool)
 
 
+def harness_levels(obj):
+    """OpenSubdiv's refinement of ``obj`` at every level of LEVELS, as a stored .npz holds it."""
+    ref = {}
+    for level in LEVELS:
+        points, faces, holes = run_harness(obj, level)
+        ref.update({f"points{level}": points, f"faces{level}": faces, f"holes{level}": holes})
+    return ref
+
+
 def _matched_level(our_faces, osd_faces, child_of, face_point):
     """Level correspondence: ``child_of`` (F,) the OpenSubdiv face of every ccjax face,
     ``face_point`` (F,) the OpenSubdiv id of its face point (ccjax's third vertex; faces come
@@ -126,10 +135,7 @@ def float32_sharpness(cage):
 def main(names):
     DATA.mkdir(parents=True, exist_ok=True)
     for name in names or STORED:
-        arrays = {}
-        for level in LEVELS:
-            p, f, h = run_harness(SHAPES / f"{name}.obj", level)
-            arrays.update({f"points{level}": p, f"faces{level}": f, f"holes{level}": h})
+        arrays = harness_levels(SHAPES / f"{name}.obj")
         np.savez_compressed(DATA / f"{name}.npz", **arrays)
         sizes = ", ".join(f"L{lv} {len(arrays['points%d' % lv])} points" for lv in LEVELS)
         print(f"{name}: {sizes}")

@@ -86,11 +86,8 @@ def test_every_small_tagged_shape_matches_the_harness():
         if cage.num_faces > 60:
             continue
         cage = osd.float32_sharpness(cage)
-        ref = {}
+        ref = osd.harness_levels(path)
         for level in osd.LEVELS:
-            points, faces, holes = osd.run_harness(path, level)
-            ref.update({f"points{level}": points, f"faces{level}": faces,
-                        f"holes{level}": holes})
             err, holes_agree = osd.compare(cage, ref, level)
             assert err <= 1e-12 and holes_agree, (path.name, level, err, holes_agree)
         seen += 1
@@ -117,11 +114,8 @@ def test_random_chaikin_grids_match_the_harness(tmp_path):
                                     crease_method="chaikin")
         path = tmp_path / f"c{trial}.obj"
         ccjax.write_obj(path, cage)
-        ref = {}
+        ref = osd.harness_levels(path)
         for level in osd.LEVELS:
-            points, faces, holes = osd.run_harness(path, level)
-            ref.update({f"points{level}": points, f"faces{level}": faces,
-                        f"holes{level}": holes})
             err, holes_agree = osd.compare(cage, ref, level)
             assert err <= 1e-8 and holes_agree, (trial, level, err)
         assert osd.compare(cage.with_tags(crease_method="uniform"), ref, 3)[0] > 1e-3

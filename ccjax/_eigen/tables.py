@@ -383,10 +383,16 @@ def make_table(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1
     except ValueError as exc:
         raise TableError(f"eigenbasis table for {kind} valence {valence} face {face_index} is "
                          f"inconsistent: {exc}; {_REGENERATE}") from None
+    return _from_completed(kind, valence, face_index, d)
+
+
+def _from_completed(kind: str, valence: int, face_index: int, d: dict) -> EigenTable:
+    """The EigenTable of ``decompose.complete``'s dict for the configuration."""
     cfg = configuration(kind, valence, face_index)
     return EigenTable(kind=kind, valence=valence, face_index=face_index, K=cfg.K,
                       eigenvalues=d["eigenvalues"], jordan=int(d["jordan"]), Tinv=d["Tinv"],
-                      G=d["G"], T=d["T"], outer=cfg.outer, order=d["order"])
+                      G=d["G"], T=d["T"], outer=cfg.outer, order=d["order"],
+                      rotation=int(d["rotation"]), angle=float(d["angle"]))
 
 
 @functools.lru_cache(maxsize=None)
@@ -427,11 +433,7 @@ def sharp_table(kind: str, valence, face_index) -> EigenTable:
     except ValueError as exc:
         raise TableError(f"{kind} valence {N} face {j}: the subdivision matrix could not be "
                          f"decomposed ({exc})") from None
-    cfg = configuration(kind, N, j)
-    return EigenTable(kind=kind, valence=N, face_index=j, K=cfg.K,
-                      eigenvalues=d["eigenvalues"], jordan=int(d["jordan"]), Tinv=d["Tinv"],
-                      G=d["G"], T=d["T"], outer=cfg.outer, order=d["order"],
-                      rotation=int(d["rotation"]), angle=float(d["angle"]))
+    return _from_completed(kind, N, j, d)
 
 
 def shipped_configurations():
