@@ -1,6 +1,6 @@
 """Evaluation speed of tagged cages against the same cages untagged (issue 16).
 
-    python benchmarks/bench_sharp.py [--queries 200000] [--rounds 5]
+    python benchmarks/bench_sharp.py [--queries 200000] [--rounds 5] [--cases NAME ...]
 
 Cages: the stored sharp-feature references of tests/data/osd_sharp (tests/osd_sharp_reference.py).
 P + D1, float64, random queries, after compilation; tagged and untagged measured side by
@@ -18,7 +18,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-CASES = ("box_edges", "box_bottom_loop", "holey_grid_edge_and_corner")
+CASES = ("box_edges", "box_bottom_loop", "holey_grid_edge_and_corner",
+         # darts, wide corner sectors, cone points: their own eigenbases (issue 16)
+         "fan7_dart", "fan6_corner", "grid_dart_tee", "catmark_inf_crease1")
 
 
 def rate(surface, f, u, v, rounds):
@@ -37,6 +39,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--queries", type=int, default=200_000)
     p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
     args = p.parse_args(argv)
     import jax
 
@@ -47,7 +50,7 @@ def main(argv=None):
     print(f"{platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; "
           f"{args.queries} random queries, P + D1, float64, median of {args.rounds}")
     print(f"{'cage':28s} {'tagged':>8s} {'untagged':>9s} {'time ratio':>11s}")
-    for name in CASES:
+    for name in args.cases:
         cage, _ = ref.load(name)
         rng = np.random.default_rng(0)
         rates = []
