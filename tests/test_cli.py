@@ -403,6 +403,12 @@ def test_info_names_sharp_tags_it_cannot_evaluate(tmp_path, capsys):
     cone.write_text(cube + "t corner 1/1/0 0 10\n")
     rc, out, err = run_cli(["info", cone], capsys)
     assert rc == 0 and err == "" and "not evaluated exactly" not in out, (out, err)
+    assert "sharp vertices with eigenbases of their own: 1 cone point (valence 3: 1)\n" in out
+    shape = Path(__file__).resolve().parents[2] / "shared" / "reference" / "opensubdiv_shapes"
+    if (shape / "catmark_inf_crease1.obj").exists():
+        rc, out, err = run_cli(["info", shape / "catmark_inf_crease1.obj"], capsys)
+        assert ("sharp vertices with eigenbases of their own: 1 dart (valence 6: 1); 2 "
+                "sharp-corner sectors of several faces (valence 3: 1, 4: 1)\n") in out, out
 
 
 @pytest.mark.parametrize("cmd", [["eval"], ["tessellate", "-o", "{tmp}/t.obj"],

@@ -29,6 +29,35 @@ from .common import (_cli_message, _one_line, _prog, add_common_options,
                      compiling, naming, note, read_cage, surface_of, table_text, write_text, xyz)
 
 
+def _sharp_vertices(cut):
+    """The line naming the vertices with eigenbases of their own (darts, sharp corners with
+    sectors of several faces, cone points), or '' when there are none."""
+    if cut is None:
+        return ""
+    import numpy as np
+
+    cage, src, pinned, dart = cut
+    from .._mesh.topology import analyse
+
+    t = analyse(cage, check_coordinates=False)
+    nfan = np.diff(t.vertex_fan_offsets)
+    parts = []
+
+    def count(mask, what, extra=0):
+        if mask.any():
+            hist = np.bincount(nfan[mask] + extra)
+            n = np.count_nonzero(mask)
+            what = what[0] if n == 1 else what[1]
+            parts.append(f"{n} {what} (valence "
+                         + ", ".join(f"{n}: {c}" for n, c in enumerate(hist) if c) + ")")
+
+    count(dart > 0, ("dart", "darts"))
+    count(pinned & t.vertex_boundary & (nfan >= 2),
+          ("sharp-corner sector of several faces", "sharp-corner sectors of several faces"), 1)
+    count(pinned & ~t.vertex_boundary, ("cone point", "cone points"))
+    return ("sharp vertices with eigenbases of their own: " + "; ".join(parts)) if parts else ""
+
+
 def _backend_line() -> str:
     from .._eval.native import backend_info
 
@@ -56,9 +85,13 @@ def _cmd_info(args):
         print(f"tags: {cage.tags.summary()}")
         problems = [f"{what}: {n}" for what, n, _ in unevaluated_tags(cage, topo)]
         try:
-            cut_sharp(cage, topo)  # the infinitely sharp tags: a sharp edge with two dart ends
+            cut = cut_sharp(cage, topo)  # the infinitely sharp tags: a sharp edge, two dart ends
         except CageError as exc:
             problems.append(str(exc).split(";")[0])
+        else:
+            line = _sharp_vertices(cut)
+            if line:
+                print(line)
         if problems:
             print("not evaluated exactly yet (eval / fit / tessellate / scatter / bake refuse "
                   "them; --ignore-tags for the smooth surface, 'ccjax refine' honours them): "
