@@ -80,6 +80,9 @@ class EngineData(eqx.Module):
     num_eigen: int = eqx.field(static=True)  # E (0: no eigen leaves)
     kmax: int = eqx.field(static=True)
     backend: str = eqx.field(static=True, default="xla")  # kernel: 'xla' or 'native'
+    # the share of uniformly random queries that are special (deeper than their leaf's
+    # leaf_deep): sizes the special-query buffer (engine.deep_buffer)
+    deep_share: float = eqx.field(static=True, default=0.0)
 
 
 def level_stencils(table, L: int) -> np.ndarray:
@@ -166,6 +169,13 @@ def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> Engin
     corner = np.array([t.kind == "boundary" and t.valence == 2 for t in plan.tables] or [False])
     cfg_deep = np.where(corner, 2.0 ** -CORNER_LEVELS, 2.0 ** -L)
     leaf_deep = cfg_deep[cfg_sorted] if E else np.full(1, 2.0 ** -L)
+    # the deep region of an eigen leaf is [0, leaf_deep)^2 in its frame x = A (u, v) + b:
+    # ptex area leaf_deep^2 / |det A|
+    deep_share = 0.0
+    if E:
+        A_e = np.asarray(plan.leaf_A)[kind == EIGEN][order]
+        det = np.abs(A_e[:, 0, 0] * A_e[:, 1, 1] - A_e[:, 0, 1] * A_e[:, 1, 0])
+        deep_share = float(np.sum(leaf_deep ** 2 / det) / max(int(plan.lookup.shape[0]), 1))
     lookup = np.asarray(plan.lookup).reshape(-1)
     cell_f = np.concatenate([np.asarray(plan.leaf_A).reshape(-1, 4), np.asarray(plan.leaf_b)],
                             axis=1)[lookup]
@@ -180,4 +190,5 @@ def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> Engin
         cell_f=cell_f.astype(np.float64), cell_i=cell_i, coef=coef, lam=lam,
         jordan=jordan, rot=rot, angle=angle, eig_cfg=(cfg_sorted if E else np.zeros(1, np.int32)).astype(np.int32),
         chat_base=chat_base, leaf_deep=leaf_deep, num_points=int(plan.M.shape[0]), grid=int(plan.lookup.shape[1]),
-        levels=L, num_regular=int(reg_idx.shape[0]), num_eigen=E, kmax=int(K), backend=backend)
+        levels=L, num_regular=int(reg_idx.shape[0]), num_eigen=E, kmax=int(K), backend=backend,
+        deep_share=round(deep_share, 6))

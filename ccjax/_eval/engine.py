@@ -14,6 +14,8 @@ numbers). See ``_patch_deep``. Under ``vmap`` with a batched predicate the condi
 become selects and every branch runs (correct, slower).
 """
 
+import math
+
 import jax
 import jax.numpy as jnp
 
@@ -180,12 +182,16 @@ def _exact(ed, chat, fr, order):
     return jax.vmap(one)(jnp.where(kind == EIGEN, li, 0), A, x0, x1)
 
 
-def deep_buffer(Q: int, kmax: int = 16) -> int:
+def deep_buffer(Q: int, kmax: int = 16, share: float = 0.0) -> int:
     """Queries per chunk of the special-query pass for a batch of Q: Q / 4096, at least 256,
-    and small enough that a chunk's K-wide coefficient rows (16 Kmax each) stay under 2^21
-    numbers (16 MB in float64) at high valence. Random queries make ~3e-5 Q special ones
-    on a cage whose every face touches an extraordinary vertex: one chunk."""
-    return int(max(1, min(Q, max(256, Q // 4096), max(16, 2 ** 21 // (16 * kmax)))))
+    at least twice the expected number of special ones among Q uniformly random queries
+    (``share`` Q, ``EngineData.deep_share``: the valence-2 corner leaves' deep regions, 2^-3
+    wide, make ~1e-3 Q where a crease isolates corners), and small enough that a chunk's
+    K-wide coefficient rows (16 Kmax each) stay under 2^21 numbers (16 MB in float64) at
+    high valence. Random queries make ~3e-5 Q special ones on a cage whose every face
+    touches an extraordinary vertex: one chunk."""
+    want = max(256, Q // 4096, int(math.ceil(2.0 * share * Q)))
+    return int(max(1, min(Q, want, max(16, 2 ** 21 // (16 * kmax)))))
 
 
 #: queries per block of the one-chunk case's two-level compaction
@@ -210,7 +216,7 @@ def _compact_small(special, F: int):
     return idx.astype(jnp.int32)
 
 
-def _patch_deep(deep, out, exact, kmax):
+def _patch_deep(deep, out, exact, kmax, share=0.0):
     """Replace the entries of ``out`` (arrays with leading axis Q) where ``deep`` by
     ``exact(sel)`` (sel: (B,) query indices, B = deep_buffer(Q)).
 
@@ -225,7 +231,7 @@ def _patch_deep(deep, out, exact, kmax):
     are per chunk, O(Q) numbers in all, as its outputs).
     """
     Q = deep.shape[0]
-    B = deep_buffer(Q, kmax)
+    B = deep_buffer(Q, kmax, share)
     nb = -(-Q // B)
     count = jnp.sum(deep.astype(jnp.int32))
 
@@ -282,8 +288,8 @@ def _fix_special(ed, X, gp, vals, normal, flag, face, u, v, order):
         return vals_s, jnp.where(at_v, nv, normal_s)
 
     if order == 0:
-        return _patch_deep(flag == 1, vals, exact, ed.kmax), normal
-    return _patch_deep(flag != 0, (vals, normal), exact, ed.kmax)
+        return _patch_deep(flag == 1, vals, exact, ed.kmax, ed.deep_share), normal
+    return _patch_deep(flag != 0, (vals, normal), exact, ed.kmax, ed.deep_share)
 
 
 def _kernel_fn(backend):
@@ -387,7 +393,7 @@ def query_weights(ed: EngineData, face, u, v, order: int, dtype):
 
             return jax.vmap(one_deep)(jnp.where(kind[sel] == 1, li[sel], 0), x0[sel], x1[sel])
 
-        w = _patch_deep(deep, w, exact, ed.kmax)
+        w = _patch_deep(deep, w, exact, ed.kmax, ed.deep_share)
     Am = A.reshape(-1, 2, 2)
     w = jax.vmap(lambda w, a: _chain(w, a, order))(w, Am)
     return idx, w
