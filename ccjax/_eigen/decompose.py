@@ -51,20 +51,28 @@ def decompose_s(S, kind, valence, method="auto") -> ValenceDecomposition:
                 raise
     if U0inv is None:
         lam, U0, jordan = eig_decomposition(S)
-    if abs(lam[0] - 1.0) > 1e-12 or (len(lam) > 1 and lam[1] > 1.0 - 1e-9) or 0 in jordan:
-        raise ValueError(f"{kind} valence {valence}: eigenvalue 1 is not simple and dominant")
-    u = U0[:, 0] / U0[0, 0]
-    if np.abs(u - 1.0).max() > 1e-10:
-        raise ValueError("the eigenvalue-1 eigenvector is not constant")
-    lam[0] = 1.0
+    scale = _unit_column(lam, U0, jordan, kind, valence)
     if U0inv is None:
-        U0[:, 0] = 1.0
         U0inv = np.linalg.inv(U0)
     else:
-        U0inv[0] *= U0[0, 0]  # column 0 scaled by 1 / U0[0, 0]: row 0 of the inverse by U0[0, 0]
-        U0[:, 0] = 1.0
+        U0inv[0] *= scale  # column 0 scaled by 1 / scale: row 0 of the inverse by scale
     return ValenceDecomposition(kind=kind, valence=valence, lam=lam, U0=U0,
                                 U0inv=U0inv, jordan=jordan)
+
+
+def _unit_column(lam, U0, jordan, kind, valence, rotation=()):
+    """Check that eigenvalue 1 is simple and dominant (lam[0]) with a constant eigenvector,
+    and make both exact in place: lam[0] = 1, U0[:, 0] = 1. Returns the column's old scale
+    U0[0, 0] (row 0 of an inverse computed before this is to be multiplied by it)."""
+    if abs(lam[0] - 1.0) > 1e-12 or (len(lam) > 1 and lam[1] > 1.0 - 1e-9) or 0 in jordan \
+            or any(q == 0 for q, _ in rotation):
+        raise ValueError(f"{kind} valence {valence}: eigenvalue 1 is not simple and dominant")
+    scale = U0[0, 0]
+    if np.abs(U0[:, 0] / scale - 1.0).max() > 1e-10:
+        raise ValueError("the eigenvalue-1 eigenvector is not constant")
+    lam[0] = 1.0
+    U0[:, 0] = 1.0
+    return scale
 
 
 def decompose_s12(S12, type_) -> TypeDecomposition:
@@ -244,24 +252,13 @@ def complete(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
 
 
 def sharp_arrays(kind: str, valence: int, face_index: int) -> dict:
-    """``complete``'s dict for a sharp configuration (dart, corner), decomposed on the fly:
+    """``complete``'s dict for a sharp configuration (dart, corner, cone), decomposed on the fly:
     S by ``eig_decomposition(rotations=True)`` (no symmetry: complex pairs and Jordan
-    blocks beside semisimple copies occur), S12 likewise (it must be diagonalisable with
-    real eigenvalues)."""
-    from .dense import eig_decomposition as _eig
-
+    blocks beside semisimple copies occur), S12 by ``decompose_s12`` as the shipped types'
+    (diagonalisable, dyadic eigenvalues: checked to valence 50)."""
     cfg = configuration(kind, valence, face_index)
-    lam, U0, jordan, rotation = _eig(cfg.S, rotations=True)
-    if abs(lam[0] - 1.0) > 1e-12 or (len(lam) > 1 and lam[1] > 1.0 - 1e-9) or 0 in jordan \
-            or any(q == 0 for q, _ in rotation):
-        raise ValueError(f"{kind} valence {valence}: eigenvalue 1 is not simple and dominant")
-    u = U0[:, 0] / U0[0, 0]
-    if np.abs(u - 1.0).max() > 1e-10:
-        raise ValueError("the eigenvalue-1 eigenvector is not constant")
-    lam[0] = 1.0
-    U0[:, 0] = 1.0
-    mu, W1, jm, rm = _eig(cfg.S12, rotations=True)
-    if jm or rm:
-        raise ValueError(f"S12 of {kind} valence {valence} face {face_index} is defective or "
-                         f"has complex eigenvalues")
-    return complete(kind, valence, face_index, lam, U0, jordan, mu, W1, rotation=rotation)
+    lam, U0, jordan, rotation = eig_decomposition(cfg.S, rotations=True)
+    _unit_column(lam, U0, jordan, kind, valence, rotation)
+    s12 = decompose_s12(cfg.S12, cfg.type)
+    return complete(kind, valence, face_index, lam, U0, jordan, s12.mu, s12.W1,
+                    rotation=rotation)

@@ -29,7 +29,7 @@ def _canonical_sign(U, pairs=(), rotations=()):
     """Flip columns so that each one's largest entry in magnitude is positive (Jordan pairs too;
     a rotation pair (q, q + 1) keeps its signs: flipping one column would reverse its angle)."""
     U = U.copy()
-    skip = {r + 1 for r in pairs} | set(rotations)
+    skip = {r + 1 for r in pairs} | {c for q in rotations for c in (q, q + 1)}
     for c in range(U.shape[1]):
         if c in skip:
             continue
@@ -158,7 +158,7 @@ def eig_decomposition(M, *, exact_dyadic=False, rotations=False):
         if np.any(snapped != lam) and not np.allclose(snapped, lam, atol=1e-10):
             raise ValueError("eigenvalues are not dyadic rationals")
         lam = snapped
-    U = _canonical_sign(U, tuple(jordan) + tuple(q for q, _ in rot), rotations=tuple(q for q, _ in rot))
+    U = _canonical_sign(U, tuple(jordan), rotations=tuple(q for q, _ in rot))
     if rotations:
         return lam, U, tuple(jordan), tuple(rot)
     return lam, U, tuple(jordan)
@@ -199,8 +199,13 @@ def _cluster_chain(M, mean, m, scale):
     return lam_r, simple, v, w
 
 
-def jordan_matrix(lam, jordan):
+def jordan_matrix(lam, jordan, rotation=()):
+    """J: diag(lam), 1 at (r, r + 1) for r in jordan, and for (q, theta) in rotation the block
+    lam[q] [[cos theta, sin theta], [-sin theta, cos theta]] at (q, q + 1)."""
     J = np.diag(np.asarray(lam, dtype=np.float64))
     for r in jordan:
         J[r, r + 1] = 1.0
+    for q, theta in rotation:
+        c, s = J[q, q] * np.cos(theta), J[q, q] * np.sin(theta)
+        J[q:q + 2, q:q + 2] = [[c, s], [-s, c]]
     return J

@@ -118,9 +118,10 @@ import numpy as np
 from .._errors import TableError
 from .._mesh.builtin import DATA_DIR
 from .._mesh.files import write_atomic
-from .config import (MIN_BOUNDARY, MIN_INTERIOR, check_face_index, check_valence, configuration,
-                     num_faces)
-from .decompose import complete, valence_arrays
+from .config import (MIN_BOUNDARY, MIN_INTERIOR, SHARP_KINDS, check_face_index, check_valence,
+                     configuration, num_faces)
+from .decompose import complete, sharp_arrays, valence_arrays
+from .dense import jordan_matrix
 
 FORMAT_VERSION = 1
 MAX_SHIPPED_INTERIOR = 50
@@ -196,14 +197,8 @@ class EigenTable:
     @property
     def J(self) -> np.ndarray:
         """(K, K) the Jordan matrix: diag(eigenvalues), plus J[r, r+1] = 1."""
-        J = np.diag(self.eigenvalues)
-        if self.jordan >= 0:
-            J[self.jordan, self.jordan + 1] = 1.0
-        q = self.rotation
-        if q >= 0:
-            c, s = self.eigenvalues[q] * np.cos(self.angle), self.eigenvalues[q] * np.sin(self.angle)
-            J[q, q], J[q, q + 1], J[q + 1, q], J[q + 1, q + 1] = c, s, -s, c
-        return J
+        return jordan_matrix(self.eigenvalues, [self.jordan] if self.jordan >= 0 else [],
+                             [(self.rotation, self.angle)] if self.rotation >= 0 else [])
 
 
 # ----------------------------------------------------------------------------------------------
@@ -422,9 +417,7 @@ def sharp_table(kind: str, valence, face_index) -> EigenTable:
     with its face j, 'cone'), decomposed on first use and cached per process (dense, O(K^3): about
     a millisecond at valence 10); not shipped, so the result follows this machine's LAPACK
     like the generated valences beyond the shipped range."""
-    from .decompose import sharp_arrays
-
-    if kind not in ("dart", "corner", "cone"):
+    if kind not in SHARP_KINDS:
         raise TableError(f"sharp_table: kind must be 'dart', 'corner' or 'cone', got {kind!r}")
     N = check_valence(kind, valence)
     j = check_face_index(kind, N, face_index)
