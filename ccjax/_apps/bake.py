@@ -198,8 +198,7 @@ def _base_texels(base, res, control_points):
     P = base.num_ptex
     check_memory(P * res * res, 8 * 3 * 9, "texels")
     face, u, v = _texel_queries(P, res)
-    on = ~np.asarray(base.hole_ptex)[face] if getattr(base, "has_holes", False) \
-        else np.ones(face.size, bool)
+    on = ~np.asarray(base.hole_ptex)[face]
     vals, nrm = evaluate_chunked(base, X, face[on], u[on], v[on], order=1)
     t, b = tangent_frame(vals[:, 1], nrm)
     pos = np.full((face.size, 3), np.nan)

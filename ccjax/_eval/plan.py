@@ -43,9 +43,10 @@ from .._mesh.cage import Cage, CageError
 from .._mesh.frames import OFF, ROT, SWAP
 from .._mesh.refine import _child_faces, subdivision_matrix
 from .._mesh.topology import Topology, VertexKind, analyse
-from .plan_rows import (EIGEN, MAX_DEPTH, REGULAR, _RINGS, _UNIT, _child_pinned, _dart_rows,
-                        _level, _neighbourhood, _outer_points, _phantoms, _pin_rows,
-                        _regular_grid, _regular_quads, _ring, first_appearance)
+from .plan_rows import (EIGEN, MAX_DEPTH, REGULAR, _RINGS, _UNIT, _child_pinned, _closed_ring,
+                        _dart_rows, _level, _neighbourhood, _open_ring, _open_ring_kinds,
+                        _outer_points, _phantoms, _pin_rows, _regular_grid, _regular_quads,
+                        _ring, first_appearance)
 
 
 class PatchPlan:
@@ -248,9 +249,8 @@ class PatchPlan:
         if kinds[m] == VertexKind.INTERIOR_EV:
             if not all(t.vertex_kind[o] == VertexKind.REGULAR_INTERIOR for o in others):
                 return None
-            fan, pos, e, f, _ = _ring(t, c0)
-            order = list(range(pos, len(fan))) + list(range(pos))
-            ring = [v0] + [x for i in order for x in (e[i], f[i])]
+            _, pos, e, f, _ = _ring(t, c0)
+            ring = _closed_ring(v0, e, f, pos)
             outer = _outer_points(t, c0)
             if len(outer) != 7:
                 return None
@@ -259,24 +259,20 @@ class PatchPlan:
         else:
             fan, pos, e, f, last = _ring(t, c0)
             j = pos
-            RB, RI = VertexKind.REGULAR_BOUNDARY, VertexKind.REGULAR_INTERIOR
-            need1 = RB if j == 0 else RI
-            need3 = RB if j == N - 2 else RI
-            if not (t.vertex_kind[others[0]] == need1 and t.vertex_kind[others[1]] == RI
-                    and t.vertex_kind[others[2]] == need3):
+            if tuple(t.vertex_kind[others]) != _open_ring_kinds(j, N):
                 return None
             e_all = e + [last]
             outer = _outer_points(t, c0)
             mirror = j > (N - 2) / 2
             if mirror:
                 jm = N - 2 - j
-                ring = [v0] + [x for i in range(N - 1) for x in (e_all[N - 1 - i], f[N - 2 - i])] + [e_all[0]]
+                ring = _open_ring(v0, e_all[:0:-1], f[::-1], e_all[0])  # read backwards
                 wanted = [(q, p) for (p, q) in OUTER]  # mirrored grid
                 A2 = SWAP @ A2
                 b2 = SWAP @ b2
             else:
                 jm = j
-                ring = [v0] + [x for i in range(N - 1) for x in (e_all[i], f[i])] + [e_all[N - 1]]
+                ring = _open_ring(v0, e, f, last)
                 wanted = list(OUTER)
             keep = []
             for k, w in enumerate(wanted):
@@ -309,20 +305,17 @@ class PatchPlan:
             N = int(L.dart[v0])
             k = (N - pos) % N  # the sharp spoke e[0] (cut copy e[0] / last) seen from the face
             need = (RB if k == 0 else RI, RI, RB if k == 1 else RI)
-            ring = [v0] + [x for i in range(N) for x in (e[(pos + i) % N], f[(pos + i) % N])]
+            ring = _closed_ring(v0, e, f, pos)
             key = ("dart", N, k)
         elif not t.vertex_boundary[v0]:  # a sharp vertex with no sharp edge: a cone point
-            N = len(fan)
             need = (RI, RI, RI)
-            ring = [v0] + [x for i in range(N) for x in (e[(pos + i) % N], f[(pos + i) % N])]
-            key = ("cone", N, 0)
+            ring = _closed_ring(v0, e, f, pos)
+            key = ("cone", len(fan), 0)
         else:
-            N = len(fan) + 1
-            j = pos
-            need = (RB if j == 0 else RI, RI, RB if j == N - 2 else RI)
-            ring = [v0] + [x for i in range(N - 1) for x in (e[i], f[i])] + [last]
-            key = ("corner", N, j)
-        if tuple(t.vertex_kind[o] for o in others) != need:
+            need = _open_ring_kinds(pos, len(fan) + 1)
+            ring = _open_ring(v0, e, f, last)
+            key = ("corner", len(fan) + 1, pos)
+        if tuple(t.vertex_kind[others]) != need:
             return None
         outer = _outer_points(t, c0)
         wanted = _configuration(*key).outer

@@ -57,6 +57,18 @@ def _child_pinned(topo, pinned):
     return out
 
 
+def _replace_rows(R, rows):
+    """R (sparse) with the rows of ``rows`` ({row: {column: weight}}) replaced."""
+    if not rows:
+        return R
+    R = R.tolil()
+    for r, row in rows.items():
+        cols = sorted(row)
+        R.rows[r] = cols
+        R.data[r] = [row[c] for c in cols]
+    return R.tocsr()
+
+
 def _dart_rows(R, topo, dart):
     """The refinement matrix R of a cut topology with the vertex point of every dart given
     the smooth rule of its uncut ring, v' = (Q + 2 M + (N - 3) v) / N (Q the mean of its N
@@ -67,8 +79,8 @@ def _dart_rows(R, topo, dart):
         return R
     F, E = topo.num_faces, topo.num_edges
     src, nxt = topo.face_vertices, topo.corner_next
-    R = R.tolil()
     Rc = R.tocsr()
+    rows = {}
     for v in np.flatnonzero(dart).tolist():
         fan = topo.fan(v)
         N = int(dart[v])
@@ -81,25 +93,15 @@ def _dart_rows(R, topo, dart):
                 row[c] = row.get(c, 0.0) + w / (N * N)
         for e in src[nxt[fan]].tolist():  # the N spokes (the sharp one's first copy)
             row[e] = row.get(e, 0.0) + 1.0 / (N * N)
-        r = F + E + v
-        cols = sorted(row)
-        R.rows[r] = cols
-        R.data[r] = [row[c] for c in cols]
-    return R.tocsr()
+        rows[F + E + v] = row
+    return _replace_rows(Rc, rows)
 
 
 def _pin_rows(R, topo, pinned):
     """The refinement matrix R of ``topo`` with the vertex points of ``pinned`` fixed (the
     corner rule: v' = v). Vertex points are rows F + E + v (``_mesh.refine``)."""
-    if not pinned.any():
-        return R
-    v = np.flatnonzero(pinned)
-    rows = topo.num_faces + topo.num_edges + v
-    R = R.tolil()
-    for r, c in zip(rows.tolist(), v.tolist()):
-        R.rows[r] = [c]
-        R.data[r] = [1.0]
-    return R.tocsr()
+    F, E = topo.num_faces, topo.num_edges
+    return _replace_rows(R, {F + E + v: {v: 1.0} for v in np.flatnonzero(pinned).tolist()})
 
 
 def first_appearance(key):
@@ -155,6 +157,26 @@ def _ring(topo: Topology, c0: int):
     f = [src[nxt[nxt[s]]] for s in fan]
     last = src[prv[fan[-1]]]
     return fan, pos, e, f, last
+
+
+def _closed_ring(v0, e, f, pos):
+    """The ring [v0, e_0, f_0, e_1, f_1, ...] of an interior vertex (or a dart) with e_0 the
+    spoke of fan position ``pos``: ``_eigen.tables``' interior order, from ``_ring``'s lists."""
+    n = len(e)
+    return [v0] + [x for i in range(n) for x in (e[(pos + i) % n], f[(pos + i) % n])]
+
+
+def _open_ring(v0, e, f, last):
+    """The ring [v0, e_0, f_0, ..., f_(n-1), e_n] of a boundary vertex (or a sharp corner's
+    sector) from its fan's start (``_eigen.tables``' boundary order; e_n = ``last``)."""
+    return [v0] + [x for ei, fi in zip(e, f) for x in (ei, fi)] + [last]
+
+
+def _open_ring_kinds(j, N):
+    """The vertex kinds that face f_j's other corners (e_j, f_j, e_(j+1)) must have for a
+    boundary configuration of valence N: on the boundary at its ends, else interior."""
+    RB, RI = VertexKind.REGULAR_BOUNDARY, VertexKind.REGULAR_INTERIOR
+    return (RB if j == 0 else RI, RI, RB if j == N - 2 else RI)
 
 
 def _regular_grid(topo: Topology, c0: int):
