@@ -24,6 +24,18 @@ def _case(name):
     return ref_mod.load(name)
 
 
+def _refined_agrees(cage, levels, seed, ptex, n=30):
+    """Seeded random (face, u, v) on the ``ptex`` faces of ``cage``: its limit positions
+    through refine at the two ``levels`` (``through_refine``) agree to round-off; returns the
+    queries and positions."""
+    rng = np.random.default_rng(seed)
+    f = rng.integers(0, ptex, n)
+    u, v = rng.random(n), rng.random(n)
+    pos = ref_mod.through_refine(cage, levels, f, u, v)
+    np.testing.assert_allclose(pos[0], pos[1], rtol=0, atol=1e-14)
+    return f, u, v, pos
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_sharp_features_match_opensubdiv(name):
     """Positions to round-off of the bounding box and first derivatives to round-off of
@@ -102,11 +114,7 @@ def test_edge_and_corner_with_semi_sharp_creases_goes_through_refine():
     with pytest.raises(ccjax.CageError, match=r"ccjax.refine\(cage, 1\).cage"):
         Surface(c)
     assert ccjax.refine(c, 1).cage.tags.boundary == "edge_and_corner"
-    rng = np.random.default_rng(4)
-    f = rng.integers(0, topo.num_ptex, 30)
-    u, v = rng.random(30), rng.random(30)
-    pos = ref_mod.through_refine(c, (1, 2), f, u, v)
-    np.testing.assert_allclose(pos[0], pos[1], rtol=0, atol=1e-14)
+    _refined_agrees(c, (1, 2), 4, topo.num_ptex)
 
 
 def test_infinitely_sharp_creases():
@@ -144,11 +152,7 @@ def test_infinitely_sharp_creases():
     with pytest.raises(ccjax.CageError, match=rf"edge \({a}, {b}\) is an infinitely sharp edge "
                        r"with darts at both ends .* Surface\(ccjax.refine\(cage, 1\).cage\)"):
         Surface(lone)
-    rng = np.random.default_rng(3)
-    f = rng.integers(0, 54, 30)
-    u, v = rng.random(30), rng.random(30)
-    pos = ref_mod.through_refine(lone, (1, 2), f, u, v)  # exact from one level on
-    np.testing.assert_allclose(pos[0], pos[1], rtol=0, atol=1e-14)
+    _refined_agrees(lone, (1, 2), 3, 54)  # exact from one level on
     # semi-sharp and infinitely sharp together: refine by the semi-sharp levels only
     loop = _case("box_equator")[0].tags
     c = b3.with_tags(creases=loop.creases.tolist() + [list(_case("box_bottom_loop")[0].tags
@@ -156,11 +160,7 @@ def test_infinitely_sharp_creases():
                      crease_sharpness=[10.0] * len(loop.creases) + [1.5])
     with pytest.raises(ccjax.CageError, match=r"ccjax.refine\(cage, 2\).cage"):
         Surface(c)
-    rng = np.random.default_rng(8)
-    f = rng.integers(0, 54, 30)
-    u, v = rng.random(30), rng.random(30)
-    pos = ref_mod.through_refine(c, (2, 3), f, u, v)
-    np.testing.assert_allclose(pos[0], pos[1], rtol=0, atol=1e-14)
+    _refined_agrees(c, (2, 3), 8, 54)
 
 
 def test_chaikin_creases_through_refine():
@@ -173,11 +173,7 @@ def test_chaikin_creases_through_refine():
                      crease_method="chaikin")
     with pytest.raises(ccjax.CageError, match=r"ccjax.refine\(cage, 2\).cage"):
         Surface(c)
-    rng = np.random.default_rng(9)
-    f = rng.integers(0, 54, 40)
-    u, v = rng.random(40), rng.random(40)
-    pos = ref_mod.through_refine(c, (2, 3), f, u, v)
-    np.testing.assert_allclose(pos[0], pos[1], rtol=0, atol=1e-14)
+    f, u, v, pos = _refined_agrees(c, (2, 3), 9, 54, n=40)
     uniform = ref_mod.through_refine(c.with_tags(crease_method="uniform"), (2,), f, u, v)[0]
     assert np.abs(uniform - pos[0]).max() > 1e-4
 
