@@ -2,8 +2,6 @@
 the eigen-leaf series from the tables' eigenvalue rates, and the divergence checks (see
 ``api`` for the method)."""
 
-from __future__ import annotations
-
 from typing import TYPE_CHECKING
 
 import functools
@@ -163,7 +161,7 @@ def default_depth(surface, quantities=("area",), dtype=np.float64) -> int:
     return depth
 
 
-def divergent_faces(surface: Surface, quantity: str) -> list:
+def divergent_faces(surface: "Surface", quantity: str) -> list:
     """Ptex faces on which ``quantity`` diverges: a list of (ptex face, kind, valence).
 
     'thin_plate': faces at interior EVs of valence >= 5 and boundary EVs of valence >= 4

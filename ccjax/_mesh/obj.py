@@ -50,10 +50,7 @@ Every malformed file raises :class:`~ccjax._mesh.cage.CageError` whose message
 starts with ``"<path>, line <n>: "`` (1-based line) and says what is wrong.
 """
 
-from __future__ import annotations
-
-from typing import TYPE_CHECKING
-
+import os
 import re
 import warnings
 from pathlib import Path
@@ -66,9 +63,6 @@ from .cage import Cage
 from .files import check_output, write_atomic
 from .obj_tags import _TagReader, _check_distinct, _nth_statement_line, _resolve, _tag_lines
 from .text import _FLOAT, _INT, _LINE_BREAK_BYTES, _numbered_lines, _where
-
-if TYPE_CHECKING:
-    import os
 
 
 __all__ = ["read_obj", "read_obj_file", "ObjFile", "write_obj"]

@@ -6,8 +6,6 @@ A *corner* ``c`` is a flat index into ``face_vertices``; it is also the
 half-edge from ``face_vertices[c]`` to ``face_vertices[corner_next[c]]``.
 """
 
-from __future__ import annotations
-
 import dataclasses
 import enum
 import functools
