@@ -65,7 +65,7 @@ class _Local:
 
     def step(self, mu, fix_u=None, fix_v=None):
         """Damped Newton step (Gauss-Newton where the Hessian is not positive definite);
-        ``fix_u`` / ``fix_v``: (Q,) bool, coordinates held (a point on an open boundary whose
+        ``fix_u`` / ``fix_v``: (Q,) bool, coordinates held (a point on a hole's rim whose
         descent leaves the surface there): the step is the Newton step in the other one."""
         # far points (1e300) overflow the products: such a point takes no step
         with np.errstate(over="ignore", invalid="ignore"):
@@ -220,10 +220,13 @@ def _newton_loop(surface, X, tables, pts, face, u, v, max_iterations, tol, max_s
             it -= 1
             break
         cur = loc.take(act)
-        # on an open boundary (or a hole's rim) whose descent points out of the surface: hold
-        # that coordinate and take the Newton step along the rim
+        # on a hole's rim where the descent points into the hole: hold that coordinate and
+        # take the Newton step along the rim (so such points converge). Not at the cage's own
+        # open boundary: there the steps stay as they were, which the fit's edge model and
+        # its measured results (the demo) rest on; holding them there too moved the demo's
+        # data-to-surface RMS from 0.25 % to 0.38 % of the diagonal
         ua, va, g = u[act], v[act], cur.g
-        ob = on_boundary(tables, face[act], ua, va)
+        ob = on_boundary(tables, face[act], ua, va, holes_only=True)
         fix_u = ob[:, 0] & (((ua <= 0) & (g[:, 0] > 0)) | ((ua >= 1) & (g[:, 0] < 0)))
         fix_v = ob[:, 1] & (((va <= 0) & (g[:, 1] > 0)) | ((va >= 1) & (g[:, 1] < 0)))
         du, dv = cur.step(mu[act], fix_u, fix_v)

@@ -266,10 +266,14 @@ def walk(tables: WalkTables, face, u, v, du, dv, max_crossings: int = 64) -> Wal
     return WalkResult(face=face, u=u, v=v, crossings=crossings, hit_boundary=hit)
 
 
-def on_boundary(tables: WalkTables, face, u, v):
-    """(Q, 2) bool: whether u (column 0) / v (column 1) sits on an open-boundary edge."""
+def on_boundary(tables: WalkTables, face, u, v, holes_only: bool = False):
+    """(Q, 2) bool: whether u (column 0) / v (column 1) sits on an open-boundary edge
+    (``holes_only``: only on a hole's rim, an edge the cage's faces share with a hole)."""
     face = np.asarray(face, np.int64)
     b = tables.kind[face] == _BOUNDARY
+    if holes_only:
+        c = tables.corner[face]
+        b &= (c >= 0) & (tables.twin[np.maximum(c, 0)] >= 0)
     bu = ((u <= 0) & b[:, 3]) | ((u >= 1) & b[:, 1])
     bv = ((v <= 0) & b[:, 0]) | ((v >= 1) & b[:, 2])
     return np.stack([bu, bv], axis=1)
