@@ -1,7 +1,8 @@
 """OpenSubdiv limit-surface references for exactly evaluated sharp features (issue 16): the
 ``edge_and_corner`` boundary rule and infinitely sharp creases and corners.
 
-``python tests/osd_sharp_reference.py`` writes every cage of ``cases()`` as an OBJ (its
+``python tests/osd_sharp_reference.py [darts|semi]`` writes every cage of ``cases()``
+(``dart_cases()``, ``semi_cases()``; all three without an argument) as an OBJ (its
 ``t crease`` / ``t corner`` lines included), evaluates positions and first derivatives at
 seeded random queries with ``benchmarks/opensubdiv/osd_eval`` (``--edge-and-corner`` for
 that rule; build it with ``sh benchmarks/opensubdiv/build.sh``; OpenSubdiv 3.5, adaptive
@@ -156,6 +157,27 @@ def dart_cases():
     return out
 
 
+SEMI_SHAPES = ("catmark_car", "catmark_chaikin2", "catmark_cube_creases1", "catmark_cubes_semisharp",
+               "catmark_pyramid_creases1", "catmark_tent_creases1", "catmark_torus_creases1")
+
+
+def semi_cases():
+    """{name: tagged Cage} of OpenSubdiv regression shapes with semi-sharp creases and
+    corners (uniform and Chaikin, edge-only and edge_and_corner; the car: 314 creases of
+    sharpness 6 and 346 extraordinary vertices), their sharpness rounded to float32 as
+    OpenSubdiv stores it (so its references are exact for these numbers)."""
+    import ccjax
+
+    out = {}
+    for name in SEMI_SHAPES:
+        cage = ccjax.read_obj(ROOT.parent / "shared" / "reference" / "opensubdiv_shapes" / f"{name}.obj")
+        t = cage.tags
+        f32 = lambda x: np.asarray(x, np.float32).astype(np.float64)  # noqa: E731
+        out[name] = cage.with_tags(crease_sharpness=f32(t.crease_sharpness),
+                                   corner_sharpness=f32(t.corner_sharpness))
+    return out
+
+
 def _dir(case, k):
     N = case.meta["valence"]
     a = 2 * np.pi * k / N
@@ -169,7 +191,8 @@ def load(name):
     z = np.load(DATA / f"{name}.npz")
     tags = dict(creases=z["creases"].reshape(-1, 2), crease_sharpness=z["crease_sharpness"],
                 corners=z["corners"], corner_sharpness=z["corner_sharpness"],
-                boundary=str(z["boundary"]))
+                boundary=str(z["boundary"]),
+                crease_method=str(z["crease_method"]) if "crease_method" in z else "uniform")
     cage = ccjax.Cage.from_flat(z["vertices"], z["face_vertices"], z["face_offsets"])
     return cage.with_tags(tags), z
 
@@ -205,9 +228,12 @@ def main(which="all"):
     import ccjax
 
     DATA.mkdir(parents=True, exist_ok=True)
-    todo = [] if which == "darts" else [(100 + k, name, cage, False)
+    todo = [] if which != "all" else [(100 + k, name, cage, False)
                                          for k, (name, cage) in enumerate(sorted(cases().items()))]
-    todo += [(300 + k, name, cage, True) for k, (name, cage) in enumerate(sorted(dart_cases().items()))]
+    if which in ("all", "darts"):
+        todo += [(300 + k, name, cage, True) for k, (name, cage) in enumerate(sorted(dart_cases().items()))]
+    if which in ("all", "semi"):
+        todo += [(500 + k, name, cage, False) for k, (name, cage) in enumerate(sorted(semi_cases().items()))]
     for seed, name, cage, near in todo:
         rng = np.random.default_rng(seed)
         P = int(ccjax.analyse(cage).num_ptex)
@@ -226,7 +252,8 @@ def main(which="all"):
                             face_vertices=cage.face_vertices, face_offsets=cage.face_offsets,
                             creases=t.creases, crease_sharpness=t.crease_sharpness,
                             corners=t.corners, corner_sharpness=t.corner_sharpness,
-                            boundary=t.boundary, face=f, u=u, v=v, position=ref[:, 0:3],
+                            boundary=t.boundary, crease_method=t.crease_method, face=f, u=u,
+                            v=v, position=ref[:, 0:3],
                             du=ref[:, 3:6], dv=ref[:, 6:9])
         print(f"{name}: {QUERIES} queries on {P} ptex faces")
 

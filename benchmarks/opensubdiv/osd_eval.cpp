@@ -65,6 +65,7 @@ struct Cage {
     // line, as ccjax.write_obj writes them)
     std::vector<int> creasePairs, cornerIds;
     std::vector<float> creaseSharp, cornerSharp;
+    bool chaikin = false;  // "t creasemethod 0/0/1 chaikin"
 };
 
 static Cage read_obj(std::string const &path) {
@@ -101,6 +102,10 @@ static Cage read_obj(std::string const &path) {
                 int a; float w;
                 ss >> a >> w;
                 c.cornerIds.push_back(a); c.cornerSharp.push_back(w);
+            } else if (name == "creasemethod") {
+                std::string m;
+                ss >> m;
+                c.chaikin = m == "chaikin";
             }
         }
     }
@@ -146,6 +151,8 @@ struct Evaluator {
         Sdc::Options sdc;
         sdc.SetVtxBoundaryInterpolation(edgeAndCorner ? Sdc::Options::VTX_BOUNDARY_EDGE_AND_CORNER
                                                       : Sdc::Options::VTX_BOUNDARY_EDGE_ONLY);
+        sdc.SetCreasingMethod(cage.chaikin ? Sdc::Options::CREASE_CHAIKIN
+                                           : Sdc::Options::CREASE_UNIFORM);
         Far::TopologyDescriptor desc;
         desc.numVertices = (int)cage.xyz.size() / 3;
         desc.numFaces = (int)cage.sizes.size();
