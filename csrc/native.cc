@@ -57,6 +57,7 @@ constexpr int kMaxOrder = 6;
 constexpr int kMaxRows = 28;       // derivative rows of order kMaxOrder
 constexpr int64_t kBlock = 2048;   // queries per task
 
+constexpr int32_t kNode = 2;      // cell kind: a quadtree node (see Locate)
 constexpr int64_t kGroup = 32;     // queries located (and their grid rows prefetched) at once
 
 // Asks for the cache lines of [p, p + bytes) (a hint; no effect where unsupported).
@@ -234,9 +235,17 @@ Leaf<T> Locate(const T* cell_f, const int32_t* cell_i, const T* leaf_deep, const
   const int64_t g = p.grid;
   int64_t cell = (face * g + CellCoord(u, g)) * g + CellCoord(v, g);
   cell = std::clamp<int64_t>(cell, 0, p.nc - 1);
+  int32_t kind = cell_i[2 * cell];
+  int64_t li = cell_i[2 * cell + 1];
+  // below the top grid (plans deeper than it): a node cell's index is its first child cell,
+  // the 2 x 2 children in (u, v) order; descend to the leaf
+  for (int64_t gg = 2 * g; kind == kNode && gg <= (int64_t{1} << 30); gg *= 2) {
+    cell = std::clamp<int64_t>(li + 2 * (CellCoord(u, gg) & 1) + (CellCoord(v, gg) & 1), 0,
+                               p.nc - 1);
+    kind = cell_i[2 * cell];
+    li = cell_i[2 * cell + 1];
+  }
   const T* cf = cell_f + 6 * cell;
-  const int32_t kind = cell_i[2 * cell];
-  const int64_t li = cell_i[2 * cell + 1];
   Leaf<T> q;
   q.a00 = cf[0];
   q.a01 = cf[1];

@@ -378,27 +378,28 @@ def test_info_prints_a_tag_summary(tmp_path, capsys):
     assert rc == 0 and err == "", err
     assert ("tags: 2 creases (sharpness 2), 1 corner (sharpness 3), boundary edge_and_corner\n"
             in out), out
-    assert ("not evaluated exactly yet (eval / fit / tessellate / scatter / bake refuse them; "
-            "--ignore-tags for the smooth surface, 'ccjax refine' honours them): semi-sharp "
-            "corners: 1\n") in out, out  # the creases are boundary edges: no change
+    assert ("semi-sharp tags that shape the surface: 0 edges, 1 vertices, sharpness up to 3: "
+            "evaluated exactly, the faces at them refined locally for 3 levels\n") in out, out
+    # (the creases are boundary edges: no change)
+    assert "not evaluated exactly" not in out
 
 
-def test_info_names_sharp_tags_it_cannot_evaluate(tmp_path, capsys):
-    """A cube with one infinitely sharp edge, both its ends darts: info says why (the edge,
-    and that one level of refine makes it exact), as Surface would refuse it; a sharp
-    vertex without sharp edges (a cone point) is evaluated."""
+def test_info_names_isolated_sharp_edges(tmp_path, capsys):
+    """A cube with one infinitely sharp edge, both its ends darts: info says how it is
+    evaluated (its faces refined once) and eval evaluates it; a sharp vertex without sharp
+    edges (a cone point) has an eigenbasis of its own."""
     cube = ("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\n"
             "f 1 4 3 2\nf 5 6 7 8\nf 1 2 6 5\nf 2 3 7 6\nf 3 4 8 7\nf 4 1 5 8\n")
     path = tmp_path / "dart.obj"
     path.write_text(cube + "t crease 2/1/0 0 1 10\n")
     rc, out, err = run_cli(["info", path], capsys)
     assert rc == 0 and err == "", err
-    assert ("'ccjax refine' honours them): edge (0, 1) is an infinitely sharp edge with darts "
-            "at both ends (1 such edges), which ccjax.Surface does not evaluate as it is\n") \
-        in out, out
-    rc, out, err = run_cli(["eval", path], capsys)
-    assert rc == 2 and "edge (0, 1) is an infinitely sharp edge" in err \
-        and err.count("\n") == 1, err
+    assert ("edge (0, 1) is an infinitely sharp edge with darts at both ends (1 such edges): "
+            "evaluated exactly, the faces at them refined once\n") in out, out
+    rc, out, err = run_cli(["eval", path, "--quiet"], capsys)
+    assert rc == 0 and err == "", err
+    rc, smooth, err = run_cli(["eval", path, "--quiet", "--ignore-tags"], capsys)
+    assert rc == 0 and smooth != out
     cone = tmp_path / "cone.obj"
     cone.write_text(cube + "t corner 1/1/0 0 10\n")
     rc, out, err = run_cli(["info", cone], capsys)
@@ -413,22 +414,39 @@ def test_info_names_sharp_tags_it_cannot_evaluate(tmp_path, capsys):
 
 @pytest.mark.parametrize("cmd", [["eval"], ["tessellate", "-o", "{tmp}/t.obj"],
                                  ["scatter", "--count", "4"]])
-def test_surface_commands_refuse_tags_naming_the_flag(tmp_path, capsys, cmd):
+def test_surface_commands_honour_semi_sharp_tags(tmp_path, capsys, cmd):
     path = tmp_path / "creased.obj"
-    path.write_text("v 0 0 0\nv 1 0 0\nv 2 0 0\nv 0 1 0\nv 1 1 0\nv 2 1 0\n"
-                    "f 1 2 5 4\nf 2 3 6 5\nt crease 2/1/0 1 4 2.5\n")
-    argv = [cmd[0], path] + [a.format(tmp=tmp_path) for a in cmd[1:]]
+    path.write_text("v 0 0 0\nv 1 0 0\nv 2 0 0\nv 0 1 0\nv 1 1 0.5\nv 2 1 0\nv 0 2 0\nv 1 2 0\n"
+                    "v 2 2 0\nf 1 2 5 4\nf 2 3 6 5\nf 4 5 8 7\nf 5 6 9 8\nt crease 2/1/0 1 4 2.5\n")
+    argv = [cmd[0], path] + [a.format(tmp=tmp_path) for a in cmd[1:]] + ["--quiet"]
     rc, out, err = run_cli(argv, capsys)
-    assert rc == 2 and out == "", (out, err)
-    assert err.count("\n") == 1, err
-    assert err.startswith(f"ccjax {cmd[0]}: error: {path}: the cage's tags change its limit "
-                          "surface, which ccjax.Surface does not evaluate exactly yet: "
-                          "semi-sharp creases: 1 (first: edge (1, 4), sharpness 2.5)"), err
-    assert "--ignore-tags" in err and "ccjax refine" in err
-    if cmd[0] == "eval":  # (one command suffices to show the flag works)
-        rc, out, err = run_cli(argv + ["--ignore-tags"], capsys)
-        assert rc == 0, err
-        assert "--ignore-tags dropped 1 crease tag from" in err
+    assert rc == 0 and err == "", (out, err)
+    if cmd[0] == "eval":  # the tags change the numbers; --ignore-tags drops them
+        rc, smooth, err = run_cli(argv[:-1] + ["--ignore-tags"], capsys)
+        assert rc == 0 and "--ignore-tags dropped 1 crease tag from" in err
+        assert smooth != out
+
+
+def test_cli_on_catmark_car_with_its_tags(tmp_path, capsys):
+    """OpenSubdiv's car (314 creases of sharpness 6): info names the semi-sharp tags and eval
+    gives OpenSubdiv's limit points (the stored reference's first queries)."""
+    import ccjax
+    import osd_sharp_reference as ref_mod
+
+    cage, z = ref_mod.load("catmark_car")
+    path = tmp_path / "car.obj"
+    ccjax.write_obj(path, cage)
+    rc, out, err = run_cli(["info", path], capsys)
+    assert rc == 0 and ("semi-sharp tags that shape the surface: 314 edges, 0 vertices, "
+                        "sharpness up to 6: evaluated exactly, the faces at them refined "
+                        "locally for 6 levels\n") in out, out
+    q = tmp_path / "q.txt"
+    np.savetxt(q, np.c_[z["face"][:20], z["u"][:20], z["v"][:20]], fmt=["%d", "%.17g", "%.17g"])
+    rc, out, err = run_cli(["eval", path, q, "--order", "0", "-o", tmp_path / "p.txt", "--quiet"], capsys)
+    assert rc == 0, err
+    got = np.loadtxt(tmp_path / "p.txt", comments="#")
+    diag = np.linalg.norm(np.ptp(cage.vertices, axis=0))
+    assert np.abs(got[:, -3:] - z["position"][:20]).max() <= 1e-14 * diag
 
 
 def test_ignore_tags_warns_with_counts(tmp_path, capsys):

@@ -92,3 +92,30 @@ def test_interior_valence2_is_refused_as_before():
     with pytest.raises(CageError) as old:
         plan_reference.PatchPlan(cage)
     assert str(new.value) == str(old.value)
+
+
+def test_the_lookup_quadtree_finds_the_same_leaves(monkeypatch):
+    """Below the top lookup grid the leaves are found through a quadtree (plans deeper than
+    LOOKUP_TOP): with the top grid cut to one cell per ptex face, every query of either
+    kernel finds the same leaf and the same numbers, and ``locate`` the same leaves."""
+    import ccjax
+    from ccjax._eval import plan as plan_mod
+
+    cage = refine(grid_with_evs(8, 6), 1).cage  # n-gon children: depth 2 around the EVs
+    rng = np.random.default_rng(0)
+    P = ccjax.analyse(cage).num_ptex
+    f, u, v = rng.integers(0, P, 500), rng.random(500), rng.random(500)
+    u[:40], v[40:80] = 0.0, 1.0
+    flat = {b: ccjax.Surface(cage, backend=b) for b in ("xla", "native")}
+    monkeypatch.setattr(plan_mod, "LOOKUP_TOP", 0)
+    tree = {b: ccjax.Surface(cage, backend=b) for b in ("xla", "native")}
+    assert tree["xla"].plan.lookup.shape[1:] == (1, 1) and tree["xla"].plan.lookup_tree.size
+    assert flat["xla"].plan.depth >= 1
+    np.testing.assert_array_equal(tree["xla"].plan.locate(f, u, v), flat["xla"].plan.locate(f, u, v))
+    for b in flat:
+        if b == "native" and not ccjax.backend_info()["native_built"]:
+            continue
+        a = flat[b].evaluate(f, u, v, order=2)
+        t = tree[b].evaluate(f, u, v, order=2)
+        for k in ("position", "du", "dv", "duu", "duv", "dvv"):
+            np.testing.assert_array_equal(np.asarray(getattr(a, k)), np.asarray(getattr(t, k)))

@@ -36,6 +36,12 @@ def _refined_agrees(cage, levels, seed, ptex, n=30):
     return f, u, v, pos
 
 
+def _direct_agrees(cage, f, u, v, pos):
+    """Surface(cage), its semi-sharp tags refined locally, equals the refined cage's surface."""
+    got = np.asarray(Surface(cage).evaluate(f, u, v, order=0).position)
+    np.testing.assert_allclose(got, pos[0], rtol=0, atol=1e-14)
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_sharp_features_match_opensubdiv(name):
     """Positions to round-off of the bounding box and first derivatives to round-off of
@@ -43,14 +49,18 @@ def test_sharp_features_match_opensubdiv(name):
     second half of queries lies 2^-9.5 .. 2^-8 from a ptex corner (levels 8-10 of the eigen
     expansion at the darts, corners and cone points): derivatives there to 1e-11 of their
     size (they grow or vanish like lambda^n 2^n towards the vertex)."""
-    assert len(NAMES) == 17 and set(DART_NAMES) <= set(NAMES)
+    assert len(NAMES) == 24 and set(DART_NAMES) | set(ref_mod.SEMI_SHAPES) <= set(NAMES)
     cage, z = _case(name)
     s = Surface(cage)
     ev = s.evaluate(z["face"], z["u"], z["v"], order=1)
     diag = np.linalg.norm(np.ptp(cage.vertices, axis=0))
     assert np.abs(np.asarray(ev.position) - z["position"]).max() <= 1e-14 * diag
+    topo = ccjax.analyse(cage)
+    # OpenSubdiv 3.5's first derivatives on the sub-faces of non-quad faces are 2x too large
+    # (DESIGN.md section 5: a scaling slip in its patch basis)
+    slip = np.where(topo.face_sizes[topo.ptex_face[z["face"]]] != 4, 0.5, 1.0)[:, None]
     for d in ("du", "dv"):
-        ref, got = z[d], np.asarray(getattr(ev, d))
+        ref, got = z[d] * slip, np.asarray(getattr(ev, d))
         if name in DART_NAMES:  # relative to each query's own derivative
             size = np.linalg.norm(ref, axis=1)
             tol = np.where(np.arange(size.size) >= size.size // 2, 1e-11, 1e-13)
@@ -111,10 +121,8 @@ def test_edge_and_corner_with_semi_sharp_creases_goes_through_refine():
                                                        topo.vertex_boundary[e[1]])][:3]
     c = cage.with_tags(boundary="edge_and_corner", creases=[list(map(int, e)) for e in inner],
                        crease_sharpness=1.0)
-    with pytest.raises(ccjax.CageError, match=r"ccjax.refine\(cage, 1\).cage"):
-        Surface(c)
     assert ccjax.refine(c, 1).cage.tags.boundary == "edge_and_corner"
-    _refined_agrees(c, (1, 2), 4, topo.num_ptex)
+    _direct_agrees(c, *_refined_agrees(c, (1, 2), 4, topo.num_ptex))
 
 
 def test_infinitely_sharp_creases():
@@ -144,36 +152,29 @@ def test_infinitely_sharp_creases():
     p1, n1 = sides[1]
     np.testing.assert_allclose(p0, p1[::-1], rtol=0, atol=1e-14)   # the edge runs both ways
     assert np.all(np.abs(np.sum(n0 * n1[::-1], axis=1)) < 0.9)       # a real crease
-    # refusals
+    # an isolated sharp edge (darts at both ends): its faces refined once
     b3, lat = ref_mod.box()
     edges = [tuple(map(int, x)) for x in ccjax.analyse(b3).edges]
     lone = b3.with_tags(creases=[edges[0]], crease_sharpness=10.0)
-    a, b = sorted(edges[0])
-    with pytest.raises(ccjax.CageError, match=rf"edge \({a}, {b}\) is an infinitely sharp edge "
-                       r"with darts at both ends .* Surface\(ccjax.refine\(cage, 1\).cage\)"):
-        Surface(lone)
-    _refined_agrees(lone, (1, 2), 3, 54)  # exact from one level on
+    _direct_agrees(lone, *_refined_agrees(lone, (1, 2), 3, 54))  # exact from one level on
     # semi-sharp and infinitely sharp together: refine by the semi-sharp levels only
     loop = _case("box_equator")[0].tags
     c = b3.with_tags(creases=loop.creases.tolist() + [list(_case("box_bottom_loop")[0].tags
                                                           .creases[0])],
                      crease_sharpness=[10.0] * len(loop.creases) + [1.5])
-    with pytest.raises(ccjax.CageError, match=r"ccjax.refine\(cage, 2\).cage"):
-        Surface(c)
-    _refined_agrees(c, (2, 3), 8, 54)
+    _direct_agrees(c, *_refined_agrees(c, (2, 3), 8, 54))
 
 
 def test_chaikin_creases_through_refine():
-    """Semi-sharp creases with the Chaikin method: Surface's refusal names the levels after
+    """Semi-sharp creases with the Chaikin method: Surface evaluates them as refine(cage, L) after
     which they are used up, and from there on refining further leaves the surface as it is;
     it differs from the uniform method's."""
     b3, _ = ref_mod.box()
     loop = _case("box_bottom_loop")[0].tags.creases.tolist()
     c = b3.with_tags(creases=loop, crease_sharpness=np.linspace(0.6, 1.9, len(loop)),
                      crease_method="chaikin")
-    with pytest.raises(ccjax.CageError, match=r"ccjax.refine\(cage, 2\).cage"):
-        Surface(c)
     f, u, v, pos = _refined_agrees(c, (2, 3), 9, 54, n=40)
+    _direct_agrees(c, f, u, v, pos)
     uniform = ref_mod.through_refine(c.with_tags(crease_method="uniform"), (2,), f, u, v)[0]
     assert np.abs(uniform - pos[0]).max() > 1e-4
 

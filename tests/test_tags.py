@@ -94,27 +94,26 @@ GF = [[4 * j + i, 4 * j + i + 1, 4 * (j + 1) + i + 1, 4 * (j + 1) + i]
       for j in range(3) for i in range(3)]
 
 
-@pytest.mark.parametrize("tags, what", [
-    (dict(creases=[[6, 5], [9, 10]], crease_sharpness=[0.5, 10]),
-     "semi-sharp creases: 1 (first: edge (5, 6), sharpness 0.5)"),
-    (dict(corners=[10, 0], corner_sharpness=[0, 3]),
-     "semi-sharp corners: 1 (first: vertex 0, sharpness 3)"),
+@pytest.mark.parametrize("tags, levels", [
+    (dict(creases=[[6, 5], [9, 10]], crease_sharpness=[0.5, 10]), 1),  # (9, 10): darts at both ends
+    (dict(corners=[10, 0], corner_sharpness=[0, 3]), 3),
 ])
-def test_surface_refuses_tags_that_change_it(tags, what):
+def test_surface_evaluates_semi_sharp_and_isolated_sharp_edges(tags, levels):
+    """Semi-sharp tags and an infinitely sharp edge with darts at both ends, evaluated as
+    they are: the surface of refine(cage, levels) (whose tags are used up / split) at the
+    mapped queries, and not the untagged surface."""
     from ccjax import Surface
+    from osd_sharp_reference import through_refine
 
-    with pytest.raises(CageError) as err:
-        Surface(Cage(GV, GF, tags=tags))
-    msg = str(err.value)
-    assert "the cage's tags change its limit surface, which ccjax.Surface does not evaluate " \
-           "exactly yet: " + what in msg, msg
-    assert "ignore_tags=True (--ignore-tags on the command line)" in msg
-    # the exact route through refine: 3 levels use the corner up; 1 level the 0.5 crease and
-    # splits the infinitely sharp edge (9, 10), whose ends are both darts
-    levels = 3 if "sharpness 3" in what else 1
-    assert (f"the surface is exactly the limit of ccjax.refine(cage, {levels}).cage ('ccjax "
-            f"refine --levels {levels}')") in msg, msg
-    assert "\n" not in msg
+    rng = np.random.default_rng(5)
+    lifted = np.asarray(GV, float) + np.c_[0 * rng.random((len(GV), 2)), rng.random(len(GV))]
+    cage = Cage(lifted, GF, tags=tags)  # (not flat: a flat cage's creases change nothing)
+    f, u, v = rng.integers(0, 9, 40), rng.random(40), rng.random(40)
+    got = np.asarray(Surface(cage).evaluate(f, u, v, order=0).position)
+    want = through_refine(cage, (levels,), f, u, v)[0]
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-14)
+    smooth = np.asarray(Surface(cage.with_tags(None)).evaluate(f, u, v, order=0).position)
+    assert np.abs(smooth - want).max() > 1e-3
 
 
 def test_surface_accepts_tags_that_leave_it():
@@ -133,11 +132,11 @@ def test_surface_accepts_tags_that_leave_it():
 
 def test_semi_sharp_cage_is_exactly_a_refined_one():
     """With finite sharpness only, refine(cage, ceil(s)) leaves the smooth rules: its limit
-    surface is the tagged one. One level fewer still carries sharpness (refused); one level
-    more gives the same surface at every (face, u, v) of the coarse cage; the tags matter."""
+    surface is the tagged one; one level more gives the same surface at every (face, u, v) of
+    the coarse cage; Surface evaluates the tagged cage (and the cage refined once, which still
+    carries sharpness) to the same numbers; the tags matter."""
     import ccjax
     from ccjax import Surface
-    from ccjax._mesh.sharp import exact_levels
 
     cube_v = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1],
               [0, 1, 1]]
@@ -145,14 +144,6 @@ def test_semi_sharp_cage_is_exactly_a_refined_one():
     tags = dict(creases=[[4, 5], [5, 6], [6, 7], [7, 4]], crease_sharpness=1.5,
                 corners=[0], corner_sharpness=0.7)
     cage = Cage(cube_v, cube_f, tags=tags)
-    assert exact_levels(cage, ccjax.analyse(cage)) == 2
-    assert exact_levels(Cage(cube_v, cube_f), ccjax.analyse(Cage(cube_v, cube_f))) == 0
-    inf = Cage(cube_v, cube_f, tags=dict(creases=[[4, 5]], crease_sharpness=10.0))
-    assert exact_levels(inf, ccjax.analyse(inf)) == 1  # darts at both ends: one level splits it
-    with pytest.raises(CageError, match=r"ccjax.refine\(cage, 2\).cage"):
-        Surface(cage)
-    with pytest.raises(CageError, match="sharpness 0.5"):   # 1.5 - 1 left after one level
-        Surface(ccjax.refine(cage, 1).cage)
     from osd_sharp_reference import through_refine
 
     rng = np.random.default_rng(3)
@@ -160,6 +151,13 @@ def test_semi_sharp_cage_is_exactly_a_refined_one():
     u, v = rng.random(40), rng.random(40)
     pos = through_refine(cage, (2, 3), f, u, v)
     np.testing.assert_allclose(pos[0], pos[1], rtol=0, atol=1e-14)
+    # Surface evaluates the tags as they are (levels refined locally): the same surface
+    got = np.asarray(Surface(cage).evaluate(f, u, v, order=0).position)
+    np.testing.assert_allclose(got, pos[0], rtol=0, atol=1e-14)
+    r = ccjax.refine(cage, 1)  # sharpness 0.5 left
+    ff, fu, fv, _, _ = r.map_ptex(f, u, v)
+    got1 = np.asarray(Surface(r.cage).evaluate(ff, fu, fv, order=0).position)
+    np.testing.assert_allclose(got1, pos[0], rtol=0, atol=1e-14)
     smooth = np.asarray(Surface(Cage(cube_v, cube_f)).evaluate(f, u, v, order=0).position)
     assert np.abs(smooth - pos[0]).max() > 1e-2
 
@@ -332,12 +330,18 @@ def test_boundary_rule_none_removes_the_boundary_faces():
 
 def test_semi_sharp_with_holes_goes_through_refine():
     import ccjax
-    from ccjax._mesh.sharp import exact_levels
 
     c = _box(holes=[1])
     c = c.with_tags(creases=[[int(a), int(b)] for a, b in ccjax.analyse(c).edges[:2]],
                     crease_sharpness=2.0)
-    assert exact_levels(c, ccjax.analyse(c)) == 2
     r = ccjax.refine(c, 2)
     s = ccjax.Surface(r.cage)      # sharpness used up; the hole's 16 children are holes
     assert int(s.hole_ptex.sum()) == 16
+    direct = ccjax.Surface(c)  # the same surface, the hole refused as it is
+    assert np.flatnonzero(direct.hole_ptex).tolist() == [1]
+    rng = np.random.default_rng(8)
+    f = rng.choice([0, 2, 3, 4, 5], 30)
+    u, v = rng.random(30), rng.random(30)
+    ff, fu, fv, _, _ = r.map_ptex(f, u, v)
+    np.testing.assert_allclose(np.asarray(direct.evaluate(f, u, v, order=0).position),
+                               np.asarray(s.evaluate(ff, fu, fv, order=0).position), rtol=0, atol=1e-14)

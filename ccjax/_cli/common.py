@@ -19,8 +19,9 @@ def add_common_options(p, overwrite=False):
     """Options every cage-reading subcommand takes."""
     p.add_argument("--ignore-tags", action="store_true",
                    help="skip OpenSubdiv 't' tag lines (creases, corners, holes, boundary "
-                        "rules): the smooth surface without them (the surface commands do not "
-                        "evaluate tags yet); a warning says how many were dropped")
+                        "rules): the smooth surface without them (the surface commands "
+                        "evaluate the tags exactly otherwise); a warning says how many were "
+                        "dropped")
     p.add_argument("--quiet", action="store_true", help="no progress or status lines on stderr")
     if overwrite:
         p.add_argument("--overwrite", action="store_true", help="replace existing output files")

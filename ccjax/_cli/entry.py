@@ -68,6 +68,8 @@ def _backend_line() -> str:
 
 
 def _cmd_info(args):
+    import numpy as np
+
     from .._mesh.topology import VertexKind, analyse
 
     if args.cage is None:
@@ -80,23 +82,24 @@ def _cmd_info(args):
     print(topo.summary())
     if not cage.tags.empty:
         from .._mesh.cage import CageError
-        from .._mesh.sharp import cut_sharp, unevaluated_tags
+        from .._mesh.sharp import cut_sharp, semi_sharp
 
         print(f"tags: {cage.tags.summary()}")
-        problems = [f"{what}: {n}" for what, n, _ in unevaluated_tags(cage, topo)]
+        se, sv, top = semi_sharp(cage, topo)
+        if top > 0:
+            levels = int(np.ceil(top))
+            print(f"semi-sharp tags that shape the surface: {int(se.sum())} edges, "
+                  f"{int(sv.sum())} vertices, sharpness up to {top:g}: evaluated exactly, "
+                  f"the faces at them refined locally for {levels} level{'s' * (levels > 1)}")
         try:
-            cut = cut_sharp(cage, topo)  # the infinitely sharp tags: a sharp edge, two dart ends
-        except CageError as exc:
-            problems.append(str(exc).split(";")[0])
+            cut = cut_sharp(cage, topo)  # the infinitely sharp tags
+        except CageError as exc:  # a sharp edge with darts at both ends
+            print(str(exc).split(", which")[0] + ": evaluated exactly, the faces at them "
+                  "refined once")
         else:
             line = _sharp_vertices(cut)
             if line:
                 print(line)
-        if problems:
-            print("not evaluated exactly yet (eval / fit / tessellate / scatter / bake refuse "
-                  "them; --ignore-tags for the smooth surface, 'ccjax refine' honours them): "
-                  + "; ".join(problems))
-    import numpy as np
 
     for label, mask in (("interior", ~topo.vertex_boundary), ("boundary", topo.vertex_boundary)):
         used = mask & (topo.vertex_kind != VertexKind.UNUSED)

@@ -21,6 +21,7 @@ import numpy as np
 
 from .eigenbasis import limit_normal_weights, rotation_arrays
 from .plan import EIGEN, REGULAR
+from .plan_rows import NODE
 
 #: levels of precomputed eigen grids; a query deeper than this (a fraction ~4^-L of an
 #: eigen leaf) is evaluated by the exact eigen expansion inside the same jitted graph.
@@ -176,10 +177,18 @@ def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> Engin
         A_e = np.asarray(plan.leaf_A)[kind == EIGEN][order]
         det = np.abs(A_e[:, 0, 0] * A_e[:, 1, 1] - A_e[:, 0, 1] * A_e[:, 1, 0])
         deep_share = float(np.sum(leaf_deep ** 2 / det) / max(int(plan.lookup.shape[0]), 1))
-    lookup = np.asarray(plan.lookup).reshape(-1)
+    # cells: the top grid, then the quadtree's nodes (4 cells each); a cell split further is
+    # (NODE, its first child cell)
+    ncell = np.asarray(plan.lookup).size
+    lookup = np.concatenate([np.asarray(plan.lookup).reshape(-1),
+                             np.asarray(plan.lookup_tree).reshape(-1)]).astype(np.int64)
+    split = lookup < 0
+    leaf = np.where(split, 0, lookup)
     cell_f = np.concatenate([np.asarray(plan.leaf_A).reshape(-1, 4), np.asarray(plan.leaf_b)],
-                            axis=1)[lookup]
-    cell_i = np.stack([kind, index], axis=1).astype(np.int32)[lookup]
+                            axis=1)[leaf]
+    cell_f[split] = 0.0
+    cell_i = np.stack([kind, index], axis=1).astype(np.int32)[leaf]
+    cell_i[split] = np.stack([np.full(split.sum(), NODE), ncell + 4 * (-1 - lookup[split])], axis=1)
     reg_idx = plan.reg_idx if plan.reg_idx.size else np.zeros((1, 16), np.int32)
     assert not (kind == REGULAR).any() or plan.reg_idx.shape[0] == np.count_nonzero(kind == REGULAR)
     return EngineData(

@@ -38,7 +38,9 @@ class SurfaceData(eqx.Module):
     m_rows: jax.Array  # (nnz,) int32
     m_cols: jax.Array  # (nnz,) int32
     m_vals: jax.Array  # (nnz,) float64 (cast to the control points' dtype)
-    lookup: jax.Array  # (P, G, G) int32
+    lookup: jax.Array  # (P, G, G) int32: leaf id, or -1 - node of lookup_tree (PatchPlan)
+    lookup_tree: jax.Array  # (N, 2, 2) int32
+    leaf_ptex: jax.Array  # (L,) int32
     leaf_kind: jax.Array  # (L,) int32
     leaf_A: jax.Array  # (L, 2, 2)
     leaf_b: jax.Array  # (L, 2)
@@ -80,6 +82,8 @@ def surface_data(plan) -> SurfaceData:
     return SurfaceData(
         m_rows=np.asarray(M.row, np.int32), m_cols=np.asarray(M.col, np.int32),
         m_vals=np.asarray(M.data, np.float64), lookup=plan.lookup,
+        lookup_tree=plan.lookup_tree if plan.lookup_tree.size else np.zeros((1, 2, 2), np.int32),
+        leaf_ptex=np.asarray(plan.leaf_ptex, np.int32),
         leaf_kind=plan.leaf_kind, leaf_A=plan.leaf_A, leaf_b=plan.leaf_b,
         leaf_index=plan.leaf_index, reg_idx=reg_idx, eig_idx=eig_idx,
         eig_cfg=plan.eig_cfg if plan.eig_cfg.size else np.zeros(1, np.int32),
@@ -190,6 +194,16 @@ def locate(d: SurfaceData, face, u, v, dtype):
     i = jnp.clip(jnp.floor(u * g).astype(jnp.int32), 0, g - 1)
     j = jnp.clip(jnp.floor(v * g).astype(jnp.int32), 0, g - 1)
     leaf = d.lookup[face, i, j]
+    us, vs = jax.lax.stop_gradient(u), jax.lax.stop_gradient(v)
+
+    def down(c):  # below the top grid: the quadtree (PatchPlan.locate)
+        gg, leaf = c
+        gg = 2 * gg
+        a = jnp.clip(jnp.floor(us * gg).astype(jnp.int32), 0, gg - 1) & 1
+        b = jnp.clip(jnp.floor(vs * gg).astype(jnp.int32), 0, gg - 1) & 1
+        return gg, jnp.where(leaf < 0, d.lookup_tree[jnp.maximum(-1 - leaf, 0), a, b], leaf)
+
+    _, leaf = jax.lax.while_loop(lambda c: jnp.any(c[1] < 0), down, (jnp.int32(g), leaf))
     A = d.leaf_A[leaf].astype(dtype)
     x = A @ jnp.stack([u, v]).astype(dtype) + d.leaf_b[leaf].astype(dtype)
     return d.leaf_kind[leaf], d.leaf_index[leaf], A, x

@@ -22,14 +22,16 @@ B-spline grid order of ``_eval.bspline``); regular grids are rows 0..R-1, the ei
 (sorted) eigen leaf e, level n, sub-patch k is row R + (e L + n - 1) 3 + k (k = 0, 1, 2 for
 the paper's sub-patches 1, 2, 3). Cells: ``cell_f[(face g + i) g + j]`` = (A00, A01, A10,
 A11, b0, b1) of the leaf covering ptex cell (i, j) of the face's g x g lookup grid,
-``cell_i`` = (kind, index in its class).
+``cell_i`` = (kind, index in its class). Plans deeper than the top grid continue in a quadtree:
+a cell of kind NODE (2) holds the index of its first child cell (2 x 2 children, (u, v)
+order, appended after the top grid's cells).
 """
 
 import jax
 import jax.numpy as jnp
 
 from .bspline import cubic_basis
-from .plan_rows import EIGEN
+from .plan_rows import EIGEN, NODE
 
 
 BLOCK = 4096  # queries per block: the block's intermediates stay in cache
@@ -78,6 +80,24 @@ def frame(cell_f, cell_i, face, u, v, grid):
     j = jnp.clip(jnp.floor(v * g).astype(jnp.int32), 0, g - 1)
     cell = (face * g + i) * g + j
     ci = cell_i[cell]
+
+    # below the top grid (plans deeper than it): a NODE cell's index is its first child
+    # cell, the 2 x 2 children in (u, v) order; descend to the leaves (integers only: no
+    # derivative flows through the loop)
+    us, vs = jax.lax.stop_gradient(u), jax.lax.stop_gradient(v)
+
+    def deeper(c):
+        return jnp.any(c[2][:, 0] == NODE) & (c[0] < 2 ** 30)
+
+    def down(c):
+        gg, cell, ci = c
+        gg = 2 * gg
+        bi = jnp.clip(jnp.floor(us * gg).astype(jnp.int32), 0, gg - 1) & 1
+        bj = jnp.clip(jnp.floor(vs * gg).astype(jnp.int32), 0, gg - 1) & 1
+        cell = jnp.where(ci[:, 0] == NODE, ci[:, 1] + 2 * bi + bj, cell)
+        return gg, cell, cell_i[cell]
+
+    _, cell, ci = jax.lax.while_loop(deeper, down, (jnp.int32(g), cell, ci))
     cf = cell_f[cell].astype(u.dtype)
     x0 = cf[:, 0] * u + cf[:, 1] * v + cf[:, 4]
     x1 = cf[:, 2] * u + cf[:, 3] * v + cf[:, 5]

@@ -21,13 +21,22 @@ extraordinary vertex at x = (0, 0) (and mirrors boundary faces past the
 middle of the fan, swapping u and v).
 
 Cost (linear in the cage): the REGULAR quads of the cage itself, the bulk of
-any cage, are classified and gathered with whole-array NumPy. Every other
-ptex face goes through the per-face classifier (O(1) each). The faces that
-must be refined are refined together with ``_RINGS`` rings of cage faces
-around them only (a sub-cage), not the whole cage: a refined vertex depends
-on less than one cage ring around it over any number of steps, so the
-sub-cage reproduces the refined vertices, valences and kinds of those faces
-exactly.
+any cage, and of every refined level are classified and gathered with
+whole-array NumPy. Every other cell goes through the per-face classifier (O(1)
+each). The faces that
+must be refined are refined together with ``_RINGS`` rings of faces
+around them only (a sub-cage), not the whole cage, at every level: a refined
+vertex depends on one ring around it, and a leaf's points and the kinds its
+classification reads lie in the first ring of its parent, so the sub-cage
+reproduces them exactly (its rim, whose rules differ, is two rings away).
+
+Refinement is level by level (breadth first): level L + 1 refines only the faces of level
+L within ``_RINGS`` rings of the ones that need it. Tags: infinitely sharp edges cut each
+level open (``_mesh.sharp.cut_sharp``); while semi-sharp tags remain (and at level 0 for an
+infinitely sharp edge with darts at both ends), a level keeps its uncut tagged cage, the
+next level follows OpenSubdiv's tagged rules (``_mesh.sharp.sharp_subdivision_matrix``)
+and the faces at those tags are refined further (``_tagged_level``). The leaf lookup is a
+dense grid to depth ``LOOKUP_TOP`` and a quadtree below (``_lookup``).
 
 Row order: the rows of M are numbered in order of first use by the leaves,
 leaves in ptex order and, inside a refined ptex face, in the order of a
@@ -59,51 +68,65 @@ class PatchPlan:
         reg_idx (R, 16): rows of M, grid order of _eval.bspline
         eig_idx (Eg, Kmax): rows of M (padded with 0), eig_cfg (Eg,) config id
         configs: {(kind, N, j): config id}, config_keys: the keys by id, tables: list of EigenTable
-        lookup (P, G, G): leaf id of every ptex cell, G = 2**depth
+        lookup (P, G, G): leaf id of every ptex cell of the top grid, G = 2**min(depth,
+            LOOKUP_TOP), or -1 - n: node n of lookup_tree (N, 2, 2), split further
+            (``_lookup``; ``locate`` finds the leaf of a query); leaf_ptex (L,) their ptex face
         leaves: a sequence of L dicts (kind, A, b, idx: rows of M, cfg for EIGEN), built on access
-        levels: level 0 is the cage; level L >= 1 the L-th refinement of the sub-cage around the
-            faces that need refining (``mats[L - 1]`` maps that sub-cage's level L - 1 to level L)
+        levels: level 0 is the cage (cut open); level L + 1 is one step of the sub-cage of level
+            L around the faces that need refining there (``_subs[L]``; ``mats[L]`` maps that
+            sub-cage's vertices to level L + 1)
     """
 
     def __init__(self, cage: Cage, topo: Topology | None = None):
         topo = topo if topo is not None else analyse(cage)
         # sharp features: infinitely sharp edges cut the cage open (each side an edge-only
         # boundary, ``_mesh.sharp.cut_sharp``); sharp corners (edge_and_corner's vertices of one
-        # face, corners of sharp edges) are pinned at every level
+        # face, corners of sharp edges) are pinned at every level. Semi-sharp tags: the levels
+        # are refined with the tagged rules (``_mesh.sharp``) until they are used up, each
+        # level cut again for its classification (``_tagged_level``)
         self._src = None  # cut vertex -> cage vertex, when cut
         self._num_cage_vertices = topo.num_vertices
+        self._doubles = []  # the "q" phantoms: (level, corner, b1, b2, inner); code -1 - k
+        self.mats = []  # R_L: the sub-cage of level L -> level L + 1 (sparse)
+        self._subs = []  # per refined level: (sub-cage topology, its vertices, face -> sub face)
         pinned = np.zeros(topo.num_vertices, dtype=bool)
         dart = None
+        self._semi = False
         if not cage.tags.empty:
             from .._mesh import sharp as _sharp
 
-            cut = _sharp.cut_sharp(cage, topo)
-            if cut is not None:
-                cut_cage, self._src, pinned, dart = cut
-                topo = analyse(cut_cage, check_coordinates=False)
+            self._semi = _sharp.has_semi_sharp(cage, topo) or bool(_sharp.double_dart_edges(cage, topo).any())
+            if self._semi:
+                lev0 = _tagged_level(cage, topo, 0)
+                topo = lev0.topo
             else:
-                pinned = _sharp.rule_corners(topo, cage.tags.boundary)
+                cut = _sharp.cut_sharp(cage, topo)
+                if cut is not None:
+                    cut_cage, self._src, pinned, dart = cut
+                    topo = analyse(cut_cage, check_coordinates=False)
+                else:
+                    pinned = _sharp.rule_corners(topo, cage.tags.boundary)
+        if not self._semi:
+            lev0 = _level(topo, 0, pinned, dart)
         self.topo = topo
-        self._doubles = []  # the "q" phantoms: (level, corner, b1, b2, inner); code -1 - k
         val2 = np.flatnonzero((topo.vertex_kind == VertexKind.INTERIOR_EV) & (topo.vertex_valence == 2))
         if val2.size:
             raise CageError(
                 f"vertices {val2[:10].tolist()} are interior vertices of valence 2: their subdivision "
                 f"matrix is defective in a way the eigenbasis method does not cover; remove or merge "
                 f"the two faces around each")
-        self.levels = [_level(topo, 0, pinned, dart)]
-        self.mats = []  # R_L: level L -> L+1 of the sub-cage (sparse)
-        self._sub = None  # (sub-cage topology, its vertices' cage ids, cage face -> sub-cage face)
+        self.levels = [lev0]
         P = topo.num_ptex
         fsz, pface = topo.face_sizes, topo.ptex_face
         # sharp corners and darts of regular valence are not regular: the per-face classifier
-        lev0 = self.levels[0]
         fast, fast_codes = _regular_quads(topo, lev0.quad_ok & ~lev0.pinned & (lev0.dart == 0),
                                           pface, fsz[pface] == 4)
         slow = np.ones(P, dtype=bool)
         slow[fast] = False
         trees = {}  # ptex face -> its leaves [(leaf, depth, cell origin)] in leaf order
-        refine = []
+        # cells still to classify: (ptex face, level, face, A, b, depth, origin, path)
+        todo = []
+        ngons = []
         for p in np.flatnonzero(slow).tolist():
             f = int(pface[p])
             if fsz[f] == 4:
@@ -111,11 +134,10 @@ class PatchPlan:
                 if leaf is not None:
                     trees[p] = [(leaf, 0, (0.0, 0.0))]
                     continue
-            refine.append(p)
-        if refine:
-            self._sub_cage(np.unique(pface[refine]))
-        for p in refine:
-            trees[p] = self._quadtree(p)
+                todo.append((p, 0, f, np.eye(2), np.zeros(2), 0, (0.0, 0.0), ()))
+            else:  # sub-face j of an n-gon is child j of the first refinement, same (u, v)
+                ngons.append(p)
+        self._build_trees(todo, ngons, trees)
         self._assemble(fast, fast_codes, trees)
         if self._src is not None:  # rows over the cut vertices -> over the cage vertices
             n = self._src.size
@@ -123,75 +145,114 @@ class PatchPlan:
                                         shape=(n, self._num_cage_vertices))
             self.M = (self.M @ S).tocsr()
 
-    def _quadtree(self, p):
-        """The leaves of ptex face p, refined until every cell is a leaf (depth-first)."""
+    def _build_trees(self, todo, ngons, trees):
+        """Refine the unclassified cells level by level (each level's sub-cage around the
+        faces refined there only) until every cell is a leaf; the leaves of every ptex face
+        in the order of a depth-first walk of its quadtree (last child first)."""
         topo = self.topo
-        f = int(topo.ptex_face[p])
-        if topo.face_sizes[f] == 4:
-            start = (0, f, np.eye(2), np.zeros(2), 0, (0.0, 0.0))
-        else:  # sub-face j of an n-gon is child j of the first refinement, same (u, v)
-            self._ensure_level(1)
-            start = (1, self._first_child(0, f) + int(topo.ptex_subface[p]), np.eye(2), np.zeros(2),
-                     0, (0.0, 0.0))
-        leaves = []
-        stack = [start]
-        while stack:
-            lev, face, A, b, depth, origin = stack.pop()
-            leaf = self._classify(lev, face, A, b)
-            if leaf is not None:
-                leaves.append((leaf, depth, origin))
-                continue
-            if depth >= MAX_DEPTH:
-                raise CageError(f"ptex face {p} (cage face {f}) still has no exact patch after "
-                                f"{MAX_DEPTH} refinement steps; is the cage degenerate there?")
-            self._ensure_level(lev + 1)
-            c = self._first_child(lev, face)
-            for j in range(4):
-                A2 = 2.0 * ROT[j] @ A
-                b2 = 2.0 * ROT[j] @ b + 2.0 * OFF[j]
-                # the child's cell in ptex coords: preimage of [0, 1]^2 under x = A2 u + b2
-                pre = np.linalg.solve(A2, (_UNIT - b2).T).T
-                stack.append((lev + 1, c + j, A2, b2, depth + 1, tuple(pre.min(axis=0))))
-        return leaves
+        max_depth = MAX_DEPTH + self._semi_levels()
+        found = {}  # ptex face -> [(walk key, leaf, depth, origin)]
+        lev = 0
+        while todo or (lev == 0 and ngons):
+            faces = [t[2] for t in todo] + ([int(topo.ptex_face[p]) for p in ngons] if lev == 0 else [])
+            self._refine_level(lev, np.unique(np.asarray(faces, np.int64)))
+            nxt = []
+            if lev == 0:
+                for p in ngons:
+                    f = int(topo.ptex_face[p])
+                    nxt.append((p, 1, self._first_child(0, f) + int(topo.ptex_subface[p]),
+                                np.eye(2), np.zeros(2), 0, (0.0, 0.0), ()))
+            for p, _, face, A, b, depth, _, path in todo:
+                if depth >= max_depth:
+                    raise CageError(f"ptex face {p} (cage face {topo.ptex_face[p]}) still has no "
+                                    f"exact patch after {max_depth} refinement steps; is the cage "
+                                    f"degenerate there?")
+                c = self._first_child(lev, face)
+                for j in range(4):
+                    A2 = 2.0 * ROT[j] @ A
+                    b2 = 2.0 * ROT[j] @ b + 2.0 * OFF[j]
+                    # the child's cell in ptex coords: preimage of [0, 1]^2 under x = A2 u + b2
+                    # (A2 is 2^d times a rotation: its inverse is exact)
+                    inv = np.array([[A2[1, 1], -A2[0, 1]], [-A2[1, 0], A2[0, 0]]]) / (
+                        A2[0, 0] * A2[1, 1] - A2[0, 1] * A2[1, 0])
+                    pre = (_UNIT - b2) @ inv.T
+                    nxt.append((p, lev + 1, c + j, A2, b2, depth + 1, tuple(pre.min(axis=0)),
+                                path + (3 - j,)))
+            todo = []
+            # the regular quads among them all at once (as ``_classify`` finds them), the rest
+            # one by one
+            L = self.levels[lev + 1]
+            faces = np.array([item[2] for item in nxt], np.int64)
+            fast, codes = _regular_quads(L.topo, L.quad_ok & ~L.pinned & (L.dart == 0), faces,
+                                         np.ones(faces.size, bool))
+            reg = dict(zip(fast.tolist(), codes + L.code0))
+            for k, item in enumerate(nxt):
+                p, lv, face, A, b, depth, origin, path = item
+                if k in reg:
+                    leaf = dict(kind=REGULAR, A=A, b=b, codes=reg[k])
+                else:
+                    leaf = self._classify(lv, face, A, b)
+                if leaf is None:
+                    todo.append(item)
+                else:
+                    found.setdefault(p, []).append((path, leaf, depth, origin))
+            lev += 1
+        for p, items in found.items():
+            items.sort(key=lambda t: t[0])
+            trees[p] = [(leaf, depth, origin) for _, leaf, depth, origin in items]
+
+    def _semi_levels(self):
+        """Levels the semi-sharp tags last (0 without them)."""
+        if not self._semi:
+            return 0
+        return int(self.levels[0].semi_levels)
 
     # -- levels -------------------------------------------------------------------------
-    def _sub_cage(self, faces):
-        """Cut out the cage faces around ``faces`` (the ones to refine) as the sub-cage that
-        levels 1, 2, ... refine."""
-        topo = self.topo
-        keep = _neighbourhood(topo, faces, _RINGS)
-        fo = topo.face_offsets
+    def _refine_level(self, lev, faces):
+        """Level lev + 1: one step of the faces of level lev within ``_RINGS`` rings of
+        ``faces`` (a sub-cage; vertices near its rim are not used)."""
+        L = self.levels[lev]
+        t = L.topo if L.ucage is None else L.utopo
+        keep = _neighbourhood(t, faces, _RINGS)
+        fo = t.face_offsets
         sizes = fo[keep + 1] - fo[keep]
         offsets = np.concatenate([[0], np.cumsum(sizes)])
         corners = np.repeat(fo[keep] - offsets[:-1], sizes) + np.arange(offsets[-1])
-        verts, local = np.unique(topo.face_vertices[corners], return_inverse=True)
-        sub = Cage.from_flat(np.zeros((verts.size, 3)), local.reshape(-1), offsets)
-        face_map = np.full(topo.num_faces, -1, dtype=np.int64)
+        verts, local = np.unique(t.face_vertices[corners], return_inverse=True)
+        face_map = np.full(t.num_faces, -1, dtype=np.int64)
         face_map[keep] = np.arange(keep.size)
-        self._sub = (analyse(sub, check_coordinates=False), verts, face_map)
+        local = local.reshape(-1)
+        code0 = L.code0 + L.num_codes
+        if L.ucage is None:
+            sub = Cage.from_flat(np.zeros((verts.size, 3)), local, offsets)
+            st = analyse(sub, check_coordinates=False)
+            pin, dart = L.pinned[verts], L.dart[verts]
+            R = _dart_rows(_pin_rows(subdivision_matrix(st), st, pin), st, dart)
+            faces_c = _child_faces(st)
+            nv = R.shape[0]
+            child = Cage.from_flat(np.zeros((nv, 3)), faces_c.reshape(-1), np.arange(0, faces_c.size + 1, 4))
+            nlev = _level(analyse(child, check_coordinates=False), code0,
+                          _child_pinned(st, pin), _child_pinned(st, dart))
+        else:
+            from .._mesh import sharp as _sharp
+
+            sub, st = _sharp.sub_cage(L.ucage, L.utopo, keep, verts, local, offsets)
+            sharp = _sharp.level_sharpness(sub, st)
+            R = _sharp.sharp_subdivision_matrix(st, subdivision_matrix(st), sharp, sub.tags.boundary,
+                                                sub.tags.crease_method)
+            faces_c = _child_faces(st)
+            child = Cage.from_flat(np.zeros((R.shape[0], 3)), faces_c.reshape(-1),
+                                   np.arange(0, faces_c.size + 1, 4),
+                                   tags=_sharp.child_tags(sub, st, sharp))
+            nlev = _tagged_level(child, analyse(child, check_coordinates=False), code0)
+        self._subs.append((st, verts, face_map))
+        self.mats.append(R.tocsr())
+        self.levels.append(nlev)
 
     def _first_child(self, lev, face):
         """The first of the four children (level lev + 1) of face ``face`` of level ``lev``."""
-        if lev == 0:
-            sub, _, face_map = self._sub
-            return int(sub.face_offsets[face_map[face]])
-        return int(self.levels[lev].topo.face_offsets[face])
-
-    def _ensure_level(self, lev):
-        while len(self.levels) <= lev:
-            if len(self.levels) == 1:  # the sub-cage around the faces to refine
-                t, ids = self._sub[0], self._sub[1]
-                pin, dart = self.levels[0].pinned[ids], self.levels[0].dart[ids]
-            else:
-                t, pin, dart = self.levels[-1].topo, self.levels[-1].pinned, self.levels[-1].dart
-            R = _dart_rows(_pin_rows(subdivision_matrix(t), t, pin), t, dart)
-            faces = _child_faces(t)
-            nv = R.shape[0]
-            cage = Cage.from_flat(np.zeros((nv, 3)), faces.reshape(-1), np.arange(0, faces.size + 1, 4))
-            self.mats.append(R)
-            code0 = self.levels[-1].code0 + self.levels[-1].num_codes
-            self.levels.append(_level(analyse(cage, check_coordinates=False), code0,
-                                      _child_pinned(t, pin), _child_pinned(t, dart)))
+        st, _, face_map = self._subs[lev]
+        return int(st.face_offsets[face_map[face]])
 
     def _code(self, lev, v, inner=None):
         """Row code of vertex v of level lev, or of the phantom point 2 v - inner."""
@@ -386,66 +447,143 @@ class PatchPlan:
         self.leaves = _Leaves(self)
 
         depth = max([d for tree in trees.values() for _, d, _ in tree], default=0)
-        G = 2 ** depth
-        lookup = np.empty((P, G, G), dtype=np.int32)
-        lookup[:] = first.astype(np.int32)[:, None, None]
-        for p, tree in trees.items():
-            if len(tree) > 1:
-                lookup[p] = -1
-                for k, (_, d, (ou, ov)) in enumerate(tree):
-                    n = 2 ** (depth - d)
-                    i0 = int(round(ou * G))
-                    j0 = int(round(ov * G))
-                    lookup[p, i0:i0 + n, j0:j0 + n] = first[p] + k
-        assert (lookup >= 0).all()
-        self.lookup = lookup
+        self.leaf_ptex = np.repeat(np.arange(P, dtype=np.int64), count)
+        self.lookup, self.lookup_tree = _lookup(P, first, trees, depth)
         self.depth = depth
+
+    def locate(self, face, u, v):
+        """Leaf ids of ptex queries (host NumPy; the kernels' lookup: the top grid, then the
+        quadtree)."""
+        face = np.asarray(face, np.int64)
+        u, v = np.asarray(u, np.float64), np.asarray(v, np.float64)
+        g = self.lookup.shape[1]
+        cell = lambda x, n: np.clip(np.floor(x * n), 0, n - 1).astype(np.int64)  # noqa: E731
+        leaf = self.lookup[face, cell(u, g), cell(v, g)].astype(np.int64)
+        while (leaf < 0).any():
+            g *= 2
+            node = leaf < 0
+            n = -1 - leaf[node]
+            leaf[node] = self.lookup_tree[n, cell(u[node], g) & 1, cell(v[node], g) & 1]
+        return leaf
 
     def _rows_matrix(self, codes):
         """M: row r is the point of code ``codes[r]`` over the cage vertices (a negative code
         -1 - k: the corner phantom ``_doubles[k]``)."""
-        V = self.topo.num_vertices
         lev_of = np.searchsorted([L.code0 for L in self.levels], codes, side="right") - 1
         lev_of[codes < 0] = -1
         doubles = np.flatnonzero(codes < 0)
         dbl = [self._doubles[-1 - int(codes[r])] for r in doubles]
         rows, cols, vals = [], [], []
-        for r, (lev, c, b1, b2, inner) in zip(doubles.tolist(), dbl):
-            if lev == 0:
-                rows.append(np.full(4, r))
-                cols.append(np.array([c, b1, b2, inner]))
-                vals.append(np.array([4.0, -2.0, -2.0, 1.0]))
-        maps = None  # level lev of the sub-cage as rows over the cage vertices
+        # every level's vertices as rows over the columns of M (the cut cage's vertices, or
+        # the cage's own for a plan with semi-sharp tags, whose levels are cut one by one):
+        # ``base`` over the vertices the level is refined from, ``maps`` over its (cut) ones
+        L0 = self.levels[0]
+        n0 = self._num_cage_vertices if self._semi else L0.topo.num_vertices
+        bases = []
         for lev, L in enumerate(self.levels):
-            if lev >= 1:
-                if maps is None:
-                    ids = self._sub[1]
-                    maps = scipy.sparse.csr_matrix((np.ones(ids.size), (np.arange(ids.size), ids)),
-                                                   shape=(ids.size, V))
-                maps = (self.mats[lev - 1] @ maps).tocsr()
-                for r, (dl, c, b1, b2, inner) in zip(doubles.tolist(), dbl):
-                    if dl == lev:
-                        part = (4.0 * maps[c] - 2.0 * maps[b1] - 2.0 * maps[b2]
-                                + maps[inner]).tocoo()
-                        rows.append(np.full(part.nnz, r))
-                        cols.append(part.col)
-                        vals.append(part.data)
+            if lev == 0:
+                base = scipy.sparse.identity(n0, format="csr")
+            else:
+                ids = self._subs[lev - 1][1]
+                base = (self.mats[lev - 1] @ bases[lev - 1][ids]).tocsr()
+            maps = base if L.src is None else base[L.src]
+            bases.append(base if L.ucage is not None else maps)
+            for r, (dl, c, b1, b2, inner) in zip(doubles.tolist(), dbl):
+                if dl == lev:
+                    part = (4.0 * maps[c] - 2.0 * maps[b1] - 2.0 * maps[b2] + maps[inner]).tocoo()
+                    rows.append(np.full(part.nnz, r))
+                    cols.append(part.col)
+                    vals.append(part.data)
             r = np.flatnonzero(lev_of == lev)
             n = L.topo.num_vertices
             local = codes[r] - L.code0
             point = local < n
             pb, pi = np.divmod(local[~point] - n, n)  # phantom 2 p_b - p_i
-            if lev == 0:
-                rows += [r[point], r[~point], r[~point]]
-                cols += [local[point], pb, pi]
-                vals += [np.ones(point.sum()), np.full(pb.size, 2.0), np.full(pi.size, -1.0)]
-            else:
-                part = scipy.sparse.vstack([maps[local[point]], 2.0 * maps[pb] - maps[pi]]).tocoo()
-                rows.append(np.concatenate([r[point], r[~point]])[part.row])
-                cols.append(part.col)
-                vals.append(part.data)
+            part = scipy.sparse.vstack([maps[local[point]], 2.0 * maps[pb] - maps[pi]]).tocoo()
+            rows.append(np.concatenate([r[point], r[~point]])[part.row])
+            cols.append(part.col)
+            vals.append(part.data)
         return scipy.sparse.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                                       shape=(codes.size, V))
+                                       shape=(codes.size, n0))
+
+
+def _tagged_level(cage, topo, code0):
+    """A level from a tagged (uncut) cage: cut open along its infinitely sharp edges for the
+    classification (``_mesh.sharp.cut_sharp``), the vertices its semi-sharp tags touch marked
+    as not smooth (their faces are refined further); the uncut cage is kept while semi-sharp
+    tags remain (the next level follows its tagged rules)."""
+    from .._mesh import sharp as _sharp
+
+    # an infinitely sharp edge with darts at both ends cannot be cut open: cut without it,
+    # and refine its faces (one level splits it)
+    semi = _sharp.semi_vertices(cage, topo)
+    both = _sharp.double_dart_edges(cage, topo)
+    cut_from = cage
+    if both.any():
+        semi[topo.edges[both].reshape(-1)] = True
+        keep = ~np.isin(_sharp.edge_keys(cage.tags.creases, topo.num_vertices),
+                        _sharp.edge_keys(topo.edges[both], topo.num_vertices))
+        t = cage.tags
+        cut_from = cage.with_tags(creases=t.creases[keep], crease_sharpness=t.crease_sharpness[keep])
+    cut = _sharp.cut_sharp(cut_from, topo)
+    if cut is None:
+        ct, src, pinned, dart = topo, None, _sharp.rule_corners(topo, cage.tags.boundary), None
+    else:
+        cut_cage, src, pinned, dart = cut
+        ct = analyse(cut_cage, check_coordinates=False)
+    L = _level(ct, code0, pinned, dart)
+    L.src = src
+    _, _, top = _sharp.semi_sharp(cage, topo)
+    if semi.any():
+        L.quad_ok = L.quad_ok & ~(semi if src is None else semi[src])
+        L.ucage, L.utopo, L.semi_levels = cage, topo, max(int(np.ceil(top)), int(both.any()))
+    return L
+
+
+LOOKUP_TOP = 3  # depth of the dense top lookup grid (deeper plans continue in a quadtree)
+
+
+def _lookup(P, first, trees, depth, top=None):
+    """The leaf lookup: ``grid`` (P, G, G) int32, G = 2^min(depth, top), the leaf id of every
+    cell of the top grid, or -1 - n for a cell split further: node n of ``tree`` (N, 2, 2)
+    int32, whose entries (the halves in u, then in v) are again leaf ids or -1 - node."""
+    top = LOOKUP_TOP if top is None else top
+    t0 = min(depth, top)
+    G = 2 ** t0
+    grid = np.empty((P, G, G), dtype=np.int32)
+    grid[:] = first.astype(np.int32)[:, None, None]
+    nodes = []
+    node_of = {}  # (ptex face, level t, i, j) -> node id of that cell (t > t0)
+    unset = np.iinfo(np.int32).min
+
+    def node(p, t, i, j):
+        key = (p, t, i, j)
+        if key not in node_of:
+            node_of[key] = len(nodes)
+            nodes.append(np.full((2, 2), unset, np.int32))
+            ref = -1 - node_of[key]
+            if t == t0:
+                grid[p, i, j] = ref
+            else:
+                nodes[node(p, t - 1, i >> 1, j >> 1)][i & 1, j & 1] = ref
+        return node_of[key]
+
+    for p, tree in trees.items():
+        if len(tree) == 1:
+            continue
+        grid[p] = unset
+        for k, (_, d, (ou, ov)) in enumerate(tree):
+            leaf = int(first[p]) + k
+            if d <= t0:
+                n = 2 ** (t0 - d)
+                i0, j0 = int(round(ou * G)), int(round(ov * G))
+                grid[p, i0:i0 + n, j0:j0 + n] = leaf
+            else:
+                i, j = int(round(ou * 2 ** d)), int(round(ov * 2 ** d))
+                nodes[node(p, d - 1, i >> 1, j >> 1)][i & 1, j & 1] = leaf
+    tree = np.array(nodes, np.int32).reshape(-1, 2, 2)
+    assert (grid != unset).all() and (tree != unset).all()
+    return grid, tree
 
 
 class _Leaves:

@@ -12,6 +12,7 @@ from .._mesh.topology import Topology, VertexKind
 
 REGULAR = 0
 EIGEN = 1
+NODE = 2  # a lookup cell that is split further (the quadtree below the plan's top grid)
 
 # Grid positions of the ring around v0 as sector offset s (CCW from the face): e at
 # RING[2s], diagonal f at RING[2s + 1] (mod 8).
@@ -31,6 +32,12 @@ class _Level:
     code0: int  # row code of the level's vertex 0 (see PatchPlan._code)
     pinned: np.ndarray  # (V,) sharp corners (edge_and_corner: boundary vertices of one face)
     dart: np.ndarray  # (V,) int: the valence of a dart (its whole, cut-open fan), 0 elsewhere
+    # a level with semi-sharp tags: the uncut tagged cage the next level is refined from (its
+    # rules), its topology, and the levels the tags last; None / 0 elsewhere
+    ucage: object = None
+    utopo: Topology | None = None
+    semi_levels: int = 0
+    src: np.ndarray | None = None  # the uncut vertex of every (cut) vertex; None: the same
 
     @property
     def num_codes(self) -> int:  # vertices, then phantom points (b, i) as V + b V + i

@@ -201,17 +201,13 @@ class Surface:
     (``_eval.plan``: the corner phantom), and so are infinitely sharp creases and corners
     (the plan cuts the cage open along them, ``_mesh.sharp.cut_sharp``), darts, corners with
     sectors of several faces and sharp vertices without sharp edges (eigenbases of their own,
-    ``_eigen.config`` kinds 'dart', 'corner', 'cone'); an infinitely sharp edge with darts at
-    both ends is refused (one level of ``ccjax.refine`` makes it exact). Semi-sharp
-    sharpness on an interior edge or a used vertex is not evaluated exactly yet: ``Surface``
-    refuses them with a CageError naming each kind (count and first id). Read the cage with
-    ``ignore_tags=True`` for the smooth surface, or ``ccjax.refine`` it (refine honours the
-    tags) for a refined approximation. For semi-sharp tags (< 10) the approximation is
-    exact: after ``ceil(max semi-sharp sharpness)`` levels only the smooth rules and the
-    infinitely sharp tags remain, so ``Surface(ccjax.refine(cage, L).cage)`` is the tagged
-    cage's limit surface (the refusal names L; ``Refinement.map_ptex`` maps the queries). Tags that
-    leave the surface as it is (zero sharpness, ``edge_only``, sharpness on boundary
-    edges) are accepted.
+    ``_eigen.config`` kinds 'dart', 'corner', 'cone'). Semi-sharp tags (sharpness < 10, either
+    crease method) and infinitely sharp edges with darts at both ends are evaluated exactly
+    too: the plan refines the faces at them with the tagged rules, locally, until the
+    semi-sharp tags are used up (ceil(s) levels; ``_eval.plan``). Read the cage with
+    ``ignore_tags=True`` for the smooth surface without the tags. Tags that leave the
+    surface as it is (zero sharpness, ``edge_only``, sharpness on boundary edges) change
+    nothing.
 
     ``Surface(cage)`` validates the cage and analyses it once on the host:
     topology, the exact patch of every ptex face (refining where needed) and
@@ -249,11 +245,8 @@ class Surface:
         topology = analyse(cage)
         hole_faces = np.zeros(cage.num_faces, bool)
         if not cage.tags.empty:
-            from .._mesh.sharp import exact_levels, refusal, surface_holes, unevaluated_tags
+            from .._mesh.sharp import surface_holes
 
-            problems = unevaluated_tags(cage, topology)
-            if problems:
-                raise CageError(refusal(problems, exact_levels(cage, topology)))
             hole_faces = surface_holes(cage, topology)
             if hole_faces.all():
                 raise CageError(f"no face of the cage is part of the surface: all "

@@ -41,7 +41,7 @@ import numpy as np
 from .._errors import IntegralError
 from .engine import _integrals_jit, _integrate_jit
 from .quadrature import (QUANTITIES, _SOLID, _check_depth, _check_order, _is_closed,
-                         _leaf_ptex_host, default_depth, divergent_faces, gauss_legendre)
+                         default_depth, divergent_faces, gauss_legendre)
 
 if TYPE_CHECKING:
     from .._eval.surface import Surface
@@ -194,7 +194,7 @@ def quadrature_points(surface: Surface, order: int | None = None,
     depth = default_depth(surface, ("area",)) if depth is None else _check_depth(depth)
     plan = surface.plan
     nodes, w = gauss_legendre(order)
-    leaf_ptex = _leaf_ptex_host(plan)
+    leaf_ptex = plan.leaf_ptex
     faces, us, ws = [], [], []
     for leaf in range(len(plan.leaves)):
         if surface.hole_ptex[leaf_ptex[leaf]]:

@@ -135,11 +135,7 @@ def _engine(surface, X, ref, *, order, depth, nd, integrand, with_rings):
     order_d = {1: 0, 3: 1, 6: 2}[nd]
     B, wq = _node_weights(order, nd, dtype)  # (Q, nd, 16), (Q,)
     P = all_points(d, X)
-    L = d.leaf_kind.shape[0]
-    G2 = d.lookup.shape[1] * d.lookup.shape[2]
-    Pn = d.lookup.shape[0]
-    leaf_ptex = jnp.zeros(L, jnp.int32).at[d.lookup.reshape(-1)].set(
-        jnp.repeat(jnp.arange(Pn, dtype=jnp.int32), G2))
+    leaf_ptex = d.leaf_ptex
     R = plan.reg_idx.shape[0]
     E = plan.eig_idx.shape[0]
     out = {}

@@ -177,7 +177,7 @@ def divergent_faces(surface: "Surface", quantity: str) -> list:
     if not bad_cfg:
         return []
     eig_leaves = np.flatnonzero(plan.leaf_kind == EIGEN)
-    leaf_ptex = _leaf_ptex_host(plan)
+    leaf_ptex = plan.leaf_ptex
     out = []
     seen = set()
     for i, leaf in enumerate(eig_leaves):
@@ -188,14 +188,6 @@ def divergent_faces(surface: "Surface", quantity: str) -> list:
             if (p, kind, N) not in seen and not surface.hole_ptex[p]:
                 seen.add((p, kind, N))
                 out.append((p, kind, N))
-    return out
-
-
-def _leaf_ptex_host(plan):
-    L = len(plan.leaves)
-    out = np.zeros(L, dtype=np.int64)
-    P = plan.lookup.shape[0]
-    out[plan.lookup.reshape(P, -1)] = np.arange(P)[:, None]
     return out
 
 

@@ -43,7 +43,7 @@ import numpy as np
 import scipy.sparse
 
 from .cage import INFINITE_SHARPNESS, Cage, CageError, Tags
-from .topology import Topology, VertexKind
+from .topology import Topology, VertexKind, analyse
 
 SMOOTH, DART, CREASE, CORNER = 0, 1, 2, 3
 
@@ -84,7 +84,7 @@ def child_edge_sharpness(topo: Topology, edge, method: str = "uniform",
     return out
 
 
-def _edge_keys(edges, num_vertices):
+def edge_keys(edges, num_vertices):
     e = np.asarray(edges, np.int64).reshape(-1, 2)
     return np.minimum(e[:, 0], e[:, 1]) * np.int64(num_vertices) + np.maximum(e[:, 0], e[:, 1])
 
@@ -106,9 +106,9 @@ def level_sharpness(cage: Cage, topo: Topology) -> LevelSharpness:
     tags = cage.tags
     edge = np.zeros(topo.num_edges)
     if len(tags.creases):
-        keys = _edge_keys(topo.edges, topo.num_vertices)
+        keys = edge_keys(topo.edges, topo.num_vertices)
         order = np.argsort(keys)
-        pos = order[np.searchsorted(keys[order], _edge_keys(tags.creases, topo.num_vertices))]
+        pos = order[np.searchsorted(keys[order], edge_keys(tags.creases, topo.num_vertices))]
         edge[pos] = tags.crease_sharpness
     vertex = np.zeros(topo.num_vertices)
     vertex[tags.corners] = tags.corner_sharpness
@@ -266,27 +266,51 @@ def child_tags(cage: Cage, topo: Topology, sharp: LevelSharpness) -> Tags:
                 fvar_propagate_corners=tags.fvar_propagate_corners)
 
 
-def unevaluated_tags(cage: Cage, topo: Topology):
-    """Why ``Surface(cage)`` cannot evaluate the cage's tags exactly yet: a list of
-    ``(what, count, first)`` for every kind of tag that changes the limit surface (empty when
-    none does: no tags, zero sharpness, edge-only, tags on boundary edges, unused vertices)."""
-    tags = cage.tags
-    if tags.empty:
-        return []
-    out = []
+def semi_sharp(cage: Cage, topo: Topology):
+    """``(edges (E,) bool, vertices (V,) bool)``: the semi-sharp tags that change the limit
+    surface (sharpness in (0, 10) on an interior edge or a used vertex) and the largest such
+    sharpness (0 when none)."""
     sharp = level_sharpness(cage, topo)
-    interior = topo.edge_corners[:, 1] >= 0
     semi = lambda x: (x > 0) & (x < INFINITE_SHARPNESS)  # noqa: E731
-    e = np.flatnonzero(interior & semi(sharp.edge))
-    if e.size:
-        a, b = topo.edges[e[0]]
-        out.append(("semi-sharp creases", e.size,
-                    f"edge ({min(a, b)}, {max(a, b)}), sharpness {sharp.edge[e[0]]:g}"))
-    v = np.flatnonzero(semi(sharp.vertex) & (topo.vertex_kind != VertexKind.UNUSED))
-    if v.size:
-        out.append(("semi-sharp corners", v.size,
-                    f"vertex {v[0]}, sharpness {sharp.vertex[v[0]]:g}"))
+    e = (topo.edge_corners[:, 1] >= 0) & semi(sharp.edge)
+    v = semi(sharp.vertex) & (topo.vertex_kind != VertexKind.UNUSED)
+    top = float(max(sharp.edge[e].max(initial=0.0), sharp.vertex[v].max(initial=0.0)))
+    return e, v, top
+
+
+def has_semi_sharp(cage: Cage, topo: Topology) -> bool:
+    e, v, _ = semi_sharp(cage, topo)
+    return bool(e.any() or v.any())
+
+
+def semi_vertices(cage: Cage, topo: Topology) -> np.ndarray:
+    """(V,) bool: the vertices whose rule, or the edge points of whose edges, the semi-sharp
+    tags change: the faces at them are not smooth patches at this level (``_eval.plan``)."""
+    e, v, _ = semi_sharp(cage, topo)
+    out = v.copy()
+    out[topo.edges[e].reshape(-1)] = True
     return out
+
+
+def sub_cage(cage: Cage, topo: Topology, keep, verts, local, offsets):
+    """The faces ``keep`` of a tagged cage as a cage of their own (vertex ``verts[i]`` becomes
+    i; ``local``, ``offsets`` its faces), with the creases and corners among them, the same
+    rules and no holes (holes change no rule), and its topology."""
+    sub = Cage.from_flat(np.zeros((verts.size, 3)), local, offsets)
+    st = analyse(sub, check_coordinates=False)
+    tags = cage.tags
+    cr = tags.creases
+    inside = np.isin(cr, verts).all(axis=1) & (tags.crease_sharpness > 0)
+    cr_l = np.searchsorted(verts, cr[inside])
+    have = np.isin(edge_keys(cr_l, verts.size), edge_keys(st.edges, verts.size))
+    co = tags.corners
+    cin = np.isin(co, verts) & (tags.corner_sharpness > 0)
+    sub = sub.with_tags(creases=cr_l[have], crease_sharpness=tags.crease_sharpness[inside][have],
+                        corners=np.searchsorted(verts, co[cin]),
+                        corner_sharpness=tags.corner_sharpness[cin],
+                        holes=np.zeros(0, np.int64), boundary=tags.boundary,
+                        crease_method=tags.crease_method)
+    return sub, st
 
 
 def cut_sharp(cage: Cage, topo: Topology):
@@ -314,10 +338,7 @@ def cut_sharp(cage: Cage, topo: Topology):
     if not inf_e.any() and not inf_v.any():
         return None
     V = topo.num_vertices
-    k = np.bincount(topo.edges[inf_e].reshape(-1), minlength=V)
-    bnd = topo.vertex_boundary
-    dart = (k == 1) & ~bnd & ~inf_v
-    both = inf_e & dart[topo.edges[:, 0]] & dart[topo.edges[:, 1]]
+    both = double_dart_edges(cage, topo)
     if both.any():
         e = np.flatnonzero(both)
         a, b = topo.edges[e[0]]
@@ -326,6 +347,9 @@ def cut_sharp(cage: Cage, topo: Topology):
                         f"evaluate as it is; after one level of ccjax.refine its midpoint is a "
                         f"crease vertex, so Surface(ccjax.refine(cage, 1).cage) is exact "
                         f"(Refinement.map_ptex maps the queries)")
+    k = np.bincount(topo.edges[inf_e].reshape(-1), minlength=V)
+    bnd = topo.vertex_boundary
+    dart = (k == 1) & ~bnd & ~inf_v
     corner = (k + np.where(bnd, 2, 0) >= 3) | inf_v | rule_corners(topo, tags.boundary)
     ce = topo.corner_edge
     prev = topo.corner_prev
@@ -357,6 +381,17 @@ def cut_sharp(cage: Cage, topo: Topology):
     return cut, np.array(src, np.int64), np.array(pinned, bool), np.array(darts, np.int64)
 
 
+def double_dart_edges(cage: Cage, topo: Topology) -> np.ndarray:
+    """(E,) bool: the infinitely sharp interior edges with darts at both ends (an isolated
+    sharp edge), which ``cut_sharp`` cannot open; one level of refinement splits them."""
+    sharp = level_sharpness(cage, topo)
+    inf_e = (topo.edge_corners[:, 1] >= 0) & (sharp.edge >= INFINITE_SHARPNESS)
+    inf_v = (sharp.vertex >= INFINITE_SHARPNESS) & (topo.vertex_kind != VertexKind.UNUSED)
+    k = np.bincount(topo.edges[inf_e].reshape(-1), minlength=topo.num_vertices)
+    dart = (k == 1) & ~topo.vertex_boundary & ~inf_v
+    return inf_e & dart[topo.edges[:, 0]] & dart[topo.edges[:, 1]]
+
+
 def surface_holes(cage: Cage, topo: Topology) -> np.ndarray:
     """(F,) bool: the faces that are not part of the limit surface: the cage's holes and
     the faces the ``none`` boundary rule removes. Neither changes the rest of the surface
@@ -368,50 +403,3 @@ def surface_holes(cage: Cage, topo: Topology) -> np.ndarray:
         return out
     out[tags.holes] = True
     return out | rule_holes(topo, level_sharpness(cage, topo), tags.boundary)
-
-
-def exact_levels(cage: Cage, topo: Topology):
-    """The number of refinement levels after which ``Surface`` evaluates the cage's tags
-    exactly, or None when it cannot: semi-sharp sharpness s < 10 falls to 0 after ceil(s)
-    levels (with either crease method), so ``refine(cage, ceil(s))`` leaves a cage whose
-    Catmull-Clark limit surface is this cage's tagged one (holes and the faces ``none`` removes are carried as holes,
-    ``edge_and_corner`` stays); the infinitely sharp tags that stay must cut the cage
-    (``cut_sharp``; a sharp edge with darts at both ends needs one level). 0 when
-    ``Surface`` evaluates the tags as they are."""
-    tags = cage.tags
-    if tags.empty:
-        return 0
-    # (Chaikin too: a half's child sharpness is at most the largest semi-sharp value at its
-    # vertex less 1, so ceil(max s) levels use every semi-sharp tag up as well)
-    inf_c = tags.crease_sharpness >= INFINITE_SHARPNESS
-    inf_v = tags.corner_sharpness >= INFINITE_SHARPNESS
-    rest = cage.with_tags(creases=tags.creases[inf_c], crease_sharpness=tags.crease_sharpness[inf_c],
-                          corners=tags.corners[inf_v], corner_sharpness=tags.corner_sharpness[inf_v])
-    try:
-        cut_sharp(rest, topo)
-        floor = 0
-    except CageError:
-        floor = 1  # a sharp edge with darts at both ends: split by one level
-    sharp = level_sharpness(cage, topo)
-    interior = topo.edge_corners[:, 1] >= 0
-    s = np.concatenate([sharp.edge[interior], sharp.vertex[topo.vertex_kind != VertexKind.UNUSED]])
-    s = s[s < INFINITE_SHARPNESS]
-    return max(int(np.ceil(s.max())) if s.size else 0, floor)
-
-
-def refusal(problems, levels=None) -> str:
-    """The one-line message of ``Surface``'s refusal of the ``unevaluated_tags`` problems
-    (``levels``: ``exact_levels``, for the exact route through ``ccjax.refine``)."""
-    listed = "; ".join(f"{what}: {n} (first: {first})" for what, n, first in problems)
-    msg = ("the cage's tags change its limit surface, which ccjax.Surface does not evaluate "
-           f"exactly yet: {listed}. ")
-    if levels:
-        return msg + (f"After {levels} levels the semi-sharp tags are used up, so the surface is "
-                      f"exactly the limit of "
-                      f"ccjax.refine(cage, {levels}).cage ('ccjax refine --levels {levels}'): "
-                      f"evaluate that (Refinement.map_ptex maps this cage's (face, u, v) "
-                      f"there); or read the cage with ignore_tags=True (--ignore-tags on the "
-                      f"command line) for the smooth surface without the tags")
-    return msg + ("Read the cage with ignore_tags=True (--ignore-tags on the command line) for "
-                  "the smooth surface without them, or use ccjax.refine(cage, levels) ('ccjax "
-                  "refine') for a refined cage that honours them")
