@@ -4,7 +4,8 @@
 
 Cages: the stored sharp-feature references of tests/data/osd_sharp (tests/osd_sharp_reference.py).
 P + D1, float64, random queries, after compilation; tagged and untagged measured side by
-side in one run (the ratio is the figure; absolute rates move with the machine's load).
+side in one run (the ratio is the figure; absolute rates move with the machine's load);
+``Surface`` setup times beside them.
 """
 
 import argparse
@@ -20,7 +21,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 CASES = ("box_edges", "box_bottom_loop", "holey_grid_edge_and_corner",
          # darts, wide corner sectors, cone points: their own eigenbases (issue 16)
-         "fan7_dart", "fan6_corner", "grid_dart_tee", "catmark_inf_crease1")
+         "fan7_dart", "fan6_corner", "grid_dart_tee", "catmark_inf_crease1",
+         # semi-sharp tags, refined locally by the plan
+         "catmark_cubes_semisharp", "catmark_chaikin2", "catmark_car")
 
 
 def rate(surface, f, u, v, rounds):
@@ -49,17 +52,21 @@ def main(argv=None):
 
     print(f"{platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; "
           f"{args.queries} random queries, P + D1, float64, median of {args.rounds}")
-    print(f"{'cage':28s} {'tagged':>8s} {'untagged':>9s} {'time ratio':>11s}")
+    print(f"{'cage':28s} {'tagged':>8s} {'untagged':>9s} {'time ratio':>11s} "
+          f"{'setup tagged / untagged (s)':>28s}")
     for name in args.cases:
         cage, _ = ref.load(name)
         rng = np.random.default_rng(0)
-        rates = []
+        rates, setup = [], []
         for c in (cage, cage.with_tags(None)):
+            t = time.perf_counter()
             s = ccjax.Surface(c)
+            setup.append(time.perf_counter() - t)
             f = rng.integers(0, s.num_ptex, args.queries)
             rates.append(rate(s, f, rng.random(args.queries), rng.random(args.queries),
                               args.rounds))
-        print(f"{name:28s} {rates[0]:8.2f} {rates[1]:9.2f} {rates[1] / rates[0]:11.2f}")
+        print(f"{name:28s} {rates[0]:8.2f} {rates[1]:9.2f} {rates[1] / rates[0]:11.2f} "
+              f"{setup[0]:17.2f} / {setup[1]:.2f}")
 
 
 if __name__ == "__main__":
