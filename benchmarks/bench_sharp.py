@@ -26,14 +26,14 @@ CASES = ("box_edges", "box_bottom_loop", "holey_grid_edge_and_corner",
          "catmark_cubes_semisharp", "catmark_chaikin2", "catmark_car")
 
 
-def rate(surface, f, u, v, rounds):
+def rate(surface, f, u, v, rounds, X=None):
     import jax
 
-    jax.block_until_ready(surface.evaluate(f, u, v, order=1).du)  # compile
+    jax.block_until_ready(surface.evaluate(f, u, v, order=1, control_points=X).du)  # compile
     ts = []
     for _ in range(rounds):
         t = time.perf_counter()
-        jax.block_until_ready(surface.evaluate(f, u, v, order=1).du)
+        jax.block_until_ready(surface.evaluate(f, u, v, order=1, control_points=X).du)
         ts.append(time.perf_counter() - t)
     return len(f) / np.median(ts) / 1e6
 
@@ -43,6 +43,9 @@ def main(argv=None):
     p.add_argument("--queries", type=int, default=200_000)
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
+    p.add_argument("--control-points", action="store_true",
+                   help="pass the vertices as control_points (the grids are rebuilt at every "
+                        "call, as in fitting); default: the Surface's own, kept between calls")
     args = p.parse_args(argv)
     import jax
 
@@ -51,7 +54,8 @@ def main(argv=None):
     import osd_sharp_reference as ref
 
     print(f"{platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; "
-          f"{args.queries} random queries, P + D1, float64, median of {args.rounds}")
+          f"{args.queries} random queries, P + D1, float64, median of {args.rounds}; "
+          f"{'control_points given' if args.control_points else 'the Surface own vertices'}")
     print(f"{'cage':28s} {'tagged':>8s} {'untagged':>9s} {'time ratio':>11s} "
           f"{'setup tagged / untagged (s)':>28s}")
     for name in args.cases:
@@ -63,8 +67,9 @@ def main(argv=None):
             s = ccjax.Surface(c)
             setup.append(time.perf_counter() - t)
             f = rng.integers(0, s.num_ptex, args.queries)
+            X = np.array(c.vertices) if args.control_points else None
             rates.append(rate(s, f, rng.random(args.queries), rng.random(args.queries),
-                              args.rounds))
+                              args.rounds, X))
         print(f"{name:28s} {rates[0]:8.2f} {rates[1]:9.2f} {rates[1] / rates[0]:11.2f} "
               f"{setup[0]:17.2f} / {setup[1]:.2f}")
 

@@ -231,3 +231,21 @@ def test_compact_small_finds_every_special_query():
         assert got.shape == (F,)
         np.testing.assert_array_equal(got[:want.size], want)
         assert np.all(got[want.size:] == Q)
+
+
+def test_a_concrete_surface_keeps_its_grids():
+    """Without control_points, concrete calls reuse the grids built once from the cage's own
+    vertices: the same numbers, to the bit, as rebuilding them from the same X at every call."""
+    surf = ccjax.Surface(corpus.to_cage(corpus.case("iev5")))
+    f, u, v = _queries(surf, seed=4)
+    X = np.array(surf.cage.vertices)
+    for order in (0, 2):
+        kept = surf.evaluate(f, u, v, order=order)
+        again = surf.evaluate(f, u, v, order=order)
+        rebuilt = surf.evaluate(f, u, v, order=order, control_points=X)
+        for name in ("position", "du", "dv", "duu", "duv", "dvv", "normal"):
+            a, b, c = (getattr(e, name, None) for e in (kept, again, rebuilt))
+            if a is not None:
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(c), err_msg=name)
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+    assert surf._grids0 is not None

@@ -302,20 +302,22 @@ def _kernel_fn(backend):
     raise ValueError(f"backend must be 'xla' or 'native', got {backend!r}")
 
 
-def evaluate(ed: EngineData, X, face, u, v, order: int, backend: str | None = None):
+def evaluate(ed: EngineData, X, face, u, v, order: int, backend: str | None = None,
+             grids=None):
     """(vals (Q, nd, 3), normal (Q, 3)) at ptex queries for control points X (V, 3).
 
     vals rows: position; du, dv (order >= 1); duu, duv, dvv (order 2), in the dtype of X.
     normal: unit du x dv (zeros for order 0); at an extraordinary vertex the limit normal.
     No checks: face must be in range; (u, v) outside [0, 1]^2 extrapolate the border leaf.
     backend: the kernel ('xla' or 'native'); default the one the data was built for.
+    grids: ``build_grids(ed, X)`` when the caller keeps them (fixed control points).
     """
     backend = ed.backend if backend is None else backend
     dtype = X.dtype
     face = jnp.asarray(face, jnp.int32)
     u = jnp.asarray(u, dtype)
     v = jnp.asarray(v, dtype)
-    grids, lp, gp = build_grids(ed, X)
+    grids, lp, gp = build_grids(ed, X) if grids is None else grids
     vals, flag, normal = _kernel_fn(backend)(ed.cell_f, ed.cell_i, grids, lp, face, u, v,
                                              ed.leaf_deep, grid=ed.grid, levels=ed.levels,
                                              num_regular=ed.num_regular, order=order)
@@ -325,6 +327,7 @@ def evaluate(ed: EngineData, X, face, u, v, order: int, backend: str | None = No
 
 
 evaluate_jit = jax.jit(evaluate, static_argnames=("order", "backend"))
+build_grids_jit = jax.jit(build_grids)
 
 
 def query_weights(ed: EngineData, face, u, v, order: int, dtype):

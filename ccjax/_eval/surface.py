@@ -181,8 +181,8 @@ PAD_BELOW = 65536
 
 
 @functools.partial(jax.jit, static_argnames=("order",))
-def _evaluate_packed(engine, X, face, u, v, order):
-    return _pack(*_engine.evaluate(engine, X, face, u, v, order), order)
+def _evaluate_packed(engine, X, face, u, v, order, grids=None):
+    return _pack(*_engine.evaluate(engine, X, face, u, v, order, grids=grids), order)
 
 
 @functools.partial(jax.jit, static_argnames=("order", "dtype"))
@@ -354,15 +354,24 @@ class Surface:
         below PAD_BELOW queries are padded to a few sizes (few compilations); larger ones
         run at their own size (no copies)."""
         Q = int(face.shape[0])
-        if _is_concrete(X, face, u, v) and 0 < Q < PAD_BELOW:
+        concrete = _is_concrete(X, face, u, v)
+        grids = self._own_grids() if concrete and X is self._X0 else None
+        if concrete and 0 < Q < PAD_BELOW:
             B = batch.bucket(Q)
             if B != Q:
                 face, u, v = (np.pad(np.asarray(a), (0, B - Q)) for a in (face, u, v))
             e = _evaluate_packed(self._engine, X, face, jnp.asarray(u, X.dtype),
-                                 jnp.asarray(v, X.dtype), order=order)
+                                 jnp.asarray(v, X.dtype), order=order, grids=grids)
             return jax.tree_util.tree_map(lambda a: a[:Q], e) if B != Q else e
         return _evaluate_packed(self._engine, X, face, jnp.asarray(u, X.dtype),
-                                jnp.asarray(v, X.dtype), order=order)
+                                jnp.asarray(v, X.dtype), order=order, grids=grids)
+
+    def _own_grids(self):
+        """The engine's grids of the cage's own vertices, built once (concrete calls without
+        control_points: nothing to rebuild per call); not part of the pytree."""
+        if getattr(self, "_grids0", None) is None:
+            self._grids0 = _engine.build_grids_jit(self._engine, self._X0)
+        return self._grids0
 
     def evaluate(self, face: ArrayLike, u: ArrayLike, v: ArrayLike, order: int = 1,
                  control_points: ArrayLike | None = None) -> LimitEvaluation:
