@@ -248,4 +248,4 @@ def test_a_concrete_surface_keeps_its_grids():
             if a is not None:
                 np.testing.assert_array_equal(np.asarray(a), np.asarray(c), err_msg=name)
                 np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
-    assert surf._grids0 is not None
+    assert len(surf._grids0) == 1  # one dtype seen

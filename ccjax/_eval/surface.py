@@ -367,11 +367,16 @@ class Surface:
                                 jnp.asarray(v, X.dtype), order=order, grids=grids)
 
     def _own_grids(self):
-        """The engine's grids of the cage's own vertices, built once (concrete calls without
-        control_points: nothing to rebuild per call); not part of the pytree."""
-        if getattr(self, "_grids0", None) is None:
-            self._grids0 = _engine.build_grids_jit(self._engine, self._X0)
-        return self._grids0
+        """The engine's grids of the cage's own vertices, built once per dtype the calls see
+        (float32 with x64 off), for concrete calls without control_points: nothing to
+        rebuild per call; not part of the pytree."""
+        cache = getattr(self, "_grids0", None)
+        if cache is None:
+            cache = self._grids0 = {}
+        dt = jax.dtypes.canonicalize_dtype(self._X0.dtype)
+        if dt not in cache:
+            cache[dt] = _engine.build_grids_jit(self._engine, self._X0)
+        return cache[dt]
 
     def evaluate(self, face: ArrayLike, u: ArrayLike, v: ArrayLike, order: int = 1,
                  control_points: ArrayLike | None = None) -> LimitEvaluation:
