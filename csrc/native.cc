@@ -9,6 +9,8 @@
 //   ccjax_grid_t_{f32,f64}:  (cell_f, cell_i, leaf_deep, face, u, v, ct (Q, nd, 3))
 //                              -> (dgrids (G, 48), dlp (E, 3)): the transpose of the values'
 //                                 linear map in (grids, lp), for reverse mode
+//   ccjax_spmv_{f32,f64}:    (indptr, indices, data, x) -> M x or M^T x (attribute transpose):
+//                              the leaf control points from the cage's vertices (CSR M)
 //
 // leaf_deep (E,): per eigen leaf, the max(x) below which a query is DEEP (flag 1: 2^-L, or
 // 2^-CORNER_LEVELS at a boundary vertex of valence 2); normal: the unit du x dv of rows 1, 2
@@ -777,6 +779,81 @@ ffi::Error GridTImpl(ffi::Buffer<DT> cell_f, ffi::Buffer<ffi::S32> cell_i, ffi::
   return ffi::Error::Success();
 }
 
+// ----------------------------------------------------------------------------- sparse M
+
+// y = M x (transpose 0) or y = M^T x (transpose 1) for M in CSR (indptr (n + 1,), indices
+// (nnz,), data (nnz,)) and x with C columns: the leaf control points from the cage's
+// vertices (engine.points), and its transpose for reverse mode. Forward: rows cut in
+// contiguous ranges, each row summed in index order. Transpose: each thread scatters its
+// contiguous range of rows into a private copy of y (worker 0 into y itself), summed at the
+// end: the same sums in the same order for a given thread count.
+template <ffi::DataType DT>
+ffi::Error SpmvImpl(ffi::Buffer<ffi::S32> indptr, ffi::Buffer<ffi::S32> indices,
+                    ffi::Buffer<DT> data, ffi::Buffer<DT> x, int64_t transpose,
+                    ffi::ResultBuffer<DT> y) {
+  using T = ffi::NativeType<DT>;
+  const auto xd = x.dimensions(), yd = y->dimensions();
+  if (indptr.dimensions().size() != 1 || indices.dimensions().size() != 1 ||
+      data.dimensions().size() != 1 || xd.size() != 2 || yd.size() != 2 || xd[1] != yd[1])
+    return ffi::Error::InvalidArgument("ccjax native spmv: bad shapes");
+  const int64_t n = indptr.dimensions()[0] - 1;
+  const int64_t nnz = indices.dimensions()[0];
+  const int64_t C = xd[1];
+  const int64_t nx = xd[0], ny = yd[0];
+  if (n < 0 || data.dimensions()[0] != nnz || (transpose ? (nx != n) : (ny != n)))
+    return ffi::Error::InvalidArgument(
+        "ccjax native spmv: bad shapes (rows " + std::to_string(n) + ", nnz " +
+        std::to_string(nnz) + ", data " + std::to_string(data.dimensions()[0]) + ", x " +
+        std::to_string(nx) + ", y " + std::to_string(ny) + ")");
+  const int32_t* ip = indptr.typed_data();
+  const int32_t* ix = indices.typed_data();
+  const T* w = data.typed_data();
+  const T* X = x.typed_data();
+  T* Y = y->typed_data();
+  const int64_t ncols = transpose ? ny : nx;  // M's columns
+  if (ip[0] != 0 || ip[n] != nnz) return ffi::Error::InvalidArgument("ccjax native spmv: bad indptr");
+  for (int64_t k = 0; k < nnz; ++k)
+    if (ix[k] < 0 || ix[k] >= ncols)
+      return ffi::Error::InvalidArgument("ccjax native spmv: column index out of range");
+  const int64_t nthreads = std::max<int64_t>(1, std::min<int64_t>(NumThreads(), (nnz + 65535) / 65536));
+  const int64_t per = (n + nthreads - 1) / std::max<int64_t>(nthreads, 1);
+  if (!transpose) {
+    ParallelForWorkers(nthreads, nthreads, [&](int64_t task, int64_t) {
+      const int64_t r1 = std::min(n, (task + 1) * per);
+      for (int64_t r = task * per; r < r1; ++r) {
+        T* out = Y + C * r;
+        for (int64_t c = 0; c < C; ++c) out[c] = T(0);
+        for (int32_t k = ip[r]; k < ip[r + 1]; ++k) {
+          const T a = w[k];
+          const T* xr = X + C * static_cast<int64_t>(ix[k]);
+          for (int64_t c = 0; c < C; ++c) out[c] += a * xr[c];
+        }
+      }
+    });
+    return ffi::Error::Success();
+  }
+  const int64_t size = ny * C;
+  std::vector<T> acc(static_cast<size_t>((nthreads - 1) * size), T(0));
+  std::fill(Y, Y + size, T(0));
+  ParallelForWorkers(nthreads, nthreads, [&](int64_t task, int64_t) {
+    T* a = task == 0 ? Y : acc.data() + (task - 1) * size;
+    const int64_t r1 = std::min(n, (task + 1) * per);
+    for (int64_t r = task * per; r < r1; ++r) {
+      const T* xr = X + C * r;
+      for (int32_t k = ip[r]; k < ip[r + 1]; ++k) {
+        const T wk = w[k];
+        T* out = a + C * static_cast<int64_t>(ix[k]);
+        for (int64_t c = 0; c < C; ++c) out[c] += wk * xr[c];
+      }
+    }
+  });
+  for (int64_t k = 1; k < nthreads; ++k) {
+    const T* a = acc.data() + (k - 1) * size;
+    for (int64_t i = 0; i < size; ++i) Y[i] += a[i];
+  }
+  return ffi::Error::Success();
+}
+
 }  // namespace
 
 #define CCJAX_GRID_BINDING(DT)                     \
@@ -818,6 +895,18 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(CcjaxGridF64, GridImpl<ffi::F64>, CCJAX_GRID_BINDI
 XLA_FFI_DEFINE_HANDLER_SYMBOL(CcjaxGridTF32, GridTImpl<ffi::F32>, CCJAX_GRID_T_BINDING(ffi::F32));
 XLA_FFI_DEFINE_HANDLER_SYMBOL(CcjaxGridTF64, GridTImpl<ffi::F64>, CCJAX_GRID_T_BINDING(ffi::F64));
 
+#define CCJAX_SPMV_BINDING(DT)                     \
+  ffi::Ffi::Bind()                                 \
+      .Arg<ffi::Buffer<ffi::S32>>()  /* indptr */  \
+      .Arg<ffi::Buffer<ffi::S32>>()  /* indices */ \
+      .Arg<ffi::Buffer<DT>>()        /* data */    \
+      .Arg<ffi::Buffer<DT>>()        /* x */       \
+      .Attr<int64_t>("transpose")                  \
+      .Ret<ffi::Buffer<DT>>()        /* y */
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(CcjaxSpmvF32, SpmvImpl<ffi::F32>, CCJAX_SPMV_BINDING(ffi::F32));
+XLA_FFI_DEFINE_HANDLER_SYMBOL(CcjaxSpmvF64, SpmvImpl<ffi::F64>, CCJAX_SPMV_BINDING(ffi::F64));
+
 template <typename F>
 nb::capsule Capsule(F* fn) {
   return nb::capsule(reinterpret_cast<void*>(fn));
@@ -831,6 +920,8 @@ NB_MODULE(_native, m) {
     d["ccjax_grid_f64"] = Capsule(CcjaxGridF64);
     d["ccjax_grid_t_f32"] = Capsule(CcjaxGridTF32);
     d["ccjax_grid_t_f64"] = Capsule(CcjaxGridTF64);
+    d["ccjax_spmv_f32"] = Capsule(CcjaxSpmvF32);
+    d["ccjax_spmv_f64"] = Capsule(CcjaxSpmvF64);
     return d;
   }, "FFI target name -> PyCapsule of its handler");
   m.def("num_threads", &NumThreads,

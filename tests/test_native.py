@@ -367,6 +367,52 @@ def test_vmap_evaluate():
         assert_close(per(Xb[i], ub[0]) + per(Xb[i], ub[1]), gxu[i], jnp.float64, "vmap grad vmap")
 
 
+# --------------------------------------------------------------------------- the sparse M
+
+@pytest.mark.parametrize("threads", ["1", "2"])
+def test_spmv_against_scipy(monkeypatch, threads):
+    """native.spmv (the leaf points M X of the native backend) against scipy's product, its
+    transpose (reverse mode) against M^T ct, under vmap (the batch as more columns), float32;
+    a column index out of range is an error, not a read past X."""
+    import scipy.sparse
+
+    monkeypatch.setenv("CCJAX_NATIVE_THREADS", threads)
+    rng = np.random.default_rng(5)
+    n, V = 70001, 301  # rows over several tasks
+    M = scipy.sparse.random(n, V, density=0.03, format="csr", random_state=rng)
+    M.sort_indices()
+    X = rng.normal(size=(V, 3))
+    ip, ix = jnp.asarray(M.indptr, jnp.int32), jnp.asarray(M.indices, jnp.int32)
+    f = jax.jit(lambda d, X: native.spmv(ip, ix, d, X, n))
+    d = jnp.asarray(M.data)
+    tol = 1e-13 * np.abs(M) @ np.abs(X)
+    assert np.all(np.abs(np.asarray(f(d, jnp.asarray(X))) - M @ X) <= tol)
+    ct = rng.normal(size=(n, 3))
+    g = jax.jit(jax.grad(lambda X: jnp.sum(native.spmv(ip, ix, d, X, n) * ct)))(jnp.asarray(X))
+    np.testing.assert_allclose(np.asarray(g), M.T @ ct, rtol=0, atol=1e-12 * np.abs(M.T @ ct).max())
+    Xb = rng.normal(size=(4, V, 3))
+    yb = jax.jit(jax.vmap(lambda X: native.spmv(ip, ix, d, X, n), in_axes=2, out_axes=0))(
+        jnp.asarray(Xb.transpose(1, 2, 0)))
+    for k in range(4):
+        np.testing.assert_allclose(np.asarray(yb[k]), M @ Xb[k], rtol=0, atol=1e-13 * 50)
+    y32 = f(d.astype(jnp.float32), jnp.asarray(X, jnp.float32))
+    assert y32.dtype == jnp.float32
+    np.testing.assert_allclose(np.asarray(y32), M @ X, rtol=0, atol=1e-5 * np.abs(M @ X).max())
+    bad = ix.at[7].set(V)
+    with pytest.raises(Exception, match="column index out of range"):
+        jax.block_until_ready(native.spmv(ip, bad, d, jnp.asarray(X), n))
+
+
+def test_points_native_equal_xla():
+    """The plan's points M X on both backends (the native product is what a native Surface
+    runs for every call with control points), on a cage whose M mixes refined n-gon rows."""
+    xs, ns, X = surfaces("pentagon_flower")
+    a = engine.points(ns._engine, jnp.asarray(X), "native")
+    b = engine.points(xs._engine, jnp.asarray(X), "xla")
+    assert ns._engine.m_vals.shape[0] > ns._engine.num_points  # rows that mix several vertices
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-14 * np.abs(X).max())
+
+
 # --------------------------------------------------------------------------- threads, selection
 
 def test_one_thread_same_numbers(monkeypatch):

@@ -54,7 +54,8 @@ class ConfigGroup(eqx.Module):
 class EngineData(eqx.Module):
     """Device arrays of one Surface (pytree leaves) and its static shape facts."""
 
-    m_rows: jax.Array  # (nnz,) int32   M as COO: points = M @ X
+    m_rows: jax.Array  # (nnz,) int32   M as COO (rows sorted): points = M @ X
+    m_indptr: jax.Array  # (num_points + 1,) int32: the same M as CSR (with m_cols, m_vals)
     m_cols: jax.Array  # (nnz,) int32
     m_vals: jax.Array  # (nnz,) float64
     reg_idx: jax.Array  # (R, 16) int32
@@ -120,7 +121,11 @@ def _normal_rows(table):
 def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> EngineData:
     """Pack a PatchPlan (NumPy) into EngineData (NumPy leaves; jnp conversion by the caller)."""
     L = int(levels)
-    M = plan.M.tocoo()
+    Mc = plan.M.tocsr()
+    Mc.sort_indices()
+    if Mc.nnz >= 2 ** 31:
+        raise ValueError(f"the plan's matrix has {Mc.nnz} entries, more than int32 indices hold")
+    M = Mc.tocoo()
     kind = np.asarray(plan.leaf_kind)
     index = np.asarray(plan.leaf_index).copy()
     E = int(np.count_nonzero(kind == EIGEN))
@@ -192,7 +197,8 @@ def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> Engin
     reg_idx = plan.reg_idx if plan.reg_idx.size else np.zeros((1, 16), np.int32)
     assert not (kind == REGULAR).any() or plan.reg_idx.shape[0] == np.count_nonzero(kind == REGULAR)
     return EngineData(
-        m_rows=np.asarray(M.row, np.int32), m_cols=np.asarray(M.col, np.int32),
+        m_rows=np.asarray(M.row, np.int32), m_indptr=np.asarray(Mc.indptr, np.int32),
+        m_cols=np.asarray(M.col, np.int32),
         m_vals=np.asarray(M.data, np.float64), reg_idx=np.asarray(reg_idx, np.int32),
         groups=tuple(groups), stencil_flat=np.concatenate(stencils),
         tinv_flat=np.concatenate(tinvs), cfg_sbase=cfg_sbase, cfg_tbase=cfg_tbase, cfg_K=cfg_K,

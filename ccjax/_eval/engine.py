@@ -26,11 +26,17 @@ from .eigenbasis import _chain, _eigen_coefficients
 from .plan_rows import EIGEN
 
 
-def points(ed: EngineData, X):
-    """(num_points, 3): every leaf control point (cage, refined and phantom points) = M X."""
+def points(ed: EngineData, X, backend: str | None = None):
+    """(num_points, 3): every leaf control point (cage, refined and phantom points) = M X
+    (the native sparse product on the native backend, float32 / float64)."""
+    backend = ed.backend if backend is None else backend
+    if backend == "native" and X.dtype in (jnp.float32, jnp.float64):
+        from . import native
+
+        return native.spmv(ed.m_indptr, ed.m_cols, ed.m_vals, X, ed.num_points)
     vals = ed.m_vals.astype(X.dtype)
     return jax.ops.segment_sum(vals[:, None] * X[ed.m_cols], ed.m_rows,
-                               num_segments=ed.num_points)
+                               num_segments=ed.num_points, indices_are_sorted=True)
 
 
 def _group_points(ed, P):
@@ -53,10 +59,10 @@ def _tinv(ed, g, dtype):
         .reshape(g.K, g.K).astype(dtype)
 
 
-def build_grids(ed: EngineData, X):
+def build_grids(ed: EngineData, X, backend: str | None = None):
     """(grids (R + 3 E L, 48), limit points (max(E, 1), 3), per-group centred C0) for X."""
     dtype = X.dtype
-    P = points(ed, X)
+    P = points(ed, X, backend)
     parts = [P[ed.reg_idx].reshape(ed.num_regular, 48)]
     lps = []
     gp = _group_points(ed, P)
@@ -317,7 +323,7 @@ def evaluate(ed: EngineData, X, face, u, v, order: int, backend: str | None = No
     face = jnp.asarray(face, jnp.int32)
     u = jnp.asarray(u, dtype)
     v = jnp.asarray(v, dtype)
-    grids, lp, gp = build_grids(ed, X) if grids is None else grids
+    grids, lp, gp = build_grids(ed, X, backend) if grids is None else grids
     vals, flag, normal = _kernel_fn(backend)(ed.cell_f, ed.cell_i, grids, lp, face, u, v,
                                              ed.leaf_deep, grid=ed.grid, levels=ed.levels,
                                              num_regular=ed.num_regular, order=order)

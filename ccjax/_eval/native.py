@@ -321,3 +321,72 @@ def grid_kernel(cell_f, cell_i, grids, lp, face, u, v, deep, *, grid: int, level
                    jnp.asarray(deep).astype(dtype), jnp.asarray(face, jnp.int32), grids,
                    jnp.asarray(lp).astype(dtype),
                    jnp.asarray(u).astype(dtype), jnp.asarray(v).astype(dtype))
+
+
+# --------------------------------------------------------------------------- sparse M
+# points = M X (engine.points): M (n, V) in CSR, a constant of the Surface; linear in X, so
+# the JVP is the same product and the transpose is M^T ct (the native scatter with
+# thread-private accumulators, not XLA's serial scatter-add). Under vmap the batch axis
+# becomes more columns of X.
+
+_spmv_p = Primitive("ccjax_spmv")
+
+
+def _spmv_abstract(x, indptr, indices, data, *, rows, transpose):
+    return jax.core.ShapedArray((rows, x.shape[1]), x.dtype)
+
+
+def _spmv_impl(x, indptr, indices, data, *, rows, transpose):
+    out = jax.ShapeDtypeStruct((rows, x.shape[1]), x.dtype)
+    call = jax.ffi.ffi_call("ccjax_spmv_" + _suffix(x.dtype), out)
+    return call(indptr, indices, data, x, transpose=np.int64(transpose))
+
+
+def _spmv_jvp(primals, tangents, *, rows, transpose):
+    x, *csr = primals
+    out = _spmv_p.bind(x, *csr, rows=rows, transpose=transpose)
+    tx = tangents[0]
+    if _is_zero(tx):
+        return out, ad.Zero(_typeof(out))
+    return out, _spmv_p.bind(tx, *csr, rows=rows, transpose=transpose)
+
+
+def _spmv_transpose(ct, x, indptr, indices, data, *, rows, transpose):
+    assert ad.is_undefined_primal(x) and not any(
+        ad.is_undefined_primal(a) for a in (indptr, indices, data))
+    if _is_zero(ct):
+        return ad.Zero(x.aval), None, None, None
+    return _spmv_p.bind(ct, indptr, indices, data, rows=x.aval.shape[0],
+                        transpose=not transpose), None, None, None
+
+
+def _spmv_batch(args, dims, *, rows, transpose):
+    x, *csr = args
+    if any(d is not None for d in dims[1:]):
+        raise NotImplementedError("the plan's sparse matrix cannot be batched")
+    x = jnp.moveaxis(x, dims[0], -1)  # (R, C, B)
+    R, C, B = x.shape
+    y = _spmv_p.bind(x.reshape(R, C * B), *csr, rows=rows, transpose=transpose)
+    return y.reshape(rows, C, B), 2
+
+
+_spmv_p.def_impl(_spmv_impl)
+_spmv_p.def_abstract_eval(_spmv_abstract)
+mlir.register_lowering(_spmv_p, mlir.lower_fun(_spmv_impl, multiple_results=False),
+                       platform="cpu")
+ad.primitive_jvps[_spmv_p] = _spmv_jvp
+ad.primitive_transposes[_spmv_p] = _spmv_transpose
+batching.primitive_batchers[_spmv_p] = _spmv_batch
+
+
+def spmv(indptr, indices, data, X, rows: int):
+    """M X for M (rows, V) in CSR (int32 indptr (rows + 1,), indices (nnz,); data (nnz,) in
+    the dtype of X, float32 or float64) and X (V, C): differentiable in X (the transpose runs
+    natively too), vmappable over X."""
+    _register()
+    # an array made with x64 on keeps float64 when x64 is turned off; jnp casts to the
+    # canonical dtype (float32 then): X and data must agree for the handler
+    X = jnp.asarray(X, jax.dtypes.canonicalize_dtype(X.dtype))
+    _suffix(X.dtype)
+    return _spmv_p.bind(X, jnp.asarray(indptr, jnp.int32), jnp.asarray(indices, jnp.int32),
+                        jnp.asarray(data).astype(X.dtype), rows=int(rows), transpose=False)
