@@ -19,6 +19,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+import functools
+
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -195,6 +197,18 @@ def load(name):
                 crease_method=str(z["crease_method"]) if "crease_method" in z else "uniform")
     cage = ccjax.Cage.from_flat(z["vertices"], z["face_vertices"], z["face_offsets"])
     return cage.with_tags(tags), z
+
+
+@functools.lru_cache(maxsize=None)
+def surface(name, levels=0):
+    """(tagged Cage, its Surface) of a stored case, refined ``levels`` times first (cached:
+    catmark_car's Surface takes ~10 s to build)."""
+    import ccjax
+
+    cage = load(name)[0]
+    if levels:
+        cage = ccjax.refine(cage, levels).cage
+    return cage, ccjax.Surface(cage)
 
 
 def through_refine(cage, levels, face, u, v):

@@ -449,6 +449,39 @@ def test_cli_on_catmark_car_with_its_tags(tmp_path, capsys):
     assert np.abs(got[:, -3:] - z["position"][:20]).max() <= 1e-14 * diag
 
 
+def test_cli_tessellate_and_bake_on_catmark_car_with_its_tags(tmp_path, capsys):
+    """tessellate writes the tagged surface (the library's tessellation of it, not the
+    untagged one's); bake of the car refined once (sharpness 5: another plan of the same
+    surface) over the car finds no displacement, to round-off."""
+    import trimesh
+
+    import ccjax
+    import osd_sharp_reference as ref_mod
+
+    cage, s = ref_mod.surface("catmark_car")
+    path = tmp_path / "car.obj"
+    ccjax.write_obj(path, cage)
+    rc, out, err = run_cli(["tessellate", path, "--rate", "1", "-o", tmp_path / "t.ply", "--quiet"],
+                           capsys)
+    assert rc == 0 and err == "", err
+    got = np.asarray(trimesh.load(tmp_path / "t.ply", process=False).vertices)
+    want = ccjax.tessellate(s, 1)
+    diag = np.linalg.norm(np.ptp(cage.vertices, axis=0))
+    assert got.shape == want.vertices.shape
+    assert np.abs(got - want.vertices).max() <= 1e-15 * diag
+    plain = ccjax.tessellate(ccjax.Surface(cage.with_tags(None)), 1)
+    assert np.abs(plain.vertices - want.vertices).max() > 1e-3 * diag
+    rc, out, err = run_cli(["refine", path, "--levels", "1", "-o", tmp_path / "car1.obj", "--quiet"],
+                           capsys)
+    assert rc == 0, err
+    rc, out, err = run_cli(["bake", path, tmp_path / "car1.obj", "--res", "3", "-o",
+                            tmp_path / "d.npz", "--quiet"], capsys)
+    assert rc == 0 and err == "", err
+    d = np.load(tmp_path / "d.npz")
+    disp = max(np.abs(d[k]).max() for k in d.files if k.startswith("disp"))
+    assert disp <= 1e-13 * diag, {k: d[k].shape for k in d.files}
+
+
 def test_ignore_tags_warns_with_counts(tmp_path, capsys):
     path = tmp_path / "tagged.obj"
     path.write_text(TAGGED)

@@ -50,8 +50,8 @@ def test_sharp_features_match_opensubdiv(name):
     expansion at the darts, corners and cone points): derivatives there to 1e-11 of their
     size (they grow or vanish like lambda^n 2^n towards the vertex)."""
     assert len(NAMES) == 24 and set(DART_NAMES) | set(ref_mod.SEMI_SHAPES) <= set(NAMES)
-    cage, z = _case(name)
-    s = Surface(cage)
+    _, z = _case(name)
+    cage, s = ref_mod.surface(name)
     ev = s.evaluate(z["face"], z["u"], z["v"], order=1)
     diag = np.linalg.norm(np.ptp(cage.vertices, axis=0))
     assert np.abs(np.asarray(ev.position) - z["position"]).max() <= 1e-14 * diag
@@ -232,3 +232,26 @@ def test_integrals_and_area_sampling_on_creased_cages():
         assert abs(face_areas(s).sum() - exact) <= tol * exact, name
         assert abs(exact - float(ccjax.surface_area(Surface(cage.with_tags(None))))) > 1e-3
     assert len(area_samples(s, 50, seed=1)) == 50
+
+
+def test_catmark_car_integrals_and_fit_honour_its_tags():
+    """OpenSubdiv's car (314 creases of sharpness 6, refined locally for 6 levels): the exact
+    volume integral equals that of the cage refined once by ``ccjax.refine`` (sharpness 5:
+    another plan of the same surface) to round-off, and not the untagged one's; a fit from
+    the true cage and correspondences starts at round-off and stays there."""
+    cage, s = ref_mod.surface("catmark_car")
+    _, s1 = ref_mod.surface("catmark_car", 1)
+    ref = (0.1, 0.2, 0.3)  # the car is open: the signed cone volume from this point
+    vol = float(ccjax.enclosed_volume(s, reference=ref))
+    assert abs(vol - float(ccjax.enclosed_volume(s1, reference=ref))) <= 1e-14 * abs(vol)
+    smooth = float(ccjax.enclosed_volume(Surface(cage.with_tags(None)), reference=ref))
+    assert abs(vol - smooth) > 1e-3 * abs(vol)
+    rng = np.random.default_rng(3)
+    n = 2000
+    f, u, v = rng.integers(0, s.num_ptex, n), rng.random(n), rng.random(n)
+    pts = np.asarray(s.evaluate(f, u, v, order=0).position)
+    res = ccjax.fit(s, pts, correspondences=(f, u, v), regularization=0.0, continuation=None,
+                    coverage=0.0, boundary="cover", max_iterations=2)
+    diag = np.linalg.norm(np.ptp(cage.vertices, axis=0))
+    assert res.history[0]["rms"] <= 1e-13 * diag, res.history[0]
+    assert np.abs(np.asarray(res.control_points) - cage.vertices).max() <= 1e-12 * diag
