@@ -84,30 +84,15 @@ class PatchPlan:
         # face, corners of sharp edges) are pinned at every level. Semi-sharp tags: the levels
         # are refined with the tagged rules (``_mesh.sharp``) until they are used up, each
         # level cut again for its classification (``_tagged_level``)
-        self._src = None  # cut vertex -> cage vertex, when cut
         self._num_cage_vertices = topo.num_vertices
         self._doubles = []  # the "q" phantoms: (level, corner, b1, b2, inner); code -1 - k
         self.mats = []  # R_L: the sub-cage of level L -> level L + 1 (sparse)
         self._subs = []  # per refined level: (sub-cage topology, its vertices, face -> sub face)
-        pinned = np.zeros(topo.num_vertices, dtype=bool)
-        dart = None
-        self._semi = False
-        if not cage.tags.empty:
-            from .._mesh import sharp as _sharp
-
-            self._semi = _sharp.has_semi_sharp(cage, topo) or bool(_sharp.double_dart_edges(cage, topo).any())
-            if self._semi:
-                lev0 = _tagged_level(cage, topo, 0)
-                topo = lev0.topo
-            else:
-                cut = _sharp.cut_sharp(cage, topo)
-                if cut is not None:
-                    cut_cage, self._src, pinned, dart = cut
-                    topo = analyse(cut_cage, check_coordinates=False)
-                else:
-                    pinned = _sharp.rule_corners(topo, cage.tags.boundary)
-        if not self._semi:
-            lev0 = _level(topo, 0, pinned, dart)
+        if cage.tags.empty:
+            lev0 = _level(topo, 0)
+        else:
+            lev0 = _tagged_level(cage, topo, 0)
+            topo = lev0.topo
         self.topo = topo
         val2 = np.flatnonzero((topo.vertex_kind == VertexKind.INTERIOR_EV) & (topo.vertex_valence == 2))
         if val2.size:
@@ -139,18 +124,13 @@ class PatchPlan:
                 ngons.append(p)
         self._build_trees(todo, ngons, trees)
         self._assemble(fast, fast_codes, trees)
-        if self._src is not None:  # rows over the cut vertices -> over the cage vertices
-            n = self._src.size
-            S = scipy.sparse.csr_matrix((np.ones(n), (np.arange(n), self._src)),
-                                        shape=(n, self._num_cage_vertices))
-            self.M = (self.M @ S).tocsr()
 
     def _build_trees(self, todo, ngons, trees):
         """Refine the unclassified cells level by level (each level's sub-cage around the
         faces refined there only) until every cell is a leaf; the leaves of every ptex face
         in the order of a depth-first walk of its quadtree (last child first)."""
         topo = self.topo
-        max_depth = MAX_DEPTH + self._semi_levels()
+        max_depth = MAX_DEPTH + int(self.levels[0].semi_levels)
         found = {}  # ptex face -> [(walk key, leaf, depth, origin)]
         lev = 0
         while todo or (lev == 0 and ngons):
@@ -200,12 +180,6 @@ class PatchPlan:
         for p, items in found.items():
             items.sort(key=lambda t: t[0])
             trees[p] = [(leaf, depth, origin) for _, leaf, depth, origin in items]
-
-    def _semi_levels(self):
-        """Levels the semi-sharp tags last (0 without them)."""
-        if not self._semi:
-            return 0
-        return int(self.levels[0].semi_levels)
 
     # -- levels -------------------------------------------------------------------------
     def _refine_level(self, lev, faces):
@@ -474,11 +448,10 @@ class PatchPlan:
         doubles = np.flatnonzero(codes < 0)
         dbl = [self._doubles[-1 - int(codes[r])] for r in doubles]
         rows, cols, vals = [], [], []
-        # every level's vertices as rows over the columns of M (the cut cage's vertices, or
-        # the cage's own for a plan with semi-sharp tags, whose levels are cut one by one):
-        # ``base`` over the vertices the level is refined from, ``maps`` over its (cut) ones
-        L0 = self.levels[0]
-        n0 = self._num_cage_vertices if self._semi else L0.topo.num_vertices
+        # every level's vertices as rows over the columns of M, the cage's vertices (a tagged
+        # level is cut open for its classification, ``_Level.src``): ``base`` over the vertices
+        # the level is refined from, ``maps`` over its (cut) ones
+        n0 = self._num_cage_vertices
         bases = []
         for lev, L in enumerate(self.levels):
             if lev == 0:
