@@ -228,7 +228,7 @@ def test_cli_refuses_bad_outputs_before_the_work(tmp_path, capsys, monkeypatch, 
     if name == "tessellate" and case == "device":
         want = ".obj, .ply or .glb"
     if name == "fit" and case == "device":
-        want = "name it *.obj"
+        want = "name it *.obj, *.usd, *.usda or *.usdc"
     assert want in err, err
     assert listing(tmp_path) == before
     if case in ("symlink", "exists"):

@@ -173,7 +173,8 @@ def _cmd_project(args):
     return 0
 
 
-def add_app_parsers(sub, cage_help="polygon OBJ file, or builtin:NAME") -> None:
+def add_app_parsers(sub, cage_help="polygon OBJ or USD (.usd, .usda, .usdc) file, or "
+                                      "builtin:NAME") -> None:
     """Add the scatter, bake, tessellate and project subcommands to ``sub`` (add_subparsers)."""
     p = sub.add_parser("scatter", help="jittered stratified or area-uniform samples ('hairs')")
     p.add_argument("cage", help=cage_help)

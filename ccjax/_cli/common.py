@@ -79,14 +79,20 @@ def read_cage(path, args):
     counting what was dropped); topology errors of it raised inside ``naming(cage)`` name
     the file."""
     from .._mesh.obj import read_obj_file
+    from .._mesh.usd import is_usd, read_usd_file
 
-    obj = read_obj_file(resolve_cage(path), ignore_tags=args.ignore_tags,
-                        tag_hint="pass --ignore-tags")
-    if obj.dropped_tags:
-        warn(args, f"--ignore-tags dropped {_tag_counts(obj.dropped_tags)} from {path}; "
+    if is_usd(path):  # no line numbers: errors name the file, the prim and face ids
+        cage, dropped = read_usd_file(path, ignore_tags=args.ignore_tags)
+        lines = ()
+    else:
+        obj = read_obj_file(resolve_cage(path), ignore_tags=args.ignore_tags,
+                            tag_hint="pass --ignore-tags")
+        cage, dropped, lines = obj.cage, obj.dropped_tags, obj.face_lines
+    if dropped:
+        warn(args, f"--ignore-tags dropped {_tag_counts(dropped)} from {path}; "
                    "the surface is the untagged one")
-    _SOURCES[obj.cage] = (str(path), obj.face_lines)
-    return obj.cage
+    _SOURCES[cage] = (str(path), lines)
+    return cage
 
 
 def _located(exc, path, face_lines) -> str:

@@ -114,8 +114,8 @@ def _cmd_info(args):
 
 
 def _cmd_refine(args):
-    from .._mesh.obj import write_obj
     from .._mesh.refine import refine
+    from .._mesh.usd import write_cage
 
     if args.levels < 0:
         raise ValueError(f"--levels must be >= 0, got {args.levels}")
@@ -125,8 +125,8 @@ def _cmd_refine(args):
     with naming(cage):
         r = refine(cage, args.levels)
     dt = time.perf_counter() - t0
-    write_obj(args.output, r.cage, overwrite=args.overwrite,
-              comment=f"ccjax refine: {args.levels} Catmull-Clark level(s) of {args.cage}")
+    write_cage(args.output, r.cage, overwrite=args.overwrite,
+               comment=f"ccjax refine: {args.levels} Catmull-Clark level(s) of {args.cage}")
     note(args, f"{cage!r} -> {r.cage!r} in {dt:.2f} s, written to {args.output}")
     return 0
 
@@ -227,12 +227,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser = _Parser(
         prog="ccjax", description="Exact Catmull-Clark limit surfaces: evaluation, fitting and "
-        "tools. CAGE arguments are polygon OBJ files or builtin:NAME ("
+        "tools. CAGE arguments are polygon OBJ or USD files or builtin:NAME ("
         + ", ".join(BUILTIN_CAGES) + ").")
     parser.add_argument("--version", action=_VersionAction, nargs=0,
                         help="print the version and the active evaluation backend, and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="SUBCOMMAND")
-    cage_help = "polygon OBJ file, or builtin:NAME (" + ", ".join(BUILTIN_CAGES) + ")"
+    cage_help = ("polygon OBJ or USD (.usd, .usda, .usdc) file, or builtin:NAME ("
+                 + ", ".join(BUILTIN_CAGES) + ")")
 
     p = sub.add_parser("info", help="validate a cage and print its topology (and the active "
                        "evaluation backend); without a cage, the backend only")
@@ -243,7 +244,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("refine", help="exact Catmull-Clark refinement (honours the cage's "
                            "creases, corners, holes and boundary rule as OpenSubdiv does)")
     p.add_argument("cage", help=cage_help)
-    p.add_argument("-o", "--output", required=True)
+    p.add_argument("-o", "--output", required=True,
+                   help="the refined cage: .obj, or .usd / .usda / .usdc")
     p.add_argument("--levels", type=int, default=1)
     add_common_options(p, overwrite=True)
     p.set_defaults(func=_cmd_refine)

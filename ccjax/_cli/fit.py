@@ -66,7 +66,8 @@ class FitInputError(ValueError):
     (``ccjax._cli.entry.main``)."""
 
 
-def add_fit_parser(subparsers, cage_help="polygon OBJ file, or builtin:NAME"):
+def add_fit_parser(subparsers, cage_help="polygon OBJ or USD (.usd, .usda, .usdc) file, or "
+                                         "builtin:NAME"):
     """Add the ``fit`` sub-command to an argparse ``subparsers`` object."""
     p = subparsers.add_parser(
         "fit", help="fit a cage to a point cloud / triangle mesh (no arguments: built-in demo)",
@@ -77,7 +78,7 @@ def add_fit_parser(subparsers, cage_help="polygon OBJ file, or builtin:NAME"):
     p.add_argument("cage", nargs="?", help="the starting control points: " + cage_help)
     p.add_argument("points", nargs="?", help="point cloud (.npy, .xyz, .ply, ...) or triangle "
                    "mesh (sampled), or builtin:demosthenes")
-    p.add_argument("-o", "--output", help="fitted cage OBJ (other outputs go beside it)")
+    p.add_argument("-o", "--output", help="fitted cage, .obj or .usd/.usda/.usdc (other outputs go beside it)")
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     p.add_argument("--method", choices=("lifted", "alternating"), default="lifted",
                    help="lifted (control points and correspondences together, default) or the "
@@ -374,7 +375,7 @@ def cmd_fit(args) -> int:
     from .._fit.api import fit
     from .._mesh.builtin import resolve_cage, resolve_points
     from .._mesh.checks import check_memory
-    from .._mesh.obj import write_obj
+    from .._mesh.usd import write_cage
     from .._version import __version__
     from . import common as _cli
     from .._apps.tessellate import export
@@ -398,10 +399,11 @@ def cmd_fit(args) -> int:
         fitted = None
     else:
         if args.output is None:
-            raise FitInputError("-o/--output FITTED.obj is required")
+            raise FitInputError("-o/--output FITTED.obj (or .usda) is required")
         fitted = Path(args.output)
-        if fitted.suffix.lower() != ".obj":
-            raise FitInputError(f"{fitted}: the fitted cage is written as OBJ; name it *.obj")
+        if fitted.suffix.lower() not in (".obj", ".usd", ".usda", ".usdc"):
+            raise FitInputError(f"{fitted}: the fitted cage is written as OBJ or USD; name it "
+                                f"*.obj, *.usd, *.usda or *.usdc")
     if fitted is not None:  # every output, before any work
         check_outputs(_outputs(fitted, plots=not args.no_plots).values(), args.overwrite)
 
@@ -489,9 +491,9 @@ def cmd_fit(args) -> int:
                  converged=result.converged, message=result.message,
                  iterations=result.history[-1]["iteration"] if result.history else 0)
     # outputs
-    write_obj(paths["cage"], result.cage, overwrite=args.overwrite,
-                    comment=f"ccjax fit: {cage_path} fitted to {points_path} "
-                            f"(RMS {result.rms:.6g}, max {result.max_distance:.6g})")
+    write_cage(paths["cage"], result.cage, overwrite=args.overwrite,
+               comment=f"ccjax fit: {cage_path} fitted to {points_path} "
+                       f"(RMS {result.rms:.6g}, max {result.max_distance:.6g})")
     written = {"cage": str(paths["cage"])}
     face_rms = _face_distance(surface, result)
     feet = _data_feet(surface, X, result)
