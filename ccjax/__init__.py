@@ -20,6 +20,7 @@ _EXPORTS = {
     "Refinement": "_mesh.refine", "refine": "_mesh.refine", "rotation_matrix": "_mesh.frames",
     "read_obj": "_mesh.obj", "write_obj": "_mesh.obj", "builtin_cage": "_mesh.builtin",
     "read_usd": "_mesh.usd", "write_usd": "_mesh.usd",
+    "evaluate_uv": "_eval.facevarying", "face_varying_cage": "_eval.facevarying",
     **dict.fromkeys(("LimitEvaluation", "LimitStencils", "Surface"), "_eval.surface"),
     **dict.fromkeys(("centroid", "control_net_energy", "divergent_faces",
                      "enclosed_volume", "integrals", "integrate", "quadrature_points",
@@ -69,6 +70,7 @@ if TYPE_CHECKING:  # what type checkers and IDEs see: the eager imports
     from ._mesh.refine import Refinement as Refinement, refine as refine
     from ._mesh.obj import read_obj as read_obj, write_obj as write_obj
     from ._mesh.usd import read_usd as read_usd, write_usd as write_usd
+    from ._eval.facevarying import evaluate_uv as evaluate_uv, face_varying_cage as face_varying_cage
     from ._mesh.builtin import builtin_cage as builtin_cage
     from ._eval.surface import (LimitEvaluation as LimitEvaluation, LimitStencils as LimitStencils,
                            Surface as Surface)

@@ -162,9 +162,10 @@ class _Static:
 
 
 def topology_digest(cage: Cage) -> str:
-    """sha256 of the cage's connectivity (vertex count, face offsets, face vertices) and of
+    """sha256 of the cage's connectivity (vertex count, face offsets, face vertices), of
     its tags (they change the plan -- cut edges, pinned corners -- and, with the
-    connectivity, decide the holes), so that jit never reuses a trace across them."""
+    connectivity, decide the holes) and of its UVs (``evaluate_uv`` reads them on the host),
+    so that jit never reuses a trace across them."""
     h = hashlib.sha256()
     h.update(np.int64(cage.num_vertices).tobytes())
     h.update(np.ascontiguousarray(cage.face_offsets, np.int64).tobytes())
@@ -174,6 +175,11 @@ def topology_digest(cage: Cage) -> str:
         h.update(f"tags {t.boundary} {t.crease_method}".encode())
         for a in (t.creases, t.crease_sharpness, t.corners, t.corner_sharpness, t.holes):
             h.update(np.ascontiguousarray(a).tobytes())
+        h.update(f"fvar {t.fvar_boundary}".encode())
+    if cage.uvs is not None:  # evaluate_uv reads the host-side UVs (a constant of the trace)
+        h.update(b"uvs")
+        h.update(np.ascontiguousarray(cage.face_uvs, np.int64).tobytes())
+        h.update(np.ascontiguousarray(cage.uvs, np.float64).tobytes())
     return h.hexdigest()
 
 

@@ -1,0 +1,273 @@
+"""Face-varying data (UVs) on the limit surface: ``evaluate_uv``.
+
+The UV channel of a cage has a topology of its own: the corners that share a UV index are
+one vertex of it, and a UV seam (an edge whose two faces give different UV indices at
+either end) is a boundary of it, as is the cage's own boundary. That topology with the UV
+values as (u, v, 0) vertices is a cage of its own, with the same faces in the same order,
+so the same ptex faces and (u, v) (``face_varying_cage``). Its limit surface is the
+channel's limit, evaluated exactly by the same engine (a ``Surface`` of it, kept per mode),
+with OpenSubdiv's ``Sdc::Options::FVarLinearInterpolation`` rules written as tags on it:
+
+* every UV boundary is an edge-only boundary: a smooth boundary value follows the crease
+  rule of its side, as OpenSubdiv's face-varying "crease" values do;
+* the cage's own tags are carried: a crease on a cage edge on the UV edges of its faces, a
+  corner's sharpness on every UV value of that vertex; the edge-and-corner rule's corners and
+  the holes (and the faces the ``none`` rule removes) as sharp UV corners and holes;
+* the mode sharpens UV values further (infinitely sharp corners), per cage vertex whose UV
+  topology differs from its own (a UV seam at it, or a cage-boundary vertex the mode
+  changes), as OpenSubdiv's ``FVarLevel`` does:
+
+  - ``none``: nothing more (smooth everywhere);
+  - ``corners_only``: values with one face (UV corners);
+  - ``corners_plus1``: also every value of a vertex with more than two values (junctions);
+  - ``corners_plus2``: also both values of a two-valued vertex where one of them is a
+    corner, and a UV dart (a seam ending inside the surface);
+  - ``boundaries``: every value on a UV boundary, and UV darts (the boundaries become
+    piecewise linear);
+  - ``all``: bilinear everywhere (``ccjax.refine``'s rule for UVs), evaluated directly.
+
+Not supported (ValueError): semi-sharp cage tags at a two-valued seam vertex under
+``corners_plus1`` / ``corners_plus2`` (OpenSubdiv's dependent sharpness), UV layouts whose
+topology is not a manifold (CageError naming the UV ids).
+"""
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .._mesh.cage import Cage, CageError
+from .._mesh.topology import analyse
+
+if TYPE_CHECKING:
+    from .surface import LimitEvaluation, Surface
+
+MODES = ("none", "corners_only", "corners_plus1", "corners_plus2", "boundaries", "all")
+#: the default where neither the argument nor the cage's ``t facevaryinginterpolateboundary`` /
+#: USD ``faceVaryingLinearInterpolation`` says (USD's default)
+DEFAULT_MODE = "corners_plus1"
+INF = 10.0
+
+
+def resolve_mode(mode: str | int | None, cage: Cage | None = None) -> str:
+    """The mode's name from a name, OpenSubdiv's number (0 none .. 5 all) or None (the
+    cage's ``tags.fvar_boundary``, else ``DEFAULT_MODE``)."""
+    if mode is None:
+        fb = None if cage is None else cage.tags.fvar_boundary
+        return DEFAULT_MODE if fb is None else resolve_mode(fb)
+    if isinstance(mode, (int, np.integer)) and not isinstance(mode, bool):
+        if 0 <= int(mode) < len(MODES):
+            return MODES[int(mode)]
+    elif isinstance(mode, str) and mode in MODES:
+        return mode
+    raise ValueError(f"face-varying mode must be one of {', '.join(MODES)} (or OpenSubdiv's "
+                     f"number 0-5), got {mode!r}")
+
+
+def _pairs_unique(a, b, n):
+    key = np.unique(a * n + b)
+    return key // n, key % n
+
+
+def face_varying_cage(cage: Cage, mode: str | int | None = None) -> Cage:
+    """The UV channel of ``cage`` as a cage of its own (module docstring): vertices
+    (T, 3) = (u, v, 0) of ``cage.uvs``, faces ``cage.face_uvs`` with the cage's offsets, tags
+    for the mode (not ``all``, which is bilinear)."""
+    if cage.uvs is None:
+        raise ValueError("the cage has no UVs (no face-varying channel to evaluate)")
+    mode = resolve_mode(mode, cage)
+    if mode == "all":
+        raise ValueError("the 'all' mode is bilinear: it has no cage of its own")
+    topo = analyse(cage, check_coordinates=False)
+    fu = np.asarray(cage.face_uvs, np.int64)
+    fv = np.asarray(topo.face_vertices, np.int64)
+    T = int(cage.uvs.shape[0])
+    V = topo.num_vertices
+    nxt = topo.corner_next
+    tags = cage.tags
+    # discontinuous (seam) edges: the two faces give other UVs at either end
+    ec = topo.edge_corners
+    inner = ec[:, 1] >= 0
+    ca, cb = ec[inner, 0], ec[inner, 1]
+    seam = (fu[ca] != fu[nxt[cb]]) | (fu[nxt[ca]] != fu[cb])
+    seam_edges = np.flatnonzero(inner)[seam]
+    mismatch = np.zeros(V, bool)
+    mismatch[topo.edges[seam_edges].reshape(-1)] = True
+    # the values of every vertex and the faces of each (its span)
+    pv, pu = _pairs_unique(fv, fu, T)  # (vertex, uv) pairs, sorted by vertex
+    nval = np.bincount(pv, minlength=V)
+    span = np.zeros(pu.size, np.int64)
+    np.add.at(span, np.searchsorted(pv * T + pu, fv * T + fu), 1)
+    if np.any(np.bincount(pu, minlength=T) > 1):
+        u = int(np.flatnonzero(np.bincount(pu, minlength=T) > 1)[0])
+        raise CageError(f"UV index {u} is used at several cage vertices "
+                        f"({sorted(set(pv[pu == u].tolist()))[:5]}): a UV vertex must belong to "
+                        f"one cage vertex")
+    nfaces = np.diff(topo.vertex_fan_offsets)
+    boundary = np.asarray(topo.vertex_boundary, bool)
+    linear_b = mode == "boundaries"
+    dependent = mode in ("corners_plus1", "corners_plus2")
+    corners_sharp = mode != "none"
+    geom_corners_smooth = tags.boundary != "edge_and_corner"
+    mismatch |= boundary & (linear_b | ((nfaces == 1) & geom_corners_smooth & corners_sharp))
+    # the vertex's own infinite sharpness: a corner tag >= 10 or edge_and_corner's corners
+    inf_v = np.zeros(V, bool)
+    if tags.corners.size:
+        inf_v[tags.corners[tags.corner_sharpness >= INF]] = True
+    if tags.boundary == "edge_and_corner":
+        inf_v |= boundary & (nfaces == 1)
+    sharpen_darts = mode == "corners_plus2" or linear_b
+    all_sharp = mismatch & (linear_b | inf_v | (dependent & (nval > 2))
+                            | (sharpen_darts & (nval == 1) & ~boundary))
+    val_of = np.searchsorted(pv, np.arange(V))  # first pair of every vertex
+    two = mismatch & ~all_sharp & dependent & (nval == 2)
+    if two.any() and (tags.crease_sharpness.size or tags.corner_sharpness.size):
+        from .._mesh.sharp import level_sharpness
+
+        sharp = level_sharpness(cage, topo)
+        semi_v = (sharp.vertex > 0) & (sharp.vertex < INF)
+        e_semi = (sharp.edge > 0) & (sharp.edge < INF)
+        semi_v[topo.edges[e_semi].reshape(-1)] = True
+        bad = np.flatnonzero(two & semi_v)
+        if bad.size:
+            raise ValueError(f"cage vertex {int(bad[0])} has semi-sharp tags and two UV values "
+                             f"(a seam through it): the {mode} mode's dependent sharpness there "
+                             f"is not supported")
+    if mode == "corners_plus2":
+        lo, hi = span[val_of[two]], span[np.minimum(val_of[two] + 1, span.size - 1)]
+        all_sharp[np.flatnonzero(two)[(lo == 1) | (hi == 1)]] = True
+    sharp_uv = all_sharp[pv] | inf_v[pv] | (mismatch[pv] & (span == 1) & corners_sharp)
+    # the tags of the UV cage: carried corners and creases, the sharpened values
+    corner_s = np.zeros(T)
+    if tags.corners.size:
+        s_v = np.zeros(V)
+        s_v[tags.corners] = tags.corner_sharpness
+        corner_s[pu] = s_v[pv]
+    corner_s[pu[sharp_uv]] = INF
+    cr, cs = np.zeros((0, 2), np.int64), np.zeros(0)
+    if tags.creases.size:
+        from .._mesh.sharp import edge_keys
+
+        want = dict(zip(edge_keys(tags.creases, V).tolist(), tags.crease_sharpness.tolist()))
+        a, b = fv, fv[nxt]
+        k = edge_keys(np.stack([a, b], axis=1), V)
+        hit = np.isin(k, list(want))
+        pairs = np.sort(np.stack([fu[hit], fu[nxt][hit]], axis=1), axis=1)
+        s = np.array([want[int(x)] for x in k[hit]])
+        pairs, first = np.unique(pairs, axis=0, return_index=True)
+        cr, cs = pairs, s[first]
+    holes = np.zeros(0, np.int64)
+    if not tags.empty:
+        from .._mesh.sharp import surface_holes
+
+        holes = np.flatnonzero(surface_holes(cage, topo))
+    keep = corner_s > 0
+    uv3 = np.concatenate([np.asarray(cage.uvs, np.float64), np.zeros((T, 1))], axis=1)
+    out = Cage.from_flat(uv3, fu, cage.face_offsets,
+                         tags=dict(creases=cr, crease_sharpness=cs, corners=np.flatnonzero(keep),
+                                   corner_sharpness=corner_s[keep], holes=holes,
+                                   boundary="edge_only", crease_method=tags.crease_method))
+    try:
+        analyse(out, check_coordinates=False)
+    except CageError as exc:
+        raise CageError(f"the UV layout is not a manifold (a UV vertex whose faces do not form "
+                        f"one fan, or a UV edge used by more than two faces): {exc} (the ids "
+                        f"are UV ids)", faces=exc.faces) from exc
+    return out
+
+
+def bilinear_corners(cage: Cage):
+    """(idx (P, 4, N) int, w (P, 4, N)): the four corner UVs of every ptex face as weighted
+    sums of the cage's UV values (a quad's own; the sub-face of corner j of an n-gon:
+    corner j, the middle of its next edge, the centroid, the middle of its previous edge,
+    as ``ccjax.refine`` carries UVs)."""
+    topo = analyse(cage, check_coordinates=False)
+    fo = np.asarray(cage.face_offsets)
+    fu = np.asarray(cage.face_uvs, np.int64)
+    pf, sub = np.asarray(topo.ptex_face), np.asarray(topo.ptex_subface)
+    sizes = np.diff(fo)
+    N = int(sizes.max())
+    P = pf.size
+    idx = np.zeros((P, 4, N), np.int64)
+    w = np.zeros((P, 4, N))
+    for p in range(P):
+        f, n, j = int(pf[p]), int(sizes[pf[p]]), int(sub[p])
+        c = fu[fo[f]:fo[f + 1]]
+        if n == 4:
+            idx[p, :, 0] = c
+            w[p, :, 0] = 1.0
+            continue
+        idx[p, :, :n] = c
+        w[p, 0, j] = 1.0
+        w[p, 1, j] = w[p, 1, (j + 1) % n] = 0.5
+        w[p, 2, :n] = 1.0 / n
+        w[p, 3, j] = w[p, 3, (j - 1) % n] = 0.5
+    return idx, w
+
+
+def _uv_surface(surface, mode):
+    """The Surface of the UV cage for ``mode``, kept on the surface's host-side data."""
+    static = surface._static
+    cache = static.__dict__.setdefault("uv_surfaces", {})
+    if mode not in cache:
+        from .surface import Surface
+
+        cache[mode] = Surface(face_varying_cage(static.cage, mode), backend=static.backend)
+    return cache[mode]
+
+
+def evaluate_uv(surface: "Surface", face: ArrayLike, u: ArrayLike, v: ArrayLike, order: int = 0, *,
+                mode: str | int | None = None, uvs: ArrayLike | None = None) -> "LimitEvaluation":
+    """The limit of the cage's UV channel (``cage.uvs`` / ``face_uvs``) and its derivatives
+    with respect to the ptex (u, v) at ptex queries (face, u, v), exactly, as a
+    ``LimitEvaluation`` with (Q, 2) fields (no normal).
+
+    mode: OpenSubdiv's face-varying linear interpolation (``MODES``, or its number 0-5);
+        default the cage's own (``tags.fvar_boundary``, from OBJ or USD), else
+        ``corners_plus1`` (USD's default).
+    uvs: (T, 2) UV values to use instead of ``cage.uvs`` (same layout): the result is
+        linear and differentiable in them, and in (u, v); jit- and vmap-able.
+
+    Raises ValueError for a cage without UVs, an unknown mode or bad queries (as
+    ``Surface.evaluate``: ids out of range, (u, v) outside [0, 1]^2, holes).
+    """
+    import jax.numpy as jnp
+
+    from .surface import LimitEvaluation
+
+    cage = surface.cage
+    if cage.uvs is None:
+        raise ValueError("the surface's cage has no UVs: no face-varying channel to evaluate")
+    if order not in (0, 1, 2):
+        raise ValueError(f"order must be 0, 1 or 2, got {order!r}")
+    mode = resolve_mode(mode, cage)
+    T = int(cage.uvs.shape[0])
+    values = jnp.asarray(cage.uvs if uvs is None else uvs)
+    if not jnp.issubdtype(values.dtype, jnp.floating):
+        values = values.astype(jnp.result_type(float))
+    if values.shape != (T, 2):
+        raise ValueError(f"uvs must be ({T}, 2) like the cage's, got {tuple(values.shape)}")
+    face, u, v = surface._check_queries(face, u, v, strict=True)
+    if mode != "all":
+        s = _uv_surface(surface, mode)
+        X = jnp.concatenate([values, jnp.zeros((T, 1), values.dtype)], axis=1)
+        ev = s.evaluate(face, u, v, order=order, control_points=X)
+        return LimitEvaluation(**{k: (None if k == "normal" or getattr(ev, k) is None
+                                      else getattr(ev, k)[:, :2])
+                                  for k in ("position", "du", "dv", "duu", "duv", "dvv", "normal")})
+    static = surface._static
+    if "uv_bilinear" not in static.__dict__:
+        static.uv_bilinear = bilinear_corners(cage)
+    idx, w = static.uv_bilinear
+    f = jnp.asarray(face)
+    c = jnp.einsum("qkn,qknc->qkc", jnp.asarray(w, values.dtype)[f], values[jnp.asarray(idx)[f]])
+    u = jnp.asarray(u, values.dtype)[:, None]
+    v = jnp.asarray(v, values.dtype)[:, None]
+    c0, c1, c2, c3 = c[:, 0], c[:, 1], c[:, 2], c[:, 3]
+    kw = dict(position=(1 - u) * (1 - v) * c0 + u * (1 - v) * c1 + u * v * c2 + (1 - u) * v * c3)
+    if order >= 1:
+        kw.update(du=(1 - v) * (c1 - c0) + v * (c2 - c3), dv=(1 - u) * (c3 - c0) + u * (c2 - c1))
+    if order >= 2:
+        z = jnp.zeros_like(c0)
+        kw.update(duu=z, duv=c0 - c1 + c2 - c3, dvv=z)
+    return LimitEvaluation(**kw)

@@ -1,0 +1,166 @@
+"""Face-varying UVs on the limit surface (``ccjax.evaluate_uv``, issue 18): the bilinear mode
+against ``ccjax.refine``'s UVs, the smooth modes on seamless layouts against the vertex
+evaluator applied to the UV values (with the boundary rule or corner tags each mode stands
+for), sharp UV corners interpolated, continuity inside UV islands, derivatives, refusals."""
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ccjax
+from ccjax._eval.facevarying import MODES
+
+SHAPES = Path(__file__).resolve().parents[2] / "shared" / "reference" / "opensubdiv_shapes"
+
+
+def _queries(s, n=40, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.integers(0, s.num_ptex, n), rng.random(n), rng.random(n)
+
+
+def _seamless(cage, seed=1):
+    """The cage with one UV per vertex (no seams): random smooth-ish values."""
+    rng = np.random.default_rng(seed)
+    uvs = cage.vertices[:, :2] + 0.1 * rng.normal(size=(cage.num_vertices, 2))
+    return ccjax.Cage.from_flat(cage.vertices, cage.face_vertices, cage.face_offsets, uvs=uvs,
+                                face_uvs=cage.face_vertices, tags=cage.tags)
+
+
+@pytest.fixture(scope="module")
+def open_cage():
+    """An open cage with corners of one face, an interior extraordinary vertex, a pentagon."""
+    c = ccjax.read_obj(SHAPES / "catmark_fvar_bound0.obj")
+    return _seamless(ccjax.Cage.from_flat(c.vertices, c.face_vertices, c.face_offsets))
+
+
+def test_bilinear_mode_is_the_refined_uvs():
+    """'all': bilinear in every ptex face, as ``ccjax.refine`` carries UVs (n-gon sub-faces
+    are the children of the first step, quads' children cover their quadrants)."""
+    verts = np.array([[0, 0, 0], [2, 0, 0], [3, 1.5, 0], [1, 2.5, 0], [-1, 1.5, 0], [4, 0, 0],
+                      [4, 2, 0.0]])
+    faces = [[0, 1, 2, 3, 4], [1, 5, 6, 2]]
+    rng = np.random.default_rng(3)
+    uvs = rng.random((9, 2))
+    cage = ccjax.Cage(verts, faces, uvs=uvs, face_uvs=[0, 1, 2, 3, 4, 5, 6, 7, 8])
+    s = ccjax.Surface(cage)
+    ref = ccjax.refine(cage, 1).cage
+    fu = ref.uvs[ref.face_uvs].reshape(-1, 4, 2)  # child k of corner k
+
+    def bil(c, u, v):
+        return (1 - u) * (1 - v) * c[0] + u * (1 - v) * c[1] + u * v * c[2] + (1 - u) * v * c[3]
+
+    f = np.array([0, 1, 2, 3, 4, 5, 5, 5])
+    u = rng.random(8) * np.where(f == 5, 0.5, 1.0)
+    v = rng.random(8) * np.where(f == 5, 0.5, 1.0)
+    got = np.asarray(ccjax.evaluate_uv(s, f, u, v, order=2, mode="all").position)
+    child = np.where(f < 5, f, 5)  # ptex 0-4: the pentagon's children; 5: the quad's corner 0
+    want = np.array([bil(fu[c], (2 * uu if ff == 5 else uu), (2 * vv if ff == 5 else vv))
+                     for c, ff, uu, vv in zip(child, f, u, v)])
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-15)
+    ev = ccjax.evaluate_uv(s, f, u, v, order=2, mode=5)  # OpenSubdiv's number for 'all'
+    du = jax.vmap(jax.grad(lambda uu, p, vv: ccjax.evaluate_uv(
+        s, p[None], uu[None], vv[None], mode="all").position[0, 0]))(
+        jnp.asarray(u), jnp.asarray(f), jnp.asarray(v))
+    np.testing.assert_allclose(np.asarray(ev.du[:, 0]), np.asarray(du), rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("mode", ["none", "corners_only", "corners_plus1", "corners_plus2",
+                                  "boundaries"])
+def test_smooth_modes_on_a_seamless_layout_are_the_vertex_surface(open_cage, mode):
+    """Without seams the UV channel is the vertex surface of the UV values: 'none' with the
+    edge-only rule, the corner modes with edge_and_corner (UV corners of one face sharp),
+    'boundaries' with every boundary vertex an infinitely sharp corner."""
+    cage = open_cage
+    topo = ccjax.analyse(cage)
+    if mode == "none":
+        ref = cage
+    elif mode == "boundaries":
+        b = np.flatnonzero(topo.vertex_boundary)
+        ref = cage.with_tags(corners=b, corner_sharpness=np.full(b.size, 10.0))
+    else:
+        ref = cage.with_tags(boundary="edge_and_corner")
+    s = ccjax.Surface(cage)
+    f, u, v = _queries(s)
+    X = np.c_[cage.uvs, np.zeros(cage.num_vertices)]
+    want = ccjax.Surface(ref).evaluate(f, u, v, order=2, control_points=X)
+    got = ccjax.evaluate_uv(s, f, u, v, order=2, mode=mode)
+    for k in ("position", "du", "dv", "duu", "duv", "dvv"):
+        np.testing.assert_allclose(np.asarray(getattr(got, k)), np.asarray(getattr(want, k))[:, :2],
+                                   rtol=0, atol=1e-13, err_msg=k)
+    assert got.normal is None
+    if mode != "none":  # and it is not the smooth one: the UV corners are interpolated
+        smooth = ccjax.evaluate_uv(s, f, u, v, mode="none").position
+        assert np.abs(np.asarray(smooth) - np.asarray(got.position)).max() > 1e-4
+
+
+def test_seams_corners_and_islands():
+    """A layout with seams (catmark_fvar_bound1): the channel is continuous across the
+    cage edges inside a UV island and jumps across seams; in the corner modes a UV corner
+    (one face in its UV fan) is interpolated, in 'none' it is not; linear in the UV values."""
+    cage = ccjax.read_obj(SHAPES / "catmark_fvar_bound1.obj")
+    s = ccjax.Surface(cage)
+    topo = ccjax.analyse(cage)
+    fu, nxt = cage.face_uvs, topo.corner_next
+    ec = topo.edge_corners
+    inner = np.flatnonzero(ec[:, 1] >= 0)
+    seam = (fu[ec[inner, 0]] != fu[nxt[ec[inner, 1]]]) | (fu[nxt[ec[inner, 0]]] != fu[ec[inner, 1]])
+    assert seam.any() and not seam.all()
+    # the middle of every interior edge, from both of its faces (quads: ptex = face)
+    pts = {0: (lambda s_: (s_, 0.0)), 1: (lambda s_: (1.0, s_)), 2: (lambda s_: (1 - s_, 1.0)),
+           3: (lambda s_: (0.0, 1 - s_))}
+    fo = cage.face_offsets
+    for mode in ("none", "corners_plus1"):
+        jumps = []
+        for e in inner:
+            vals = []
+            for side, c in enumerate(ec[e]):
+                f = int(topo.corner_face[c])
+                k = int(c - fo[f])
+                uu, vv = pts[k](0.5)
+                vals.append(np.asarray(ccjax.evaluate_uv(s, [f], [uu], [vv], mode=mode).position)[0])
+            jumps.append(np.abs(vals[0] - vals[1]).max())
+        jumps = np.array(jumps)
+        assert jumps[~seam].max() <= 1e-15 and jumps[seam].min() > 1e-3, (mode, jumps)
+    # a UV corner: a value with one face around its cage vertex, at a seam
+    corners = [c for c in range(fu.size)
+               if np.count_nonzero(fu == fu[c]) == 1 and not topo.vertex_boundary[topo.face_vertices[c]]]
+    assert corners
+    c = corners[0]
+    f, k = int(topo.corner_face[c]), int(c - fo[topo.corner_face[c]])
+    uv = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)][k]
+    sharp = np.asarray(ccjax.evaluate_uv(s, [f], [uv[0]], [uv[1]], mode="corners_only").position)[0]
+    smooth = np.asarray(ccjax.evaluate_uv(s, [f], [uv[0]], [uv[1]], mode="none").position)[0]
+    np.testing.assert_allclose(sharp, cage.uvs[fu[c]], rtol=0, atol=1e-15)
+    assert np.abs(smooth - cage.uvs[fu[c]]).max() > 1e-3
+    # linear and differentiable in the UV values, under jit
+    f, u, v = _queries(s, 10, seed=4)
+    A, B = np.random.default_rng(5).random((2,) + cage.uvs.shape)
+    ev = jax.jit(lambda U: ccjax.evaluate_uv(s, f, u, v, uvs=U).position)
+    np.testing.assert_allclose(np.asarray(ev(2 * A - B)), 2 * np.asarray(ev(A)) - np.asarray(ev(B)),
+                               rtol=0, atol=1e-14)
+    g = jax.grad(lambda U: jnp.sum(ev(U)))(jnp.asarray(A))
+    np.testing.assert_allclose(np.asarray(g).sum(axis=0), [len(f), len(f)], rtol=1e-13)
+
+
+def test_face_varying_refusals():
+    cage = ccjax.read_obj(SHAPES / "catmark_fvar_bound1.obj")
+    s = ccjax.Surface(cage)
+    with pytest.raises(ValueError, match="face-varying mode must be one of"):
+        ccjax.evaluate_uv(s, [0], [0.5], [0.5], mode="smooth")
+    with pytest.raises(ValueError, match="uvs must be"):
+        ccjax.evaluate_uv(s, [0], [0.5], [0.5], uvs=np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="face id 99 is out of range"):
+        ccjax.evaluate_uv(s, [99], [0.5], [0.5])
+    plain = ccjax.Surface(ccjax.Cage.from_flat(cage.vertices, cage.face_vertices, cage.face_offsets))
+    with pytest.raises(ValueError, match="no UVs"):
+        ccjax.evaluate_uv(plain, [0], [0.5], [0.5])
+    bowtie = ccjax.read_obj(SHAPES / "catmark_fvar_bound4.obj")  # one UV shared by two fans
+    with pytest.raises(ccjax.CageError, match="UV layout is not a manifold"):
+        ccjax.evaluate_uv(ccjax.Surface(bowtie), [0], [0.5], [0.5], mode="none")
+    semi = ccjax.read_obj(SHAPES / "catmark_fvar_bound2.obj")  # semi-sharp corners on seams
+    with pytest.raises(ValueError, match="dependent sharpness"):
+        ccjax.evaluate_uv(ccjax.Surface(semi), [0], [0.5], [0.5], mode="corners_plus1")
+    assert set(MODES) == {"none", "corners_only", "corners_plus1", "corners_plus2", "boundaries", "all"}
