@@ -157,10 +157,51 @@ def test_face_varying_refusals():
     plain = ccjax.Surface(ccjax.Cage.from_flat(cage.vertices, cage.face_vertices, cage.face_offsets))
     with pytest.raises(ValueError, match="no UVs"):
         ccjax.evaluate_uv(plain, [0], [0.5], [0.5])
-    bowtie = ccjax.read_obj(SHAPES / "catmark_fvar_bound4.obj")  # one UV shared by two fans
-    with pytest.raises(ccjax.CageError, match="UV layout is not a manifold"):
-        ccjax.evaluate_uv(ccjax.Surface(bowtie), [0], [0.5], [0.5], mode="none")
-    semi = ccjax.read_obj(SHAPES / "catmark_fvar_bound2.obj")  # semi-sharp corners on seams
+    # two quads sharing an edge whose UV edges are used three times: not a manifold
+    quads = ccjax.Cage(np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 0, 0], [2, 1, 0.0]]),
+                       [[0, 1, 2, 3], [1, 4, 5, 2]], uvs=np.random.default_rng(0).random((6, 2)),
+                       face_uvs=[0, 1, 2, 3, 0, 4, 5, 3])
+    with pytest.raises(ccjax.CageError, match="UV"):
+        ccjax.evaluate_uv(ccjax.Surface(quads), [0], [0.5], [0.5], mode="none")
+    # a semi-sharp edge ending at a vertex with two UV values: OpenSubdiv's dependent sharpness
+    c = ccjax.read_obj(SHAPES / "catmark_fvar_bound1.obj")
+    topo = ccjax.analyse(c)
+    two = [v for v in range(c.num_vertices) if not topo.vertex_boundary[v]
+           and len(set(c.face_uvs[topo.face_vertices == v].tolist())) == 2]
+    e = next(e for e in topo.edges.tolist() if two[0] in e)
+    semi = c.with_tags(creases=[e], crease_sharpness=[1.5])
     with pytest.raises(ValueError, match="dependent sharpness"):
         ccjax.evaluate_uv(ccjax.Surface(semi), [0], [0.5], [0.5], mode="corners_plus1")
+    assert ccjax.evaluate_uv(ccjax.Surface(semi), [0], [0.5], [0.5], mode="none").position.shape == (1, 2)
     assert set(MODES) == {"none", "corners_only", "corners_plus1", "corners_plus2", "boundaries", "all"}
+
+
+@pytest.mark.parametrize("name", ["catmark_fvar_bound0", "catmark_fvar_bound1", "catmark_fvar_bound2",
+                                  "catmark_fvar_bound3", "catmark_fvar_bound4",
+                                  "catmark_fvar_project0", "spot"])
+def test_every_mode_matches_opensubdiv(name):
+    """Against OpenSubdiv's face-varying patches (tests/osd_fvar_reference.py: adaptive level
+    10, the stored queries half random, half 2^-9.5 .. 2^-8 from a ptex corner) in every
+    mode: UVs to round-off of the UV box, first derivatives to round-off of their size. Seams,
+    UV corners, junctions, darts, a UV value split into two fans (bound4), semi-sharp corners
+    on seams (bound2), n-gons and triangles (Spot)."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import osd_fvar_reference as ref
+
+    cage, z = ref.load(name)
+    s = ccjax.Surface(cage)
+    box = np.ptp(cage.uvs, axis=0).max()
+    topo = ccjax.analyse(cage)
+    # OpenSubdiv 3.5's first derivatives on the sub-faces of non-quad faces are 2x too large
+    # (DESIGN.md section 5: a scaling slip in its patch basis; face-varying patches too)
+    slip = np.where(topo.face_sizes[topo.ptex_face[z["face"]]] != 4, 0.5, 1.0)[:, None]
+    for m, mode in enumerate(MODES):
+        ev = ccjax.evaluate_uv(s, z["face"], z["u"], z["v"], order=1, mode=mode)
+        assert np.abs(np.asarray(ev.position) - z[f"uv_{m}"]).max() <= 1e-14 * box, mode
+        for d in ("du", "dv"):
+            want = z[f"{d}_{m}"] * slip
+            assert np.abs(np.asarray(getattr(ev, d)) - want).max() <= 1e-12 * np.abs(want).max(), (mode, d)
+    smooth = np.asarray(ccjax.evaluate_uv(s, z["face"], z["u"], z["v"], mode="none").position)
+    assert np.abs(smooth - z["uv_5"]).max() > 1e-4 * box  # the modes differ: the test can fail

@@ -26,9 +26,9 @@ with OpenSubdiv's ``Sdc::Options::FVarLinearInterpolation`` rules written as tag
     piecewise linear);
   - ``all``: bilinear everywhere (``ccjax.refine``'s rule for UVs), evaluated directly.
 
-Not supported (ValueError): semi-sharp cage tags at a two-valued seam vertex under
-``corners_plus1`` / ``corners_plus2`` (OpenSubdiv's dependent sharpness), UV layouts whose
-topology is not a manifold (CageError naming the UV ids).
+Not supported (ValueError): a semi-sharp cage edge at a two-valued seam vertex (not
+semi-sharp itself) under ``corners_plus1`` / ``corners_plus2`` (OpenSubdiv's dependent
+sharpness), UV layouts whose topology is not a manifold (CageError naming the UV ids).
 """
 
 from typing import TYPE_CHECKING
@@ -69,10 +69,48 @@ def _pairs_unique(a, b, n):
     return key // n, key % n
 
 
+def _split_disjoint(fu, uvs, fv, ca, cb, nxt):
+    """A UV value whose faces around its cage vertex form several fans (split by seams, a
+    seam being an edge whose two faces differ at either end: OpenSubdiv's "disjoint" value,
+    made a sharp corner) becomes one UV vertex per fan: (face_uvs, uvs with the copies
+    appended, (T',) bool: the values that were split, (T',) the UV id each copies). ca, cb: the two corners of every
+    interior edge that is no seam."""
+    import scipy.sparse
+    import scipy.sparse.csgraph
+
+    C = fu.size
+    # the corners of one vertex across an interior edge that is no seam are one fan
+    a = np.concatenate([ca, nxt[ca]])
+    b = np.concatenate([nxt[cb], cb])
+    g = scipy.sparse.coo_matrix((np.ones(a.size), (a, b)), shape=(C, C))
+    ncomp, comp = scipy.sparse.csgraph.connected_components(g, directed=False)
+    # one UV vertex per (vertex, value, fan): the first fan keeps the value's id
+    key = np.unique(np.stack([fv * (fu.max() + 1) + fu, comp], axis=1), axis=0)
+    first = np.unique(key[:, 0], return_index=True)[1]
+    extra = np.setdiff1d(np.arange(key.shape[0]), first)
+    T = uvs.shape[0]
+    disjoint = np.zeros(T + extra.size, bool)
+    if extra.size == 0:
+        return fu, uvs, disjoint, np.arange(T)
+    new_id = {int(comp_id): T + k for k, comp_id in enumerate(key[extra, 1])}
+    out = fu.copy()
+    for cid, nid in new_id.items():
+        out[comp == cid] = nid
+    src = fu[[int(np.flatnonzero(comp == cid)[0]) for cid in new_id]]
+    disjoint[np.unique(np.concatenate([src, list(new_id.values())]))] = True
+    return out, np.concatenate([uvs, uvs[src]]), disjoint, np.concatenate([np.arange(T), src])
+
+
 def face_varying_cage(cage: Cage, mode: str | int | None = None) -> Cage:
     """The UV channel of ``cage`` as a cage of its own (module docstring): vertices
-    (T, 3) = (u, v, 0) of ``cage.uvs``, faces ``cage.face_uvs`` with the cage's offsets, tags
-    for the mode (not ``all``, which is bilinear)."""
+    (T', 3) = (u, v, 0) of ``cage.uvs`` (a UV value split by seams into several fans around
+    its vertex repeated once per fan, after the others), faces ``cage.face_uvs`` with the
+    cage's offsets, tags for the mode (not ``all``, which is bilinear)."""
+    return _uv_cage(cage, mode)[0]
+
+
+def _uv_cage(cage, mode):
+    """(face_varying_cage, (T',) the cage's UV id of each of its vertices)."""
     if cage.uvs is None:
         raise ValueError("the cage has no UVs (no face-varying channel to evaluate)")
     mode = resolve_mode(mode, cage)
@@ -93,6 +131,9 @@ def face_varying_cage(cage: Cage, mode: str | int | None = None) -> Cage:
     seam_edges = np.flatnonzero(inner)[seam]
     mismatch = np.zeros(V, bool)
     mismatch[topo.edges[seam_edges].reshape(-1)] = True
+    fu, uvs, disjoint, src = _split_disjoint(fu, np.asarray(cage.uvs, np.float64), fv, ca[~seam],
+                                        cb[~seam], nxt)
+    T = int(uvs.shape[0])
     # the values of every vertex and the faces of each (its span)
     pv, pu = _pairs_unique(fv, fu, T)  # (vertex, uv) pairs, sorted by vertex
     nval = np.bincount(pv, minlength=V)
@@ -121,22 +162,28 @@ def face_varying_cage(cage: Cage, mode: str | int | None = None) -> Cage:
                             | (sharpen_darts & (nval == 1) & ~boundary))
     val_of = np.searchsorted(pv, np.arange(V))  # first pair of every vertex
     two = mismatch & ~all_sharp & dependent & (nval == 2)
-    if two.any() and (tags.crease_sharpness.size or tags.corner_sharpness.size):
+    if two.any() and tags.crease_sharpness.size:
+        # OpenSubdiv's dependent sharpness: at a two-valued vertex that is not semi-sharp
+        # itself, a semi-sharp edge in one value's span (and none in the other's) makes the
+        # other value dependent on it; not written as tags here: refused where a semi-sharp
+        # edge meets such a vertex
         from .._mesh.sharp import level_sharpness
 
         sharp = level_sharpness(cage, topo)
+        semi_e = (sharp.edge > 0) & (sharp.edge < INF) & inner
         semi_v = (sharp.vertex > 0) & (sharp.vertex < INF)
-        e_semi = (sharp.edge > 0) & (sharp.edge < INF)
-        semi_v[topo.edges[e_semi].reshape(-1)] = True
-        bad = np.flatnonzero(two & semi_v)
+        near = np.zeros(V, bool)
+        near[topo.edges[semi_e].reshape(-1)] = True
+        bad = np.flatnonzero(two & ~semi_v & near)
         if bad.size:
-            raise ValueError(f"cage vertex {int(bad[0])} has semi-sharp tags and two UV values "
-                             f"(a seam through it): the {mode} mode's dependent sharpness there "
-                             f"is not supported")
+            raise ValueError(f"cage vertex {int(bad[0])} has two UV values (a seam through it) "
+                             f"and a semi-sharp edge: the {mode} mode's dependent sharpness "
+                             f"there is not supported")
     if mode == "corners_plus2":
         lo, hi = span[val_of[two]], span[np.minimum(val_of[two] + 1, span.size - 1)]
         all_sharp[np.flatnonzero(two)[(lo == 1) | (hi == 1)]] = True
-    sharp_uv = all_sharp[pv] | inf_v[pv] | (mismatch[pv] & (span == 1) & corners_sharp)
+    sharp_uv = (all_sharp[pv] | inf_v[pv] | (mismatch[pv] & (span == 1) & corners_sharp)
+                | disjoint[pu])
     # the tags of the UV cage: carried corners and creases, the sharpened values
     corner_s = np.zeros(T)
     if tags.corners.size:
@@ -162,7 +209,7 @@ def face_varying_cage(cage: Cage, mode: str | int | None = None) -> Cage:
 
         holes = np.flatnonzero(surface_holes(cage, topo))
     keep = corner_s > 0
-    uv3 = np.concatenate([np.asarray(cage.uvs, np.float64), np.zeros((T, 1))], axis=1)
+    uv3 = np.concatenate([uvs, np.zeros((T, 1))], axis=1)
     out = Cage.from_flat(uv3, fu, cage.face_offsets,
                          tags=dict(creases=cr, crease_sharpness=cs, corners=np.flatnonzero(keep),
                                    corner_sharpness=corner_s[keep], holes=holes,
@@ -170,10 +217,10 @@ def face_varying_cage(cage: Cage, mode: str | int | None = None) -> Cage:
     try:
         analyse(out, check_coordinates=False)
     except CageError as exc:
-        raise CageError(f"the UV layout is not a manifold (a UV vertex whose faces do not form "
-                        f"one fan, or a UV edge used by more than two faces): {exc} (the ids "
-                        f"are UV ids)", faces=exc.faces) from exc
-    return out
+        raise CageError(f"the UV layout is not a manifold (a UV edge used by more than two "
+                        f"faces, or faces that meet at a UV vertex only): {exc} (the ids are UV "
+                        f"ids)", faces=exc.faces) from exc
+    return out, src
 
 
 def bilinear_corners(cage: Cage):
@@ -212,7 +259,8 @@ def _uv_surface(surface, mode):
     if mode not in cache:
         from .surface import Surface
 
-        cache[mode] = Surface(face_varying_cage(static.cage, mode), backend=static.backend)
+        uc, src = _uv_cage(static.cage, mode)
+        cache[mode] = Surface(uc, backend=static.backend), src
     return cache[mode]
 
 
@@ -249,8 +297,8 @@ def evaluate_uv(surface: "Surface", face: ArrayLike, u: ArrayLike, v: ArrayLike,
         raise ValueError(f"uvs must be ({T}, 2) like the cage's, got {tuple(values.shape)}")
     face, u, v = surface._check_queries(face, u, v, strict=True)
     if mode != "all":
-        s = _uv_surface(surface, mode)
-        X = jnp.concatenate([values, jnp.zeros((T, 1), values.dtype)], axis=1)
+        s, src = _uv_surface(surface, mode)
+        X = jnp.concatenate([values[src], jnp.zeros((src.size, 1), values.dtype)], axis=1)
         ev = s.evaluate(face, u, v, order=order, control_points=X)
         return LimitEvaluation(**{k: (None if k == "normal" or getattr(ev, k) is None
                                       else getattr(ev, k)[:, :2])
