@@ -308,14 +308,16 @@ def _prism_with_uvs(seams):
 
 @pytest.fixture(scope="module")
 def prism_uv_meshes():
-    return {(seams, level): tessellate(ccjax.Surface(_prism_with_uvs(seams)), 2 ** level)
+    return {(seams, level): tessellate(ccjax.Surface(_prism_with_uvs(seams)), 2 ** level,
+                                       uv_mode="all")
             for seams in (False, True) for level in (1, 2)}
 
 
 @pytest.mark.parametrize("seams", [False, True])
 @pytest.mark.parametrize("level", [1, 2])
 def test_tessellate_carries_the_cage_uvs(prism, prism_uv_meshes, seams, level):
-    """The cage's UVs at the tessellation are its linear (bilinear) subdivision: at rate 2^L
+    """With uv_mode='all' the UVs at the tessellation are the cage's linear (bilinear)
+    subdivision (the limit UVs are tests/test_facevarying.py's): at rate 2^L
     the UV vertices are ccjax.refine's level-L UVs and every triangle's UV corners are those
     of one refined face; the mesh itself stays welded (the UVs split only the UV indices)."""
     from scipy.spatial import cKDTree

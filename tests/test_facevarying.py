@@ -14,6 +14,8 @@ import ccjax
 from ccjax._eval.facevarying import MODES
 
 SHAPES = Path(__file__).resolve().parents[2] / "shared" / "reference" / "opensubdiv_shapes"
+needs_shapes = pytest.mark.skipif(not SHAPES.is_dir(), reason="needs ../shared/reference (the "
+                                  "OpenSubdiv regression shapes)")
 
 
 def _queries(s, n=40, seed=0):
@@ -67,6 +69,8 @@ def test_bilinear_mode_is_the_refined_uvs():
     np.testing.assert_allclose(np.asarray(ev.du[:, 0]), np.asarray(du), rtol=0, atol=1e-14)
 
 
+@needs_shapes
+@needs_shapes
 @pytest.mark.parametrize("mode", ["none", "corners_only", "corners_plus1", "corners_plus2",
                                   "boundaries"])
 def test_smooth_modes_on_a_seamless_layout_are_the_vertex_surface(open_cage, mode):
@@ -96,6 +100,7 @@ def test_smooth_modes_on_a_seamless_layout_are_the_vertex_surface(open_cage, mod
         assert np.abs(np.asarray(smooth) - np.asarray(got.position)).max() > 1e-4
 
 
+@needs_shapes
 def test_seams_corners_and_islands():
     """A layout with seams (catmark_fvar_bound1): the channel is continuous across the
     cage edges inside a UV island and jumps across seams; in the corner modes a UV corner
@@ -145,6 +150,7 @@ def test_seams_corners_and_islands():
     np.testing.assert_allclose(np.asarray(g).sum(axis=0), [len(f), len(f)], rtol=1e-13)
 
 
+@needs_shapes
 def test_face_varying_refusals():
     cage = ccjax.read_obj(SHAPES / "catmark_fvar_bound1.obj")
     s = ccjax.Surface(cage)
@@ -205,3 +211,39 @@ def test_every_mode_matches_opensubdiv(name):
             assert np.abs(np.asarray(getattr(ev, d)) - want).max() <= 1e-12 * np.abs(want).max(), (mode, d)
     smooth = np.asarray(ccjax.evaluate_uv(s, z["face"], z["u"], z["v"], mode="none").position)
     assert np.abs(smooth - z["uv_5"]).max() > 1e-4 * box  # the modes differ: the test can fail
+
+
+@needs_shapes
+def test_applications_write_the_limit_uvs(tmp_path, capsys):
+    """tessellate's texture coordinates, scatter's samples and project's closest points carry
+    the limit UVs (``evaluate_uv`` at their ptex coordinates, the cage's rule), bilinear with
+    uv_mode='all'; the CLI's scatter writes them."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from test_cli import run_cli
+
+    cage = ccjax.read_obj(SHAPES / "catmark_fvar_bound1.obj")
+    s = ccjax.Surface(cage)
+    m = ccjax.tessellate(s, 2)
+    f, u, v = (m.vertex_attributes[k] for k in ("ptex_face", "ptex_u", "ptex_v"))
+    src = m.metadata["uv_vertex"]  # the mesh vertex of every (vertex, UV) copy
+    one = np.bincount(src)[src] == 1  # vertices off the seams (one UV copy): their own ptex point
+    want = np.asarray(ccjax.evaluate_uv(s, f[src], u[src], v[src]).position)
+    np.testing.assert_allclose(m.metadata["uv"][one], want[one], rtol=0, atol=1e-15)
+    assert (~one).any() and one.sum() > 20
+    lin = ccjax.tessellate(s, 2, uv_mode="all").metadata["uv"]
+    assert np.abs(lin - m.metadata["uv"]).max() > 1e-3
+    smp = ccjax.stratified_samples(s, 2, seed=1)
+    np.testing.assert_allclose(smp.uv, np.asarray(ccjax.evaluate_uv(s, smp.face, smp.u, smp.v).position),
+                               rtol=0, atol=1e-15)
+    pr = ccjax.project(s, smp.position + 1e-3 * smp.normal)
+    np.testing.assert_allclose(pr.uv, smp.uv, rtol=0, atol=1e-9)
+    plain = ccjax.Surface(ccjax.Cage.from_flat(cage.vertices, cage.face_vertices, cage.face_offsets))
+    assert ccjax.stratified_samples(plain, 1).uv is None
+    path = tmp_path / "c.obj"
+    ccjax.write_obj(path, cage)
+    rc, out, err = run_cli(["scatter", path, "--per-face", "2", "--seed", "1", "-o", tmp_path / "s.npz",
+                            "--quiet"], capsys)
+    assert rc == 0, err
+    np.testing.assert_array_equal(np.load(tmp_path / "s.npz")["uv"], smp.uv)

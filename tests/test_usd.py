@@ -17,6 +17,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_cli import run_cli  # noqa: E402
 
 SHAPES = Path(__file__).resolve().parents[2] / "shared" / "reference" / "opensubdiv_shapes"
+pytestmark = pytest.mark.skipif(not SHAPES.is_dir(), reason="needs ../shared/reference (the "
+                                "OpenSubdiv regression shapes)")
 _BOUNDARY = {"edge_only": "edgeOnly", "edge_and_corner": "edgeAndCorner", "none": "none"}
 
 

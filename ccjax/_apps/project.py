@@ -12,6 +12,7 @@ boundary curve.
 from typing import TYPE_CHECKING
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -98,7 +99,9 @@ class Projection:
 
     face, u, v: (Q,) ptex coordinates of the closest point; position, normal:
     (Q, 3); distance: (Q,) Euclidean distance; converged: (Q,) bool (the last
-    Newton step was below tolerance); iterations: Newton iterations run.
+    Newton step was below tolerance); iterations: Newton iterations run. ``uv``: (Q, 2)
+    the limit UVs of the closest points (``ccjax.evaluate_uv``, the cage's face-varying
+    rule: texture projection), computed on first use; None when the cage has no UVs.
     """
 
     face: np.ndarray
@@ -109,6 +112,15 @@ class Projection:
     distance: np.ndarray
     converged: np.ndarray
     iterations: int
+    surface: object = dataclasses.field(default=None, repr=False, compare=False)
+
+    @functools.cached_property
+    def uv(self) -> np.ndarray | None:
+        if self.surface is None:
+            return None
+        from .._eval.facevarying import uv_at
+
+        return uv_at(self.surface, self.face, np.clip(self.u, 0.0, 1.0), np.clip(self.v, 0.0, 1.0))
 
 
 def face_grid(num_ptex: int, per_face: int):
@@ -205,7 +217,7 @@ def project(surface: "Surface", points: ArrayLike, control_points: ArrayLike | N
     loc, face, u, v, conv, it = _newton_loop(surface, X, tables, pts, face, u, v, max_iterations,
                                              tol)
     return Projection(face=face, u=u, v=v, position=loc.pos * s, normal=loc.normal,
-                      distance=loc.dist * s, converged=conv, iterations=it)
+                      distance=loc.dist * s, converged=conv, iterations=it, surface=surface)
 
 
 def _newton_loop(surface, X, tables, pts, face, u, v, max_iterations, tol, max_step=0.5):

@@ -40,6 +40,7 @@ jitted kernel compiles for a handful of shapes only.
 from typing import TYPE_CHECKING
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -74,7 +75,9 @@ class Samples:
 
     face (N,) int32 ptex ids, u, v (N,); position, du, dv, normal, tangent, bitangent
     (N, 3). (tangent, bitangent, normal) is a right-handed orthonormal frame:
-    tangent = du / |du|, bitangent = normal x tangent.
+    tangent = du / |du|, bitangent = normal x tangent. ``uv``: (N, 2) the limit UVs of the
+    samples (``ccjax.evaluate_uv``, the cage's face-varying rule), computed on first use;
+    None when the cage has no UVs.
     """
 
     face: np.ndarray
@@ -86,9 +89,18 @@ class Samples:
     normal: np.ndarray
     tangent: np.ndarray
     bitangent: np.ndarray
+    surface: object = dataclasses.field(default=None, repr=False, compare=False)
 
     def __len__(self):
         return int(self.face.size)
+
+    @functools.cached_property
+    def uv(self) -> np.ndarray | None:
+        if self.surface is None:
+            return None
+        from .._eval.facevarying import uv_at
+
+        return uv_at(self.surface, self.face, self.u, self.v)
 
     @property
     def frame(self) -> np.ndarray:
@@ -101,14 +113,14 @@ def samples_at(surface, face, u, v, control_points=None) -> Samples:
     X = surface._check_control_points(control_points)
     f, uu, vv = surface._check_queries(face, u, v, host=True)
     vals, nrm = evaluate_chunked(surface, X, f, uu, vv, order=1)
-    return _make_samples(f, uu, vv, vals, nrm)
+    return _make_samples(f, uu, vv, vals, nrm, surface)
 
 
-def _make_samples(face, u, v, vals, normal):
+def _make_samples(face, u, v, vals, normal, surface=None):
     t, b = tangent_frame(vals[:, 1], normal)
     return Samples(face=np.asarray(face, np.int32), u=np.asarray(u, np.float64),
                    v=np.asarray(v, np.float64), position=vals[:, 0], du=vals[:, 1],
-                   dv=vals[:, 2], normal=normal, tangent=t, bitangent=b)
+                   dv=vals[:, 2], normal=normal, tangent=t, bitangent=b, surface=surface)
 
 
 def _check_int(name, value, minimum):
@@ -164,7 +176,7 @@ def stratified_samples(surface: "Surface", n: int, seed: int = 0,
     u = ((i + xi) / n).reshape(-1)
     v = ((j + eta) / n).reshape(-1)
     vals, nrm = evaluate_chunked(surface, X, face, u, v, order=1)
-    return _make_samples(face, u, v, vals, nrm)
+    return _make_samples(face, u, v, vals, nrm, surface)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -378,4 +390,4 @@ def _area_draw(surface, X, cells, count, seed, max_rounds):
     vals = np.concatenate([b[2] for b in parts])
     nrm = np.concatenate([b[3] for b in parts])
     perm = rng.permutation(u.size)
-    return _make_samples(cf[perm], u[perm], v[perm], vals[perm], nrm[perm])
+    return _make_samples(cf[perm], u[perm], v[perm], vals[perm], nrm[perm], surface)

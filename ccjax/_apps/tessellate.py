@@ -141,38 +141,14 @@ def _grid_keys(topo, rate, face_uvs=None, skip=None):
     return faces, us, vs, keys, cells, g
 
 
-def _grid_uvs(topo, uvs, face_uvs, face, u, v):
-    """The cage's UVs at ptex points, bilinear on every ptex (sub-)face: a quad's four corner
-    UVs; an n-gon sub-face's corner, the two edge midpoints and the face centre (the UV
-    layout of the cage's linear refinement, OpenSubdiv's FVAR_LINEAR_ALL)."""
-    pf = np.asarray(topo.ptex_face)[face]
-    sub = np.asarray(topo.ptex_subface)[face]
-    sizes = np.asarray(topo.face_sizes)
-    fo = np.asarray(topo.face_offsets)
-    n = sizes[pf]
-    base = fo[pf]
-    t = uvs[face_uvs]                                    # (C, 2) per corner
-    quad = n == 4
-    c = np.where(quad, base, base + sub)
-    cn = np.asarray(topo.corner_next)[c]
-    cp = np.asarray(topo.corner_prev)[c]
-    csum = np.add.reduceat(t, fo[:-1], axis=0) if fo.size > 1 else np.zeros((0, 2))
-    centre = csum[pf] / n[:, None]
-    q = quad[:, None]
-    t00 = t[c]
-    t10 = np.where(q, t[cn], (t[c] + t[cn]) / 2)
-    t11 = np.where(q, t[np.where(quad, base + 2, c)], centre)
-    t01 = np.where(q, t[np.where(quad, base + 3, c)], (t[c] + t[cp]) / 2)
-    u = u[:, None]
-    v = v[:, None]
-    return (1 - u) * (1 - v) * t00 + u * (1 - v) * t10 + u * v * t11 + (1 - u) * v * t01
-
-
 def tessellate(surface: "Surface", rate: int = 8, control_points: ArrayLike | None = None,
-               curvature: bool = False) -> "trimesh.Trimesh":
+               curvature: bool = False, uv_mode: str | int | None = None) -> "trimesh.Trimesh":
     """The limit surface as a ``trimesh.Trimesh`` with shared vertices (see module docstring).
 
     rate: segments per cage edge (>= 1; even if the cage has non-quad faces).
+    uv_mode: the face-varying rule of the texture coordinates of a cage with UVs: the limit
+        UVs (``ccjax.evaluate_uv``; default the cage's own rule, else corners_plus1), or
+        'all' for bilinear ones.
     """
     import trimesh
 
@@ -214,8 +190,9 @@ def tessellate(surface: "Surface", rate: int = 8, control_points: ArrayLike | No
     mesh.vertex_attributes["ptex_v"] = v[rep]
     if has_uv:
         wid, wrep = first_appearance(key)
-        mesh.metadata["uv"] = _grid_uvs(topo, cage.uvs, cage.face_uvs, face[wrep], u[wrep],
-                                        v[wrep])
+        from .._eval.facevarying import uv_at
+
+        mesh.metadata["uv"] = uv_at(surface, face[wrep], u[wrep], v[wrep], mode=uv_mode)
         mesh.metadata["uv_faces"] = wid[gidx]
         mesh.metadata["uv_vertex"] = vid[wrep]
     if curvature:

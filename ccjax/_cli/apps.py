@@ -61,23 +61,29 @@ def _cmd_scatter(args):
     else:
         s = area_samples(surface, args.count, seed=args.seed)
     kind = _output_kind(args.output)
+    uv = s.uv  # the samples' limit UVs when the cage has UVs
     if kind == ".npz":
+        extra = {} if uv is None else dict(uv=uv)
         write_atomic(args.output, lambda fh: np.savez(
             fh, face=s.face, u=s.u, v=s.v, position=s.position, normal=s.normal,
-            tangent=s.tangent, bitangent=s.bitangent, seed=np.int64(args.seed)), args.overwrite)
+            tangent=s.tangent, bitangent=s.bitangent, seed=np.int64(args.seed), **extra),
+            args.overwrite)
     elif kind == ".ply":
         from .._apps.tessellate import ply_bytes
 
         write_atomic(args.output, ply_bytes(s.position, None, [
             ("normal", s.normal, ["nx", "ny", "nz"]),
             ("tangent", s.tangent, xyz("tangent")),
-            ("ptex_face", np.asarray(s.face, np.int64)), ("ptex_u", s.u), ("ptex_v", s.v)]),
+            ("ptex_face", np.asarray(s.face, np.int64)), ("ptex_u", s.u), ("ptex_v", s.v)]
+            + ([] if uv is None else [("uv", uv, ["s", "t"])])),
             args.overwrite)
     else:
-        data = np.concatenate([s.position, s.normal, s.tangent], axis=1)
+        data = np.concatenate([s.position, s.normal, s.tangent] + ([] if uv is None else [uv]),
+                              axis=1)
         lines = [f"{f} {u:.17g} {v:.17g} " + " ".join(f"{x:.17g}" for x in row)
                  for f, u, v, row in zip(s.face, s.u, s.v, data)]
-        names = ["face", "u", "v", *xyz("position"), *xyz("normal"), *xyz("tangent")]
+        names = ["face", "u", "v", *xyz("position"), *xyz("normal"), *xyz("tangent")] + (
+            [] if uv is None else ["s", "t"])
         write_text(args.output, table_text(names, lines), args.overwrite)
     note(args, f"{len(s)} samples on {surface.num_ptex} ptex faces (seed {args.seed})")
     return 0
@@ -182,7 +188,8 @@ def add_app_parsers(sub, cage_help="polygon OBJ or USD (.usd, .usda, .usdc) file
     p.add_argument("--count", type=int, help="N area-uniform samples over the whole surface")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("-o", "--output", help=".npz, .ply (point cloud: x y z, nx ny nz, "
-                   "tangent_x.., ptex_face ptex_u ptex_v) or text (default: text on stdout)")
+                   "tangent_x.., ptex_face ptex_u ptex_v, and s t: the limit UVs when the cage "
+                   "has UVs) or text (default: text on stdout)")
     _common(p)
     p.set_defaults(func=_cmd_scatter)
 

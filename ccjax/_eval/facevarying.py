@@ -319,3 +319,29 @@ def evaluate_uv(surface: "Surface", face: ArrayLike, u: ArrayLike, v: ArrayLike,
         z = jnp.zeros_like(c0)
         kw.update(duu=z, duv=c0 - c1 + c2 - c3, dvv=z)
     return LimitEvaluation(**kw)
+
+
+def uv_at(surface: "Surface", face, u, v, mode: str | int | None = None) -> np.ndarray | None:
+    """(N, 2) NumPy limit UVs at (checked) ptex queries, in chunks, or None when the cage has
+    no UVs. Where the layout is one ``evaluate_uv`` refuses (a UV edge of more than two faces,
+    OpenSubdiv's dependent sharpness), the bilinear UVs, with a warning saying why: for the
+    applications (tessellate, scatter, project) that write UVs beside what was asked."""
+    import warnings
+
+    if surface.cage.uvs is None:
+        return None
+    face = np.asarray(face).reshape(-1)
+    u, v = np.asarray(u).reshape(-1), np.asarray(v).reshape(-1)
+    mode = resolve_mode(mode, surface.cage)
+    try:
+        if mode != "all":
+            _uv_surface(surface, mode)
+    except (CageError, ValueError) as exc:
+        warnings.warn(f"the UVs are bilinear, not the limit ({mode} mode): {exc}", stacklevel=3)
+        mode = "all"
+    out = np.empty((face.size, 2))
+    step = 1 << 16
+    for a in range(0, face.size, step):
+        ev = evaluate_uv(surface, face[a:a + step], u[a:a + step], v[a:a + step], mode=mode)
+        out[a:a + step] = np.asarray(ev.position, np.float64)
+    return out
