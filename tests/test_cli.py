@@ -450,8 +450,8 @@ def test_cli_on_catmark_car_with_its_tags(tmp_path, capsys):
 
 
 def test_cli_tessellate_and_bake_on_catmark_car_with_its_tags(tmp_path, capsys):
-    """tessellate writes the tagged surface (the library's tessellation of it, not the
-    untagged one's); bake of the car refined once (sharpness 5: another plan of the same
+    """tessellate and scatter write the tagged surface (the library's tessellation and
+    samples of it, not the untagged one's); bake of the car refined once (sharpness 5: another plan of the same
     surface) over the car finds no displacement, to round-off."""
     import trimesh
 
@@ -471,6 +471,11 @@ def test_cli_tessellate_and_bake_on_catmark_car_with_its_tags(tmp_path, capsys):
     assert np.abs(got - want.vertices).max() <= 1e-15 * diag
     plain = ccjax.tessellate(ccjax.Surface(cage.with_tags(None)), 1)
     assert np.abs(plain.vertices - want.vertices).max() > 1e-3 * diag
+    rc, out, err = run_cli(["scatter", path, "--per-face", "1", "--seed", "2", "-o",
+                            tmp_path / "s.npz", "--quiet"], capsys)
+    assert rc == 0 and err == "", err
+    smp = ccjax.stratified_samples(s, 1, seed=2)
+    np.testing.assert_array_equal(np.load(tmp_path / "s.npz")["position"], smp.position)
     rc, out, err = run_cli(["refine", path, "--levels", "1", "-o", tmp_path / "car1.obj", "--quiet"],
                            capsys)
     assert rc == 0, err

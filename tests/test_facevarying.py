@@ -179,6 +179,9 @@ def test_face_varying_refusals():
     with pytest.raises(ValueError, match="dependent sharpness"):
         ccjax.evaluate_uv(ccjax.Surface(semi), [0], [0.5], [0.5], mode="corners_plus1")
     assert ccjax.evaluate_uv(ccjax.Surface(semi), [0], [0.5], [0.5], mode="none").position.shape == (1, 2)
+    prop = ccjax.Surface(c.with_tags(fvar_propagate_corners=1))
+    with pytest.raises(ValueError, match="propagate-corners"):
+        ccjax.evaluate_uv(prop, [0], [0.5], [0.5], mode="none")
     assert set(MODES) == {"none", "corners_only", "corners_plus1", "corners_plus2", "boundaries", "all"}
 
 

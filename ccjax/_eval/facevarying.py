@@ -113,6 +113,10 @@ def _uv_cage(cage, mode):
     """(face_varying_cage, (T',) the cage's UV id of each of its vertices)."""
     if cage.uvs is None:
         raise ValueError("the cage has no UVs (no face-varying channel to evaluate)")
+    if cage.tags.fvar_propagate_corners:
+        raise ValueError("the cage asks for face-varying propagate-corners (t "
+                         "facevaryingpropagatecorners): OpenSubdiv 3 has no such option (its "
+                         "shape reader stops on it), so there is no rule to follow")
     mode = resolve_mode(mode, cage)
     if mode == "all":
         raise ValueError("the 'all' mode is bilinear: it has no cage of its own")
