@@ -250,3 +250,61 @@ def test_applications_write_the_limit_uvs(tmp_path, capsys):
                             "--quiet"], capsys)
     assert rc == 0, err
     np.testing.assert_array_equal(np.load(tmp_path / "s.npz")["uv"], smp.uv)
+
+
+def test_faces_without_uvs(tmp_path):
+    """An OBJ whose faces mix faces with and without vt (merged assets): the geometry is read,
+    the UVs of the faces that have them kept (face_uvs -1 elsewhere), one warning naming the
+    first face without and its line; write_obj, refine and USD keep that; evaluate_uv refuses
+    queries on those faces naming the query and evaluates the others as if those faces had a
+    UV island of their own (holes of the UV cage); tessellate writes 0 0 there, flagged."""
+    quads = ("v 0 0 0\nv 1 0 0\nv 2 0 0\nv 0 1 0\nv 1 1 0\nv 2 1 0\nv 0 2 0\nv 1 2 0\nv 2 2 0\n"
+             "vt 0 0\nvt 0.5 0\nvt 0 0.5\nvt 0.5 0.5\nvt 1 0\nvt 1 0.5\n")
+    path = tmp_path / "mixed.obj"
+    path.write_text(quads + "f 1/1 2/2 5/4 4/3\nf 2/2 3/5 6/6 5/4\nf 4 5 8 7\nf 5 6 9 8\n")
+    with pytest.warns(UserWarning, match=r"line 18: face 2 has no texture \(vt\) indices \(2 of the 4"):
+        cage = ccjax.read_obj(path)
+    np.testing.assert_array_equal(cage.uv_faces, [True, True, False, False])
+    assert (cage.face_uvs[8:] == -1).all()
+    ccjax.write_obj(tmp_path / "back.obj", cage)
+    with pytest.warns(UserWarning, match="face 2 has no texture"):
+        back = ccjax.read_obj(tmp_path / "back.obj")
+    np.testing.assert_array_equal(back.face_uvs, cage.face_uvs)
+    r = ccjax.refine(cage, 1).cage
+    np.testing.assert_array_equal(r.uv_faces, np.repeat([True, True, False, False], 4))
+    s = ccjax.Surface(cage)
+    with pytest.raises(ValueError, match=r"query 1: ptex face 3 \(cage face 3\) has no UVs"):
+        ccjax.evaluate_uv(s, [0, 3], [0.5, 0.5], [0.5, 0.5])
+    # the two faces with UVs are a 2 x 1 island: the same as that island alone
+    alone = ccjax.Surface(ccjax.Cage(cage.vertices[:6], [[0, 1, 4, 3], [1, 2, 5, 4]],
+                                     uvs=cage.uvs, face_uvs=cage.face_uvs[:8]))
+    f, u, v = [0, 1, 1], [0.3, 0.9, 0.0], [0.7, 0.2, 1.0]
+    for mode in ("none", "corners_plus1", "boundaries", "all"):
+        np.testing.assert_allclose(np.asarray(ccjax.evaluate_uv(s, f, u, v, mode=mode).position),
+                                   np.asarray(ccjax.evaluate_uv(alone, f, u, v, mode=mode).position),
+                                   rtol=0, atol=1e-15, err_msg=mode)
+    m = ccjax.tessellate(s, 2)
+    miss = m.metadata["uv_missing"]
+    assert miss.any() and not miss.all() and np.all(m.metadata["uv"][miss] == 0)
+    pytest.importorskip("pxr")
+    ccjax.write_usd(tmp_path / "m.usda", cage)
+    np.testing.assert_array_equal(ccjax.read_usd(tmp_path / "m.usda").face_uvs, cage.face_uvs)
+
+
+@needs_shapes
+def test_jit_vmap_grad_and_the_cages_own_rule():
+    """evaluate_uv under jit, vmap and grad in u gives the eager values and du; with no mode
+    the cage's own rule (``t facevaryinginterpolateboundary``: Tags.fvar_boundary) is used."""
+    cage = ccjax.read_obj(SHAPES / "catmark_fvar_bound1.obj")
+    s = ccjax.Surface(cage)
+    f, u, v = jnp.asarray([0, 3, 5]), jnp.asarray([0.2, 0.5, 0.9]), jnp.asarray([0.3, 0.1, 0.6])
+    ref = ccjax.evaluate_uv(s, f, u, v, order=1)
+    one = lambda ff, uu, vv: ccjax.evaluate_uv(s, ff[None], uu[None], vv[None]).position[0]  # noqa: E731
+    np.testing.assert_allclose(np.asarray(jax.vmap(one)(f, u, v)), np.asarray(ref.position), rtol=0, atol=1e-15)
+    du = jax.jit(jax.vmap(jax.grad(lambda uu, ff, vv: one(ff, uu, vv)[1])))(u, f, v)
+    np.testing.assert_allclose(np.asarray(du), np.asarray(ref.du[:, 1]), rtol=0, atol=1e-14)
+    tagged = ccjax.Surface(cage.with_tags(fvar_boundary=4))
+    np.testing.assert_array_equal(np.asarray(ccjax.evaluate_uv(tagged, f, u, v).position),
+                                  np.asarray(ccjax.evaluate_uv(s, f, u, v, mode="boundaries").position))
+    assert np.abs(np.asarray(ccjax.evaluate_uv(tagged, f, u, v).position)
+                  - np.asarray(ref.position)).max() > 1e-6

@@ -148,7 +148,8 @@ def tessellate(surface: "Surface", rate: int = 8, control_points: ArrayLike | No
     rate: segments per cage edge (>= 1; even if the cage has non-quad faces).
     uv_mode: the face-varying rule of the texture coordinates of a cage with UVs: the limit
         UVs (``ccjax.evaluate_uv``; default the cage's own rule, else corners_plus1), or
-        'all' for bilinear ones.
+        'all' for bilinear ones. On faces without UVs they are 0 0, flagged in
+        ``metadata["uv_missing"]``.
     """
     import trimesh
 
@@ -192,7 +193,11 @@ def tessellate(surface: "Surface", rate: int = 8, control_points: ArrayLike | No
         wid, wrep = first_appearance(key)
         from .._eval.facevarying import uv_at
 
-        mesh.metadata["uv"] = uv_at(surface, face[wrep], u[wrep], v[wrep], mode=uv_mode)
+        uv = uv_at(surface, face[wrep], u[wrep], v[wrep], mode=uv_mode)
+        missing = np.isnan(uv[:, 0])  # on faces without UVs: 0 0 in the files
+        uv[missing] = 0.0
+        mesh.metadata["uv"] = uv
+        mesh.metadata["uv_missing"] = missing
         mesh.metadata["uv_faces"] = wid[gidx]
         mesh.metadata["uv_vertex"] = vid[wrep]
     if curvature:

@@ -121,9 +121,17 @@ def _uv_cage(cage, mode):
     if mode == "all":
         raise ValueError("the 'all' mode is bilinear: it has no cage of its own")
     topo = analyse(cage, check_coordinates=False)
-    fu = np.asarray(cage.face_uvs, np.int64)
+    fu = np.asarray(cage.face_uvs, np.int64).copy()
     fv = np.asarray(topo.face_vertices, np.int64)
-    T = int(cage.uvs.shape[0])
+    uvs = np.asarray(cage.uvs, np.float64)
+    T = int(uvs.shape[0])
+    src0 = np.arange(T)
+    missing = fu < 0
+    if missing.any():  # faces without UVs: a UV vertex of their own per corner, and holes
+        fu[missing] = T + np.arange(int(missing.sum()))
+        uvs = np.concatenate([uvs, np.zeros((int(missing.sum()), 2))])
+        src0 = np.concatenate([src0, np.zeros(int(missing.sum()), np.int64)])
+        T = int(uvs.shape[0])
     V = topo.num_vertices
     nxt = topo.corner_next
     tags = cage.tags
@@ -135,8 +143,8 @@ def _uv_cage(cage, mode):
     seam_edges = np.flatnonzero(inner)[seam]
     mismatch = np.zeros(V, bool)
     mismatch[topo.edges[seam_edges].reshape(-1)] = True
-    fu, uvs, disjoint, src = _split_disjoint(fu, np.asarray(cage.uvs, np.float64), fv, ca[~seam],
-                                        cb[~seam], nxt)
+    fu, uvs, disjoint, src = _split_disjoint(fu, uvs, fv, ca[~seam], cb[~seam], nxt)
+    src = src0[src]
     T = int(uvs.shape[0])
     # the values of every vertex and the faces of each (its span)
     pv, pu = _pairs_unique(fv, fu, T)  # (vertex, uv) pairs, sorted by vertex
@@ -207,11 +215,12 @@ def _uv_cage(cage, mode):
         s = np.array([want[int(x)] for x in k[hit]])
         pairs, first = np.unique(pairs, axis=0, return_index=True)
         cr, cs = pairs, s[first]
-    holes = np.zeros(0, np.int64)
+    hole = ~cage.uv_faces
     if not tags.empty:
         from .._mesh.sharp import surface_holes
 
-        holes = np.flatnonzero(surface_holes(cage, topo))
+        hole |= surface_holes(cage, topo)
+    holes = np.flatnonzero(hole)
     keep = corner_s > 0
     uv3 = np.concatenate([uvs, np.zeros((T, 1))], axis=1)
     out = Cage.from_flat(uv3, fu, cage.face_offsets,
@@ -228,13 +237,13 @@ def _uv_cage(cage, mode):
 
 
 def bilinear_corners(cage: Cage):
-    """(idx (P, 4, N) int, w (P, 4, N)): the four corner UVs of every ptex face as weighted
-    sums of the cage's UV values (a quad's own; the sub-face of corner j of an n-gon:
-    corner j, the middle of its next edge, the centroid, the middle of its previous edge,
-    as ``ccjax.refine`` carries UVs)."""
+    """(idx (P, 4, N) int, w (P, 4, N), has (P,) bool): the four corner UVs of every ptex
+    face as weighted sums of the cage's UV values (a quad's own; the sub-face of corner j of
+    an n-gon: corner j, the middle of its next edge, the centroid, the middle of its previous
+    edge, as ``ccjax.refine`` carries UVs); ``has``: the ptex face's cage face has UVs."""
     topo = analyse(cage, check_coordinates=False)
     fo = np.asarray(cage.face_offsets)
-    fu = np.asarray(cage.face_uvs, np.int64)
+    fu = np.maximum(np.asarray(cage.face_uvs, np.int64), 0)
     pf, sub = np.asarray(topo.ptex_face), np.asarray(topo.ptex_subface)
     sizes = np.diff(fo)
     N = int(sizes.max())
@@ -253,7 +262,13 @@ def bilinear_corners(cage: Cage):
         w[p, 1, j] = w[p, 1, (j + 1) % n] = 0.5
         w[p, 2, :n] = 1.0 / n
         w[p, 3, j] = w[p, 3, (j - 1) % n] = 0.5
-    return idx, w
+    return idx, w, cage.uv_faces[pf]
+
+
+def _concrete(x):
+    import jax
+
+    return not isinstance(x, jax.core.Tracer)
 
 
 def _uv_surface(surface, mode):
@@ -281,7 +296,9 @@ def evaluate_uv(surface: "Surface", face: ArrayLike, u: ArrayLike, v: ArrayLike,
         linear and differentiable in them, and in (u, v); jit- and vmap-able.
 
     Raises ValueError for a cage without UVs, an unknown mode or bad queries (as
-    ``Surface.evaluate``: ids out of range, (u, v) outside [0, 1]^2, holes).
+    ``Surface.evaluate``: ids out of range, (u, v) outside [0, 1]^2, holes), and for queries
+    on faces without UVs (``Cage.uv_faces``; traced ones: NaN in the 'all' mode, the hole
+    check of the UV cage in the others, whose holes those faces are).
     """
     import jax.numpy as jnp
 
@@ -300,6 +317,14 @@ def evaluate_uv(surface: "Surface", face: ArrayLike, u: ArrayLike, v: ArrayLike,
     if values.shape != (T, 2):
         raise ValueError(f"uvs must be ({T}, 2) like the cage's, got {tuple(values.shape)}")
     face, u, v = surface._check_queries(face, u, v, strict=True)
+    no_uv = ~cage.uv_faces
+    if no_uv.any() and _concrete(face):
+        pf = np.asarray(surface.topology.ptex_face)[np.asarray(face)]
+        bad = np.flatnonzero(no_uv[pf])
+        if bad.size:
+            q = int(bad[0])
+            raise ValueError(f"query {q}: ptex face {int(np.asarray(face)[q])} (cage face "
+                             f"{int(pf[q])}) has no UVs ({bad.size} such queries)")
     if mode != "all":
         s, src = _uv_surface(surface, mode)
         X = jnp.concatenate([values[src], jnp.zeros((src.size, 1), values.dtype)], axis=1)
@@ -310,7 +335,7 @@ def evaluate_uv(surface: "Surface", face: ArrayLike, u: ArrayLike, v: ArrayLike,
     static = surface._static
     if "uv_bilinear" not in static.__dict__:
         static.uv_bilinear = bilinear_corners(cage)
-    idx, w = static.uv_bilinear
+    idx, w, has = static.uv_bilinear
     f = jnp.asarray(face)
     c = jnp.einsum("qkn,qknc->qkc", jnp.asarray(w, values.dtype)[f], values[jnp.asarray(idx)[f]])
     u = jnp.asarray(u, values.dtype)[:, None]
@@ -322,12 +347,15 @@ def evaluate_uv(surface: "Surface", face: ArrayLike, u: ArrayLike, v: ArrayLike,
     if order >= 2:
         z = jnp.zeros_like(c0)
         kw.update(duu=z, duv=c0 - c1 + c2 - c3, dvv=z)
+    if not has.all():  # traced queries on faces without UVs: NaN (concrete ones are refused)
+        ok = jnp.asarray(has)[f][:, None]
+        kw = {k: jnp.where(ok, x, jnp.nan) for k, x in kw.items()}
     return LimitEvaluation(**kw)
 
 
 def uv_at(surface: "Surface", face, u, v, mode: str | int | None = None) -> np.ndarray | None:
-    """(N, 2) NumPy limit UVs at (checked) ptex queries, in chunks, or None when the cage has
-    no UVs. Where the layout is one ``evaluate_uv`` refuses (a UV edge of more than two faces,
+    """(N, 2) NumPy limit UVs at (checked) ptex queries, in chunks (NaN on faces without UVs),
+    or None when the cage has no UVs. Where the layout is one ``evaluate_uv`` refuses (a UV edge of more than two faces,
     OpenSubdiv's dependent sharpness), the bilinear UVs, with a warning saying why: for the
     applications (tessellate, scatter, project) that write UVs beside what was asked."""
     import warnings
@@ -343,9 +371,11 @@ def uv_at(surface: "Surface", face, u, v, mode: str | int | None = None) -> np.n
     except (CageError, ValueError) as exc:
         warnings.warn(f"the UVs are bilinear, not the limit ({mode} mode): {exc}", stacklevel=3)
         mode = "all"
-    out = np.empty((face.size, 2))
+    out = np.full((face.size, 2), np.nan)  # NaN on faces without UVs
+    ok = np.flatnonzero(surface.cage.uv_faces[np.asarray(surface.topology.ptex_face)[face]])
     step = 1 << 16
-    for a in range(0, face.size, step):
-        ev = evaluate_uv(surface, face[a:a + step], u[a:a + step], v[a:a + step], mode=mode)
-        out[a:a + step] = np.asarray(ev.position, np.float64)
+    for a in range(0, ok.size, step):
+        k = ok[a:a + step]
+        ev = evaluate_uv(surface, face[k], u[k], v[k], mode=mode)
+        out[k] = np.asarray(ev.position, np.float64)
     return out

@@ -289,7 +289,8 @@ class Cage:
         face_offsets: (F + 1,) int64 array; face f has corners
             face_offsets[f] : face_offsets[f + 1].
         uvs: optional (T, 2) float array of texture coordinates.
-        face_uvs: optional (C,) int64 array, per-corner indices into uvs
+        face_uvs: optional (C,) int64 array, per-corner indices into uvs (-1 on every corner
+            of a face without UVs, ``uv_faces``)
             (face-varying UVs), same layout as face_vertices.
         tags: the :class:`Tags` (creases, corners, holes, boundary rule, crease
             method); an untagged cage has empty tags (``cage.tags.empty``).
@@ -358,8 +359,16 @@ class Cage:
             face_uvs = _checked_ids(face_uvs, "face_uvs", face_offsets)
             if face_uvs.shape != face_vertices.shape:
                 raise CageError("face_uvs must have one entry per face corner")
-            if face_uvs.size and (face_uvs.min() < 0 or face_uvs.max() >= len(uvs)):
-                raise CageError("face_uvs index outside uvs")
+            if face_uvs.size and (face_uvs.min() < -1 or face_uvs.max() >= len(uvs)):
+                raise CageError("face_uvs index outside uvs (-1, for every corner of a face "
+                                "without UVs, is the only negative id)")
+            none = face_uvs < 0
+            if none.any():  # a face has UVs on every corner or on none
+                per_face = np.add.reduceat(none.astype(np.int64), face_offsets[:-1])
+                mixed = np.flatnonzero((per_face > 0) & (per_face < sizes))
+                if mixed.size:
+                    raise CageError(f"faces {mixed[:10].tolist()} mix corners with and without "
+                                    f"UVs (face_uvs -1): a face has UVs on every corner or on none")
         elif face_uvs is not None:
             raise CageError("face_uvs given without uvs")
         for name, value in (("vertices", vertices), ("face_vertices", face_vertices),
@@ -382,6 +391,13 @@ class Cage:
     @classmethod
     def from_flat(cls, vertices, face_vertices, face_offsets, **kw):
         return cls(vertices, face_vertices=face_vertices, face_offsets=face_offsets, **kw)
+
+    @property
+    def uv_faces(self) -> np.ndarray | None:
+        """(F,) bool: the faces that have UVs (None when the cage has none)."""
+        if self.face_uvs is None:
+            return None
+        return self.face_uvs[self.face_offsets[:-1]] >= 0
 
     @property
     def num_vertices(self) -> int:

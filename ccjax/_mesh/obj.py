@@ -179,8 +179,10 @@ def read_obj(path: str | os.PathLike, *, ignore_tags: bool = False) -> Cage:
             (F + 1,) int64: every ``f`` line in file order, corners in the
             written order, triangles / quads / n-gons unchanged;
           * ``uvs`` (T, 2) float64 (every ``vt`` line) and ``face_uvs`` (C,)
-            int64 0-based per-corner uv ids when the faces carry ``vt``
-            indices; both None when they don't (``vt`` lines then dropped).
+            int64 0-based per-corner uv ids when faces carry ``vt``
+            indices; both None when none does (``vt`` lines then dropped).
+            Where only some faces do, the others' corners get -1 and a
+            UserWarning names the first of them and its line.
 
     Raises:
         CageError: on a missing / unreadable file (a missing one is also a
@@ -190,9 +192,8 @@ def read_obj(path: str | os.PathLike, *, ignore_tags: bool = False) -> Cage:
             ``v`` line with other than 3, 4 or 6 numbers or a ``vt`` line with
             other than 1 to 3, nan / inf coordinates, a face with fewer than
             3 corners or fewer than 3 distinct vertices, a vertex / uv index of 0 or out of range
-            (positive or negative), a malformed corner token, faces that mix
-            corners with and without ``vt`` indices (within a face or between
-            faces), a malformed or unsupported ``t`` tag line (unless ``ignore_tags``), or a file with
+            (positive or negative), a malformed corner token, a face that mixes
+            corners with and without ``vt`` indices, a malformed or unsupported ``t`` tag line (unless ``ignore_tags``), or a file with
             no faces.  The message names the file and the 1-based line.
 
     Faces that repeat a vertex but still have 3 distinct ones (OpenSubdiv's
@@ -229,8 +230,7 @@ def read_obj_file(path, *, ignore_tags: bool = False, tag_hint: str = "pass igno
     face_nv = []           # vertices defined before each face (for negative ids)
     face_nt = []           # uvs defined before each face
     face_lines = []
-    face_has_vt = None     # decided by the first face
-    first_face_line = 0
+    face_vt = []           # per face: whether it carries vt indices
     skipped = {}           # keyword -> [count, first line]
     dropped = {}           # tag name -> count (ignore_tags)
     tag_reader = _TagReader(path, tag_hint)
@@ -273,14 +273,7 @@ def read_obj_file(path, *, ignore_tags: bool = False, tag_hint: str = "pass igno
                 else:
                     vt_here = False
                     corner_v.extend(map(int, parts[1:]))
-                if face_has_vt is None:
-                    face_has_vt = vt_here
-                    first_face_line = no
-                elif vt_here != face_has_vt:
-                    this, first = (("has", "has no") if vt_here else ("has no", "has"))
-                    raise CageError(
-                        f"{_where(path, no)}: this face {this} texture (vt) indices but the first "
-                        f"face (line {first_face_line}) {first}; all faces must agree")
+                face_vt.append(vt_here)
                 face_sizes.append(n)
                 face_nv.append(n_v)
                 face_nt.append(n_vt)
@@ -332,6 +325,8 @@ def read_obj_file(path, *, ignore_tags: bool = False, tag_hint: str = "pass igno
         row = int(np.flatnonzero(~finite)[0])
         raise CageError(f"{_where(path, _nth_statement_line(text, 'v', row))}: vertex {row + 1} "
                         f"has a non-finite coordinate {vertices[row].tolist()}")
+    face_vt = np.array(face_vt, dtype=bool)
+    face_has_vt = bool(face_vt.any())
     uvs = None
     if face_has_vt:
         uvs = np.array(uv_coords, dtype=np.float64).reshape(-1, 2)
@@ -347,8 +342,18 @@ def read_obj_file(path, *, ignore_tags: bool = False, tag_hint: str = "pass igno
     face_vertices = _resolve(path, corner_v, sizes, face_nv, n_v, face_lines, "vertex", "vertices")
     face_uvs = None
     if face_has_vt:
-        face_uvs = _resolve(path, corner_t, sizes, face_nt, n_vt, face_lines,
-                            "texture (vt)", "texture coordinates")
+        lines = np.array(face_lines, np.int64)
+        ids = _resolve(path, corner_t, sizes[face_vt], np.array(face_nt, np.int64)[face_vt], n_vt,
+                       lines[face_vt], "texture (vt)", "texture coordinates")
+        face_uvs = np.full(int(sizes.sum()), -1, np.int64)
+        face_uvs[np.repeat(face_vt, sizes)] = ids
+        if not face_vt.all():  # merged assets: keep the geometry and the UVs there are
+            first = int(np.flatnonzero(~face_vt)[0])
+            n_without = int(np.count_nonzero(~face_vt))
+            warnings.warn(f"{_where(path, face_lines[first])}: face {first} has no texture (vt) "
+                          f"indices ({n_without} of the {face_vt.size} faces have none); the cage "
+                          f"keeps the UVs of the faces that have them (face_uvs -1 elsewhere)",
+                          stacklevel=_stacklevel)
     _check_distinct(path, face_vertices, offsets, sizes, face_lines)
     tags = tag_reader.tags(len(vertices), face_vertices, offsets)
     cage = Cage.from_flat(vertices, face_vertices, offsets, uvs=uvs, face_uvs=face_uvs, tags=tags)
@@ -411,9 +416,9 @@ def write_obj(path: str | os.PathLike, cage: Cage, *, overwrite: bool = False,
 
     offsets = np.asarray(cage.face_offsets).tolist()
     corner_v = (np.asarray(cage.face_vertices, dtype=np.int64) + 1).tolist()
-    if uvs is not None:
+    if uvs is not None:  # corners of faces without UVs (face_uvs -1) without a vt index
         corner_t = (np.asarray(cage.face_uvs, dtype=np.int64) + 1).tolist()
-        tokens = list(map("{}/{}".format, corner_v, corner_t))
+        tokens = [f"{a}/{t}" if t > 0 else str(a) for a, t in zip(corner_v, corner_t)]
     else:
         tokens = list(map(str, corner_v))
 

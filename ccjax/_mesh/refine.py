@@ -121,8 +121,10 @@ def _child_faces(topo: Topology) -> np.ndarray:
 
 
 def _child_uvs(cage: Cage, topo: Topology):
-    """Face-varying UVs of the children (bilinear rule), deduplicated."""
-    uv = cage.uvs[cage.face_uvs]  # (C, 2) per corner
+    """Face-varying UVs of the children (bilinear rule), deduplicated; the children of a face
+    without UVs (face_uvs -1) have none either."""
+    has = cage.face_uvs >= 0  # per corner (a face has UVs on every corner or on none)
+    uv = cage.uvs[np.maximum(cage.face_uvs, 0)]  # (C, 2) per corner
     size = topo.face_sizes.astype(np.float64)
     centre = np.zeros((topo.num_faces, 2))
     np.add.at(centre, topo.corner_face, uv)
@@ -130,9 +132,11 @@ def _child_uvs(cage: Cage, topo: Topology):
     nxt = uv[topo.corner_next]
     prv = uv[topo.corner_prev]
     child = np.stack([uv, 0.5 * (uv + nxt), centre[topo.corner_face], 0.5 * (prv + uv)], axis=1)
-    flat = child.reshape(-1, 2)
+    flat = child[has].reshape(-1, 2)
     uniq, inv = np.unique(flat, axis=0, return_inverse=True)
-    return uniq, inv.reshape(-1)
+    out = np.full((child.shape[0], 4), -1, np.int64)
+    out[has] = inv.reshape(-1, 4)
+    return uniq, out.reshape(-1)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -174,7 +174,8 @@ def read_usd(path: str | os.PathLike, prim: str | None = None, *, ignore_tags: b
         else:
             raise CageError(f"{where}: {pv.GetName()} has {interp} interpolation; texture "
                             f"coordinates must be faceVarying or vertex")
-        if fu.size and (fu.min() < 0 or fu.max() >= vals.shape[0]):
+        # an index of -1 (USD's unauthored value) marks a face without UVs: all its corners
+        if fu.size and (fu.min() < -1 or fu.max() >= vals.shape[0]):
             raise CageError(f"{where}: {pv.GetName()}'s indices leave its {vals.shape[0]} values")
         uvs, face_uvs = vals, (_flip(offsets, fu) if left else fu)
     fv = _flip(offsets, idx) if left else idx
@@ -323,6 +324,8 @@ def write_usd(path: str | os.PathLike, cage: Cage, *, prim: str = "/Cage", overw
             "st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
         pv.Set(Vt.Vec2fArray.FromNumpy(np.asarray(cage.uvs, np.float32)))
         pv.SetIndices(Vt.IntArray(np.asarray(cage.face_uvs, np.int32).tolist()))
+        if (np.asarray(cage.face_uvs) < 0).any():  # faces without UVs: unauthored (-1)
+            pv.SetUnauthoredValuesIndex(-1)
     with tempfile.TemporaryDirectory() as tmp:  # USD writes files by name: then atomically
         out = os.path.join(tmp, "stage" + os.path.splitext(path)[1].lower())
         if not stage.GetRootLayer().Export(out):
