@@ -17,24 +17,12 @@ import time
 import numpy as np
 
 
-def _jordan(t):
-    ev = np.asarray(t.eigenvalues)
-    J = np.diag(ev)
-    if t.jordan >= 0:
-        J[t.jordan, t.jordan + 1] = 1.0
-    q = t.rotation
-    if q >= 0:
-        c, s = ev[q] * np.cos(t.angle), ev[q] * np.sin(t.angle)
-        J[q:q + 2, q:q + 2] = [[c, s], [-s, c]]
-    return J
-
-
 def measure(kind, N, j, powers):
     from ccjax._eigen import configuration
     from ccjax._eigen.tables import sharp_table
 
     t, cfg = sharp_table(kind, N, j), configuration(kind, N, j)
-    A, T, Ti, J = cfg.A, np.asarray(t.T), np.asarray(t.Tinv), _jordan(t)
+    A, T, Ti, J = cfg.A, np.asarray(t.T), np.asarray(t.Tinv), np.asarray(t.J)
     e1 = np.abs(A - T @ J @ Ti).max() / np.abs(A).max()
     Ap, Jp, e2 = np.eye(A.shape[0]), np.eye(A.shape[0]), 0.0
     for _ in range(powers):
