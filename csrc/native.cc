@@ -811,7 +811,17 @@ ffi::Error SpmvImpl(ffi::Buffer<ffi::S32> indptr, ffi::Buffer<ffi::S32> indices,
   const T* X = x.typed_data();
   T* Y = y->typed_data();
   const int64_t ncols = transpose ? ny : nx;  // M's columns
-  if (ip[0] != 0 || ip[n] != nnz) return ffi::Error::InvalidArgument("ccjax native spmv: bad indptr");
+  // rows may use a prefix of the entries (an all-zero indptr: every row empty, as a zero
+  // tangent of the Surface's tables is); anything that would read out of range is refused
+  if (n >= 0 && ip[0] != 0)
+    return ffi::Error::InvalidArgument("ccjax native spmv: bad indptr (starts at " +
+                                       std::to_string(ip[0]) + ")");
+  for (int64_t r = 0; r < n; ++r)
+    if (ip[r + 1] < ip[r] || ip[r + 1] > nnz)
+      return ffi::Error::InvalidArgument("ccjax native spmv: bad indptr at row " +
+                                         std::to_string(r) + " (" + std::to_string(ip[r]) +
+                                         ", " + std::to_string(ip[r + 1]) + ", " +
+                                         std::to_string(nnz) + " entries)");
   for (int64_t k = 0; k < nnz; ++k)
     if (ix[k] < 0 || ix[k] >= ncols)
       return ffi::Error::InvalidArgument("ccjax native spmv: column index out of range");
