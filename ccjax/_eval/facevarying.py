@@ -265,12 +265,6 @@ def bilinear_corners(cage: Cage):
     return idx, w, cage.uv_faces[pf]
 
 
-def _concrete(x):
-    import jax
-
-    return not isinstance(x, jax.core.Tracer)
-
-
 def _uv_surface(surface, mode):
     """The Surface of the UV cage for ``mode``, kept on the surface's host-side data."""
     static = surface._static
@@ -302,7 +296,7 @@ def evaluate_uv(surface: "Surface", face: ArrayLike, u: ArrayLike, v: ArrayLike,
     """
     import jax.numpy as jnp
 
-    from .surface import LimitEvaluation
+    from .surface import LimitEvaluation, _is_concrete
 
     cage = surface.cage
     if cage.uvs is None:
@@ -318,7 +312,7 @@ def evaluate_uv(surface: "Surface", face: ArrayLike, u: ArrayLike, v: ArrayLike,
         raise ValueError(f"uvs must be ({T}, 2) like the cage's, got {tuple(values.shape)}")
     face, u, v = surface._check_queries(face, u, v, strict=True)
     no_uv = ~cage.uv_faces
-    if no_uv.any() and _concrete(face):
+    if no_uv.any() and _is_concrete(face):
         pf = np.asarray(surface.topology.ptex_face)[np.asarray(face)]
         bad = np.flatnonzero(no_uv[pf])
         if bad.size:

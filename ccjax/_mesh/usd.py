@@ -107,6 +107,12 @@ def read_usd(path: str | os.PathLike, prim: str | None = None, *, ignore_tags: b
         ignore_tags: leave creases, corners, holes and the boundary rules out (edge-only
             boundaries, the smooth surface).
     """
+    return read_usd_file(path, prim, ignore_tags=ignore_tags)[0]
+
+
+def read_usd_file(path, prim=None, *, ignore_tags: bool = False):
+    """(cage, {tag name: count}) of :func:`read_usd`: with ``ignore_tags`` the counts of the
+    tags left out (as ``read_obj_file`` counts the ``t`` lines it skips)."""
     Sdf, Usd, UsdGeom, Vt = _pxr()
     path = os.fspath(path)
     if not os.path.exists(path):
@@ -181,10 +187,28 @@ def read_usd(path: str | os.PathLike, prim: str | None = None, *, ignore_tags: b
     fv = _flip(offsets, idx) if left else idx
     tags = None if ignore_tags else _read_tags(mesh, t, where, offsets.size - 1)
     try:
-        return Cage.from_flat(X, fv, offsets, uvs=uvs, face_uvs=face_uvs, tags=tags)
+        cage = Cage.from_flat(X, fv, offsets, uvs=uvs, face_uvs=face_uvs, tags=tags)
     except CageError as exc:
         raise CageError(f"{where}: {exc}", faces=exc.faces) from exc
+    return cage, (_tag_counts(mesh, t) if ignore_tags else {})
 
+
+
+def _tag_counts(mesh, t):
+    """{tag name: count} of the tags a mesh authors (what ``ignore_tags`` leaves out)."""
+    dropped = {}
+    for name, attr in (("crease", mesh.GetCreaseLengthsAttr()), ("corner", mesh.GetCornerIndicesAttr()),
+                       ("hole", mesh.GetHoleIndicesAttr())):
+        v = _value(attr, t)
+        if v is not None and len(v):
+            dropped[name] = len(v)
+    for name, attr in (("interpolateBoundary", mesh.GetInterpolateBoundaryAttr()),
+                       ("faceVaryingLinearInterpolation",
+                        mesh.GetFaceVaryingLinearInterpolationAttr()),
+                       ("triangleSubdivisionRule", mesh.GetTriangleSubdivisionRuleAttr())):
+        if _value(attr, t) is not None:
+            dropped[name] = 1
+    return dropped
 
 def _read_tags(mesh, t, where, num_faces):
     def arr(attr, dtype):
@@ -231,29 +255,6 @@ def _read_tags(mesh, t, where, num_faces):
                 crease_sharpness=np.array(list(keep.values()), np.float64),
                 corners=corners, corner_sharpness=csharp, holes=np.unique(holes),
                 boundary=_BOUNDARY[ib], fvar_boundary=None if fv is None else _FVAR.index(fv))
-
-
-def read_usd_file(path, prim=None, *, ignore_tags: bool = False):
-    """(cage, {tag name: count}) of :func:`read_usd`: with ``ignore_tags`` the counts of the
-    tags left out (as ``read_obj_file`` counts the ``t`` lines it skips)."""
-    cage = read_usd(path, prim, ignore_tags=ignore_tags)
-    dropped = {}
-    if ignore_tags:
-        Sdf, Usd, UsdGeom, Vt = _pxr()
-        mesh = UsdGeom.Mesh(_find_mesh(Usd.Stage.Open(os.fspath(path)), path, prim, UsdGeom))
-        t = Usd.TimeCode.EarliestTime()
-        for name, attr in (("crease", mesh.GetCreaseLengthsAttr()), ("corner", mesh.GetCornerIndicesAttr()),
-                           ("hole", mesh.GetHoleIndicesAttr())):
-            v = _value(attr, t)
-            if v is not None and len(v):
-                dropped[name] = len(v)
-        for name, attr in (("interpolateBoundary", mesh.GetInterpolateBoundaryAttr()),
-                           ("faceVaryingLinearInterpolation",
-                            mesh.GetFaceVaryingLinearInterpolationAttr()),
-                           ("triangleSubdivisionRule", mesh.GetTriangleSubdivisionRuleAttr())):
-            if _value(attr, t) is not None:
-                dropped[name] = 1
-    return cage, dropped
 
 
 def write_cage(path, cage: Cage, *, overwrite: bool = False, comment: str | None = None) -> None:
