@@ -30,8 +30,9 @@ _EXPORTS = {
                      "stratified_samples"), "_apps.scatter"),
     "Curvature": "_apps.curvature", "curvature": "_apps.curvature",
     "tessellate": "_apps.tessellate",
-    **dict.fromkeys(("Bake", "apply_displacement", "bake_displacement", "bake_to_mesh",
-                     "load_bake", "write_atlas_png"), "_apps.bake"),
+    **dict.fromkeys(("Bake", "UVBake", "apply_displacement", "bake_displacement", "bake_to_mesh",
+                     "load_bake", "write_atlas_png", "write_uv_png"), "_apps.bake"),
+    **dict.fromkeys(("UVTexels", "uv_texels"), "_apps.uvatlas"),
     "backend_info": "_eval.native",
     "evaluate_sharded": "_eval.sharding", "query_mesh": "_eval.sharding",
     "Projection": "_apps.project", "project": "_apps.project",
@@ -89,7 +90,9 @@ if TYPE_CHECKING:  # what type checkers and IDEs see: the eager imports
     from ._apps.tessellate import tessellate as tessellate
     from ._apps.bake import (Bake as Bake, apply_displacement as apply_displacement,
                         bake_displacement as bake_displacement, bake_to_mesh as bake_to_mesh,
-                        load_bake as load_bake, write_atlas_png as write_atlas_png)
+                        load_bake as load_bake, write_atlas_png as write_atlas_png,
+                        UVBake as UVBake, write_uv_png as write_uv_png)
+    from ._apps.uvatlas import UVTexels as UVTexels, uv_texels as uv_texels
     from ._eval.native import backend_info as backend_info
     from ._eval.sharding import evaluate_sharded as evaluate_sharded, query_mesh as query_mesh
     from ._apps.project import Projection as Projection, project as project

@@ -29,6 +29,15 @@ scale s = max|d|, but never below 1e-9 of the base's bounding-box diagonal (roun
 stays mid-grey) or a fixed ``vmax``; it writes s into the PNG and returns it, and
 ``key=True`` adds a colour key strip.
 
+**UV-space atlas** (``uv_size=``; ``_apps.uvatlas`` for the pixel conventions): an image
+in the cage's UV layout, beside the per-ptex-face arrays. Every pixel on a chart shows the
+limit-surface point whose limit UV is the pixel centre (found exactly, ``uv_texels``); it
+is baked there, in world space and in a UV-aligned tangent frame: t = dB/ds / |dB/ds|
+(s the texture's first coordinate, dB/ds = [B_u B_v] (d(s, t)/d(u, v))^-1 e_1), n the
+unit normal, b = n x t. Off-chart pixels within ``padding`` pixels of a chart are padded
+(``uvatlas.dilate``); the rest are 0. ``write_uv_png`` draws it (0.5 + 0.5 d / s, as the
+tile atlas; rows top to bottom from t = 1).
+
 **Baking against a triangle mesh** (a scan): ``bake_to_mesh`` casts a ray from every
 texel's base point along +n and -n, up to ``max_distance`` each way (candidate
 triangles from trimesh's r-tree, ``mesh.triangles_tree``, which needs ``rtree``;
@@ -56,6 +65,7 @@ from numpy.typing import ArrayLike
 
 if TYPE_CHECKING:
     import trimesh
+    from .uvatlas import UVTexels
     from .._eval.surface import Surface
 
 
@@ -99,7 +109,8 @@ class Bake:
     base's holes, whose texels are not part of the surface: displacement 0, base position
     and frame NaN);
     misses: number of texels without a hit; levels: refinement levels between base and
-    detail (-1 for a mesh); source: a description.
+    detail (-1 for a mesh); source: a description; uv: the UV-space atlas (``UVBake``) when
+    one was asked for (``uv_size``), else None.
     """
 
     res: int
@@ -110,6 +121,7 @@ class Bake:
     base_frame: np.ndarray
     hit: np.ndarray
     source: str = ""
+    uv: "UVBake | None" = None
 
     @property
     def misses(self) -> int:
@@ -126,6 +138,8 @@ class Bake:
     def save(self, path: str, overwrite: bool = False) -> None:
         """One .npz (uncompressed), loadable with allow_pickle=False, written atomically
         (``ccjax._mesh.files.write_atomic``: an existing file is refused unless ``overwrite``)."""
+        uv = {} if self.uv is None else self.uv.arrays()
+
         def write(fh):
             np.savez(fh, displacement=self.tangent, displacement_world=self.world, hit=self.hit,
                      texel_u=self.texel_u, texel_v=self.texel_v, res=np.int64(self.res),
@@ -134,9 +148,68 @@ class Bake:
                      tangent_frame=np.str_(FRAME),
                      space=np.str_("'displacement': tangent space (t, b, n); "
                                    "'displacement_world': world space (x, y, z)"),
-                     source=np.str_(self.source))
+                     source=np.str_(self.source), **uv)
 
         write_atomic(path, write, overwrite)
+
+
+UV_LAYOUT = ("uv_*: array[row, column, c] over the unit UV square; row 0 at the top (t = 1); "
+             "pixel (r, c) centre: (s, t) = ((c + 0.5) / W, 1 - (r + 0.5) / H)")
+UV_FRAME = ("UV-aligned tangent frame at the pixel's limit point: t = dB/ds / |dB/ds|, n = unit "
+            "normal, b = n x t; components (d.t, d.b, d.n)")
+
+
+@dataclasses.dataclass(frozen=True)
+class UVBake:
+    """A bake in the cage's UV layout (module docstring): texels (``uvatlas.UVTexels``: the
+    (face, u, v) of each pixel), tangent, world (H, W, 3) (UV-aligned frame; padded gutter;
+    0 elsewhere off the charts), hit (H, W) bool (on a chart and baked: for a mesh, its ray
+    hit), padded (H, W) bool (the gutter pixels), padding (pixels)."""
+
+    texels: "UVTexels"
+    tangent: np.ndarray
+    world: np.ndarray
+    hit: np.ndarray
+    padded: np.ndarray
+    padding: int
+
+    def arrays(self) -> dict:
+        """The .npz entries of ``Bake.save`` (names starting with ``uv_``)."""
+        t = self.texels
+        return dict(uv_displacement=self.tangent, uv_displacement_world=self.world,
+                    uv_hit=self.hit, uv_padded=self.padded, uv_face=t.face, uv_u=t.u, uv_v=t.v,
+                    uv_padding=np.int64(self.padding), uv_mode=np.str_(t.mode),
+                    uv_layout=np.str_(UV_LAYOUT), uv_tangent_frame=np.str_(UV_FRAME))
+
+
+def _uv_bake(base, X, size, padding, mode, displace) -> UVBake:
+    """Bake ``displace(face, u, v, position, normal) -> (world d (N, 3), hit (N,))`` at the
+    pixels of a UV-layout image of ``size`` and pad the gutter."""
+    from .._eval.facevarying import uv_at
+    from .uvatlas import dilate, uv_texels
+
+    tex = uv_texels(base, size, mode=mode)
+    on = tex.on
+    f, u, v = tex.face[on], tex.u[on], tex.v[on]
+    vals, nrm = evaluate_chunked(base, X, f, u, v, order=1)
+    _, J = uv_at(base, f, u, v, mode=tex.mode, derivatives=True)
+    det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+    # dB/ds = B_u du/ds + B_v dv/ds, (du/ds, dv/ds) the first column of J^-1
+    ok = np.abs(det) > 1e-300
+    dds = np.where(ok[:, None], (vals[:, 1] * J[:, 1, 1, None] - vals[:, 2] * J[:, 1, 0, None])
+                   / np.where(ok, det, 1.0)[:, None], vals[:, 1])
+    t, b = tangent_frame(dds, nrm)
+    frame = np.stack([t, b, nrm], axis=1)
+    d, hit = displace(f, u, v, vals[:, 0], nrm)
+    H, W = on.shape
+    world = np.zeros((H, W, 3))
+    tan = np.zeros((H, W, 3))
+    world[on], tan[on] = d, _to_tangent(d, frame)
+    hit_img = np.zeros((H, W), bool)
+    hit_img[on] = hit
+    both, padded = dilate(np.concatenate([tan, world], axis=-1), on, padding)
+    return UVBake(texels=tex, tangent=both[..., :3], world=both[..., 3:], hit=hit_img,
+                  padded=padded, padding=int(padding))
 
 
 def load_bake(path: str) -> dict:
@@ -211,18 +284,36 @@ def _to_tangent(d, frame):
     return np.einsum("qkc,qc->qk", frame, d)
 
 
+def _check_uv_args(base, uv_size, padding):
+    from .uvatlas import image_size
+
+    if uv_size is None:
+        return
+    image_size(uv_size)
+    if base.cage.uvs is None:
+        raise ValueError("uv_size: the base cage has no UVs, so there is no UV layout to bake "
+                         "into (the per-ptex-face arrays need none)")
+    if isinstance(padding, bool) or not isinstance(padding, (int, np.integer)) or padding < 0:
+        raise ValueError(f"padding must be a non-negative integer, got {padding!r}")
+
+
 def bake_displacement(base: "Surface", detail: Cage, res: int, levels: int | None = None,
                       control_points: ArrayLike | None = None,
-                      detail_control_points: ArrayLike | None = None) -> Bake:
+                      detail_control_points: ArrayLike | None = None, *,
+                      uv_size: int | tuple[int, int] | None = None, padding: int = 8,
+                      uv_mode: str | int | None = None) -> Bake:
     """Vector displacements D - B at res x res texels of every ptex face of ``base``.
 
     base: a ccjax.Surface (B); detail: a ccjax.Surface or Cage (D) with the faces of
     ``refine(B.cage, levels)`` (levels found from the face count when None). Texels on B's
-    holes are not baked (``Bake.hit`` False there).
+    holes are not baked (``Bake.hit`` False there). ``uv_size`` (N or (W, H)): also bake
+    into an image in B's UV layout (``Bake.uv``), with a gutter of ``padding`` pixels;
+    ``uv_mode``: the face-varying rule of the UVs (default the cage's own).
     """
     from .._eval.surface import Surface
 
     res = _check_res(res)
+    _check_uv_args(base, uv_size, padding)
     dsurf = detail if isinstance(detail, Surface) else None
     dcage = detail.cage if dsurf is not None else detail
     if not isinstance(dcage, Cage):
@@ -231,11 +322,14 @@ def bake_displacement(base: "Surface", detail: Cage, res: int, levels: int | Non
     if dsurf is None:
         dsurf = Surface(dcage)
     face, u, v, pos, frame, on = _base_texels(base, res, control_points)
-    ff, fu, fv, _, _ = r.map_ptex(face[on], u[on], v[on])
     XD = dsurf._check_control_points(detail_control_points)
-    dvals, _ = evaluate_chunked(dsurf, XD, ff, fu, fv, order=0)
+
+    def displace(f, u, v, p, n):
+        ff, fu, fv, _, _ = r.map_ptex(f, u, v)
+        return evaluate_chunked(dsurf, XD, ff, fu, fv, order=0)[0][:, 0] - p, np.ones(f.size, bool)
+
     d = np.zeros((face.size, 3))
-    d[on] = dvals[:, 0] - pos[on]
+    d[on] = displace(face[on], u[on], v[on], pos[on], None)[0]
     P = base.num_ptex
     shape = (P, res, res, 3)
     tan = np.zeros_like(d)
@@ -245,7 +339,10 @@ def bake_displacement(base: "Surface", detail: Cage, res: int, levels: int | Non
                 base_frame=frame.reshape(P, res, res, 3, 3),
                 hit=on.reshape(P, res, res),
                 source=f"detail surface: base refined {r.levels} time(s), "
-                       f"{dcage.num_vertices} vertices")
+                       f"{dcage.num_vertices} vertices",
+                uv=None if uv_size is None else _uv_bake(
+                    base, base._check_control_points(control_points), uv_size, padding, uv_mode,
+                    displace))
 
 
 def apply_displacement(base: "Surface", displacement: ArrayLike, space: str = "tangent",
@@ -328,7 +425,9 @@ def _segment_hits(mesh, origins, dirs, reach, chunk=8192):
 
 def bake_to_mesh(base: "Surface", mesh: "trimesh.Trimesh", res: int,
                  max_distance: float | None = None,
-                 control_points: ArrayLike | None = None) -> Bake:
+                 control_points: ArrayLike | None = None, *,
+                 uv_size: int | tuple[int, int] | None = None, padding: int = 8,
+                 uv_mode: str | int | None = None) -> Bake:
     """Displacements along B's normals to the nearest hit of a triangle mesh (both sides).
 
     From every texel's base point p with unit normal n, the nearest intersection of the
@@ -336,10 +435,12 @@ def bake_to_mesh(base: "Surface", mesh: "trimesh.Trimesh", res: int,
     limit surface's bounding box at the texels) with the mesh gives d = s n
     (tangent components (0, 0, s)). Texels with no hit get d = 0 and hit = False;
     ``Bake.misses`` counts them (and the texels on B's holes, which are not cast).
+    ``uv_size``, ``padding``, ``uv_mode``: a UV-space atlas as in ``bake_displacement``.
     """
     import trimesh
 
     res = _check_res(res)
+    _check_uv_args(base, uv_size, padding)
     if not isinstance(mesh, trimesh.Trimesh):
         raise ValueError(f"mesh must be a trimesh.Trimesh, got {type(mesh).__name__}")
     if len(mesh.faces) == 0:
@@ -354,6 +455,12 @@ def bake_to_mesh(base: "Surface", mesh: "trimesh.Trimesh", res: int,
     n = frame[:, 2]
     signed = np.full(face.size, np.nan)
     signed[on] = _segment_hits(mesh, pos[on], n[on], float(max_distance))
+
+    def displace(f, u, v, p, nn):
+        sd = _segment_hits(mesh, p, nn, float(max_distance))
+        ok = np.isfinite(sd)
+        return np.where(ok[:, None], np.where(ok, sd, 0.0)[:, None] * nn, 0.0), ok
+
     hit = np.isfinite(signed)
     signed = np.where(hit, signed, 0.0)
     d = np.where(hit[:, None], signed[:, None] * n, 0.0)
@@ -366,7 +473,10 @@ def bake_to_mesh(base: "Surface", mesh: "trimesh.Trimesh", res: int,
                 base_position=pos.reshape(shape), base_frame=frame.reshape(P, res, res, 3, 3),
                 hit=hit.reshape(P, res, res),
                 source=f"triangle mesh, {len(mesh.vertices)} vertices, {len(mesh.faces)} "
-                       f"triangles, segments along +-n up to {max_distance:.6g}")
+                       f"triangles, segments along +-n up to {max_distance:.6g}",
+                uv=None if uv_size is None else _uv_bake(
+                    base, base._check_control_points(control_points), uv_size, padding, uv_mode,
+                    displace))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -493,6 +603,42 @@ def write_atlas_png(path: str, bake_or_displacement: Bake | ArrayLike, overwrite
     text = {"Comment": f"ccjax displacement atlas: one tile per ptex face (u right, v up); "
                        f"RGB = 0.5 + 0.5 d / {s:.6g} (model units, clipped) of the tangent-space "
                        f"components (d.t, d.b, d.n); misses grey"
+                       + ("; key below: ramps of t, b, n from -s to +s" if key else "")}
+    write_atomic(path, _png_bytes(img, text), overwrite)
+    return s
+
+
+def uv_image(bake: Bake, *, vmax: float | None = None, size: float | None = None,
+             key: bool = False) -> np.ndarray:
+    """(H, W, 3) uint8 image of a Bake's UV-space atlas (``Bake.uv``): RGB = 0.5 + 0.5 d / s
+    of the UV-frame components (t, b, n), s = ``colour_scale`` (clipped); zero displacement
+    (mid-grey) off the charts and their gutter; ``key``: the colour key strip below."""
+    if not isinstance(bake, Bake) or bake.uv is None:
+        raise ValueError("this bake has no UV-space atlas: bake with uv_size=N")
+    d = bake.uv.tangent
+    s = colour_scale(d, size if size is not None else _bbox_diagonal(bake.base_position), vmax)
+    img = np.clip(np.round((0.5 + 0.5 * d / s) * 255), 0, 255).astype(np.uint8)
+    if key:
+        W = img.shape[1]
+        img = np.concatenate([img, _key_strip(W, 2, max(2, W // 128))[2:]], axis=0)
+    return img
+
+
+def write_uv_png(path: str, bake: Bake, overwrite: bool = False, *, vmax: float | None = None,
+                 size: float | None = None, key: bool = False) -> float:
+    """PNG of a Bake's UV-space atlas (``uv_image``), a texture in the cage's UV layout (row 0
+    at t = 1, as image files store it). The colour scale s (model units) is written into
+    the PNG (tEXt "Comment") and returned."""
+    check_output(path, overwrite)
+    if not isinstance(bake, Bake) or bake.uv is None:
+        raise ValueError("this bake has no UV-space atlas: bake with uv_size=N")
+    s = colour_scale(bake.uv.tangent,
+                     size if size is not None else _bbox_diagonal(bake.base_position), vmax)
+    img = uv_image(bake, vmax=s, key=key)
+    text = {"Comment": f"ccjax displacement texture in the cage's UV layout (row 0 at t = 1); "
+                       f"RGB = 0.5 + 0.5 d / {s:.6g} (model units, clipped) of the components "
+                       f"(d.t, d.b, d.n) in the UV-aligned frame (t along dB/ds); gutter of "
+                       f"{bake.uv.padding} pixels; zero displacement elsewhere"
                        + ("; key below: ramps of t, b, n from -s to +s" if key else "")}
     write_atomic(path, _png_bytes(img, text), overwrite)
     return s

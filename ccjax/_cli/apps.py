@@ -94,32 +94,52 @@ def _cmd_scatter(args):
 def _cmd_bake(args):
     import numpy as np
 
-    from .._apps.bake import bake_displacement, bake_to_mesh, write_atlas_png
+    from .._apps.bake import bake_displacement, bake_to_mesh, write_atlas_png, write_uv_png
     from .._mesh.topology import analyse
 
     if (args.detail is None) == (args.mesh is None):
         raise ValueError("give exactly one of DETAIL.obj (a detail cage: the base refined k times "
                          "and edited) and --mesh SCAN (a triangle mesh)")
-    check_outputs([args.output, args.png], args.overwrite)
+    if args.padding < 0:
+        raise ValueError(f"--padding must be >= 0, got {args.padding}")
+    if args.uv_size is not None and args.uv_size < 1:
+        raise ValueError(f"--uv-size must be >= 1, got {args.uv_size}")
+    check_outputs([args.output, args.png, args.uv_png], args.overwrite)
+    uv_size = args.uv_size if args.uv_size is not None else (1024 if args.uv_png else None)
     base = surface_of(read_cage(args.base, args))
+    if uv_size is not None and base.cage.uvs is None:
+        raise ValueError(f"{args.base}: the base cage has no UVs, so --uv-size / --uv-png have "
+                         f"no UV layout to bake into")
+    uv = dict(uv_size=uv_size, padding=args.padding)
     if args.detail is not None:
         detail = read_cage(args.detail, args)
         with naming(detail):
             analyse(detail)  # its topology errors name its file
         compiling(args)
-        b = bake_displacement(base, detail, args.res, levels=args.levels)
+        b = bake_displacement(base, detail, args.res, levels=args.levels, **uv)
     else:
         from .._mesh.points import read_mesh
 
         mesh = read_mesh(resolve_points(args.mesh))  # checked: one line naming the file
         compiling(args)
-        b = bake_to_mesh(base, mesh, args.res, max_distance=args.max_distance)
+        b = bake_to_mesh(base, mesh, args.res, max_distance=args.max_distance, **uv)
     b.save(args.output, overwrite=args.overwrite)
     scale = write_atlas_png(args.png, b, overwrite=args.overwrite, key=True) if args.png else None
     msg = (f"baked {base.num_ptex} ptex faces x {args.res}^2 texels to {args.output}; "
            f"max |d| = {np.abs(b.world).max():.3g}")
     if scale is not None:
         msg += f"; atlas {args.png}: RGB = 0.5 + 0.5 d / {scale:.3g} of (t, b, n), key below"
+    if b.uv is not None:
+        t = b.uv.texels
+        msg += (f"; UV atlas {t.width} x {t.height}: {int(t.on.sum())} pixels on the charts "
+                f"(UV residual {t.residual:.1e}), {int(b.uv.padded.sum())} padded")
+        if args.uv_png:
+            s = write_uv_png(args.uv_png, b, overwrite=args.overwrite, key=True)
+            msg += f", written to {args.uv_png} (RGB = 0.5 + 0.5 d / {s:.3g})"
+        if t.overlaps:
+            msg += f"; {t.overlaps} pixel(s) lie in two overlapping UV islands (one kept)"
+        if t.outside:
+            msg += f"; {t.outside} ptex face(s) have UVs outside [0, 1]^2 (drawn in part)"
     if args.mesh is not None:
         msg += f"; {b.misses} texel(s) missed the mesh"
     note(args, msg)
@@ -202,7 +222,12 @@ def add_app_parsers(sub, cage_help="polygon OBJ or USD (.usd, .usda, .usdc) file
     p.add_argument("--levels", type=int, help="k (default: from the face counts)")
     p.add_argument("--res", type=int, default=16, help="texels per side of every ptex face")
     p.add_argument("-o", "--output", required=True, help="output .npz")
-    p.add_argument("--png", help="also write a PNG atlas")
+    p.add_argument("--png", help="also write a PNG atlas (one tile per ptex face)")
+    p.add_argument("--uv-size", type=int, help="also bake into an N x N image in the base's UV "
+                   "layout (stored in the .npz as uv_*; default 1024 with --uv-png)")
+    p.add_argument("--uv-png", help="write the UV-layout displacement texture as a PNG")
+    p.add_argument("--padding", type=int, default=8,
+                   help="gutter pixels around the UV charts (default 8)")
     _common(p)
     p.set_defaults(func=_cmd_bake)
 

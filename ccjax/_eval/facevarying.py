@@ -347,11 +347,13 @@ def evaluate_uv(surface: "Surface", face: ArrayLike, u: ArrayLike, v: ArrayLike,
     return LimitEvaluation(**kw)
 
 
-def uv_at(surface: "Surface", face, u, v, mode: str | int | None = None) -> np.ndarray | None:
+def uv_at(surface: "Surface", face, u, v, mode: str | int | None = None,
+          derivatives: bool = False):
     """(N, 2) NumPy limit UVs at (checked) ptex queries, in chunks (NaN on faces without UVs),
-    or None when the cage has no UVs. Where the layout is one ``evaluate_uv`` refuses (a UV edge of more than two faces,
+    or None when the cage has no UVs; with ``derivatives``, also (N, 2, 2) d(s, t)/d(u, v)
+    (columns: the ptex u and v derivatives). Where the layout is one ``evaluate_uv`` refuses (a UV edge of more than two faces,
     OpenSubdiv's dependent sharpness), the bilinear UVs, with a warning saying why: for the
-    applications (tessellate, scatter, project) that write UVs beside what was asked."""
+    applications (tessellate, scatter, project, the UV atlas) that write UVs beside what was asked."""
     import warnings
 
     if surface.cage.uvs is None:
@@ -366,10 +368,17 @@ def uv_at(surface: "Surface", face, u, v, mode: str | int | None = None) -> np.n
         warnings.warn(f"the UVs are bilinear, not the limit ({mode} mode): {exc}", stacklevel=3)
         mode = "all"
     out = np.full((face.size, 2), np.nan)  # NaN on faces without UVs
+    jac = np.full((face.size, 2, 2), np.nan) if derivatives else None
     ok = np.flatnonzero(surface.cage.uv_faces[np.asarray(surface.topology.ptex_face)[face]])
     step = 1 << 16
     for a in range(0, ok.size, step):
         k = ok[a:a + step]
-        ev = evaluate_uv(surface, face[k], u[k], v[k], mode=mode)
-        out[k] = np.asarray(ev.position, np.float64)
-    return out
+        n = k.size
+        size = 4096 if n <= 4096 else step  # two sizes: two compilations per order (Newton
+        kp = np.concatenate([k, np.full(size - n, k[0])])  # loops call this with every size)
+        ev = evaluate_uv(surface, face[kp], u[kp], v[kp], order=int(derivatives), mode=mode)
+        out[k] = np.asarray(ev.position, np.float64)[:n]
+        if derivatives:
+            jac[k] = np.stack([np.asarray(ev.du, np.float64), np.asarray(ev.dv, np.float64)],
+                              -1)[:n]
+    return (out, jac) if derivatives else out

@@ -13,6 +13,14 @@
 4. Bake against a triangle mesh (D's limit surface tessellated, standing in for a scan)
    along B's normals; report misses and the difference of the normal components; the same
    two images as ``spot_scan_displacement_atlas.png`` and ``spot_scan_displacement.png``.
+5. The same surface bake in Spot's UV layout (``uv_size=``): a displacement texture
+   ``spot_displacement_uv_atlas.png`` (``ccjax.write_uv_png``) with an 8-pixel gutter, the
+   labelled figure ``spot_uv_displacement.png``, and the check that every chart pixel
+   holds D - B at the limit point whose limit UV is the pixel's centre.
+6. Texture projection through the limit UVs: the scan-like mesh's vertices projected onto
+   B (``ccjax.project``; ``Projection.uv``), a texture looked up there (a UV checker
+   here; any image works the same way), written as a coloured ``spot_scan_textured.ply``
+   and drawn in ``spot_texture_projection.png``.
 
 Run from the repository root (needs rtree for step 4: ``pip install rtree``):
 
@@ -142,9 +150,144 @@ def write_images(outdir, stem, bake, title, vmax=None):
     return scale
 
 
+def save_figure(fig, path, other, title):
+    import matplotlib.pyplot as plt
+
+    fig.suptitle(title, fontsize=11)
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    print(f"wrote {other}, {path}")
+
+
+def uv_texture(outdir, B, D, r, bake, scale):
+    """Step 5: the UV-layout texture, its figure and the exactness check at its pixels."""
+    uvb = bake.uv
+    tx = uvb.texels
+    on = tx.on
+    f, u, v = tx.face[on], tx.u[on], tx.v[on]
+    ff, fu, fv, _, _ = r.map_ptex(f, u, v)
+    exact = evaluate_chunked(D, D._check_control_points(None), ff, fu, fv, order=0)[0][:, 0]
+    base = evaluate_chunked(B, B._check_control_points(None), f, u, v, order=0)[0][:, 0]
+    err = np.abs(base + uvb.world[on] - exact).max()
+    print(f"UV texture {tx.width} x {tx.height}: {on.sum()} chart pixels (limit UV = pixel centre "
+          f"to {tx.residual:.1e}), {uvb.padded.sum()} gutter pixels, {tx.outside} ptex faces "
+          f"partly outside [0, 1]^2, {tx.overlaps} overlapping; B + d vs D at the chart "
+          f"pixels: max error {err:.2e}")
+    assert err < 1e-13 and tx.residual < 1e-12
+    raw = os.path.join(outdir, "spot_displacement_uv_atlas.png")
+    bk.write_uv_png(raw, bake, overwrite=True, vmax=scale)
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print(f"wrote {raw}; matplotlib not installed: no labelled figure")
+        return
+    rgb = bk.uv_image(bake, vmax=scale)
+    fig, axs = plt.subplots(1, 2, figsize=(12, 6.4), gridspec_kw=dict(wspace=0.08))
+    ext = (0, 1, 0, 1)
+    axs[0].imshow(rgb, extent=ext, interpolation="nearest")
+    axs[0].set_title("RGB = 0.5 + 0.5 d / s of (d.t, d.b, d.n), t along dB/ds", fontsize=9)
+    cmap = matplotlib.colormaps["RdBu_r"].copy()
+    cmap.set_bad("0.85")
+    dn = np.where(on | uvb.padded, uvb.tangent[..., 2], np.nan)
+    im = axs[1].imshow(dn, extent=ext, cmap=cmap, vmin=-scale, vmax=scale, interpolation="nearest")
+    axs[1].contour(np.flipud(on.astype(float)), levels=[0.5], extent=ext, colors="k",
+                   linewidths=0.4)
+    axs[1].set_title(f"d.n (black: the chart edges; outside them the {uvb.padding}-pixel gutter, "
+                     "then background)", fontsize=9)
+    for a in axs:
+        a.set_xlabel("s")
+        a.set_ylabel("t")
+    cb = fig.colorbar(im, ax=axs, orientation="horizontal", fraction=0.05, pad=0.1)
+    cb.set_label(f"displacement component (model units; s = {scale:.3g}; Spot's bbox diagonal "
+                 f"{bk._bbox_diagonal(bake.base_position):.3g})", fontsize=8)
+    save_figure(fig, os.path.join(outdir, "spot_uv_displacement.png"), raw,
+                f"Spot: D - B baked into a {tx.width} x {tx.height} texture in Spot's UV layout, "
+                "each pixel at the limit point whose limit UV is its centre")
+
+
+def checker(n=512, cells=16):
+    """A UV test texture (n x n RGB in [0, 1], row 0 at t = 1): a checkerboard whose hue
+    runs along s and brightness along t, so any misplaced lookup shows."""
+    s = (np.arange(n) + 0.5) / n
+    S, T = np.meshgrid(s, 1 - s)
+    check = ((np.floor(S * cells) + np.floor(T * cells)) % 2).astype(float)
+    hue = np.stack([0.5 + 0.5 * np.cos(2 * np.pi * (S + k / 3)) for k in range(3)], -1)
+    return (0.25 + 0.75 * check[..., None]) * (0.4 + 0.6 * T[..., None]) * hue
+
+
+def lookup(image, st):
+    """Bilinear lookup of an (H, W, C) image (row 0 at t = 1) at (N, 2) UVs, clamped."""
+    H, W = image.shape[:2]
+    x = np.clip(st[:, 0] * W - 0.5, 0, W - 1)
+    y = np.clip((1 - st[:, 1]) * H - 0.5, 0, H - 1)
+    x0, y0 = np.minimum(np.floor(x).astype(int), W - 2), np.minimum(np.floor(y).astype(int), H - 2)
+    ax, ay = (x - x0)[:, None], (y - y0)[:, None]
+    return ((1 - ay) * ((1 - ax) * image[y0, x0] + ax * image[y0, x0 + 1])
+            + ay * ((1 - ax) * image[y0 + 1, x0] + ax * image[y0 + 1, x0 + 1]))
+
+
+def texture_projection(outdir, B, scan):
+    """Step 6: colour the scan's vertices with a texture through the limit UVs of their
+    closest points on B."""
+    from ccjax._apps.tessellate import ply_bytes
+
+    tex = checker()
+    t0 = time.perf_counter()
+    pr = ccjax.project(B, np.asarray(scan.vertices))
+    st = pr.uv
+    colour = lookup(tex, st)
+    dt = time.perf_counter() - t0
+    print(f"projected {len(scan.vertices)} scan vertices onto B in {dt:.1f} s (max distance "
+          f"{pr.distance.max():.3g}, {int((~pr.converged).sum())} not converged); UVs in "
+          f"[{st.min():.3f}, {st.max():.3f}]")
+    ply = os.path.join(outdir, "spot_scan_textured.ply")
+    rgb8 = np.round(255 * colour).astype(np.uint8)
+    with open(ply, "wb") as fh:
+        fh.write(ply_bytes(np.asarray(scan.vertices), np.asarray(scan.faces),
+                           [(c, rgb8[:, k]) for k, c in enumerate(("red", "green", "blue"))]))
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+    except ImportError:
+        print(f"wrote {ply}; matplotlib not installed: no figure")
+        return
+    fig = plt.figure(figsize=(14, 5.2))
+    gs = fig.add_gridspec(1, 3, width_ratios=[1, 1.6, 1.6], wspace=0.02, left=0.04, right=1.0,
+                          top=0.88, bottom=0.1)
+    a0 = fig.add_subplot(gs[0])
+    a0.imshow(tex, extent=(0, 1, 0, 1))
+    a0.scatter(st[::7, 0], st[::7, 1], s=1.0, c="w", edgecolors="none", alpha=0.8)
+    a0.set_title("texture, and the limit UVs of the\nprojected scan vertices (every 7th)",
+                 fontsize=9)
+    a0.set_xlabel("s")
+    a0.set_ylabel("t")
+    V, F = np.asarray(scan.vertices), np.asarray(scan.faces)
+    fc = colour[F].mean(1)
+    for k, (elev, azim) in enumerate(((15, -60), (15, 120))):
+        a = fig.add_subplot(gs[k + 1], projection="3d")
+        a.add_collection3d(Poly3DCollection(V[F], facecolors=fc, edgecolors="none"))
+        lo, hi = V.min(0), V.max(0)
+        c, h = (lo + hi) / 2, (hi - lo).max() / 2.6
+        a.set_xlim(c[0] - h, c[0] + h)
+        a.set_ylim(c[1] - h, c[1] + h)
+        a.set_zlim(c[2] - h, c[2] + h)
+        a.view_init(elev=elev, azim=azim, vertical_axis="y")
+        a.set_axis_off()
+    save_figure(fig, os.path.join(outdir, "spot_texture_projection.png"), ply,
+                f"Texture projection: {len(V)} vertices of the scan-like mesh coloured through "
+                "the limit UVs of their closest points on Spot's limit surface")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--res", type=int, default=16)
+    ap.add_argument("--uv-size", type=int, default=512, help="side of the UV-layout texture")
     ap.add_argument("--outdir", default="examples/baking")
     args = ap.parse_args(argv)
     os.makedirs(args.outdir, exist_ok=True)
@@ -157,7 +300,7 @@ def main(argv=None):
     print(f"base {base_cage!r} ({B.num_ptex} ptex faces), detail {D_cage!r}")
 
     t0 = time.perf_counter()
-    bake = bk.bake_displacement(B, D, args.res)
+    bake = bk.bake_displacement(B, D, args.res, uv_size=args.uv_size, padding=8)
     print(f"baked {bake.tangent.shape} in {time.perf_counter() - t0:.2f} s; max |d| = "
           f"{np.abs(bake.world).max():.4f}, levels = {bake.levels}")
     npz = os.path.join(args.outdir, "spot_displacement.npz")
@@ -178,11 +321,15 @@ def main(argv=None):
     print(f"re-applied tangent-space displacement vs D's limit surface: max error {err:.2e}")
     assert err < 1e-13
 
-    # 4. against a mesh
+    # 5. the UV-layout texture (baked in step 2)
+    uv_texture(args.outdir, B, D, r, bake, scale)
+
+    # 6. texture projection; 4. the bake against a mesh
+    scan = tessellate(D, 2)
+    texture_projection(args.outdir, B, scan)
     if importlib.util.find_spec("rtree") is None:
         print("rtree not installed: skipping the mesh bake")
         return
-    scan = tessellate(D, 2)
     t0 = time.perf_counter()
     mb = bk.bake_to_mesh(B, scan, args.res)
     dt = time.perf_counter() - t0
