@@ -52,3 +52,13 @@ def test_every_exception_is_exported():
 def test_version_and_typed_marker():
     assert ccjax.__version__ == importlib.metadata.version("ccjax")
     assert (Path(ccjax.__file__).parent / "py.typed").is_file()
+
+
+def test_annotations_are_evaluated_at_definition():
+    """No module postpones its annotations (``from __future__ import annotations`` turns
+    every hint into a string, which runtime checkers such as jaxtyping cannot check); names
+    known only to type checkers are quoted where they are used."""
+    root = Path(ccjax.__file__).parent
+    postponed = [str(p.relative_to(root)) for p in root.rglob("*.py")
+                 if "from __future__ import annotations" in p.read_text()]
+    assert not postponed, postponed

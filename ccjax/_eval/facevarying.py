@@ -247,21 +247,22 @@ def bilinear_corners(cage: Cage):
     pf, sub = np.asarray(topo.ptex_face), np.asarray(topo.ptex_subface)
     sizes = np.diff(fo)
     N = int(sizes.max())
-    P = pf.size
-    idx = np.zeros((P, 4, N), np.int64)
-    w = np.zeros((P, 4, N))
-    for p in range(P):
-        f, n, j = int(pf[p]), int(sizes[pf[p]]), int(sub[p])
-        c = fu[fo[f]:fo[f + 1]]
-        if n == 4:
-            idx[p, :, 0] = c
-            w[p, :, 0] = 1.0
-            continue
-        idx[p, :, :n] = c
-        w[p, 0, j] = 1.0
-        w[p, 1, j] = w[p, 1, (j + 1) % n] = 0.5
-        w[p, 2, :n] = 1.0 / n
-        w[p, 3, j] = w[p, 3, (j - 1) % n] = 0.5
+    n, j = sizes[pf], sub
+    k = np.arange(N)[None, :]
+    inside = k < n[:, None]
+    c = np.where(inside, fu[fo[pf][:, None] + np.minimum(k, n[:, None] - 1)], 0)   # (P, N)
+    idx = np.repeat(c[:, None, :], 4, axis=1)
+    w = np.zeros(idx.shape)
+    q = np.flatnonzero(n == 4)                   # a quad: its own four corners
+    idx[q] = 0
+    idx[q, :, 0] = c[q, :4]
+    w[q, :, 0] = 1.0
+    g = np.flatnonzero(n != 4)                   # a sub-face of an n-gon
+    ng, jg = n[g], j[g]
+    w[g, 0, jg] = 1.0
+    w[g, 1, jg] = w[g, 1, (jg + 1) % ng] = 0.5
+    w[g, 2] = np.where(inside[g], 1.0 / ng[:, None], 0.0)
+    w[g, 3, jg] = w[g, 3, (jg - 1) % ng] = 0.5
     return idx, w, cage.uv_faces[pf]
 
 

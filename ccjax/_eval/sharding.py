@@ -17,7 +17,6 @@ global arrays with ``jax.make_array_from_process_local_data`` and call
 device".
 """
 
-from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
@@ -32,10 +31,11 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 from . import evaluate as evaluate_kernel
 from .surface import _pack
 
+from collections.abc import Sequence
+from numpy.typing import ArrayLike
+
 if TYPE_CHECKING:
     from .._eval.surface import LimitEvaluation, Surface
-    from collections.abc import Sequence
-    from numpy.typing import ArrayLike
 
 
 def query_mesh(devices: Sequence | None = None) -> Mesh:
@@ -68,9 +68,9 @@ def evaluate_sharded_arrays(surface, X, face, u, v, order=1, mesh=None):
     return _sharded_fn(mesh, int(order))(surface._engine, X, face, u, v)
 
 
-def evaluate_sharded(surface: Surface, face: ArrayLike, u: ArrayLike, v: ArrayLike, order: int = 1,
+def evaluate_sharded(surface: "Surface", face: ArrayLike, u: ArrayLike, v: ArrayLike, order: int = 1,
                      control_points: ArrayLike | None = None, devices: Sequence | None = None,
-                     mesh: Mesh | None = None) -> LimitEvaluation:
+                     mesh: Mesh | None = None) -> "LimitEvaluation":
     """Like ``Surface.evaluate`` (same checks, same result type), queries split over devices."""
     if order not in (0, 1, 2):
         raise ValueError(f"order must be 0, 1 or 2, got {order!r}")

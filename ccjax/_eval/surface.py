@@ -1,6 +1,5 @@
 """``ccjax.Surface``: the exact limit surface of a cage, evaluated in JAX."""
 
-from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
@@ -23,9 +22,10 @@ from . import batch
 from .eigenbasis import surface_data
 from .plan import PatchPlan
 
+from numpy.typing import ArrayLike
+
 if TYPE_CHECKING:
     import trimesh
-    from numpy.typing import ArrayLike
 
     from .._apps.curvature import Curvature  # the deprecated forwarders' results
     from .._apps.project import Projection
@@ -75,7 +75,7 @@ class LimitStencils:
     chunks; the weights of the position sum to 1 per query, those of the derivatives to 0.
     """
 
-    def __init__(self, surface: Surface, face: ArrayLike, u: ArrayLike, v: ArrayLike,
+    def __init__(self, surface: "Surface", face: ArrayLike, u: ArrayLike, v: ArrayLike,
                  order: int) -> None:
         self.surface = surface
         self.order = order
@@ -413,7 +413,7 @@ class Surface:
     # -- type-only imports of their results) are the only imports from this layer up into
     # -- _apps (tests/test_layers.py lists them).
     def project(self, points: ArrayLike, control_points: ArrayLike | None = None,
-                **kw) -> Projection:
+                **kw) -> "Projection":
         """Deprecated: ``ccjax.project(surface, points, ...)``."""
         from .._apps.project import project
 
@@ -421,7 +421,7 @@ class Surface:
         return project(self, points, control_points, **kw)
 
     def curvature(self, face: ArrayLike, u: ArrayLike, v: ArrayLike,
-                  control_points: ArrayLike | None = None) -> Curvature:
+                  control_points: ArrayLike | None = None) -> "Curvature":
         """Deprecated: ``ccjax.curvature(surface, face, u, v, ...)``."""
         from .._apps.curvature import curvature
 
@@ -429,7 +429,7 @@ class Surface:
         return curvature(self, face, u, v, control_points)
 
     def tessellate(self, rate: int = 8, control_points: ArrayLike | None = None,
-                   curvature: bool = False) -> trimesh.Trimesh:
+                   curvature: bool = False) -> "trimesh.Trimesh":
         """Deprecated: ``ccjax.tessellate(surface, rate, ...)``."""
         from .._apps.tessellate import tessellate
 
@@ -437,7 +437,7 @@ class Surface:
         return tessellate(self, rate, control_points, curvature=curvature)
 
     def scatter(self, per_face: int | None = None, count: int | None = None, seed: int = 0,
-                control_points: ArrayLike | None = None) -> Samples:
+                control_points: ArrayLike | None = None) -> "Samples":
         """Deprecated: ``ccjax.stratified_samples(surface, per_face, ...)`` (n x n jittered
         samples per ptex face) or ``ccjax.area_samples(surface, count, ...)`` (area-uniform)."""
         from .._apps.scatter import area_samples, stratified_samples

@@ -55,7 +55,6 @@ Library code never flips jax_enable_x64: the fit runs in the dtype of the
 cage's control points as JAX sees them (float64 with x64 enabled).
 """
 
-from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
@@ -74,10 +73,11 @@ from .options import FitOptions
 from .problem import _Problem, laplacian
 from .schur import _lifted_schur
 
+from collections.abc import Callable
+from numpy.typing import ArrayLike
+
 if TYPE_CHECKING:
     from .._eval.surface import Surface
-    from collections.abc import Callable
-    from numpy.typing import ArrayLike
 
 
 
@@ -140,7 +140,7 @@ class FitResult:
         d = np.asarray(self.distance)
         return float(1.482602218505602 * np.median(d)) if d.size else float("nan")
 
-    def surface(self) -> Surface:
+    def surface(self) -> "Surface":
         """The fitted limit surface (a new ``Surface``; analyses the cage again)."""
         from .._eval.surface import Surface
 
@@ -148,7 +148,7 @@ class FitResult:
 
 
 # ----------------------------------------------------------------------------- the fit
-def fit(surface: Surface, points: ArrayLike, options: FitOptions | None = None, *,
+def fit(surface: "Surface", points: ArrayLike, options: FitOptions | None = None, *,
         control_points: ArrayLike | None = None, correspondences: tuple | None = None,
         weights: ArrayLike | None = None, callback: Callable[[dict], None] | None = None,
         verbose: bool = False, **option_keywords) -> FitResult:

@@ -30,7 +30,6 @@ the area, Willmore and thin-plate integrands of a curved surface are not, and
 converge spectrally in ``order``.
 """
 
-from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
@@ -43,10 +42,11 @@ from .engine import _integrals_jit, _integrate_jit
 from .quadrature import (QUANTITIES, _SOLID, _check_depth, _check_order, _is_closed,
                          default_depth, divergent_faces, gauss_legendre)
 
+from collections.abc import Callable, Sequence
+from numpy.typing import ArrayLike
+
 if TYPE_CHECKING:
     from .._eval.surface import Surface
-    from collections.abc import Callable, Sequence
-    from numpy.typing import ArrayLike
 
 
 def _check_names(quantities):
@@ -91,7 +91,7 @@ def _reference(surface, X, reference, names):
     return ref
 
 
-def integrals(surface: Surface, control_points: ArrayLike | None = None,
+def integrals(surface: "Surface", control_points: ArrayLike | None = None,
               quantities: str | Sequence[str] = ("area", "volume"), *, order: int | None = None,
               depth: int | None = None, reference: ArrayLike | None = None, per_face: bool = False,
               return_rings: bool = False) -> dict:
@@ -153,7 +153,7 @@ def integrals(surface: Surface, control_points: ArrayLike | None = None,
     return out
 
 
-def integrate(surface: Surface, integrand: Callable, control_points: ArrayLike | None = None, *,
+def integrate(surface: "Surface", integrand: Callable, control_points: ArrayLike | None = None, *,
               derivatives: int = 1, order: int | None = None, depth: int | None = None,
               per_face: bool = False) -> jax.Array:
     """Integral of a user integrand over the parameter domain of every ptex face.
@@ -181,7 +181,7 @@ def integrate(surface: Surface, integrand: Callable, control_points: ArrayLike |
     return tot[..., 0] if tot.shape[-1] == 1 else tot
 
 
-def quadrature_points(surface: Surface, order: int | None = None,
+def quadrature_points(surface: "Surface", order: int | None = None,
                       depth: int | None = None) -> tuple[np.ndarray, ...]:
     """The integrator's nodes as ptex queries: (face, u, v, weight) NumPy arrays.
 
@@ -224,17 +224,17 @@ def quadrature_points(surface: Surface, order: int | None = None,
 
 # ---- one function per quantity ----------------------------------------------------------------
 
-def surface_area(surface: Surface, control_points: ArrayLike | None = None, **kw) -> jax.Array:
+def surface_area(surface: "Surface", control_points: ArrayLike | None = None, **kw) -> jax.Array:
     """Area of the limit surface (see ``integrals`` for the keywords)."""
     return integrals(surface, control_points, ("area",), **kw)["area"]
 
 
-def enclosed_volume(surface: Surface, control_points: ArrayLike | None = None, **kw) -> jax.Array:
+def enclosed_volume(surface: "Surface", control_points: ArrayLike | None = None, **kw) -> jax.Array:
     """Enclosed volume of a closed cage, or the signed cap volume against ``reference``."""
     return integrals(surface, control_points, ("volume",), **kw)["volume"]
 
 
-def centroid(surface: Surface, control_points: ArrayLike | None = None, kind: str = "volume",
+def centroid(surface: "Surface", control_points: ArrayLike | None = None, kind: str = "volume",
              **kw) -> jax.Array:
     """(3,) centroid of the enclosed solid (kind='volume') or of the surface (kind='area')."""
     if kind == "volume":
@@ -246,7 +246,7 @@ def centroid(surface: Surface, control_points: ArrayLike | None = None, kind: st
     raise IntegralError(f"kind must be 'volume' or 'area', got {kind!r}")
 
 
-def second_moments(surface: Surface, control_points: ArrayLike | None = None, kind: str = "volume",
+def second_moments(surface: "Surface", control_points: ArrayLike | None = None, kind: str = "volume",
                    central: bool = False, **kw) -> jax.Array:
     """(3, 3) integral of x x^T dV (kind='volume') or dA (kind='area'); central=True: about
     the centroid."""
@@ -261,17 +261,17 @@ def second_moments(surface: Surface, control_points: ArrayLike | None = None, ki
     return r[m2] - r[m0][..., None, None] * c[..., :, None] * c[..., None, :]
 
 
-def thin_plate_energy(surface: Surface, control_points: ArrayLike | None = None, **kw) -> jax.Array:
+def thin_plate_energy(surface: "Surface", control_points: ArrayLike | None = None, **kw) -> jax.Array:
     """Parametric thin-plate energy (refused where it diverges; see ``integrals``)."""
     return integrals(surface, control_points, ("thin_plate",), **kw)["thin_plate"]
 
 
-def willmore_energy(surface: Surface, control_points: ArrayLike | None = None, **kw) -> jax.Array:
+def willmore_energy(surface: "Surface", control_points: ArrayLike | None = None, **kw) -> jax.Array:
     """Willmore energy: integral of the squared mean curvature over the limit surface."""
     return integrals(surface, control_points, ("willmore",), **kw)["willmore"]
 
 
-def control_net_energy(surface: Surface, control_points: ArrayLike | None = None) -> jax.Array:
+def control_net_energy(surface: "Surface", control_points: ArrayLike | None = None) -> jax.Array:
     """A discrete bending energy of the cage itself: sum over vertices of |umbrella Laplacian|^2.
 
     sum_v |mean of v's edge neighbours - X_v|^2 over the used vertices. Finite on every
