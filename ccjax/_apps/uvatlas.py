@@ -81,7 +81,7 @@ def _grid_uvs(surface, faces, tess, mode):
     n = (tess + 1) ** 2
     f = np.repeat(faces, n)
     u, v = np.tile(uu.ravel(), faces.size), np.tile(vv.ravel(), faces.size)
-    st = uv_at(surface, f, u, v, mode=mode)
+    st, _ = uv_at(surface, f, u, v, mode=mode, derivatives=True)  # the Newton's compilation
     return st.reshape(faces.size, tess + 1, tess + 1, 2)
 
 
@@ -240,7 +240,7 @@ def uv_texels(surface: "Surface", size: int | tuple[int, int], *, mode: str | in
         from .._eval.facevarying import uv_at
 
         k = pix[first]
-        st = uv_at(surface, face[k], U[k], V[k], mode=mode)
+        st, _ = uv_at(surface, face[k], U[k], V[k], mode=mode, derivatives=True)
         residual = float(np.max(np.abs(st - np.stack([s[k % W], t[k // W]], -1))))
     else:
         residual = 0.0

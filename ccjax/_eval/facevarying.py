@@ -375,8 +375,8 @@ def uv_at(surface: "Surface", face, u, v, mode: str | int | None = None,
     for a in range(0, ok.size, step):
         k = ok[a:a + step]
         n = k.size
-        size = 4096 if n <= 4096 else step  # two sizes: two compilations per order (Newton
-        kp = np.concatenate([k, np.full(size - n, k[0])])  # loops call this with every size)
+        kp = np.concatenate([k, np.full(step - n, k[0])])  # one size: one compilation per
+        # order (the UV atlas's Newton loop calls this with every size)
         ev = evaluate_uv(surface, face[kp], u[kp], v[kp], order=int(derivatives), mode=mode)
         out[k] = np.asarray(ev.position, np.float64)[:n]
         if derivatives:
