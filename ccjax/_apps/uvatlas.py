@@ -214,6 +214,7 @@ def uv_texels(surface: "Surface", size: int | tuple[int, int], *, mode: str | in
     s, t = pixel_centres(W, H)
     target = np.stack([s[pix % W], t[pix // W]], -1)
     scale = max(1.0, float(np.max(np.abs(cage.uvs[np.isfinite(cage.uvs).all(1)]), initial=0.0)))
+    # the UV evaluation's own round-off reaches 16 eps on Spot: a margin, so no pixel is lost
     tol = 64 * np.finfo(np.float64).eps * scale
     uv, ok = _newton(surface, mode, faces[frow], uv0, target, tol)
     progress.close()
