@@ -38,6 +38,22 @@ def open_cage():
     return _seamless(ccjax.Cage.from_flat(c.vertices, c.face_vertices, c.face_offsets))
 
 
+def test_bilinear_mode_on_an_all_triangle_cage():
+    """A tetrahedron with one UV island per face: each ptex face (corner j of a triangle) runs
+    from the corner's UV (u = v = 0) to the centroid's (u = v = 1)."""
+    verts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]])
+    faces = [[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]]
+    rng = np.random.default_rng(1)
+    uvs = rng.random((12, 2))
+    s = ccjax.Surface(ccjax.Cage(verts, faces, uvs=uvs, face_uvs=np.arange(12)))
+    f = np.arange(12)
+    at0 = np.asarray(ccjax.evaluate_uv(s, f, np.zeros(12), np.zeros(12), mode="all").position)
+    at1 = np.asarray(ccjax.evaluate_uv(s, f, np.ones(12), np.ones(12), mode="all").position)
+    np.testing.assert_allclose(at0, uvs, atol=1e-15)                 # ptex face 3 k + j
+    np.testing.assert_allclose(at1, np.repeat(uvs.reshape(4, 3, 2).mean(1), 3, axis=0),
+                               atol=1e-15)
+
+
 def test_bilinear_mode_is_the_refined_uvs():
     """'all': bilinear in every ptex face, as ``ccjax.refine`` carries UVs (n-gon sub-faces
     are the children of the first step, quads' children cover their quadrants)."""

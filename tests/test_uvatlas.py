@@ -81,7 +81,7 @@ def test_every_interior_point_of_the_charts_is_found(net):
     s, tx = net
     rng = np.random.default_rng(0)
     f = rng.integers(0, s.num_ptex, 400)
-    u, v = rng.uniform(0.1, 0.9, (2, 400))
+    u, v = rng.uniform(0.02, 0.98, (2, 400))
     st = np.asarray(ccjax.evaluate_uv(s, f, u, v).position)
     r, c = _pixel_of(st, W, W)
     assert tx.on[r, c].all()
@@ -98,7 +98,24 @@ def test_every_interior_point_of_the_charts_is_found(net):
     du, dv = np.asarray(ev.du), np.asarray(ev.dv)
     area = np.sum(np.tile(qw, s.num_ptex) * np.abs(du[:, 0] * dv[:, 1] - du[:, 1] * dv[:, 0]))
     perimeter = 2 * (0.96 * 2 + 0.96 * 3 / 3 * 2)    # about the net's outline
-    assert abs(tx.on.sum() / W ** 2 - area) < perimeter / W
+    assert abs(tx.on.sum() / W ** 2 - area) < 0.1 * perimeter / W   # measured 0.005 (0.04)
+
+
+def test_large_non_square_images_lose_no_pixel_at_the_curved_chart_edges(net):
+    """The candidates come from each face's grid triangles widened by how far its limit UVs
+    bow away from them: a coarse grid finds the same chart pixels as a fine one, also where
+    the bow spans pixels (1024 wide; the bow of tess=8 is ~2 pixels there)."""
+    s, _ = net
+    coarse = uv_texels(s, (1024, 768), tess=8)
+    fine = uv_texels(s, (1024, 768), tess=24)
+    assert coarse.face.shape == (768, 1024)
+    np.testing.assert_array_equal(coarse.on, fine.on)
+    sc, tc = pixel_centres(1024, 768)
+    assert sc.shape == (1024,) and tc.shape == (768,) and tc[0] > tc[-1]
+    on = coarse.on
+    centre = np.stack(np.broadcast_arrays(sc[None, :], tc[:, None]), -1)[on]
+    got = np.asarray(ccjax.evaluate_uv(s, coarse.face[on], coarse.u[on], coarse.v[on]).position)
+    assert np.max(np.abs(got - centre)) < 1e-13
 
 
 def test_overlapping_islands_are_counted_and_bad_input_refused():
@@ -111,6 +128,12 @@ def test_overlapping_islands_are_counted_and_bad_input_refused():
     for bad in (0, -2, (8,), (8, 0), 2.5, True):
         with pytest.raises(ValueError, match="UV image size"):
             uv_texels(s, bad)
+    for bad in (0, -1, 2.5):
+        with pytest.raises(ValueError, match="tess"):
+            uv_texels(s, 8, tess=bad)
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ValueError, match="margin"):
+            uv_texels(s, 8, margin=bad)
 
 
 def test_dilate_fills_rings_with_the_mean_of_filled_neighbours():
@@ -188,6 +211,10 @@ def test_uv_bake_is_exact_in_its_documented_frame(net, detail, tmp_path):
         bk.write_uv_png(str(tmp_path / "x.png"), bk.bake_displacement(s, D, 1))
     with pytest.raises(ValueError, match="padding"):
         bk.bake_displacement(s, D, 1, uv_size=8, padding=-1)
+    with pytest.raises(ValueError, match="mode"):
+        bk.bake_displacement(s, D, 1, uv_size=8, uv_mode="linear-ish")
+    tiny = bk.bake_displacement(s, D, 1, uv_size=3)
+    assert bk.uv_image(tiny, key=True).shape == (3, 3, 3)   # no room for the key strip
     with pytest.raises(ValueError, match="no UVs"):
         plain = ccjax.Surface(ccjax.Cage(s.cage.vertices, s.cage.faces))
         bk.bake_displacement(plain, ccjax.Cage(D.vertices, D.faces), 1, uv_size=8)

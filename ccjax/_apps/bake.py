@@ -284,7 +284,8 @@ def _to_tangent(d, frame):
     return np.einsum("qkc,qc->qk", frame, d)
 
 
-def _check_uv_args(base, uv_size, padding):
+def _check_uv_args(base, uv_size, padding, uv_mode):
+    from .._eval.facevarying import resolve_mode
     from .uvatlas import image_size
 
     if uv_size is None:
@@ -295,6 +296,7 @@ def _check_uv_args(base, uv_size, padding):
                          "into (the per-ptex-face arrays need none)")
     if isinstance(padding, bool) or not isinstance(padding, (int, np.integer)) or padding < 0:
         raise ValueError(f"padding must be a non-negative integer, got {padding!r}")
+    resolve_mode(uv_mode, base.cage)
 
 
 def bake_displacement(base: "Surface", detail: Cage, res: int, levels: int | None = None,
@@ -313,7 +315,7 @@ def bake_displacement(base: "Surface", detail: Cage, res: int, levels: int | Non
     from .._eval.surface import Surface
 
     res = _check_res(res)
-    _check_uv_args(base, uv_size, padding)
+    _check_uv_args(base, uv_size, padding, uv_mode)
     dsurf = detail if isinstance(detail, Surface) else None
     dcage = detail.cage if dsurf is not None else detail
     if not isinstance(dcage, Cage):
@@ -440,7 +442,7 @@ def bake_to_mesh(base: "Surface", mesh: "trimesh.Trimesh", res: int,
     import trimesh
 
     res = _check_res(res)
-    _check_uv_args(base, uv_size, padding)
+    _check_uv_args(base, uv_size, padding, uv_mode)
     if not isinstance(mesh, trimesh.Trimesh):
         raise ValueError(f"mesh must be a trimesh.Trimesh, got {type(mesh).__name__}")
     if len(mesh.faces) == 0:
@@ -618,7 +620,7 @@ def uv_image(bake: Bake, *, vmax: float | None = None, size: float | None = None
     d = bake.uv.tangent
     s = colour_scale(d, size if size is not None else _bbox_diagonal(bake.base_position), vmax)
     img = np.clip(np.round((0.5 + 0.5 * d / s) * 255), 0, 255).astype(np.uint8)
-    if key:
+    if key and img.shape[1] >= 16:  # (no room for the ramps in a narrower image)
         W = img.shape[1]
         img = np.concatenate([img, _key_strip(W, 2, max(2, W // 128))[2:]], axis=0)
     return img

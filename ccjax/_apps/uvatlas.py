@@ -10,8 +10,9 @@ the cage's face-varying rule unless ``mode`` says otherwise) reaches its centre:
 u, v) with uv(face, u, v) = centre and u, v in [0, 1], solved by Newton's method with
 the exact 2 x 2 derivative to round-off (the largest residual is reported). Starts:
 each ptex face's limit UVs on a ``tess`` x ``tess`` grid, two triangles a cell,
-rasterised with a margin of ``margin`` pixels (so the curved edges of a chart are not
-missed); a candidate whose iteration leaves the face or does not converge is dropped (its
+rasterised with a margin of ``margin`` pixels plus twice how far that face's limit UVs
+bow away from the grid's straight edges (measured at the half-step nodes), so that the
+curved edges of a chart are not missed; a candidate whose iteration leaves the face or does not converge is dropped (its
 pixel lies on another face, or off the charts). Where two faces reach a pixel strictly
 inside both (overlapping or mirrored-and-stacked UV islands) the pixel keeps one and
 ``overlaps`` counts it. Faces without UVs and the holes' faces are not drawn.
@@ -40,7 +41,8 @@ class UVTexels:
     docstring): face (H, W) int64, -1 off the charts; u, v (H, W) float64, NaN off the
     charts; residual: max |uv(face, u, v) - pixel centre| over the chart pixels (UV
     units); overlaps: pixels inside two faces' charts; outside: ptex faces whose limit UVs
-    leave [0, 1]^2 (partly drawn); mode: the face-varying rule used."""
+    leave [0, 1]^2 (drawn where they are inside it, if anywhere); mode: the face-varying
+    rule used ('all' where the cage's layout made ``uv_at`` fall back to bilinear UVs)."""
 
     width: int
     height: int
@@ -74,15 +76,30 @@ def pixel_centres(width: int, height: int):
 
 
 def _grid_uvs(surface, faces, tess, mode):
+    """(F, 2 tess + 1, 2 tess + 1, 2) limit UVs of every face on the half-step grid: the
+    even nodes are the rasterised grid, the odd ones measure how far the limit UVs bow
+    away from its triangles."""
     from .._eval.facevarying import uv_at
 
-    g = np.linspace(0.0, 1.0, tess + 1)
+    g = np.linspace(0.0, 1.0, 2 * tess + 1)
     uu, vv = np.meshgrid(g, g, indexing="ij")
-    n = (tess + 1) ** 2
+    n = g.size ** 2
     f = np.repeat(faces, n)
     u, v = np.tile(uu.ravel(), faces.size), np.tile(vv.ravel(), faces.size)
     st, _ = uv_at(surface, f, u, v, mode=mode, derivatives=True)  # the Newton's compilation
-    return st.reshape(faces.size, tess + 1, tess + 1, 2)
+    return st.reshape(faces.size, g.size, g.size, 2)
+
+
+def _bow(fine):
+    """(F,) the largest distance (same units as ``fine``) between a face's limit UVs at the
+    midpoints of its grid edges and diagonals and the midpoints of the straight edges."""
+    a = fine[:, 0:-1:2, 0:-1:2]
+    mids = [(fine[:, 1::2, 0::2], fine[:, 0:-1:2, 0::2], fine[:, 2::2, 0::2]),   # along u
+            (fine[:, 0::2, 1::2], fine[:, 0::2, 0:-1:2], fine[:, 0::2, 2::2]),   # along v
+            (fine[:, 1::2, 1::2], a, fine[:, 2::2, 2::2]),                       # diagonal
+            (fine[:, 1::2, 1::2], fine[:, 2::2, 0:-1:2], fine[:, 0:-1:2, 2::2])]  # other one
+    return np.max([np.max(np.linalg.norm(m - 0.5 * (p + q), axis=-1), axis=(1, 2))
+                   for m, p, q in mids], axis=0)
 
 
 def _triangles(grid_px, tess):
@@ -109,8 +126,9 @@ def _rasterise(pts, par, row, W, H, margin, budget=1 << 22):
     A, B, C = pts[:, 0], pts[:, 1], pts[:, 2]
     area2 = (B[:, 0] - A[:, 0]) * (C[:, 1] - A[:, 1]) - (B[:, 1] - A[:, 1]) * (C[:, 0] - A[:, 0])
     keep = np.abs(area2) > 1e-12
-    lo = np.floor(pts.min(1) - margin).astype(np.int64)
-    hi = np.ceil(pts.max(1) + margin).astype(np.int64)
+    margin = np.broadcast_to(np.asarray(margin, np.float64), (pts.shape[0],))
+    lo = np.floor(pts.min(1) - margin[:, None]).astype(np.int64)
+    hi = np.ceil(pts.max(1) + margin[:, None]).astype(np.int64)
     lo = np.maximum(lo, 0)
     hi = np.minimum(hi, [W - 1, H - 1])
     wx, wy = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
@@ -141,15 +159,18 @@ def _rasterise(pts, par, row, W, H, margin, budget=1 << 22):
             hgt = side * (e[:, 0] * (opp[:, 1] - p0[:, 1]) - e[:, 1] * (opp[:, 0] - p0[:, 0])) / ln
             lam.append((dist, hgt))
         inside = np.minimum.reduce([d for d, _ in lam])
-        ok = inside >= -margin
+        ok = inside >= -margin[kk]
         w = np.stack([d / h for d, h in lam], -1)[ok]                 # barycentric
         uv0 = np.clip(np.einsum("qk,qkc->qc", w, par[kk[ok]]), 0.0, 1.0)
-        out.append((py[ok] * W + px[ok], row[kk[ok]], uv0, inside[ok]))
+        out.append(_one_per_face(py[ok] * W + px[ok], row[kk[ok]], uv0, inside[ok]))
         start = stop
     if not out:
         return np.empty(0, np.int64), np.empty(0, np.int64), np.empty((0, 2)), np.empty(0)
-    pix, frow, uv0, ins = (np.concatenate(x) for x in zip(*out))
-    # one candidate per (pixel, face): the most inside
+    return _one_per_face(*(np.concatenate(x) for x in zip(*out)))
+
+
+def _one_per_face(pix, frow, uv0, ins):
+    """One candidate per (pixel, face): the most inside."""
     order = np.lexsort((-ins, frow, pix))
     pix, frow, uv0, ins = pix[order], frow[order], uv0[order], ins[order]
     first = np.ones(pix.size, bool)
@@ -157,8 +178,10 @@ def _rasterise(pts, par, row, W, H, margin, budget=1 << 22):
     return pix[first], frow[first], uv0[first], ins[first]
 
 
-def _newton(surface, mode, face, uv, target, tol, iterations=30):
-    """Solve uv(face, u, v) = target for (u, v) in [0, 1]^2: (u, v) (N, 2), converged (N,)."""
+def _newton(surface, mode, face, uv, target, tol, accept, iterations=30):
+    """Solve uv(face, u, v) = target for (u, v) in [0, 1]^2: (u, v) (N, 2), converged (N,):
+    the iteration stops below ``tol``; one that ends inside the face without reaching it
+    (more round-off than expected) still counts when below ``accept``."""
     from .._eval.facevarying import uv_at
 
     uv = uv.copy()
@@ -184,6 +207,10 @@ def _newton(surface, mode, face, uv, target, tol, iterations=30):
         alive[k[stuck & ~conv]] = False
         m = ~conv & good
         uv[k[m]] = np.clip(new[m], 0.0, 1.0)
+    k = np.flatnonzero(alive & ~done)
+    if k.size:
+        st, _ = uv_at(surface, face[k], uv[k, 0], uv[k, 1], mode=mode, derivatives=True)
+        done[k[np.max(np.abs(st - target[k]), axis=1) <= accept]] = True
     return uv, done
 
 
@@ -191,32 +218,40 @@ def uv_texels(surface: "Surface", size: int | tuple[int, int], *, mode: str | in
               tess: int = 8, margin: float = 1.5) -> UVTexels:
     """The (ptex face, u, v) each pixel of a ``size`` (N or (W, H)) image in the cage's UV
     layout shows (module docstring). ValueError for a cage without UVs."""
-    from .._eval.facevarying import resolve_mode
+    from .._eval.facevarying import usable_mode
 
     cage = surface.cage
     if cage.uvs is None:
         raise ValueError("the surface's cage has no UVs: there is no UV layout to draw")
     W, H = image_size(size)
+    if isinstance(tess, bool) or not isinstance(tess, (int, np.integer)) or tess < 1:
+        raise ValueError(f"tess must be a positive integer, got {tess!r}")
+    if not (np.isfinite(margin) and margin >= 0):
+        raise ValueError(f"margin must be a finite number >= 0 (pixels), got {margin!r}")
     check_memory(W * H, 8 * 16, "UV image pixels")
-    mode = resolve_mode(mode, cage)
+    mode = usable_mode(surface, mode)
     pf = np.asarray(surface.topology.ptex_face)
     faces = np.flatnonzero(cage.uv_faces[pf] & ~np.asarray(surface.hole_ptex))
     progress = _progress.start("UV charts", 3, "steps")
-    grid = _grid_uvs(surface, faces, tess, mode)
+    fine = _grid_uvs(surface, faces, tess, mode)
     progress.update(1)
-    fin = np.all(np.isfinite(grid), axis=(1, 2, 3))
-    outside = int(np.count_nonzero(fin & np.any((grid < 0) | (grid > 1), axis=(1, 2, 3))))
-    faces, grid = faces[fin], grid[fin]
-    px = np.stack([grid[..., 0] * W - 0.5, (1.0 - grid[..., 1]) * H - 0.5], -1)
-    pts, par, row = _triangles(px, tess)
-    pix, frow, uv0, ins = _rasterise(pts, par, row, W, H, margin)
+    fin = np.all(np.isfinite(fine), axis=(1, 2, 3))
+    outside = int(np.count_nonzero(fin & np.any((fine < 0) | (fine > 1), axis=(1, 2, 3))))
+    faces, fine = faces[fin], fine[fin]
+    px = np.stack([fine[..., 0] * W - 0.5, (1.0 - fine[..., 1]) * H - 0.5], -1)
+    # each face's triangles widened by the margin plus twice its limit UVs' bow (pixels),
+    # so that the pixels between a triangle's straight edge and the curved chart edge
+    # have a candidate on their own face
+    widen = margin + 2.0 * np.repeat(_bow(px), 2 * tess * tess)
+    pts, par, row = _triangles(px[:, ::2, ::2], tess)
+    pix, frow, uv0, ins = _rasterise(pts, par, row, W, H, widen)
     progress.update(2)
     s, t = pixel_centres(W, H)
     target = np.stack([s[pix % W], t[pix // W]], -1)
     scale = max(1.0, float(np.max(np.abs(cage.uvs[np.isfinite(cage.uvs).all(1)]), initial=0.0)))
     # the UV evaluation's own round-off reaches 16 eps on Spot: a margin, so no pixel is lost
     tol = 64 * np.finfo(np.float64).eps * scale
-    uv, ok = _newton(surface, mode, faces[frow], uv0, target, tol)
+    uv, ok = _newton(surface, mode, faces[frow], uv0, target, tol, accept=1e-12 * scale)
     progress.close()
     pix, frow, uv = pix[ok], frow[ok], uv[ok]
     margin_in = np.min(np.stack([uv[:, 0], 1 - uv[:, 0], uv[:, 1], 1 - uv[:, 1]], -1), axis=1)

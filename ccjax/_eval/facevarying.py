@@ -246,7 +246,7 @@ def bilinear_corners(cage: Cage):
     fu = np.maximum(np.asarray(cage.face_uvs, np.int64), 0)
     pf, sub = np.asarray(topo.ptex_face), np.asarray(topo.ptex_subface)
     sizes = np.diff(fo)
-    N = int(sizes.max())
+    N = max(int(sizes.max()), 4)  # 4: a quad's corners, also on an all-triangle cage
     n, j = sizes[pf], sub
     k = np.arange(N)[None, :]
     inside = k < n[:, None]
@@ -348,6 +348,24 @@ def evaluate_uv(surface: "Surface", face: ArrayLike, u: ArrayLike, v: ArrayLike,
     return LimitEvaluation(**kw)
 
 
+def usable_mode(surface: "Surface", mode: str | int | None = None, stacklevel: int = 3) -> str:
+    """The face-varying rule the applications evaluate for ``mode`` (default the cage's):
+    that rule, or 'all' (bilinear) with a warning saying why where ``evaluate_uv`` refuses
+    the layout in that rule (a UV edge of more than two faces, OpenSubdiv's dependent
+    sharpness)."""
+    import warnings
+
+    mode = resolve_mode(mode, surface.cage)
+    try:
+        if mode != "all":
+            _uv_surface(surface, mode)
+    except (CageError, ValueError) as exc:
+        warnings.warn(f"the UVs are bilinear, not the limit ({mode} mode): {exc}",
+                      stacklevel=stacklevel)
+        mode = "all"
+    return mode
+
+
 def uv_at(surface: "Surface", face, u, v, mode: str | int | None = None,
           derivatives: bool = False):
     """(N, 2) NumPy limit UVs at (checked) ptex queries, in chunks (NaN on faces without UVs),
@@ -355,19 +373,11 @@ def uv_at(surface: "Surface", face, u, v, mode: str | int | None = None,
     (columns: the ptex u and v derivatives). Where the layout is one ``evaluate_uv`` refuses (a UV edge of more than two faces,
     OpenSubdiv's dependent sharpness), the bilinear UVs, with a warning saying why: for the
     applications (tessellate, scatter, project, the UV atlas) that write UVs beside what was asked."""
-    import warnings
-
     if surface.cage.uvs is None:
         return None
     face = np.asarray(face).reshape(-1)
     u, v = np.asarray(u).reshape(-1), np.asarray(v).reshape(-1)
-    mode = resolve_mode(mode, surface.cage)
-    try:
-        if mode != "all":
-            _uv_surface(surface, mode)
-    except (CageError, ValueError) as exc:
-        warnings.warn(f"the UVs are bilinear, not the limit ({mode} mode): {exc}", stacklevel=3)
-        mode = "all"
+    mode = usable_mode(surface, mode, stacklevel=4)
     out = np.full((face.size, 2), np.nan)  # NaN on faces without UVs
     jac = np.full((face.size, 2, 2), np.nan) if derivatives else None
     ok = np.flatnonzero(surface.cage.uv_faces[np.asarray(surface.topology.ptex_face)[face]])
