@@ -109,8 +109,9 @@ def face_varying_cage(cage: Cage, mode: str | int | None = None) -> Cage:
     return _uv_cage(cage, mode)[0]
 
 
-def _uv_cage(cage, mode):
-    """(face_varying_cage, (T',) the cage's UV id of each of its vertices)."""
+def _uv_cage(cage, mode, topo=None):
+    """(face_varying_cage, (T',) the cage's UV id of each of its vertices); ``topo``: the
+    cage's Topology when the caller has it (else analysed here)."""
     if cage.uvs is None:
         raise ValueError("the cage has no UVs (no face-varying channel to evaluate)")
     if cage.tags.fvar_propagate_corners:
@@ -120,7 +121,8 @@ def _uv_cage(cage, mode):
     mode = resolve_mode(mode, cage)
     if mode == "all":
         raise ValueError("the 'all' mode is bilinear: it has no cage of its own")
-    topo = analyse(cage, check_coordinates=False)
+    if topo is None:
+        topo = analyse(cage, check_coordinates=False)
     fu = np.asarray(cage.face_uvs, np.int64).copy()
     fv = np.asarray(topo.face_vertices, np.int64)
     uvs = np.asarray(cage.uvs, np.float64)
@@ -236,12 +238,14 @@ def _uv_cage(cage, mode):
     return out, src
 
 
-def bilinear_corners(cage: Cage):
+def bilinear_corners(cage: Cage, topo=None):
     """(idx (P, 4, N) int, w (P, 4, N), has (P,) bool): the four corner UVs of every ptex
     face as weighted sums of the cage's UV values (a quad's own; the sub-face of corner j of
     an n-gon: corner j, the middle of its next edge, the centroid, the middle of its previous
-    edge, as ``ccjax.refine`` carries UVs); ``has``: the ptex face's cage face has UVs."""
-    topo = analyse(cage, check_coordinates=False)
+    edge, as ``ccjax.refine`` carries UVs); ``has``: the ptex face's cage face has UVs.
+    ``topo``: the cage's Topology when the caller has it."""
+    if topo is None:
+        topo = analyse(cage, check_coordinates=False)
     fo = np.asarray(cage.face_offsets)
     fu = np.maximum(np.asarray(cage.face_uvs, np.int64), 0)
     pf, sub = np.asarray(topo.ptex_face), np.asarray(topo.ptex_subface)
@@ -273,7 +277,7 @@ def _uv_surface(surface, mode):
     if mode not in cache:
         from .surface import Surface
 
-        uc, src = _uv_cage(static.cage, mode)
+        uc, src = _uv_cage(static.cage, mode, static.topology)
         cache[mode] = Surface(uc, backend=static.backend), src
     return cache[mode]
 
@@ -329,7 +333,7 @@ def evaluate_uv(surface: "Surface", face: ArrayLike, u: ArrayLike, v: ArrayLike,
                                   for k in ("position", "du", "dv", "duu", "duv", "dvv", "normal")})
     static = surface._static
     if "uv_bilinear" not in static.__dict__:
-        static.uv_bilinear = bilinear_corners(cage)
+        static.uv_bilinear = bilinear_corners(cage, static.topology)
     idx, w, has = static.uv_bilinear
     f = jnp.asarray(face)
     c = jnp.einsum("qkn,qknc->qkc", jnp.asarray(w, values.dtype)[f], values[jnp.asarray(idx)[f]])
