@@ -455,16 +455,19 @@ def bake_to_mesh(base: "Surface", mesh: "trimesh.Trimesh", res: int,
     if max_distance is None:
         max_distance = 0.1 * float(np.linalg.norm(pos[on].max(0) - pos[on].min(0)))
     n = frame[:, 2]
-    signed = np.full(face.size, np.nan)
-    signed[on] = _segment_hits(mesh, pos[on], n[on], float(max_distance))
 
-    def displace(f, u, v, p, nn):
+    def hits(p, nn):  # (signed distance along nn, 0 for a miss; hit)
         sd = _segment_hits(mesh, p, nn, float(max_distance))
         ok = np.isfinite(sd)
-        return np.where(ok[:, None], np.where(ok, sd, 0.0)[:, None] * nn, 0.0), ok
+        return np.where(ok, sd, 0.0), ok
 
-    hit = np.isfinite(signed)
-    signed = np.where(hit, signed, 0.0)
+    def displace(f, u, v, p, nn):
+        sd, ok = hits(p, nn)
+        return sd[:, None] * nn, ok
+
+    signed = np.zeros(face.size)
+    hit = np.zeros(face.size, bool)
+    signed[on], hit[on] = hits(pos[on], n[on])
     d = np.where(hit[:, None], signed[:, None] * n, 0.0)
     P = base.num_ptex
     Q = pos.shape[0]
@@ -610,16 +613,22 @@ def write_atlas_png(path: str, bake_or_displacement: Bake | ArrayLike, overwrite
     return s
 
 
+def _uv_scale(bake, vmax, size):
+    """``colour_scale`` of a Bake's UV-space atlas (``size`` default: the diagonal of its
+    base points); ValueError for a bake without one."""
+    if not isinstance(bake, Bake) or bake.uv is None:
+        raise ValueError("this bake has no UV-space atlas: bake with uv_size=N")
+    return colour_scale(bake.uv.tangent,
+                        size if size is not None else _bbox_diagonal(bake.base_position), vmax)
+
+
 def uv_image(bake: Bake, *, vmax: float | None = None, size: float | None = None,
              key: bool = False) -> np.ndarray:
     """(H, W, 3) uint8 image of a Bake's UV-space atlas (``Bake.uv``): RGB = 0.5 + 0.5 d / s
     of the UV-frame components (t, b, n), s = ``colour_scale`` (clipped); zero displacement
     (mid-grey) off the charts and their gutter; ``key``: the colour key strip below."""
-    if not isinstance(bake, Bake) or bake.uv is None:
-        raise ValueError("this bake has no UV-space atlas: bake with uv_size=N")
-    d = bake.uv.tangent
-    s = colour_scale(d, size if size is not None else _bbox_diagonal(bake.base_position), vmax)
-    img = np.clip(np.round((0.5 + 0.5 * d / s) * 255), 0, 255).astype(np.uint8)
+    s = _uv_scale(bake, vmax, size)
+    img = np.clip(np.round((0.5 + 0.5 * bake.uv.tangent / s) * 255), 0, 255).astype(np.uint8)
     if key and img.shape[1] >= 16:  # (no room for the ramps in a narrower image)
         W = img.shape[1]
         img = np.concatenate([img, _key_strip(W, 2, max(2, W // 128))[2:]], axis=0)
@@ -632,10 +641,7 @@ def write_uv_png(path: str, bake: Bake, overwrite: bool = False, *, vmax: float 
     at t = 1, as image files store it). The colour scale s (model units) is written into
     the PNG (tEXt "Comment") and returned."""
     check_output(path, overwrite)
-    if not isinstance(bake, Bake) or bake.uv is None:
-        raise ValueError("this bake has no UV-space atlas: bake with uv_size=N")
-    s = colour_scale(bake.uv.tangent,
-                     size if size is not None else _bbox_diagonal(bake.base_position), vmax)
+    s = _uv_scale(bake, vmax, size)
     img = uv_image(bake, vmax=s, key=key)
     text = {"Comment": f"ccjax displacement texture in the cage's UV layout (row 0 at t = 1); "
                        f"RGB = 0.5 + 0.5 d / {s:.6g} (model units, clipped) of the components "

@@ -179,21 +179,24 @@ def _one_per_face(pix, frow, uv0, ins):
 
 
 def _newton(surface, mode, face, uv, target, tol, accept, iterations=30):
-    """Solve uv(face, u, v) = target for (u, v) in [0, 1]^2: (u, v) (N, 2), converged (N,):
-    the iteration stops below ``tol``; one that ends inside the face without reaching it
-    (more round-off than expected) still counts when below ``accept``."""
+    """Solve uv(face, u, v) = target for (u, v) in [0, 1]^2: (u, v) (N, 2), converged (N,),
+    residual (N,) max |uv(face, u, v) - target| at the returned (u, v): the iteration stops
+    below ``tol``; one that ends inside the face without reaching it (more round-off than
+    expected) still counts when below ``accept``."""
     from .._eval.facevarying import uv_at
 
     uv = uv.copy()
     done = np.zeros(face.size, bool)
     alive = np.ones(face.size, bool)
+    res = np.full(face.size, np.inf)
     for _ in range(iterations):
         k = np.flatnonzero(alive & ~done)
         if k.size == 0:
             break
         st, J = uv_at(surface, face[k], uv[k, 0], uv[k, 1], mode=mode, derivatives=True)
         r = st - target[k]
-        conv = np.max(np.abs(r), axis=1) <= tol
+        res[k] = np.max(np.abs(r), axis=1)
+        conv = res[k] <= tol
         done[k[conv]] = True
         det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
         good = np.isfinite(det) & (np.abs(det) > 1e-300)
@@ -210,8 +213,9 @@ def _newton(surface, mode, face, uv, target, tol, accept, iterations=30):
     k = np.flatnonzero(alive & ~done)
     if k.size:
         st, _ = uv_at(surface, face[k], uv[k, 0], uv[k, 1], mode=mode, derivatives=True)
-        done[k[np.max(np.abs(st - target[k]), axis=1) <= accept]] = True
-    return uv, done
+        res[k] = np.max(np.abs(st - target[k]), axis=1)
+        done[k[res[k] <= accept]] = True
+    return uv, done, res
 
 
 def uv_texels(surface: "Surface", size: int | tuple[int, int], *, mode: str | int | None = None,
@@ -251,12 +255,13 @@ def uv_texels(surface: "Surface", size: int | tuple[int, int], *, mode: str | in
     scale = max(1.0, float(np.max(np.abs(cage.uvs[np.isfinite(cage.uvs).all(1)]), initial=0.0)))
     # the UV evaluation's own round-off reaches 16 eps on Spot: a margin, so no pixel is lost
     tol = 64 * np.finfo(np.float64).eps * scale
-    uv, ok = _newton(surface, mode, faces[frow], uv0, target, tol, accept=1e-12 * scale)
+    uv, ok, res = _newton(surface, mode, faces[frow], uv0, target, tol, accept=1e-12 * scale)
     progress.close()
-    pix, frow, uv = pix[ok], frow[ok], uv[ok]
+    pix, frow, uv, res = pix[ok], frow[ok], uv[ok], res[ok]
     margin_in = np.min(np.stack([uv[:, 0], 1 - uv[:, 0], uv[:, 1], 1 - uv[:, 1]], -1), axis=1)
     order = np.lexsort((-margin_in, pix))
-    pix, frow, uv, margin_in = pix[order], frow[order], uv[order], margin_in[order]
+    pix, frow, uv, margin_in, res = (pix[order], frow[order], uv[order], margin_in[order],
+                                     res[order])
     first = np.ones(pix.size, bool)
     first[1:] = pix[1:] != pix[:-1]
     # two faces strictly inside (not a shared edge): overlapping islands
@@ -272,17 +277,9 @@ def uv_texels(surface: "Surface", size: int | tuple[int, int], *, mode: str | in
     V = np.full(W * H, np.nan)
     face[pix[first]] = faces[frow[first]]
     U[pix[first]], V[pix[first]] = uv[first, 0], uv[first, 1]
-    if pix.size:
-        from .._eval.facevarying import uv_at
-
-        k = pix[first]
-        st, _ = uv_at(surface, face[k], U[k], V[k], mode=mode, derivatives=True)
-        residual = float(np.max(np.abs(st - np.stack([s[k % W], t[k // W]], -1))))
-    else:
-        residual = 0.0
     return UVTexels(width=W, height=H, face=face.reshape(H, W), u=U.reshape(H, W),
-                    v=V.reshape(H, W), residual=residual, overlaps=overlaps, outside=outside,
-                    mode=mode)
+                    v=V.reshape(H, W), residual=float(np.max(res[first], initial=0.0)),
+                    overlaps=overlaps, outside=outside, mode=mode)
 
 
 def dilate(values: ArrayLike, known: ArrayLike, padding: int) -> tuple[np.ndarray, np.ndarray]:

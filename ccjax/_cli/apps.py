@@ -139,7 +139,7 @@ def _cmd_bake(args):
         if t.overlaps:
             msg += f"; {t.overlaps} pixel(s) lie in two overlapping UV islands (one kept)"
         if t.outside:
-            msg += f"; {t.outside} ptex face(s) have UVs outside [0, 1]^2 (drawn in part)"
+            msg += f"; {t.outside} ptex face(s) have UVs outside [0, 1]^2 (drawn only where inside)"
     if args.mesh is not None:
         msg += f"; {b.misses} texel(s) missed the mesh"
     note(args, msg)

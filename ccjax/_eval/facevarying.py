@@ -374,9 +374,9 @@ def uv_at(surface: "Surface", face, u, v, mode: str | int | None = None,
           derivatives: bool = False):
     """(N, 2) NumPy limit UVs at (checked) ptex queries, in chunks (NaN on faces without UVs),
     or None when the cage has no UVs; with ``derivatives``, also (N, 2, 2) d(s, t)/d(u, v)
-    (columns: the ptex u and v derivatives). Where the layout is one ``evaluate_uv`` refuses (a UV edge of more than two faces,
-    OpenSubdiv's dependent sharpness), the bilinear UVs, with a warning saying why: for the
-    applications (tessellate, scatter, project, the UV atlas) that write UVs beside what was asked."""
+    (columns: the ptex u and v derivatives). In the rule ``usable_mode`` picks (bilinear,
+    with a warning, where ``evaluate_uv`` refuses the layout): for the applications
+    (tessellate, scatter, project, the UV atlas) that write UVs beside what was asked."""
     if surface.cage.uvs is None:
         return None
     face = np.asarray(face).reshape(-1)

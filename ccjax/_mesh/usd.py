@@ -193,7 +193,6 @@ def read_usd_file(path, prim=None, *, ignore_tags: bool = False):
     return cage, (_tag_counts(mesh, t) if ignore_tags else {})
 
 
-
 def _tag_counts(mesh, t):
     """{tag name: count} of the tags a mesh authors (what ``ignore_tags`` leaves out)."""
     dropped = {}
@@ -209,6 +208,7 @@ def _tag_counts(mesh, t):
         if _value(attr, t) is not None:
             dropped[name] = 1
     return dropped
+
 
 def _read_tags(mesh, t, where, num_faces):
     def arr(attr, dtype):
