@@ -68,26 +68,30 @@ def test_optimistix_fits_with_either_inner_solver_agree():
     a, b = res["optimistix"], res["optimistix-schur"]
     assert b.solver == "optimistix-schur" and len(b.history) == len(a.history)
     assert b.rms < 0.2 * b.history[0]["rms"]
-    assert abs(a.rms - b.rms) <= 1e-4 * b.rms
-    # the damping falls to ~1e-4 within 10 steps: the inner solves' tolerances (LSMR 1e-8,
-    # CG 1e-10) show in the control points at the 1e-5 level
-    assert np.max(np.abs(a.control_points - b.control_points)) <= 2e-5
+    # the inner solves are inexact (relative tolerances 1e-6: LSMR on the whole system, CG on
+    # the reduced one), and the damping falls to ~1e-4 within 10 steps: the two paths' steps
+    # differ at that level (measured: RMS 5e-4 relative, control points 1.5e-5 apart)
+    assert abs(a.rms - b.rms) <= 2e-3 * b.rms
+    assert np.max(np.abs(a.control_points - b.control_points)) <= 1e-4
 
 
-def test_optimistix_damping_carries_over_between_short_solves():
-    """The optimistix path's accuracy: its trust region starts every short solve where the
-    last one ended (``_fit.optx._WarmTrustRegion``), so lambda falls across the solves and the
-    exact data are fitted to 3e-7 in 60 steps (restarted at lambda = 1 every 5 steps, as
-    before: 9e-5). The Schur LM reaches round-off on the same problem (1e-16): the optimistix
-    path stalls near 3e-7, see ``_fit.optx``."""
+def test_optimistix_path_reaches_round_off():
+    """The optimistix path's accuracy, both inner solvers: exact data fitted to round-off, as
+    the Schur LM fits them (1e-16 here). Two things make it: the trust region starts every
+    short solve where the last one ended (``_fit.optx._WarmTrustRegion``; restarted at lambda
+    = 1 every 5 steps: 9e-5), and the inner solves' tolerances are relative (with lineax
+    LSMR's absolute atol of 1e-8 the solves ended early once the gradient was small: 3e-7)."""
     from ccjax import fit
 
     s, pts, X0 = _cube_problem()
-    res = fit(s, pts, control_points=X0, solver="optimistix", regularization=0.0,
-              max_iterations=60, continuation=None)
-    lam = [e["lambda"] for e in res.history[1:]]
-    assert lam[-1] < 1e-4 and lam[-1] < 1e-3 * lam[0]
-    assert res.rms <= 1e-6  # the start: 7e-3
+    diag = np.linalg.norm(np.ptp(pts, axis=0))
+    for solver in ("optimistix", "optimistix-schur"):
+        res = fit(s, pts, control_points=X0, solver=solver, regularization=0.0,
+                  max_iterations=60, continuation=None)
+        lam = [e["lambda"] for e in res.history[1:]]
+        assert lam[-1] < 1e-6 and lam[-1] < 1e-3 * lam[0], (solver, lam)
+        assert res.converged, (solver, res.message)
+        assert res.rms <= 1e-13 * diag, (solver, res.rms / diag)  # the start: 7e-3
 
 
 def test_optimistix_continuation_and_coverage():

@@ -84,12 +84,21 @@ class SchurComplement(lx.AbstractLinearSolver):
         rhs = _split(AT.mv(b2))[0]
         op = lx.FunctionLinearOperator(S, jax.ShapeDtypeStruct(X0.shape, X0.dtype),
                                        tags=lx.positive_semidefinite_tag)
-        sol = lx.linear_solve(op, rhs, lx.CG(rtol=self.rtol, atol=self.atol,
-                                             max_steps=self.max_steps), throw=False)
-        dX = sol.value
+        # CG's tolerances hold per entry, atol absolute: solve for rhs / max|rhs|, so that
+        # atol is relative to the right-hand side however small the gradient has become
+        # (an absolute one ends the solves early near the solution, where it is tiny)
+        big = jnp.max(jnp.abs(rhs))
+        big = jnp.where(big > 0, big, 1.0)
+        sol = lx.linear_solve(op, rhs / big, lx.CG(rtol=self.rtol, atol=self.atol,
+                                                   max_steps=self.max_steps), throw=False)
+        dX = sol.value * big
         (rX, _), _ = A.mv((dX, zU))
         dU = jnp.einsum("mij,mj->mi", Hinv, c - jnp.einsum("mci,mc->mi", B, rX))
-        return (dX, dU), sol.result, dict(sol.stats)
+        # CG stopped by max_steps still gives a descent step (truncated CG): the LM's trust
+        # region judges it, as it judges every step; only a breakdown (NaN) is a failure
+        ok = (sol.result == lx.RESULTS.successful) | (sol.result == lx.RESULTS.max_steps_reached)
+        result = lx.RESULTS.where(ok, lx.RESULTS.successful, sol.result)
+        return (dX, dU), result, dict(sol.stats)
 
     def transpose(self, state, options: dict[str, Any]):
         raise NotImplementedError("SchurComplement solves least-squares problems only forwards")

@@ -12,14 +12,22 @@ is near its solution, so that each restarted solve spent its few steps winding l
 again. ``_WarmTrustRegion`` is optimistix's ``ClassicalTrustRegion`` started at the step size
 the previous solve ended with. Measured on the solver benchmark (``bench_fit.py solvers``:
 Spot, 2,000 exact points, 1 % start, 60 steps): RMS 1.6e-4 of the diagonal before, 2.1e-7
-with it (the Schur LM: 6e-15). It then stalls near 1.5e-7: the points left farthest lie
-around valence-5 vertices with residuals normal to the surface (their (u, v) are converged,
-the control points not), while lambda keeps falling; a tighter LSMR (1e-12) or a more eager
-trust region (0.75 / 10) changed neither the rate nor the floor. The plateau is an
-ill-conditioned valley, not a stationary point: from it the Schur LM reaches round-off in
-about 30 iterations while the control points move by 1,500x the residual (they slide along
-the surface and the correspondences follow, nearly free directions), which optimistix's
-lambda I damping does not take; Marquardt's diagonal scaling (the Schur LM's) does.
+with it (the Schur LM: 6e-15).
+
+It then stalled near 1.5e-7, and the cause was the inner solves' stopping tests. lineax's
+``LSMR`` stops when |A^T r| < atol + rtol |A| |r| with ``atol`` absolute: with atol = 1e-8
+the solves returned almost at once when the gradient had become that small, so the steps
+shrank with it while lambda kept falling (an ill-conditioned valley, where the control
+points slide along the surface and the correspondences follow, looked like a floor).
+lineax's ``CG`` (inside ``SchurComplement``) tests every entry against atol + rtol |b_i|,
+atol absolute as well. Both are relative now: LSMR with rtol 1e-6 and atol 0; CG on the
+right-hand side scaled to max |b| = 1, rtol 1e-6, atol 1e-8, at most 2 x 3V steps (a
+truncated CG step is still a descent step; the trust region judges it). Measured, Spot as
+above, 100 steps allowed: LSMR reaches 2.7e-15 of the diagonal in 70 steps, the Schur CG
+3.7e-16 in 75 (the Schur LM: 6e-15 in 36). Both are slow there, 552 and 556 s against the
+Schur LM's 3 s: near the solution lambda is ~1e-9, and an unpreconditioned Krylov solve
+needs thousands of products with J for a relative 1e-6 (before, 62 and 192 s for 60 steps
+that stopped at 2e-7). The small cube of the tests reaches round-off with either in 35.
 """
 
 import functools
@@ -80,10 +88,13 @@ def _optx_solve(d, Xn, uvs, face, pts, wts, hscale, sqrt_beta, lap_r, lap_c, lap
         rc = jnp.einsum("kij,kj->ki", cm, vals[M:, 0] - ct)
         return r, (reg, rc)  # the per-point rows first (lineax_schur.SchurComplement)
 
+    # the inner tolerances are relative (LSMR's atol is absolute in lineax: with one, the solves
+    # stopped early once the gradient was small, and the fit stalled near 1e-7 of the diagonal)
     if linear == "schur":
-        inner = SchurComplement(rtol=1e-10, atol=1e-14, max_steps=lsmr_steps)
+        cg_steps = max(6 * V, 100)  # CG on the 3V control-point unknowns: twice their number
+        inner = SchurComplement(rtol=1e-6, atol=1e-8, max_steps=cg_steps)
     else:
-        inner = lx.LSMR(rtol=1e-8, atol=1e-8, max_steps=lsmr_steps)
+        inner = lx.LSMR(rtol=1e-6, atol=0.0, max_steps=lsmr_steps)
     solver = optx.LevenbergMarquardt(rtol=1e-12, atol=1e-14, linear_solver=inner)
     solver = eqx.tree_at(lambda sv: sv.search, solver, _warm_trust_region()(initial=step_size))
     sol = optx.least_squares(fn, solver, (Xn, uvs), max_steps=steps, throw=False)
