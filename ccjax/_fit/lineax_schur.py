@@ -38,7 +38,9 @@ def _split(y):
 class SchurComplement(lx.AbstractLinearSolver):
     """Least-squares solve of optimistix's damped LM system with y = (X, U), U (M, k)
     per-point parameters, residual (r (M, c), other) where r_i depends only on U[i] and
-    ``other`` not on U. ``rtol``, ``atol``, ``max_steps``: of the inner ``lineax.CG``."""
+    ``other`` not on U. ``rtol``, ``atol``, ``max_steps``: of the inner ``lineax.CG``, which
+    solves for the right-hand side scaled to max |b| = 1 (so ``atol`` is relative to it); a
+    CG stopped by ``max_steps`` returns its truncated step as a success."""
 
     rtol: float = 1e-10
     atol: float = 1e-14
