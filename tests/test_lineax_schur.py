@@ -42,6 +42,39 @@ def test_schur_complement_solves_the_damped_least_squares_problem():
     assert np.max(np.abs(got - ref)) <= 1e-10 * np.max(np.abs(ref))
 
 
+def test_schur_complement_truncated_cg_step_is_a_descent_step():
+    """Capped at one CG step, the solve still reports success (optimistix would otherwise end
+    its whole solve) and its step lowers the damped least-squares objective; a zero
+    right-hand side gives a zero step, not NaN (the scaling by max |b| is guarded)."""
+    rng = np.random.default_rng(3)
+    V, M, lam = 6, 11, 1e-3
+    AX = jnp.asarray(rng.normal(size=(M, 3, V * 3)))
+    AU = jnp.asarray(rng.normal(size=(M, 3, 2)))
+
+    def damped(y):
+        X, U = y
+        r = AX @ X.reshape(-1) + jnp.einsum("mck,mk->mc", AU, U)
+        return (r, jnp.zeros((1,))), (jnp.sqrt(lam) * X, jnp.sqrt(lam) * U)
+
+    structure = (jax.ShapeDtypeStruct((V, 3), jnp.float64), jax.ShapeDtypeStruct((M, 2), jnp.float64))
+    op = lx.FunctionLinearOperator(damped, structure)
+    zeros = ((jnp.zeros((M, 3)), jnp.zeros(1)), (jnp.zeros((V, 3)), jnp.zeros((M, 2))))
+    b = ((jnp.asarray(rng.normal(size=(M, 3))), jnp.zeros(1)), zeros[1])
+
+    def objective(y):
+        res = jax.tree_util.tree_map(lambda p, q: p - q, op.mv(y), b)
+        return float(sum(jnp.sum(a * a) for a in jax.tree_util.tree_leaves(res)))
+
+    one = lx.linear_solve(op, b, SchurComplement(rtol=1e-12, atol=1e-14, max_steps=1), throw=False)
+    full = lx.linear_solve(op, b, SchurComplement(rtol=1e-12, atol=1e-14), throw=False)
+    assert one.result == lx.RESULTS.successful
+    start = objective((jnp.zeros((V, 3)), jnp.zeros((M, 2))))
+    assert objective(full.value) < objective(one.value) < start
+    zero = lx.linear_solve(op, zeros, SchurComplement(), throw=False)
+    assert zero.result == lx.RESULTS.successful
+    assert all(float(jnp.max(jnp.abs(a))) == 0.0 for a in jax.tree_util.tree_leaves(zero.value))
+
+
 def _cube_problem():
     """The unit cube's cage refined once, 500 exact limit points, a 1 % start."""
     import ccjax

@@ -88,7 +88,6 @@ class SchurComplement(lx.AbstractLinearSolver):
                                        tags=lx.positive_semidefinite_tag)
         # CG's tolerances hold per entry, atol absolute: solve for rhs / max|rhs|, so that
         # atol is relative to the right-hand side however small the gradient has become
-        # (an absolute one ends the solves early near the solution, where it is tiny)
         big = jnp.max(jnp.abs(rhs))
         big = jnp.where(big > 0, big, 1.0)
         sol = lx.linear_solve(op, rhs / big, lx.CG(rtol=self.rtol, atol=self.atol,
@@ -97,7 +96,8 @@ class SchurComplement(lx.AbstractLinearSolver):
         (rX, _), _ = A.mv((dX, zU))
         dU = jnp.einsum("mij,mj->mi", Hinv, c - jnp.einsum("mci,mc->mi", B, rX))
         # CG stopped by max_steps still gives a descent step (truncated CG): the LM's trust
-        # region judges it, as it judges every step; only a breakdown (NaN) is a failure
+        # region judges it, as it judges every step (lineax turns a non-finite solution into
+        # a failure, ``singular``, after this)
         ok = (sol.result == lx.RESULTS.successful) | (sol.result == lx.RESULTS.max_steps_reached)
         result = lx.RESULTS.where(ok, lx.RESULTS.successful, sol.result)
         return (dX, dU), result, dict(sol.stats)

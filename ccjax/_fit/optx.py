@@ -19,15 +19,21 @@ It then stalled near 1.5e-7, and the cause was the inner solves' stopping tests.
 the solves returned almost at once when the gradient had become that small, so the steps
 shrank with it while lambda kept falling (an ill-conditioned valley, where the control
 points slide along the surface and the correspondences follow, looked like a floor).
-lineax's ``CG`` (inside ``SchurComplement``) tests every entry against atol + rtol |b_i|,
-atol absolute as well. Both are relative now: LSMR with rtol 1e-6 and atol 0; CG on the
-right-hand side scaled to max |b| = 1, rtol 1e-6, atol 1e-8, at most 2 x 3V steps (a
-truncated CG step is still a descent step; the trust region judges it). Measured, Spot as
-above, 100 steps allowed: LSMR reaches 2.7e-15 of the diagonal in 70 steps, the Schur CG
-3.7e-16 in 75 (the Schur LM: 6e-15 in 36). Both are slow there, 552 and 556 s against the
-Schur LM's 3 s: near the solution lambda is ~1e-9, and an unpreconditioned Krylov solve
-needs thousands of products with J for a relative 1e-6 (before, 62 and 192 s for 60 steps
-that stopped at 2e-7). The small cube of the tests reaches round-off with either in 35.
+lineax's ``CG`` (inside ``SchurComplement``) tests every entry against atol + rtol |b_i| and
+ran with rtol 1e-10; where it ends by its step limit instead, lineax reports a failure, and
+optimistix ends the whole short solve on any linear-solve result but success (which of
+these held the Schur path on Spot was not separated). Now: LSMR with rtol 1e-6 and atol 0;
+CG on the right-hand side scaled to max |b| = 1 (its atol is relative to that), rtol 1e-6,
+atol 1e-8, at most max(2 x 3V, 100) steps, and a CG stopped by that cap returns its
+truncated step as a success (a descent step; the trust region judges it, as every step;
+in float32 those tolerances are near round-off, so CG there usually runs to the cap).
+
+Measured, Spot as above, 100 steps allowed: LSMR reaches 2.7e-15 of the diagonal in 70
+steps, the Schur CG 3.7e-16 in 75 (the Schur LM: 6e-15 in 36). Both are slow there, 552 and
+556 s against the Schur LM's 3 s: near the solution lambda is ~1e-9, and an unpreconditioned
+Krylov solve needs thousands of products with J for a relative 1e-6 (before, 62 and 192 s
+for 60 steps that stopped at 2e-7). The small cube of the tests reaches round-off with
+either in 35.
 """
 
 import functools
