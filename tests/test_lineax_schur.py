@@ -8,21 +8,27 @@ import numpy as np
 from ccjax._fit.lineax_schur import SchurComplement
 
 
-def test_schur_complement_solves_the_damped_least_squares_problem():
-    rng = np.random.default_rng(0)
-    V, M, lam = 5, 9, 0.3
-    AX = jnp.asarray(rng.normal(size=(M, 3, V * 3)))  # point rows: all of X ...
-    AU = jnp.asarray(rng.normal(size=(M, 3, 2)))  # ... and only their own U[i]
-    L = jnp.asarray(rng.normal(size=(V * 3, V * 3)))  # another residual, X only
+def _toy_operator(rng, V, M, lam):
+    """The operator optimistix's LevenbergMarquardt builds, [J; sqrt(lam) I], for random point
+    rows (all of X, and only their own U[i]) and another residual of X only (V, 3)."""
+    AX = jnp.asarray(rng.normal(size=(M, 3, V * 3)))
+    AU = jnp.asarray(rng.normal(size=(M, 3, 2)))
+    L = jnp.asarray(rng.normal(size=(V * 3, V * 3)))
 
-    def damped(y):  # the operator optimistix's LevenbergMarquardt builds: [J; sqrt(lam) I]
+    def damped(y):
         X, U = y
         r = AX @ X.reshape(-1) + jnp.einsum("mck,mk->mc", AU, U)
         other = (L @ X.reshape(-1)).reshape(V, 3)
         return (r, other), (jnp.sqrt(lam) * X, jnp.sqrt(lam) * U)
 
     structure = (jax.ShapeDtypeStruct((V, 3), jnp.float64), jax.ShapeDtypeStruct((M, 2), jnp.float64))
-    op = lx.FunctionLinearOperator(damped, structure)
+    return lx.FunctionLinearOperator(damped, structure)
+
+
+def test_schur_complement_solves_the_damped_least_squares_problem():
+    rng = np.random.default_rng(0)
+    V, M, lam = 5, 9, 0.3
+    op = _toy_operator(rng, V, M, lam)
     b = ((jnp.asarray(rng.normal(size=(M, 3))), jnp.asarray(rng.normal(size=(V, 3)))),
          (jnp.asarray(rng.normal(size=(V, 3))), jnp.asarray(rng.normal(size=(M, 2)))))
     sol = lx.linear_solve(op, b, SchurComplement(rtol=1e-13, atol=1e-15))
@@ -34,7 +40,7 @@ def test_schur_complement_solves_the_damped_least_squares_problem():
         e = np.zeros(n)
         e[j] = 1.0
         y = (jnp.asarray(e[:3 * V].reshape(V, 3)), jnp.asarray(e[3 * V:].reshape(M, 2)))
-        cols.append(np.concatenate([np.ravel(a) for a in jax.tree_util.tree_leaves(damped(y))]))
+        cols.append(np.concatenate([np.ravel(a) for a in jax.tree_util.tree_leaves(op.mv(y))]))
     A = np.stack(cols, 1)
     ref = np.linalg.lstsq(A, np.concatenate([np.ravel(a) for a in jax.tree_util.tree_leaves(b)]),
                           rcond=None)[0]
@@ -48,18 +54,9 @@ def test_schur_complement_truncated_cg_step_is_a_descent_step():
     right-hand side gives a zero step, not NaN (the scaling by max |b| is guarded)."""
     rng = np.random.default_rng(3)
     V, M, lam = 6, 11, 1e-3
-    AX = jnp.asarray(rng.normal(size=(M, 3, V * 3)))
-    AU = jnp.asarray(rng.normal(size=(M, 3, 2)))
-
-    def damped(y):
-        X, U = y
-        r = AX @ X.reshape(-1) + jnp.einsum("mck,mk->mc", AU, U)
-        return (r, jnp.zeros((1,))), (jnp.sqrt(lam) * X, jnp.sqrt(lam) * U)
-
-    structure = (jax.ShapeDtypeStruct((V, 3), jnp.float64), jax.ShapeDtypeStruct((M, 2), jnp.float64))
-    op = lx.FunctionLinearOperator(damped, structure)
-    zeros = ((jnp.zeros((M, 3)), jnp.zeros(1)), (jnp.zeros((V, 3)), jnp.zeros((M, 2))))
-    b = ((jnp.asarray(rng.normal(size=(M, 3))), jnp.zeros(1)), zeros[1])
+    op = _toy_operator(rng, V, M, lam)
+    zeros = ((jnp.zeros((M, 3)), jnp.zeros((V, 3))), (jnp.zeros((V, 3)), jnp.zeros((M, 2))))
+    b = ((jnp.asarray(rng.normal(size=(M, 3))), jnp.asarray(rng.normal(size=(V, 3)))), zeros[1])
 
     def objective(y):
         res = jax.tree_util.tree_map(lambda p, q: p - q, op.mv(y), b)
