@@ -218,6 +218,9 @@ def test_cli_demo_tiny(tmp_path, monkeypatch, capsys):
     assert ("WARNING" in errs[0]) == (sd["far_vertices"] > 0)
     if sd["far_vertices"]:
         assert f"{sd['far_vertices']} of the {len(pos)} limit-surface vertices" in errs[0]
+    folds = rep["final"]["folded_ptex_faces"]
+    assert folds == sorted(set(folds)) and all(0 <= f < 172 for f in folds)
+    assert ("folds over" in errs[0]) == bool(folds)
     near = ply["data_distance_nearby"]
     assert np.isfinite(near).mean() > 0.5 and np.nanmax(near) <= rep["final"]["max"] * (1 + 1e-12)
 
@@ -237,6 +240,38 @@ def test_far_from_data_threshold():
     got = _far_from_data(mesh, pts, bbox=1.0)  # 1 % of 1 < 3 x 0.1
     assert got == dict(far_threshold=pytest.approx(0.3), far_vertices=3, far_ptex_faces=[2, 3])
     assert _far_from_data(mesh, pts, bbox=40.0)["far_vertices"] == 1  # 1 % of 40 = 0.4
+
+
+def test_cli_warns_about_folds(tmp_path, capsys):
+    """A fit stopped while its surface still folds over: the report lists the folded ptex
+    faces, each really turned inside out (checked against the convex cube's outward
+    direction, not the detector), and the command warns about them."""
+    from ccjax._fit.problem import folded_faces
+
+    cage = jittered_cube(0)
+    s = ccjax.Surface(cage)
+    np.save(tmp_path / "pts.npy", _samples(s, 300, 1))
+    X = cage.vertices.copy()
+    ctr = X.mean(0)
+    k = int(np.argmax(np.linalg.norm(X - ctr, axis=1)))
+    X[k] = ctr + 1.5 * (ctr - X[k])  # a corner pushed through the cube to the far side
+    ccjax.write_obj(tmp_path / "start.obj", cage.with_vertices(X))
+    code, out, err = _run([tmp_path / "start.obj", tmp_path / "pts.npy", "-o",
+                           tmp_path / "out.obj", "--iterations", 1, "--continuation", "off",
+                           "--regularization", 0, "--no-plots", "--tessellation", 2, "--quiet"],
+                          capsys)
+    assert code == 0, err
+    folds = json.loads((tmp_path / "out_report.json").read_text())["final"]["folded_ptex_faces"]
+    Xf = ccjax.read_obj(tmp_path / "out.obj").vertices
+    assert folds == list(np.flatnonzero(folded_faces(s, Xf)))
+    assert folds, "the constructed start no longer folds after one step: make it fold more"
+    g = (np.arange(8) + 0.5) / 8
+    uu, vv = (a.ravel() for a in np.meshgrid(g, g))
+    for f in folds:
+        ev = s.evaluate(np.full(64, f), uu, vv, control_points=Xf)
+        inward = np.sum(np.asarray(ev.normal) * (np.asarray(ev.position) - Xf.mean(0)), -1) < 0
+        assert inward.any(), f
+    assert f"folds over on {len(folds)} of its 24 ptex faces" in err
 
 
 def test_nearby_rms_against_brute_force():

@@ -41,6 +41,8 @@ The report (STEM_report.json) holds:
   nearest data point, ptex_faces_without_data, and far_vertices / far_ptex_faces: the
   vertices farther than far_threshold (the larger of 1 % of the bbox diagonal and 3 median
   point spacings) from every point, and their ptex faces (the command warns about them);
+  folded_ptex_faces: the ptex faces where the fitted limit surface folds over (the normals
+  of a 4 x 4 grid of samples reverse between grid neighbours; the command warns about them);
 * ``solver_results``: the result of every outer iteration / optimistix short solve;
 * ``timings``: initial_projection, solve, final_projection, total (s);
 * ``outputs``: the paths written.
@@ -261,8 +263,10 @@ def _colours(values, vmax):
     return np.round(rgba * 255).astype(np.uint8)
 
 
-def _plots(paths, result, mesh, face_rms, bbox_diag, overwrite, title):
-    """STEM_convergence.png and STEM_distance.png (``mesh``: ``_limit_mesh`` at a low rate)."""
+def _plots(paths, result, mesh, face_rms, bbox_diag, overwrite, title, folded=()):
+    """STEM_convergence.png and STEM_distance.png (``mesh``: ``_limit_mesh`` at a low rate;
+    ``folded``: the ptex faces where the surface folds over, outlined in red on the
+    surface-to-data views)."""
     import numpy as np
 
     try:
@@ -305,6 +309,7 @@ def _plots(paths, result, mesh, face_rms, bbox_diag, overwrite, title):
         face_val = np.nanmean(near, axis=1)
     surf_val = np.asarray(attr["distance_to_data"])[tris].mean(1)
     radius = mesh.metadata["data_shading_radius"]
+    fold_tri = np.isin(np.asarray(attr["ptex_face"])[tris], np.asarray(folded, int)).any(1)
     rows = [(face_val, "data to surface: RMS distance of the data points within "
                        f"{radius:.3g} of each place"),
             (surf_val, "surface to data: distance of the limit surface to the nearest data "
@@ -325,7 +330,10 @@ def _plots(paths, result, mesh, face_rms, bbox_diag, overwrite, title):
             colours = cm(np.clip(np.nan_to_num(vals / vmax, nan=0), 0, 1))
             colours[np.isnan(vals)] = (0.6, 0.6, 0.6, 1)
             coll.set_facecolor(colours)
-            coll.set_edgecolor(colours)  # no hairline gaps between the triangles
+            edges = colours.copy()  # the face colours: no hairline gaps between the triangles
+            if row == 1:
+                edges[fold_tri] = (0.85, 0.1, 0.1, 1)
+            coll.set_edgecolor(edges)
             coll.set_linewidth(0.3)
             ax.add_collection3d(coll)
             ax.set_xlim(c[0] - r, c[0] + r)
@@ -344,10 +352,14 @@ def _plots(paths, result, mesh, face_rms, bbox_diag, overwrite, title):
                                                 lambda y: y * bbox_diag / 100))
     sec.set_ylabel("% of the bbox diagonal")
     n_empty = int(np.isnan(face_rms).sum())
-    fig.legend(handles=[Patch(color=(0.6, 0.6, 0.6),
-                              label=f"no data point's closest point within {radius:.3g} "
-                                    f"({n_empty} ptex faces without data)")],
-               loc="lower left", fontsize=9)
+    handles = [Patch(color=(0.6, 0.6, 0.6),
+                     label=f"no data point's closest point within {radius:.3g} "
+                           f"({n_empty} ptex faces without data)")]
+    if len(folded):
+        handles.append(Patch(facecolor="none", edgecolor=(0.85, 0.1, 0.1),
+                             label=f"red edges (surface to data): the surface folds over "
+                                   f"({len(folded)} ptex faces)"))
+    fig.legend(handles=handles, loc="lower left", fontsize=9)
     fig.suptitle(f"{title}: fitted limit surface, both ways (colour scale to the 98th "
                  f"percentile, {vmax:.3g})")
     written.append(_save_figure(plt, fig, paths["distance_plot"], overwrite))
@@ -373,6 +385,7 @@ def cmd_fit(args) -> int:
     import numpy as np
 
     from .._fit.api import fit
+    from .._fit.problem import folded_faces
     from .._mesh.builtin import resolve_cage, resolve_points
     from .._mesh.checks import check_memory
     from .._mesh.usd import write_cage
@@ -508,10 +521,13 @@ def cmd_fit(args) -> int:
                                     p99=float(np.percentile(to_data, 99)),
                                     ptex_faces_without_data=int(np.isnan(face_rms).sum()))
     final["surface_to_data"].update(_far_from_data(mesh, points, bbox))
+    # folds: where the fitted surface doubles back on itself (its normal reverses), a sheet
+    # that no data term pulls out again (the demo's Z-fold across the undercut under the chin)
+    final["folded_ptex_faces"] = [int(i) for i in np.flatnonzero(folded_faces(surface, X))]
     if not args.no_plots:
         small = _limit_mesh(surface, X, 4, points, feet, face_rms)
         shown = _plots(paths, result, small, face_rms, bbox, args.overwrite,
-                       Path(points_path).stem)
+                       Path(points_path).stem, folded=final["folded_ptex_faces"])
         for p in shown:
             written["convergence_plot" if p.endswith("_convergence.png") else "distance_plot"] = p
     timings = dict(result.timings)
@@ -558,6 +574,14 @@ def cmd_fit(args) -> int:
               "follow the data (a cage too coarse for a concavity, or a hole in the data); "
               f"see {paths.get('distance_plot', paths['limit_surface']).name}",
               file=sys.stderr)
+    folds = final["folded_ptex_faces"]
+    if folds:  # a warning: printed with --quiet too
+        listed = ", ".join(map(str, folds[:12])) + (", ..." if len(folds) > 12 else "")
+        print(f"ccjax fit: WARNING: the fitted limit surface folds over on {len(folds)} of its "
+              f"{surface.num_ptex} ptex faces ({listed}): its normal reverses there, so the "
+              "surface doubles back on itself (typically a sheet across a concavity the start "
+              "did not follow, which the data term does not pull out again); a start that "
+              "follows the data there is the remedy", file=sys.stderr)
     return 0
 
 

@@ -138,7 +138,10 @@ def lifted_optimistix(ctx, Xn, face, u, v):
             pass
     converged, message = False, "maximum number of iterations reached"
     cost_prev = None
-    lsmr_steps = int(max(10 * (3 * V + 2 * M), 1000))
+    linear = "schur" if opts.solver == "optimistix-schur" else "lsmr"
+    # LSMR's cap: 10 x the unknowns of the padded problem (a static argument: from the padded
+    # size, so that point counts of one bucket share a compilation; unused by the Schur path)
+    lsmr_steps = int(max(10 * (3 * V + 2 * size), 1000)) if linear == "lsmr" else 0
     step_size = jnp.asarray(1.0, dtype)
     stages = _Continuation(ctx)  # as the Schur solver's, stage by stage of short solves
     cover = ctx.coverage
@@ -166,7 +169,7 @@ def lifted_optimistix(ctx, Xn, face, u, v):
         (X1, uv1), code, dist, reg, creg, step_size = _optx_solve(
             d, jnp.asarray(Xn, dtype), uvs, f_pad, pj, wj, jnp.asarray(h, dtype),
             jnp.asarray(np.sqrt(stages.beta), dtype), *lap, rows, step_size, steps=steps,
-            lsmr_steps=lsmr_steps, linear="schur" if opts.solver == "optimistix-schur" else "lsmr")
+            lsmr_steps=lsmr_steps, linear=linear)
         code = int(code)
         results.append(names.get(code, str(code)))
         uv1 = np.asarray(uv1, np.float64)[:M] / h
