@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import lineax as lx
 import numpy as np
 
-from ccjax._fit.lineax_schur import SchurComplement
+from ccjax._fit.lineax_schur import SchurComplement, TruncatedLSMR
 
 
 def _toy_operator(rng, V, M, lam):
@@ -70,6 +70,34 @@ def test_schur_complement_truncated_cg_step_is_a_descent_step():
     zero = lx.linear_solve(op, zeros, SchurComplement(), throw=False)
     assert zero.result == lx.RESULTS.successful
     assert all(float(jnp.max(jnp.abs(a))) == 0.0 for a in jax.tree_util.tree_leaves(zero.value))
+
+
+def test_truncated_lsmr_reports_a_capped_solve_as_a_step():
+    """TruncatedLSMR returns plain LSMR's iterate; capped at 2 steps that iterate (which plain
+    LSMR reports as max_steps_reached, ending optimistix's solve) is a success and lowers the
+    damped least-squares objective; uncapped it matches the full solve."""
+    rng = np.random.default_rng(5)
+    V, M, lam = 4, 7, 1e-2
+    op = _toy_operator(rng, V, M, lam)
+    b = ((jnp.asarray(rng.normal(size=(M, 3))), jnp.asarray(rng.normal(size=(V, 3)))),
+         (jnp.zeros((V, 3)), jnp.zeros((M, 2))))
+
+    def objective(y):
+        res = jax.tree_util.tree_map(lambda p, q: p - q, op.mv(y), b)
+        return float(sum(jnp.sum(a * a) for a in jax.tree_util.tree_leaves(res)))
+
+    plain = lx.linear_solve(op, b, lx.LSMR(rtol=1e-12, atol=0.0, max_steps=2), throw=False)
+    two = lx.linear_solve(op, b, TruncatedLSMR(rtol=1e-12, atol=0.0, max_steps=2), throw=False)
+    assert plain.result == lx.RESULTS.max_steps_reached
+    assert two.result == lx.RESULTS.successful
+    for a, c in zip(jax.tree_util.tree_leaves(plain.value), jax.tree_util.tree_leaves(two.value)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
+    full = lx.linear_solve(op, b, TruncatedLSMR(rtol=1e-12, atol=0.0, max_steps=1000))
+    ref = lx.linear_solve(op, b, SchurComplement(rtol=1e-13, atol=1e-15))
+    start = objective((jnp.zeros((V, 3)), jnp.zeros((M, 2))))
+    assert objective(full.value) < objective(two.value) < start
+    for a, c in zip(jax.tree_util.tree_leaves(full.value), jax.tree_util.tree_leaves(ref.value)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(c), rtol=1e-7, atol=1e-9)
 
 
 def _cube_problem():

@@ -21,6 +21,11 @@ U part and U can be eliminated exactly, as bundle adjusters do:
 
 Compared with ``lineax.LSMR`` on the whole system, the iterative part only
 sees the 3V control-point unknowns, not the 2M correspondences.
+
+``TruncatedLSMR``: ``lineax.LSMR`` whose stops at its step cap or its condition-number
+limit count as a success, as a capped CG does in ``SchurComplement``. optimistix ends the
+whole solve on any other result, although such an iterate still lowers the damped
+least-squares objective (LSMR's residual norm falls monotonically).
 """
 
 from typing import Any
@@ -98,9 +103,7 @@ class SchurComplement(lx.AbstractLinearSolver):
         # CG stopped by max_steps still gives a descent step (truncated CG): the LM's trust
         # region judges it, as it judges every step (lineax turns a non-finite solution into
         # a failure, ``singular``, after this)
-        ok = (sol.result == lx.RESULTS.successful) | (sol.result == lx.RESULTS.max_steps_reached)
-        result = lx.RESULTS.where(ok, lx.RESULTS.successful, sol.result)
-        return (dX, dU), result, dict(sol.stats)
+        return (dX, dU), _truncated_ok(sol.result), dict(sol.stats)
 
     def transpose(self, state, options: dict[str, Any]):
         raise NotImplementedError("SchurComplement solves least-squares problems only forwards")
@@ -110,3 +113,39 @@ class SchurComplement(lx.AbstractLinearSolver):
 
     def assume_full_rank(self) -> bool:
         return False
+
+
+def _truncated_ok(result):
+    """A step cap or condition-number stop counts as a success (the iterate is a descent
+    step; the LM's trust region judges it like any other)."""
+    ok = ((result == lx.RESULTS.successful) | (result == lx.RESULTS.max_steps_reached)
+          | (result == lx.RESULTS.conlim))
+    return lx.RESULTS.where(ok, lx.RESULTS.successful, result)
+
+
+class TruncatedLSMR(lx.AbstractLinearSolver):
+    """``lineax.LSMR(rtol, atol, max_steps)``, with a solve stopped by ``max_steps`` or by
+    LSMR's condition-number limit reported as successful (``_truncated_ok``)."""
+
+    rtol: float
+    atol: float
+    max_steps: int
+
+    def _inner(self):
+        return lx.LSMR(rtol=self.rtol, atol=self.atol, max_steps=self.max_steps)
+
+    def init(self, operator, options: dict[str, Any]):
+        return self._inner().init(operator, options)
+
+    def compute(self, state, vector, options: dict[str, Any]):
+        x, result, stats = self._inner().compute(state, vector, options)
+        return x, _truncated_ok(result), stats
+
+    def transpose(self, state, options: dict[str, Any]):
+        return self._inner().transpose(state, options)
+
+    def conj(self, state, options: dict[str, Any]):
+        return self._inner().conj(state, options)
+
+    def assume_full_rank(self) -> bool:
+        return self._inner().assume_full_rank()

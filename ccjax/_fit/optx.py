@@ -26,7 +26,9 @@ these held the Schur path on Spot was not separated). Now: LSMR with rtol 1e-6 a
 CG on the right-hand side scaled to max |b| = 1 (its atol is relative to that), rtol 1e-6,
 atol 1e-8, at most max(2 x 3V, 100) steps, and a CG stopped by that cap returns its
 truncated step as a success (a descent step; the trust region judges it, as every step;
-in float32 those tolerances are near round-off, so CG there usually runs to the cap).
+in float32 those tolerances are near round-off, so CG there usually runs to the cap). LSMR
+likewise (``TruncatedLSMR``): an LSMR stopped by its cap (10 x the unknowns) or by its
+condition-number limit returns its iterate as a success instead of ending the short solve.
 
 Measured, Spot as above, 100 steps allowed: LSMR reaches 2.7e-15 of the diagonal in 70
 steps, the Schur CG 3.7e-16 in 75 (the Schur LM: 6e-15 in 36). Both are slow there, 552 and
@@ -48,7 +50,7 @@ from .._apps.project import _Local
 from .._eval import evaluate as evaluate_kernel
 from .._eval.batch import bucket, pad
 from .._mesh.walk import walk
-from .lineax_schur import SchurComplement
+from .lineax_schur import SchurComplement, TruncatedLSMR
 from .problem import (_Continuation, _distances_host, _ftol_message, _nudge_corners, _record,
                       _rms, _seg)
 
@@ -77,7 +79,6 @@ def _optx_solve(d, Xn, uvs, face, pts, wts, hscale, sqrt_beta, lap_r, lap_c, lap
     ``step_size`` (1 / lambda); ``cover``: the coverage rows (face, u, v, targets, metrics),
     fixed during the solve. Returns (X, uv), result code, distances, regulariser cost,
     coverage cost, and the step size the solve ended with."""
-    import lineax as lx
     import optimistix as optx
 
     V, M = Xn.shape[0], face.shape[0]
@@ -100,7 +101,7 @@ def _optx_solve(d, Xn, uvs, face, pts, wts, hscale, sqrt_beta, lap_r, lap_c, lap
         cg_steps = max(6 * V, 100)  # CG on the 3V control-point unknowns: twice their number
         inner = SchurComplement(rtol=1e-6, atol=1e-8, max_steps=cg_steps)
     else:
-        inner = lx.LSMR(rtol=1e-6, atol=0.0, max_steps=lsmr_steps)
+        inner = TruncatedLSMR(rtol=1e-6, atol=0.0, max_steps=lsmr_steps)
     solver = optx.LevenbergMarquardt(rtol=1e-12, atol=1e-14, linear_solver=inner)
     solver = eqx.tree_at(lambda sv: sv.search, solver, _warm_trust_region()(initial=step_size))
     sol = optx.least_squares(fn, solver, (Xn, uvs), max_steps=steps, throw=False)
