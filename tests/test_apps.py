@@ -265,6 +265,16 @@ def test_tessellate_closed_watertight(prism, tmp_path):
     ref = prism.evaluate(a["ptex_face"], a["ptex_u"], a["ptex_v"], order=1)
     np.testing.assert_allclose(m.vertices, np.asarray(ref.position), atol=1e-15)
     assert np.all(np.isfinite(a["k1"])) and np.all(a["k1"] >= a["k2"])
+    # every triangle's ptex face: 2 g^2 per face (g = 4 on quads, 2 on n-gon sub-faces), and a
+    # corner strictly inside a ptex face (its only face) names the triangle's face
+    tf = m.metadata["triangle_ptex_face"]
+    g = np.where(prism.topology.face_sizes[prism.topology.ptex_face] == 4, 4, 2)
+    np.testing.assert_array_equal(np.bincount(tf, minlength=prism.num_ptex), 2 * g ** 2)
+    inner = (a["ptex_u"] > 0) & (a["ptex_u"] < 1) & (a["ptex_v"] > 0) & (a["ptex_v"] < 1)
+    tri_inner = inner[m.faces]
+    assert tri_inner.any(1).mean() > 0.8
+    np.testing.assert_array_equal(a["ptex_face"][m.faces][tri_inner],
+                                  np.broadcast_to(tf[:, None], m.faces.shape)[tri_inner])
     for ext in ("obj", "ply", "glb"):
         path = str(tmp_path / f"t.{ext}")
         export(m, path)
@@ -352,6 +362,13 @@ def test_tessellation_files(prism_uv_meshes, tmp_path):
 
     m = prism_uv_meshes[True, 1]
     src = m.metadata["uv_vertex"]
+    from ccjax._apps.tessellate import split_at_uv_seams
+
+    sp = split_at_uv_seams(m)  # the triangles keep their order and their ptex faces
+    np.testing.assert_array_equal(np.asarray(sp.vertices)[sp.faces],
+                                  np.asarray(m.vertices)[m.faces])
+    np.testing.assert_array_equal(sp.metadata["triangle_ptex_face"],
+                                  m.metadata["triangle_ptex_face"])
     export(m, str(tmp_path / "t.ply"))
     ply = read_ply(tmp_path / "t.ply")
     v = ply["vertex"]

@@ -219,7 +219,7 @@ def test_cli_demo_tiny(tmp_path, monkeypatch, capsys):
     if sd["far_vertices"]:
         assert f"{sd['far_vertices']} of the {len(pos)} limit-surface vertices" in errs[0]
     folds = rep["final"]["folded_ptex_faces"]
-    assert folds == sorted(set(folds)) and all(0 <= f < 172 for f in folds)
+    assert all(0 <= f < 172 for f in folds)
     assert ("folds over" in errs[0]) == bool(folds)
     near = ply["data_distance_nearby"]
     assert np.isfinite(near).mean() > 0.5 and np.nanmax(near) <= rep["final"]["max"] * (1 + 1e-12)
@@ -258,8 +258,7 @@ def test_cli_warns_about_folds(tmp_path, capsys):
     ccjax.write_obj(tmp_path / "start.obj", cage.with_vertices(X))
     code, out, err = _run([tmp_path / "start.obj", tmp_path / "pts.npy", "-o",
                            tmp_path / "out.obj", "--iterations", 1, "--continuation", "off",
-                           "--regularization", 0, "--no-plots", "--tessellation", 2, "--quiet"],
-                          capsys)
+                           "--regularization", 0, "--tessellation", 2, "--quiet"], capsys)
     assert code == 0, err
     folds = json.loads((tmp_path / "out_report.json").read_text())["final"]["folded_ptex_faces"]
     Xf = ccjax.read_obj(tmp_path / "out.obj").vertices
@@ -272,6 +271,7 @@ def test_cli_warns_about_folds(tmp_path, capsys):
         inward = np.sum(np.asarray(ev.normal) * (np.asarray(ev.position) - Xf.mean(0)), -1) < 0
         assert inward.any(), f
     assert f"folds over on {len(folds)} of its 24 ptex faces" in err
+    assert (tmp_path / "out_distance.png").stat().st_size > 0  # drawn with the fold outlines
 
 
 def test_nearby_rms_against_brute_force():

@@ -20,10 +20,11 @@ surface whose mesh is open along its creases.
 Vertex order: the unique grid points in the order of their first appearance
 walking the ptex faces, i, then j. ``vertex_normals`` are the exact limit normals
 (at extraordinary vertices the limit normal along the diagonal, see
-``Surface.evaluate``). ``mesh.vertex_attributes`` holds 'ptex_face', 'u', 'v' (one
-(face, u, v) of each vertex) and, with ``curvature=True``, 'k1', 'k2', 'mean',
-'gaussian' (``ccjax._apps.curvature``; at an extraordinary vertex the value 2^-16 along
-the diagonal of the face the vertex was taken from).
+``Surface.evaluate``). ``mesh.vertex_attributes`` holds 'ptex_face', 'ptex_u', 'ptex_v'
+(one (face, u, v) of each vertex: a vertex shared by several ptex faces names the first) and,
+with ``curvature=True``, 'k1', 'k2', 'mean', 'gaussian' (``ccjax._apps.curvature``; at an
+extraordinary vertex the value 2^-16 along the diagonal of the face the vertex was taken
+from); ``mesh.metadata["triangle_ptex_face"]`` the ptex face of every triangle.
 """
 
 from typing import TYPE_CHECKING
@@ -178,10 +179,11 @@ def tessellate(surface: "Surface", rate: int = 8, control_points: ArrayLike | No
     key = np.concatenate(keys)
     vid, rep = first_appearance(key[:, :4])
     vals, normal = evaluate_chunked(surface, X, face[rep], u[rep], v[rep], order=1)
-    gidx = []
+    gidx, tface = [], []
     off = 0
     for ids, m, tri in cells:
         gidx.append((off + np.arange(ids.size)[:, None, None] * m + tri[None]).reshape(-1, 3))
+        tface.append(np.repeat(ids, len(tri)))
         off += ids.size * m
     gidx = np.concatenate(gidx)
     mesh = trimesh.Trimesh(vertices=vals[:, 0], faces=vid[gidx], vertex_normals=normal,
@@ -189,6 +191,7 @@ def tessellate(surface: "Surface", rate: int = 8, control_points: ArrayLike | No
     mesh.vertex_attributes["ptex_face"] = face[rep].astype(np.int64)
     mesh.vertex_attributes["ptex_u"] = u[rep]
     mesh.vertex_attributes["ptex_v"] = v[rep]
+    mesh.metadata["triangle_ptex_face"] = np.concatenate(tface).astype(np.int64)
     if has_uv:
         wid, wrep = first_appearance(key)
         from .._eval.facevarying import uv_at
@@ -212,8 +215,8 @@ def tessellate(surface: "Surface", rate: int = 8, control_points: ArrayLike | No
 def split_at_uv_seams(mesh):
     """The tessellation with one vertex per (vertex, UV) pair: what formats with per-vertex
     texture coordinates need (PLY, glTF). Positions, normals and ``vertex_attributes`` are
-    copied to the copies; ``mesh.visual`` holds the UVs. A mesh without UVs is returned
-    as is."""
+    copied to the copies, the triangles keep their order (and ``triangle_ptex_face``);
+    ``mesh.visual`` holds the UVs. A mesh without UVs is returned as is."""
     import trimesh
 
     if "uv" not in mesh.metadata:
@@ -225,6 +228,7 @@ def split_at_uv_seams(mesh):
                           validate=False)
     for name, a in mesh.vertex_attributes.items():
         out.vertex_attributes[name] = np.asarray(a)[src]
+    out.metadata["triangle_ptex_face"] = mesh.metadata["triangle_ptex_face"]
     out.visual = trimesh.visual.TextureVisuals(uv=mesh.metadata["uv"])
     return out
 

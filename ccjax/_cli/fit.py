@@ -36,13 +36,14 @@ The report (STEM_report.json) holds:
   units; lifted Schur), solver_result);
 * ``final``: rms, max, mean, median, p95, p99 of the distance of every point to the fitted
   limit surface (closest point), rms_over_bbox_diagonal, noise_estimate (1.4826 x the median
-  distance: ``FitResult.noise_estimate``), converged, message, iterations, and
+  distance: ``FitResult.noise_estimate``), converged, message, iterations,
+  folded_ptex_faces (the ptex faces, holes excluded, where the fitted limit surface folds
+  over: the normals of a 4 x 4 grid of samples of the face reverse between grid neighbours;
+  the command warns about them and outlines them in red on STEM_distance.png), and
   surface_to_data: rms, max, p95, p99 of the distance of the STEM_limit.ply vertices to their
   nearest data point, ptex_faces_without_data, and far_vertices / far_ptex_faces: the
   vertices farther than far_threshold (the larger of 1 % of the bbox diagonal and 3 median
   point spacings) from every point, and their ptex faces (the command warns about them);
-  folded_ptex_faces: the ptex faces where the fitted limit surface folds over (the normals
-  of a 4 x 4 grid of samples reverse between grid neighbours; the command warns about them);
 * ``solver_results``: the result of every outer iteration / optimistix short solve;
 * ``timings``: initial_projection, solve, final_projection, total (s);
 * ``outputs``: the paths written.
@@ -309,7 +310,7 @@ def _plots(paths, result, mesh, face_rms, bbox_diag, overwrite, title, folded=()
         face_val = np.nanmean(near, axis=1)
     surf_val = np.asarray(attr["distance_to_data"])[tris].mean(1)
     radius = mesh.metadata["data_shading_radius"]
-    fold_tri = np.isin(np.asarray(attr["ptex_face"])[tris], np.asarray(folded, int)).any(1)
+    fold_tri = np.isin(mesh.metadata["triangle_ptex_face"], np.asarray(folded, int))
     rows = [(face_val, "data to surface: RMS distance of the data points within "
                        f"{radius:.3g} of each place"),
             (surf_val, "surface to data: distance of the limit surface to the nearest data "
