@@ -126,6 +126,7 @@ def test_continuation_recovers_a_folded_start():
     res = fit(s, pts, control_points=X0, regularization=0.0, max_iterations=300, ftol=1e-12)
     assert res.rms <= 1e-10 * diag, res.rms / diag
     assert folded_fraction(s, res.control_points) == 0.0
+    assert not res.folded_faces(s).any() and res.folded_faces().shape == (s.num_ptex,)
 
 
 def test_fit_option_errors():

@@ -386,7 +386,6 @@ def cmd_fit(args) -> int:
     import numpy as np
 
     from .._fit.api import fit
-    from .._fit.problem import folded_faces
     from .._mesh.builtin import resolve_cage, resolve_points
     from .._mesh.checks import check_memory
     from .._mesh.usd import write_cage
@@ -524,7 +523,7 @@ def cmd_fit(args) -> int:
     final["surface_to_data"].update(_far_from_data(mesh, points, bbox))
     # folds: where the fitted surface doubles back on itself (its normal reverses), a sheet
     # that no data term pulls out again (the demo's Z-fold across the undercut under the chin)
-    final["folded_ptex_faces"] = [int(i) for i in np.flatnonzero(folded_faces(surface, X))]
+    final["folded_ptex_faces"] = [int(i) for i in np.flatnonzero(result.folded_faces(surface))]
     if not args.no_plots:
         small = _limit_mesh(surface, X, 4, points, feet, face_rms)
         shown = _plots(paths, result, small, face_rms, bbox, args.overwrite,

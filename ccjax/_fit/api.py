@@ -146,6 +146,16 @@ class FitResult:
 
         return Surface(self.cage)
 
+    def folded_faces(self, surface: "Surface | None" = None) -> np.ndarray:
+        """(P,) bool: the ptex faces where the fitted limit surface folds over (its normal
+        reverses between neighbours of a 4 x 4 grid of samples of the face; holes excluded).
+        A fold is a sheet doubled back on itself, which the data term does not pull out again
+        (``ccjax fit`` warns about them). ``surface``: the Surface that was fitted (saves
+        analysing the cage again)."""
+        from .problem import folded_faces
+
+        return folded_faces(self.surface() if surface is None else surface, self.control_points)
+
 
 # ----------------------------------------------------------------------------- the fit
 def fit(surface: "Surface", points: ArrayLike, options: FitOptions | None = None, *,
