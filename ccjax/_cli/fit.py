@@ -565,7 +565,7 @@ def cmd_fit(args) -> int:
     sd = final["surface_to_data"]
     if sd["far_vertices"]:  # a warning: printed with --quiet too
         far, faces = sd["far_vertices"], sd["far_ptex_faces"]
-        listed = ", ".join(map(str, faces[:12])) + (", ..." if len(faces) > 12 else "")
+        listed = _first_ids(faces)
         print(f"ccjax fit: WARNING: {far} of the {len(to_data)} limit-surface vertices "
               f"({100 * far / len(to_data):.1f} %) lie farther than {sd['far_threshold']:.4g} "
               f"(the larger of 1 % of the bbox diagonal and 3 point spacings) from every "
@@ -576,13 +576,18 @@ def cmd_fit(args) -> int:
               file=sys.stderr)
     folds = final["folded_ptex_faces"]
     if folds:  # a warning: printed with --quiet too
-        listed = ", ".join(map(str, folds[:12])) + (", ..." if len(folds) > 12 else "")
+        listed = _first_ids(folds)
         print(f"ccjax fit: WARNING: the fitted limit surface folds over on {len(folds)} of its "
               f"{surface.num_ptex} ptex faces ({listed}): its normal reverses there, so the "
               "surface doubles back on itself (typically a sheet across a concavity the start "
               "did not follow, which the data term does not pull out again); a start that "
               "follows the data there is the remedy", file=sys.stderr)
     return 0
+
+
+def _first_ids(ids, n=12):
+    """The first ``n`` ids, comma-separated, "..." after them if there are more (warnings)."""
+    return ", ".join(map(str, ids[:n])) + (", ..." if len(ids) > n else "")
 
 
 def _jsonable(e):
