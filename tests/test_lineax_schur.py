@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import lineax as lx
 import numpy as np
 
-from ccjax._fit.lineax_schur import SchurComplement, TruncatedLSMR
+from ccjax._fit.lineax_schur import SchurComplement, TruncatedLSMR, _truncated_ok
 
 
 def _toy_operator(rng, V, M, lam):
@@ -98,6 +98,17 @@ def test_truncated_lsmr_reports_a_capped_solve_as_a_step():
     assert objective(full.value) < objective(two.value) < start
     for a, c in zip(jax.tree_util.tree_leaves(full.value), jax.tree_util.tree_leaves(ref.value)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(c), rtol=1e-7, atol=1e-9)
+
+
+def test_truncated_ok_passes_caps_and_conlim_and_keeps_failures():
+    """The step cap and LSMR's condition-number limit become successes; a singular,
+    stagnating, broken-down or non-finite solve stays the failure it was."""
+    R = lx.RESULTS
+    for stop in (R.successful, R.max_steps_reached, R.conlim):
+        assert bool(_truncated_ok(stop) == R.successful)
+    for bad in (R.singular, R.breakdown, R.stagnation, R.nonfinite_input):
+        out = _truncated_ok(bad)
+        assert bool(out == bad) and not bool(out == R.successful)
 
 
 def _cube_problem():

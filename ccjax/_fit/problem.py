@@ -14,6 +14,7 @@ import scipy.spatial
 
 from .._apps.project import _Local, face_grid, project, samples_per_face, surface_samples
 from .._eval import evaluate as evaluate_kernel
+from .._eval.batch import evaluate_chunked
 
 
 @dataclasses.dataclass
@@ -236,14 +237,15 @@ def folded_faces(surface, X, n: int = 4) -> np.ndarray:
 
     The normals of an n x n grid of samples of every ptex face are compared with their grid
     neighbours; a reversal (negative dot product) marks a fold line through the face (on a
-    smooth surface neighbouring normals at this spacing agree).
+    smooth surface neighbouring normals at this spacing agree). First derivatives only, in
+    padded chunks (``_eval.batch.evaluate_chunked``), so a large cage compiles one shape.
     """
     P = surface.num_ptex
     part = np.flatnonzero(~surface.hole_ptex)  # holes are not part of the surface: no folds
     face, u, v = face_grid(part.size, n)
     face = part[face]
     X = jnp.asarray(X, jnp.result_type(float))
-    N = _Local(surface, X, face, u, v, np.zeros((face.size, 3))).normal.reshape(-1, n, n, 3)
+    N = evaluate_chunked(surface, X, face, u, v, order=1)[1].reshape(-1, n, n, 3)
     d = np.minimum(np.sum(N[:, 1:] * N[:, :-1], -1).min(axis=(1, 2)),
                    np.sum(N[:, :, 1:] * N[:, :, :-1], -1).min(axis=(1, 2)))
     out = np.zeros(P, dtype=bool)
