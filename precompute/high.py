@@ -36,25 +36,27 @@ def _norm2(M, iters=200, seed=0):
     return float(s)
 
 
-def _tjt(table, p):
-    """T J^p T^-1."""
+def _tjt(table, T, Tinv, p):
+    """T J^p T^-1 (T, Tinv: the table's, formed once by the caller from its blocks)."""
     lam = table.eigenvalues
-    X = table.Tinv * (lam ** p)[:, None]
+    X = Tinv * (lam ** p)[:, None]
     r = table.jordan
     if r >= 0 and p >= 1:
-        X[r] += p * lam[r] ** (p - 1) * table.Tinv[r + 1]
-    return table.T @ X
+        X[r] += p * lam[r] ** (p - 1) * Tinv[r + 1]
+    return T @ X
 
 
 def measure_fast(table, cfg):
     A = cfg.A
-    e1 = np.abs(A - _tjt(table, 1)).max() / np.abs(A).max()
+    T, Tinv = table.T, table.Tinv
+    e1 = np.abs(A - _tjt(table, T, Tinv, 1)).max() / np.abs(A).max()
     pw = {1: A}
     for p in (2, 4, 8, 16, 32):
         pw[p] = pw[p // 2] @ pw[p // 2]
     pw[60] = pw[32] @ pw[16] @ pw[8] @ pw[4]
-    e2 = max(np.abs(pw[p] - _tjt(table, p)).max() / np.abs(pw[p]).max() for p in POWERS)
-    cond = _norm2(table.T) * _norm2(table.Tinv)
+    e2 = max(np.abs(pw[p] - _tjt(table, T, Tinv, p)).max() / np.abs(pw[p]).max()
+             for p in POWERS)
+    cond = _norm2(T) * _norm2(Tinv)
     return float(e1), float(e2), float(cond)
 
 

@@ -205,14 +205,20 @@ class _Fake:
                                       ("boundary", 7, 2), ("interior", 60, 0),
                                       ("boundary", 61, 5)])
 def test_limit_normal_weights_vectorised(kind, N, j):
+    """Valence 60 / 61 (more than 64 terms) take the leading-terms-first route."""
     t = _tables.interior_table(N) if kind == "interior" else _tables.boundary_table(N, j)
-    np.testing.assert_array_equal(_evaluate.limit_normal_weights(t), normal_weights_reference(t))
+    W, ref = _evaluate.limit_normal_weights(t), normal_weights_reference(t)
+    np.testing.assert_array_equal(W != 0, ref != 0)
+    np.testing.assert_allclose(W, ref, rtol=1e-13, atol=0)
 
 
 def test_limit_normal_weights_ties_and_jordan():
     # repeated top eigenvalues (several pairs in the top group), a Jordan pair on top, zeros
     for lam, r in (([1, .5, .5, .5, .25, .25, 0], -1), ([1, .5, .5, .25, .1, 0], 1),
-                   ([1, .6, .25, .25, .2], 2), ([1, 0, 0], -1), ([1.0], -1)):
+                   ([1, .6, .25, .25, .2], 2), ([1, 0, 0], -1), ([1.0], -1),
+                   # more than 64 terms: leading terms first; all equal, so that bound fails
+                   # and every pair is searched; and a clear leader among 100
+                   ([1] + [.5] * 99, -1), ([1, .9, .8] + [.1] * 97, -1)):
         for seed in range(3):
             t = _Fake(lam, r, seed)
             np.testing.assert_allclose(_evaluate.limit_normal_weights(t),

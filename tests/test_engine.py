@@ -202,6 +202,40 @@ def test_high_valence_tables_are_not_padded():
     del c
 
 
+@pytest.mark.parametrize("name", ("bfan5", "pentagon_flower"))
+def test_grids_from_eigen_coordinates(name, monkeypatch):
+    """Configurations without level stencils (beyond STENCIL_BUDGET: e.g. the 500 face
+    tables of a boundary vertex of valence 1000; forced here on small cages, one of them
+    with several valences) form their grids from the blockwise T^-1 and G J^(n-1) in the
+    graph: the per-query kernel's numbers (dense T^-1, no grids), the stencil path's to
+    round-off, and the limit stencils' (every query of such a leaf takes the exact path)."""
+    from ccjax._eval import data as D
+
+    cage = corpus.to_cage(corpus.case(name))
+    ref = ccjax.Surface(cage)
+    monkeypatch.setattr(D, "STENCIL_BUDGET", 0)
+    s = ccjax.Surface(cage)
+    assert all(g.sbase == -1 for g in s._engine.groups) and s._engine.groups
+    assert all(g.sbase >= 0 for g in ref._engine.groups)
+    f, u, v = _queries(s, seed=2)
+    X = jnp.asarray(s.cage.vertices)
+    a, _ = E.evaluate_jit(s._engine, X, f, u, v, order=2)
+    b, _ = E.evaluate_jit(ref._engine, X, f, u, v, order=2)
+    c, _ = jax.jit(evaluate_kernel, static_argnames="order")(
+        s.eigen_layout, X, jnp.asarray(f, jnp.int32), jnp.asarray(u), jnp.asarray(v), order=2)
+    assert np.all(_rel(a, b) < 1e-13), _rel(a, b)
+    assert np.all(_rel(a, c) < 1e-12), _rel(a, c)
+    st = s.limit_stencils(f[:300], u[:300], v[:300])
+    for row, what in enumerate(("position", "du", "dv")):
+        got = np.asarray(getattr(st, what) @ np.asarray(X))
+        want = np.asarray(a)[:300, row]
+        tol = 1e-13 * max(1.0, np.abs(want).max())
+        np.testing.assert_allclose(got, want, rtol=0, atol=tol, err_msg=what)
+    g = jax.grad(lambda Y: jnp.sum(E.evaluate(s._engine, Y, f, u, v, order=1)[0] ** 2))(X)
+    h = jax.grad(lambda Y: jnp.sum(E.evaluate(ref._engine, Y, f, u, v, order=1)[0] ** 2))(X)
+    np.testing.assert_allclose(np.asarray(g), np.asarray(h), rtol=1e-12, atol=1e-12)
+
+
 def _fan_cage(N):
     """An interior vertex of valence N: a disc of N quads around it and one more ring."""
     import corpus

@@ -175,22 +175,36 @@ def _times_j(U, lam, jordan, rotation):
     return UJ
 
 
+def check_s_decomposition(S, kind, valence, lam, U0, jordan, rotation=()):
+    """Raise ValueError unless U0, lam (and the Jordan / rotation blocks) decompose S, with
+    the exact eigenvalue-1 column: S U0 - U0 J with S sparse and J applied as column
+    operations, O(N^2), not O(N^3). S is the same for every face of a valence (the ring is),
+    so the tables check it once per valence (``tables._checked_valence_data``)."""
+    jordan = tuple(int(r) for r in np.asarray(jordan).reshape(-1))
+    UJ = _times_j(U0, lam, jordan, rotation)
+    res_s = np.abs(_sparse(S) @ U0 - UJ).max() / max(1.0, np.abs(U0).max())
+    if not res_s < 1e-10 or lam[0] != 1.0 or np.any(U0[:, 0] != 1.0):
+        raise ValueError(f"{kind} valence {valence}: the stored decomposition does not "
+                         f"decompose this configuration's S (residual {res_s:.1e})")
+
+
 def complete(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
-             check: bool = True, U0inv=None, rotation=()) -> dict:
+             check: bool = True, U0inv=None, rotation=(), check_s: bool = True) -> dict:
     """Everything the evaluator needs for one configuration, from the two decompositions.
 
     Returns a dict: eigenvalues (K,) in decreasing order, jordan (int r with
-    J[r, r+1] = 1, or -1), T and Tinv (K, K), G (3, 16, K) = P_k Abar T,
-    order (K,): column i of the result is column order[i] of the block form
-    T = [[U0, 0], [U1, W1]], and the blocks U0inv, L (= -W1^-1 U1 U0^-1),
-    W1inv of T^-1. Column 0 (eigenvalue 1) of T is exactly all ones and
+    J[r, r+1] = 1, or -1), G (3, 16, K) = P_k Abar T, order (K,): column i of the
+    result is column order[i] of the block form T = [[U0, 0], [U1, W1]], the blocks U0,
+    U1, W1 of T and U0inv, L (= -W1^-1 U1 U0^-1), W1inv of T^-1 (U0 and U0inv are the
+    arrays passed in, shared by all faces of a valence; no dense K x K matrix is formed). Column 0 (eigenvalue 1) of T is exactly all ones and
     G[:, :, 0] exactly 1.0. rotation: the complex pairs of S as (q, theta) (sharp
     configurations; ``dense.eig_decomposition(rotations=True)``); the result's 'rotation' is
     the position of the (at most one) pair in the sorted order, -1 if none, and 'angle' its
     theta.
 
     check: verify that U0 and W1 decompose this configuration's S and S12
-    (catches tables made for other subdivision matrices or mangled data).
+    (catches tables made for other subdivision matrices or mangled data); check_s=False
+    leaves S out (the caller checked it for the valence: ``check_s_decomposition``).
     U0inv: inv(U0) if the caller has it (it is shared by all faces of a valence).
     """
     cfg = configuration(kind, valence, face_index)
@@ -209,14 +223,12 @@ def complete(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
     if len(rotation) > 1:
         raise ValueError("more than one complex eigenvalue pair is not supported")
     if check:
-        # S U0 - U0 J with S sparse and J applied as column operations: O(N^2), not O(N^3)
-        UJ = _times_j(U0, lam, jordan, rotation)
-        res_s = np.abs(_sparse(cfg.S) @ U0 - UJ).max() / max(1.0, np.abs(U0).max())
+        if check_s:
+            check_s_decomposition(cfg.S, kind, valence, lam, U0, jordan, rotation)
         res_w = np.abs(cfg.S12 @ W1 - W1 * mu[None, :]).max() / max(1.0, np.abs(W1).max())
-        if not (res_s < 1e-10 and res_w < 1e-12) or lam[0] != 1.0 or np.any(U0[:, 0] != 1.0):
+        if not res_w < 1e-12:
             raise ValueError(f"{kind} valence {valence}: the stored decomposition does not "
-                             f"decompose this configuration's S / S12 (residuals {res_s:.1e}, "
-                             f"{res_w:.1e})")
+                             f"decompose this configuration's S12 (residual {res_w:.1e})")
     U0inv = np.linalg.inv(U0) if U0inv is None else np.asarray(U0inv, dtype=np.float64)
     W1inv = np.linalg.inv(W1)
     U1 = solve_u1(cfg.S11, cfg.S12, lam, U0, jordan, mu, rotation)
@@ -224,13 +236,12 @@ def complete(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
         raise ValueError("the eigenvalue-1 column of U1 is not all ones")
     U1[:, 0] = 1.0
     L = -W1inv @ (U1 @ U0inv)
-    T = np.zeros((K, K))
-    T[:ns, :ns], T[ns:, :ns], T[ns:, ns:] = U0, U1, W1
-    Tinv = np.zeros((K, K))
-    Tinv[:ns, :ns], Tinv[ns:, :ns], Tinv[ns:, ns:] = U0inv, L, W1inv
     ev = np.concatenate([lam, mu])
-    # G = P_k Abar T, contracted as (P_k Abar) T: 48 rows instead of K + m (O(K^2))
-    G = ((cfg.P.reshape(48, -1) @ cfg.Abar) @ T).reshape(3, 16, K)
+    # G = P_k Abar T, contracted as (P_k Abar) T blockwise (T = [[U0, 0], [U1, W1]]), so no
+    # dense K x K T is formed: 48 rows, O(K^2)
+    PA = cfg.P.reshape(48, -1) @ cfg.Abar
+    G = np.concatenate([PA[:, :ns] @ U0 + PA[:, ns:] @ U1, PA[:, ns:] @ W1], axis=1)
+    G = G.reshape(3, 16, K)
     # decreasing eigenvalues over the whole of A; stable, so a Jordan pair stays adjacent
     order = np.argsort(-ev, kind="stable")
     r = -1
@@ -246,9 +257,8 @@ def complete(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
     assert order[0] == 0 and ev[0] == 1.0
     G = G[:, :, order]
     G[:, :, 0] = 1.0
-    return {"eigenvalues": ev[order], "jordan": r, "T": T[:, order], "Tinv": Tinv[order],
-            "G": G, "order": order, "U0inv": U0inv, "L": L, "W1inv": W1inv,
-            "rotation": q, "angle": angle}
+    return {"eigenvalues": ev[order], "jordan": r, "G": G, "order": order, "U0": U0, "U1": U1,
+            "W1": W1, "U0inv": U0inv, "L": L, "W1inv": W1inv, "rotation": q, "angle": angle}
 
 
 def sharp_arrays(kind: str, valence: int, face_index: int) -> dict:

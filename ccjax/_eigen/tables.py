@@ -120,7 +120,7 @@ from .._mesh.builtin import DATA_DIR
 from .._mesh.files import write_atomic
 from .config import (MIN_BOUNDARY, MIN_INTERIOR, SHARP_KINDS, check_face_index, check_valence,
                      configuration, num_faces)
-from .decompose import complete, sharp_arrays, valence_arrays
+from .decompose import check_s_decomposition, complete, sharp_arrays, valence_arrays
 from .dense import jordan_matrix
 
 FORMAT_VERSION = 1
@@ -141,11 +141,16 @@ class EigenTable:
         K: number of control points C0.
         eigenvalues: (K,) float64, decreasing, eigenvalues[0] == 1.0.
         jordan: r with J[r, r+1] = 1, or -1 if A is diagonalisable.
-        Tinv: (K, K) float64, Chat0 = Tinv @ C0.
         G: (3, 16, K) float64, G[k-1] = P_k Abar T; G[:, :, 0] == 1.0.
-        T: (K, K) float64 (tests; A = T J Tinv).
         outer: grid positions of the outer points, in C0 order (C0[2N+1:] or C0[2N:]).
         order: (K,) int64, column i of T is column order[i] of the block form.
+        U0, U1, W1: the blocks of T = [[U0, 0], [U1, W1]] (block order); U0 (ns, ns) is
+            shared by every face of the valence (the same array), W1 by every face of the type.
+        U0inv, L, W1inv: the blocks of T^-1 = [[U0inv, 0], [L, W1inv]] (block order): O(N^2)
+            per valence plus O(N) per face, where a dense T^-1 per face is O(N^2) each.
+        Tinv (property): (K, K) float64, Chat0 = Tinv @ C0 (sorted rows); formed from the
+            blocks on each access (K^2 numbers; the engine uses the blocks).
+        T (property): (K, K) float64 (tests; A = T J Tinv), formed likewise.
         rotation: q of a complex pair rho exp(+-i angle) (sharp configurations only), -1 if
             none: eigenvalues[q] == eigenvalues[q+1] == rho and J's block at (q, q+1) is
             rho [[cos angle, sin angle], [-sin angle, cos angle]], so
@@ -160,28 +165,41 @@ class EigenTable:
     K: int
     eigenvalues: np.ndarray
     jordan: int
-    Tinv: np.ndarray
     G: np.ndarray
-    T: np.ndarray
     outer: tuple
     order: np.ndarray
+    U0: np.ndarray
+    U1: np.ndarray
+    W1: np.ndarray
+    U0inv: np.ndarray
+    L: np.ndarray
+    W1inv: np.ndarray
     rotation: int = -1
     angle: float = 0.0
 
     def __post_init__(self):
         K = self.K
-        for name, shape in (("eigenvalues", (K,)), ("Tinv", (K, K)), ("G", (3, 16, K)),
-                            ("T", (K, K)), ("order", (K,))):
+        ns = self.U0.shape[0]
+        m = K - ns
+        for name, shape in (("eigenvalues", (K,)), ("G", (3, 16, K)), ("order", (K,)),
+                            ("U0", (ns, ns)), ("U1", (m, ns)), ("W1", (m, m)),
+                            ("U0inv", (ns, ns)), ("L", (m, ns)), ("W1inv", (m, m))):
             a = getattr(self, name)
             if a.shape != shape:
                 raise ValueError(f"EigenTable.{name} has shape {a.shape}, expected {shape}")
-            a = np.array(a)
-            a.setflags(write=False)
-            object.__setattr__(self, name, a)
+            # a shared block (U0, U0inv: read-only, owning its data) is kept, not copied
+            if a.flags.writeable or (a.base is not None and getattr(a.base, "flags", None)
+                                     is not None and a.base.flags.writeable):
+                a = np.array(a)
+                a.setflags(write=False)
+                object.__setattr__(self, name, a)
+        if not np.array_equal(np.sort(self.order), np.arange(K)):
+            raise ValueError("EigenTable.order must be a permutation of 0 .. K-1")
         ev = self.eigenvalues
         if ev[0] != 1.0 or np.any(np.abs(ev[1:]) >= 1.0) or np.any(np.diff(ev) > 0):
             raise ValueError("eigenvalues must be decreasing with a simple eigenvalue 1 first")
-        if np.any(self.G[:, :, 0] != 1.0) or np.any(self.T[:, 0] != 1.0):
+        if np.any(self.G[:, :, 0] != 1.0) or self.order[0] != 0 or np.any(self.U0[:, 0] != 1.0) \
+                or np.any(self.U1[:, 0] != 1.0):
             raise ValueError("the eigenvalue-1 column must be exactly all ones")
         r = self.jordan
         if r != -1 and not (0 < r < K - 1 and ev[r] == ev[r + 1]):
@@ -193,6 +211,43 @@ class EigenTable:
         ring = 2 * self.valence + (1 if self.kind in ("interior", "dart", "cone") else 0)
         if len(self.outer) != K - ring:
             raise ValueError("outer points do not match K")
+
+    @property
+    def ns(self) -> int:
+        """Size of the ring block (S is ns x ns)."""
+        return int(self.U0.shape[0])
+
+    @property
+    def Tinv(self) -> np.ndarray:
+        """(K, K) T^-1, rows in the sorted order (Chat0 = Tinv @ C0), formed from the blocks
+        on every access (not kept: K^2 numbers per face)."""
+        ns = self.ns
+        B = np.zeros((self.K, self.K))
+        B[:ns, :ns], B[ns:, :ns], B[ns:, ns:] = self.U0inv, self.L, self.W1inv
+        B = B[self.order]
+        B.setflags(write=False)
+        return B
+
+    @property
+    def T(self) -> np.ndarray:
+        """(K, K) T, columns in the sorted order, formed from the blocks on every access."""
+        ns = self.ns
+        B = np.zeros((self.K, self.K))
+        B[:ns, :ns], B[ns:, :ns], B[ns:, ns:] = self.U0, self.U1, self.W1
+        B = B[:, self.order]
+        B.setflags(write=False)
+        return B
+
+    def tinv_rows(self, rows) -> np.ndarray:
+        """Rows ``rows`` (sorted order) of T^-1, (len(rows), K), without forming T^-1."""
+        ns = self.ns
+        out = np.zeros((len(rows), self.K))
+        for a, i in enumerate(np.asarray(self.order)[np.asarray(rows, np.int64)]):
+            if i < ns:
+                out[a, :ns] = self.U0inv[i]
+            else:
+                out[a, :ns], out[a, ns:] = self.L[i - ns], self.W1inv[i - ns]
+        return out
 
     @property
     def J(self) -> np.ndarray:
@@ -361,20 +416,41 @@ def _valence_data(kind: str, valence: int):
         d = valence_arrays(kind, valence)  # beyond the shipped range: generate
         lam, U0, jordan = d["lam"], d["U0"], d["jordan"]
         if d.get("U0inv") is not None:  # the structured route's O(N^2) inverse
-            return lam, U0, jordan, d["U0inv"]
+            return _shared(lam, U0, jordan, d["U0inv"])
     try:
         U0inv = np.linalg.inv(U0)
     except np.linalg.LinAlgError:
         raise TableError(f"eigenbasis table for {kind} valence {valence}: U0 is singular; "
                          f"{_REGENERATE}") from None
+    return _shared(lam, U0, jordan, U0inv)
+
+
+@functools.lru_cache(maxsize=None)
+def _checked_valence_data(kind: str, valence: int):
+    """``_valence_data``, checked once per valence against the rebuilt S (every face index
+    of the valence has the same S: its ring)."""
+    lam, U0, jordan, U0inv = _valence_data(kind, valence)
+    try:
+        check_s_decomposition(configuration(kind, valence, 0).S, kind, valence, lam, U0, jordan)
+    except ValueError as exc:
+        raise TableError(f"eigenbasis table for {kind} valence {valence} is inconsistent: "
+                         f"{exc}; {_REGENERATE}") from None
     return lam, U0, jordan, U0inv
 
 
+def _shared(*arrays):
+    """The arrays, read-only: every face table of the valence holds these same objects."""
+    for a in arrays:
+        a.setflags(write=False)
+    return arrays
+
+
 def make_table(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
-               U0inv=None) -> EigenTable:
+               U0inv=None, check_s: bool = True) -> EigenTable:
     """Complete an EigenTable from the two decompositions (the loader's one code path)."""
     try:
-        d = complete(kind, valence, face_index, lam, U0, jordan, mu, W1, U0inv=U0inv)
+        d = complete(kind, valence, face_index, lam, U0, jordan, mu, W1, U0inv=U0inv,
+                     check_s=check_s)
     except ValueError as exc:
         raise TableError(f"eigenbasis table for {kind} valence {valence} face {face_index} is "
                          f"inconsistent: {exc}; {_REGENERATE}") from None
@@ -385,8 +461,9 @@ def _from_completed(kind: str, valence: int, face_index: int, d: dict) -> EigenT
     """The EigenTable of ``decompose.complete``'s dict for the configuration."""
     cfg = configuration(kind, valence, face_index)
     return EigenTable(kind=kind, valence=valence, face_index=face_index, K=cfg.K,
-                      eigenvalues=d["eigenvalues"], jordan=int(d["jordan"]), Tinv=d["Tinv"],
-                      G=d["G"], T=d["T"], outer=cfg.outer, order=d["order"],
+                      eigenvalues=d["eigenvalues"], jordan=int(d["jordan"]), G=d["G"],
+                      outer=cfg.outer, order=d["order"],
+                      **{k: d[k] for k in ("U0", "U1", "W1", "U0inv", "L", "W1inv")},
                       rotation=int(d["rotation"]), angle=float(d["angle"]))
 
 
@@ -394,8 +471,8 @@ def _from_completed(kind: str, valence: int, face_index: int, d: dict) -> EigenT
 def _table(kind: str, valence: int, face_index: int) -> EigenTable:
     cfg = configuration(kind, valence, face_index)
     mu, W1 = _type_data(cfg.type)
-    lam, U0, jordan, U0inv = _valence_data(kind, valence)
-    return make_table(kind, valence, face_index, lam, U0, jordan, mu, W1, U0inv)
+    lam, U0, jordan, U0inv = _checked_valence_data(kind, valence)
+    return make_table(kind, valence, face_index, lam, U0, jordan, mu, W1, U0inv, check_s=False)
 
 
 def interior_table(valence) -> EigenTable:

@@ -10,16 +10,23 @@ evaluation against a 4x4 control grid (48 numbers):
 
 The K-column matrix  S_(n,k) = G_k J^(n-1) T^-1  (16 x K per level and sub-patch) depends
 on the configuration only; it is formed here once, in float64, per configuration and
-without padding to the largest valence of the cage (so one vertex of valence 1000 costs
-its own K = 2008 columns, not 2008 columns for every patch). Eigen leaves are grouped by
-configuration; a group's grids are one matrix product with its leaves' C0.
+without padding to the largest valence of the cage. Eigen leaves are
+grouped by configuration; a group's grids are one matrix product with its leaves' C0.
+Beyond a memory budget (``STENCIL_BUDGET``; the stencils of the 500 face tables of a
+boundary vertex of valence 1000 would take 4.6 GB) the widest configurations keep none:
+their grids are G_k J^(n-1) Chat0 from the eigen-coordinates, formed in the jitted graph.
+
+T^-1 is stored blockwise for every configuration, T^-1 = [[U0^-1, 0], [L, W1^-1]] in block
+order (rows permuted to the sorted order by ``order``): U0^-1 once per valence (every face
+of the valence shares it), [L | W1^-1] (m x K, m <= 7) per configuration, so storage is
+O(N^2) per valence instead of O(N^2) per face (DESIGN.md section 3).
 """
 
 import equinox as eqx
 import jax
 import numpy as np
 
-from .eigenbasis import limit_normal_weights, rotation_arrays
+from .eigenbasis import limit_normal_pairs, rotation_arrays
 from .plan import EIGEN, REGULAR
 from .plan_rows import NODE
 
@@ -33,22 +40,56 @@ LEVELS = 12
 #: the eigen-coordinates without that cancellation.
 CORNER_LEVELS = 3
 
+#: bytes of level stencils (L 48 K float64 numbers per configuration) a Surface keeps; beyond
+#: it the widest configurations keep none (see the module docstring): their grids are formed
+#: from the eigen-coordinates, and limit stencils / fitting's weights there take the exact
+#: path. 256 MB: a boundary vertex of valence 200 (100 face tables, 188 MB) keeps them all.
+STENCIL_BUDGET = 2 ** 28
+
+
+def keeps_stencils(tables, levels: int = LEVELS, budget: int | None = None) -> np.ndarray:
+    """(C,) bool: which configurations keep level stencils. All whose total fits ``budget``
+    (default STENCIL_BUDGET), dropping the widest first; configurations with a complex pair
+    (sharp ones, narrow) always keep them."""
+    budget = STENCIL_BUDGET if budget is None else budget
+    K = np.array([t.K for t in tables], np.int64)
+    keep = np.ones(K.size, bool)
+    total = int(np.sum(K)) * levels * 48 * 8
+    for c in np.argsort(-K, kind="stable"):
+        if total <= budget:
+            break
+        if tables[c].rotation < 0:
+            keep[c] = False
+            total -= int(K[c]) * levels * 48 * 8
+    return keep
+
 
 class ConfigGroup(eqx.Module):
     """The eigen leaves of one configuration (kind, valence, face index), K points each.
 
-    Its level stencils are the slice [sbase, sbase + L 48 K) of ``EngineData.stencil_flat``
-    (rows ((n - 1) 3 + k) 16 + p, K columns, applied to C0 - C0[0]); its T^-1 the slice
-    [tbase, tbase + K^2) of ``tinv_flat``.
+    Its level stencils (sbase >= 0) are the slice [sbase, sbase + L 48 K) of
+    ``EngineData.stencil_flat`` (rows ((n - 1) 3 + k) 16 + p, K columns, applied to
+    C0 - C0[0]); without them (sbase = -1) its grids are G_k J^(n-1) Chat0, with
+    ``pw`` (L, K) the powers lambda^(n-1) (column 0, the limit point, zero) and ``pj`` (L,)
+    the Jordan term's (n - 1) lambda_r^(n-2). Its T^-1 blocks: U0^-1 at [ubase, ubase +
+    ns^2) of ``tinv_flat``, [L | W1^-1] (K - ns rows of K) at lbase; ``order`` (K,) maps
+    the sorted eigen-coordinates to block rows.
     """
 
     idx: jax.Array  # (E_c, K) int32 rows of the plan's points (M)
     t0: jax.Array  # (K,) row 0 of T^-1: limit point = t0 . (C0 - C0[0]) + C0[0]
     tn: jax.Array  # (S, K) rows of T^-1 that the limit normal at the vertex needs
     wn: jax.Array  # (S, S) antisymmetric weights of those rows (see limit_normal_weights)
+    order: jax.Array  # (K,) int32 block row of every sorted eigen-coordinate
+    pw: jax.Array  # (L, K) lambda^(n-1) (sbase = -1 only; else (1, 1))
+    pj: jax.Array  # (L,) (n-1) lambda_r^(n-2) of the Jordan pair (sbase = -1 only)
     K: int = eqx.field(static=True)
+    ns: int = eqx.field(static=True)
     sbase: int = eqx.field(static=True)
-    tbase: int = eqx.field(static=True)
+    ubase: int = eqx.field(static=True)
+    lbase: int = eqx.field(static=True)
+    cfg: int = eqx.field(static=True)
+    jordan: int = eqx.field(static=True)
 
 
 class EngineData(eqx.Module):
@@ -62,10 +103,14 @@ class EngineData(eqx.Module):
     groups: tuple  # of ConfigGroup, one per eigen configuration
     cell_f: jax.Array  # (P * g * g, 6): leaf frame A (4), b (2) of every lookup cell
     cell_i: jax.Array  # (P * g * g, 2) int32: kind, index in its class (eigen: sorted by config)
-    stencil_flat: jax.Array  # level stencils of every configuration, flat (see ConfigGroup)
-    tinv_flat: jax.Array  # T^-1 of every configuration, flat
-    cfg_sbase: jax.Array  # (C,) int32 offset of configuration c in stencil_flat
-    cfg_tbase: jax.Array  # (C,) int32 offset of configuration c in tinv_flat
+    stencil_flat: jax.Array  # level stencils of the configurations that keep them, flat
+    tinv_flat: jax.Array  # T^-1 blocks, flat (see ConfigGroup): U0^-1 per valence, [L | W1^-1]
+    order_flat: jax.Array  # the configurations' ``order`` arrays, flat
+    cfg_sbase: jax.Array  # (C,) int32 offset of configuration c in stencil_flat (-1: none)
+    cfg_ubase: jax.Array  # (C,) int32 offset of its U0^-1 in tinv_flat
+    cfg_lbase: jax.Array  # (C,) int32 offset of its [L | W1^-1] in tinv_flat
+    cfg_obase: jax.Array  # (C,) int32 offset of its order in order_flat
+    cfg_ns: jax.Array  # (C,) int32 ring size ns of configuration c
     cfg_K: jax.Array  # (C,) int32 K of configuration c
     coef: jax.Array  # (C, 3, 16, Kmax) G_k per configuration, zero-padded (deep queries)
     lam: jax.Array  # (C, Kmax) eigenvalues, zero-padded
@@ -81,10 +126,25 @@ class EngineData(eqx.Module):
     num_regular: int = eqx.field(static=True)  # R (>= 1: padded)
     num_eigen: int = eqx.field(static=True)  # E (0: no eigen leaves)
     kmax: int = eqx.field(static=True)
+    mmax: int = eqx.field(static=True)  # the largest K - ns (rows of [L | W1^-1])
     backend: str = eqx.field(static=True, default="xla")  # kernel: 'xla' or 'native'
     # the share of uniformly random queries that are special (deeper than their leaf's
     # leaf_deep): sizes the special-query buffer (engine.deep_buffer)
     deep_share: float = eqx.field(static=True, default=0.0)
+
+
+def level_powers(table, L: int):
+    """((L, K) lambda^(n-1) with column 0 (the limit point) zero, (L,) (n-1) lambda_r^(n-2)
+    of the Jordan pair r (zeros if none)) for n = 1 .. L."""
+    lam = np.asarray(table.eigenvalues, np.float64)
+    n = np.arange(1, L + 1)
+    pw = lam[None, :] ** (n - 1)[:, None]
+    pw[:, 0] = 0.0
+    r = int(table.jordan)
+    pj = np.zeros(L)
+    if r >= 0:
+        pj[1:] = (n[1:] - 1) * lam[r] ** (n[1:] - 2)
+    return pw, pj
 
 
 def level_stencils(table, L: int) -> np.ndarray:
@@ -111,11 +171,16 @@ def level_stencils(table, L: int) -> np.ndarray:
 
 
 def _normal_rows(table):
-    W = limit_normal_weights(table)
-    S = np.flatnonzero(np.any(W != 0, axis=1))
+    """(rows of T^-1 the limit normal at the vertex needs, their (S, S) weights)."""
+    i, j, w = limit_normal_pairs(table)
+    S = np.unique(np.concatenate([i, j]))
     if S.size == 0:
         S = np.array([1 if table.K > 1 else 0])
-    return np.asarray(table.Tinv)[S], W[np.ix_(S, S)]
+    W = np.zeros((S.size, S.size))
+    a, b = np.searchsorted(S, i), np.searchsorted(S, j)
+    np.add.at(W, (a, b), w)
+    np.add.at(W, (b, a), -w)
+    return table.tinv_rows(S), W / 2.0
 
 
 def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> EngineData:
@@ -139,28 +204,47 @@ def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> Engin
     groups = []
     chat_base = np.zeros(max(E, 1), np.int32)
     C = max(len(plan.tables), 1)
-    cfg_sbase = np.zeros(C, np.int32)
-    cfg_tbase = np.zeros(C, np.int32)
+    cfg_sbase = np.full(C, -1, np.int32)
+    cfg_ubase = np.zeros(C, np.int32)
+    cfg_lbase = np.zeros(C, np.int32)
+    cfg_obase = np.zeros(C, np.int32)
+    cfg_ns = np.ones(C, np.int32)
     cfg_K = np.ones(C, np.int32)
-    stencils, tinvs = [np.zeros(0)], [np.zeros(0)]
-    base = sbase = tbase = 0
+    stencils, tinvs, orders = [np.zeros(0)], [np.zeros(0)], [np.zeros(0, np.int32)]
+    shared = {}  # id(U0^-1) -> its offset: one copy per valence
+    base = sbase = tbase = obase = 0
+    kept = keeps_stencils(plan.tables, L)
     for c, t in enumerate(plan.tables):
-        K = t.K
-        cfg_sbase[c], cfg_tbase[c], cfg_K[c] = sbase, tbase, K
-        stencils.append(level_stencils(t, L).reshape(-1))
-        tinvs.append(np.asarray(t.Tinv, np.float64).reshape(-1))
+        K, ns = t.K, t.ns
+        cfg_K[c], cfg_ns[c], cfg_obase[c] = K, ns, obase
+        keep = bool(kept[c])
+        if keep:
+            cfg_sbase[c] = sbase
+            stencils.append(level_stencils(t, L).reshape(-1))
+        if id(t.U0inv) not in shared:
+            shared[id(t.U0inv)] = tbase
+            tinvs.append(np.asarray(t.U0inv, np.float64).reshape(-1))
+            tbase += ns * ns
+        cfg_ubase[c], cfg_lbase[c] = shared[id(t.U0inv)], tbase
+        tinvs.append(np.concatenate([t.L, t.W1inv], axis=1).reshape(-1))
+        tbase += (K - ns) * K
+        orders.append(np.asarray(t.order, np.int32))
+        obase += K
         members = order[cfg_sorted == c]
         if members.size:
             tn, wn = _normal_rows(t)
+            pw, pj = level_powers(t, L) if not keep else (np.zeros((1, 1)), np.zeros(1))
             groups.append(ConfigGroup(
                 idx=np.asarray(plan.eig_idx[members, :K], np.int32),
-                t0=np.asarray(t.Tinv[0], np.float64), tn=np.asarray(tn, np.float64),
-                wn=np.asarray(wn, np.float64), K=int(K), sbase=int(sbase), tbase=int(tbase)))
+                t0=np.concatenate([t.U0inv[0], np.zeros(K - ns)]), tn=np.asarray(tn, np.float64),
+                wn=np.asarray(wn, np.float64), order=np.asarray(t.order, np.int32), pw=pw,
+                pj=pj, K=int(K), ns=int(ns), sbase=int(cfg_sbase[c]), ubase=int(cfg_ubase[c]),
+                lbase=int(cfg_lbase[c]), cfg=c, jordan=int(t.jordan)))
             e0 = np.flatnonzero(cfg_sorted == c)
             chat_base[e0] = base + K * np.arange(e0.size)
             base += K * e0.size
-        sbase += L * 48 * K
-        tbase += K * K
+        if keep:
+            sbase += L * 48 * K
     # configurations are numbered in first-use order and every one has a leaf, so the
     # groups follow the sorted leaf order
     K = max([t.K for t in plan.tables], default=1)
@@ -200,10 +284,13 @@ def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> Engin
         m_rows=np.asarray(M.row, np.int32), m_indptr=np.asarray(Mc.indptr, np.int32),
         m_cols=np.asarray(M.col, np.int32),
         m_vals=np.asarray(M.data, np.float64), reg_idx=np.asarray(reg_idx, np.int32),
-        groups=tuple(groups), stencil_flat=np.concatenate(stencils),
-        tinv_flat=np.concatenate(tinvs), cfg_sbase=cfg_sbase, cfg_tbase=cfg_tbase, cfg_K=cfg_K,
+        groups=tuple(groups), stencil_flat=np.concatenate(stencils + [np.zeros(1)]),
+        tinv_flat=np.concatenate(tinvs), order_flat=np.concatenate(orders).astype(np.int32),
+        cfg_sbase=cfg_sbase, cfg_ubase=cfg_ubase, cfg_lbase=cfg_lbase, cfg_obase=cfg_obase,
+        cfg_ns=cfg_ns, cfg_K=cfg_K,
         cell_f=cell_f.astype(np.float64), cell_i=cell_i, coef=coef, lam=lam,
         jordan=jordan, rot=rot, angle=angle, eig_cfg=(cfg_sorted if E else np.zeros(1, np.int32)).astype(np.int32),
         chat_base=chat_base, leaf_deep=leaf_deep, num_points=int(plan.M.shape[0]), grid=int(plan.lookup.shape[1]),
-        levels=L, num_regular=int(reg_idx.shape[0]), num_eigen=E, kmax=int(K), backend=backend,
+        levels=L, num_regular=int(reg_idx.shape[0]), num_eigen=E, kmax=int(K),
+        mmax=max([t.K - t.ns for t in plan.tables], default=1), backend=backend,
         deep_share=round(deep_share, 6))

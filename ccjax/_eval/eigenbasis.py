@@ -242,8 +242,28 @@ def vertex_normals(d: SurfaceData, chat):
     return jnp.sum(jnp.cross(chat, wc), axis=1)
 
 
+def _diagonal_weights():
+    """(3, 16) float64 bicubic weights (value, d/du, d/dv) at (1/2, 1/2) in the grid order of
+    ``bspline`` (index 4 (j + 1) + (i + 1), i along u), in NumPy whatever jax_enable_x64 says:
+    the cubic B-spline basis at 1/2 and its derivative."""
+    b = np.array([1.0, 23.0, 23.0, 1.0]) / 48.0
+    d = np.array([-1.0, -5.0, 5.0, 1.0]) / 8.0
+    return np.stack([np.outer(b, b).ravel(), np.outer(b, d).ravel(), np.outer(d, b).ravel()])
+
+
 def limit_normal_weights(table, tol=1e-10):
-    """(K, K) antisymmetric W with limit normal at the vertex = sum_ij W_ij Chat_i x Chat_j.
+    """(K, K) antisymmetric W with limit normal at the vertex = sum_ij W_ij Chat_i x Chat_j
+    (``limit_normal_pairs`` as a dense matrix)."""
+    W = np.zeros((table.K, table.K))
+    i, j, w = limit_normal_pairs(table, tol)
+    np.add.at(W, (i, j), w)
+    np.add.at(W, (j, i), -w)
+    return W / 2.0
+
+
+def limit_normal_pairs(table, tol=1e-10):
+    """The leading pairs (i, j, w) (arrays, i != j): 2 W = sum over pairs of w (E_ij - E_ji),
+    W of ``limit_normal_weights``.
 
     Along the diagonal (t = (1/2, 1/2) of sub-patch k = 2 at level n), the
     tangents are sum_i c_i(n) a_i Chat_i with c_i = lambda_i^(n-1), plus, for a
@@ -251,15 +271,13 @@ def limit_normal_weights(table, tol=1e-10):
     cross product of the tangents is dominated, as n grows, by the pairs of
     terms with the largest growth (lambda_s lambda_t, polynomial degree) whose
     weight a^u_s a^v_t - a^u_t a^v_s is non-zero: W keeps exactly those.
-    (Vectorised over all pairs of terms: O(K^2) NumPy, no Python loop.)
+    (Vectorised over pairs of terms: the pairs of the 64 largest terms first, then of 4
+    times as many while those cannot hold the leading ones.)
     """
-    from .bspline import patch_weights as _pw
-
-    b = np.asarray(_pw(np.float64(0.5), np.float64(0.5), 1))
+    b = _diagonal_weights()
     yu = b[1] @ table.G[1]
     yv = b[2] @ table.G[1]
     lam = np.asarray(table.eigenvalues)
-    K = table.K
     # the terms: (index of Chat, lambda, polynomial degree, a^u, a^v)
     idx = np.flatnonzero(lam[1:] != 0) + 1
     t_i, t_l, t_p, t_u, t_v = idx, lam[idx], np.zeros(idx.size, np.int64), yu[idx], yv[idx]
@@ -272,25 +290,46 @@ def limit_normal_weights(table, tol=1e-10):
         t_u = np.append(t_u, yu[r] / lam[r])
         t_v = np.append(t_v, yv[r] / lam[r])
     scale = max(np.max(np.abs(yu)), np.max(np.abs(yv)))
-    W = np.zeros((K, K))
-    a, c = np.triu_indices(t_i.size, k=1)  # pairs a < c, in the order of the terms
-    w = t_u[a] * t_v[c] - t_u[c] * t_v[a]
-    keep = (t_i[a] != t_i[c]) & (np.abs(w) > tol * scale * scale)
-    if not keep.any():
-        return W
-    a, c, w = a[keep], c[keep], w[keep]
-    growth = t_l[a] * t_l[c]
-    deg = t_p[a] + t_p[c]
-    top = growth.max()
-    group = growth >= top * (1 - 1e-9)
-    sel = group & (deg == deg[group].max())
-    i, j = t_i[a[sel]], t_i[c[sel]]
+    none = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+
+    def leading(terms):
+        """The leading pairs (i, j, weight) among the terms ``terms``, and their growth."""
+        a, c = np.triu_indices(terms.size, k=1)  # pairs a < c, in the order of the terms
+        a, c = terms[a], terms[c]
+        w = t_u[a] * t_v[c] - t_u[c] * t_v[a]
+        keep = (t_i[a] != t_i[c]) & (np.abs(w) > tol * scale * scale)
+        if not keep.any():
+            return None, -np.inf
+        a, c, w = a[keep], c[keep], w[keep]
+        growth = t_l[a] * t_l[c]
+        deg = t_p[a] + t_p[c]
+        top = growth.max()
+        group = growth >= top * (1 - 1e-9)
+        sel = group & (deg == deg[group].max())
+        return (t_i[a[sel]], t_i[c[sel]], w[sel]), top
+
+    # high valence: the pairs of the largest terms first (64, then 4 times more), not all
+    # O(K^2) pairs; a pair with a term outside the first m grows at most |lambda|max times
+    # that term's |lambda|, so the first m give the full result when their leading growth is
+    # clearly above that bound
+    by_size = np.argsort(-np.abs(t_l), kind="stable")
+    bound = np.abs(t_l).max(initial=0.0)
+    m = 64
+    while True:
+        if m >= t_i.size:
+            found, top = leading(np.arange(t_i.size))
+            break
+        found, top = leading(np.sort(by_size[:m]))
+        if found is not None and top > (1 + 1e-6) * bound * np.abs(t_l[by_size[m]]):
+            break
+        m *= 4
+    if found is None:
+        return none
+    i, j, wsel = found
     if q >= 0 and np.isin([q, q + 1], np.concatenate([i, j])).any():
         raise ValueError(f"{table.kind} valence {table.valence}: a complex eigenvalue pair "
                          f"leads the tangents, so the normal at the vertex has no limit")
-    np.add.at(W, (i, j), w[sel])
-    np.add.at(W, (j, i), -w[sel])
-    return W / 2.0
+    return i, j, wsel
 
 
 def _safe_normalise(n):

@@ -54,22 +54,49 @@ def _stencil(ed, g, dtype):
         .reshape(L * 48, g.K).astype(dtype)
 
 
-def _tinv(ed, g, dtype):
-    return jax.lax.slice(ed.tinv_flat, (g.tbase,), (g.tbase + g.K * g.K,)) \
-        .reshape(g.K, g.K).astype(dtype)
+def _eigen_coordinates(ed, g, D):
+    """Chat0 - (limit point in column 0) = T^-1 D for a group's centred C0, D (E_c, K, 3): the
+    blocks U0^-1 (ring rows) and [L | W1^-1] (the other rows), then rows to the sorted order."""
+    dtype = D.dtype
+    ns, m = g.ns, g.K - g.ns
+    U = jax.lax.slice(ed.tinv_flat, (g.ubase,), (g.ubase + ns * ns,)).reshape(ns, ns)
+    top = jnp.einsum("ij,ejc->eic", U.astype(dtype), D[:, :ns])
+    if m:
+        LW = jax.lax.slice(ed.tinv_flat, (g.lbase,), (g.lbase + m * g.K,)).reshape(m, g.K)
+        top = jnp.concatenate([top, jnp.einsum("ij,ejc->eic", LW.astype(dtype), D)], axis=1)
+    return top[:, g.order]
+
+
+def _grids_from_coordinates(ed, g, ch):
+    """(E_c L 3, 48) grids G_k J^(n-1) Chat0 (limit point left out) of a group without level
+    stencils, from its eigen-coordinates ch (E_c, K, 3)."""
+    dtype = ch.dtype
+    G = ed.coef[g.cfg, :, :, :g.K].reshape(48, g.K).astype(dtype)
+    out = jnp.einsum("qi,ni,eic->enqc", G, g.pw.astype(dtype), ch)
+    r = g.jordan
+    if r >= 0:  # [J^(n-1) Chat0]_r gains (n-1) lambda_r^(n-2) Chat0_(r+1)
+        out = out + jnp.einsum("q,n,ec->enqc", G[:, r], g.pj.astype(dtype), ch[:, r + 1])
+    return out.reshape(-1, 48)
 
 
 def build_grids(ed: EngineData, X, backend: str | None = None):
-    """(grids (R + 3 E L, 48), limit points (max(E, 1), 3), per-group centred C0) for X."""
+    """(grids (R + 3 E L, 48), limit points (max(E, 1), 3), per group (centred C0, C0[0],
+    eigen-coordinates or None)) for X."""
     dtype = X.dtype
     P = points(ed, X, backend)
     parts = [P[ed.reg_idx].reshape(ed.num_regular, 48)]
     lps = []
-    gp = _group_points(ed, P)
-    for g, (D, ref) in zip(ed.groups, gp):
-        S = _stencil(ed, g, dtype)
-        parts.append(jnp.einsum("qi,eic->eqc", S, D).reshape(-1, 48))
+    gp = []
+    for g, (D, ref) in zip(ed.groups, _group_points(ed, P)):
+        ch = None  # the eigen-coordinates where the grids are made from them (kept for reuse)
+        if g.sbase >= 0:
+            S = _stencil(ed, g, dtype)
+            parts.append(jnp.einsum("qi,eic->eqc", S, D).reshape(-1, 48))
+        else:
+            ch = _eigen_coordinates(ed, g, D)
+            parts.append(_grids_from_coordinates(ed, g, ch))
         lps.append(jnp.einsum("i,eic->ec", g.t0.astype(dtype), D) + ref)
+        gp.append((D, ref, ch))
     lp = jnp.concatenate(lps, axis=0) if lps else jnp.zeros((1, 3), dtype)
     return jnp.concatenate(parts, axis=0), lp, gp
 
@@ -77,7 +104,7 @@ def build_grids(ed: EngineData, X, backend: str | None = None):
 def _vertex_normals(ed, gp, dtype):
     """(E, 3) unnormalised limit normal at the vertex of every eigen leaf (leaf frame)."""
     out = []
-    for g, (D, _) in zip(ed.groups, gp):
+    for g, (D, _, _) in zip(ed.groups, gp):
         # the normal's direction does not depend on the scale of D: divide each leaf by its
         # largest entry, so the cross products neither overflow nor underflow
         m = jax.lax.stop_gradient(jnp.max(jnp.abs(D), axis=(1, 2), keepdims=True))
@@ -91,8 +118,8 @@ def _vertex_normals(ed, gp, dtype):
 def _chat_flat(ed, gp, dtype):
     """Chat0 = T^-1 C0 of every eigen leaf, flat (sum E_c K_c, 3) (see chat_base)."""
     out = []
-    for g, (D, ref) in zip(ed.groups, gp):
-        ch = jnp.einsum("ij,ejc->eic", _tinv(ed, g, dtype), D)
+    for g, (D, ref, ch) in zip(ed.groups, gp):
+        ch = _eigen_coordinates(ed, g, D.astype(dtype)) if ch is None else ch
         out.append(ch.at[:, 0, :].add(ref).reshape(-1, 3))
     return jnp.concatenate(out, axis=0)
 
@@ -363,6 +390,26 @@ def query_weights(ed: EngineData, face, u, v, order: int, dtype):
         Kc = ed.cfg_K[cfg]
         return cfg, Kc, col < Kc, jnp.minimum(col, Kc - 1)
 
+    def times_tinv(c, cfg, Kc, valid, colc):
+        """c (nd, S) weights of the sorted eigen-coordinates times T^-1 of configuration cfg
+        (from its blocks, as _eigen_coordinates): (nd, S) weights over C0."""
+        ns = ed.cfg_ns[cfg]
+        order = jnp.where(valid, ed.order_flat[ed.cfg_obase[cfg] + colc], S)
+        cb = jnp.zeros((c.shape[0], S + 1), c.dtype).at[:, order].set(c)[:, :S]  # block order
+        ring = col < ns
+        cr = jnp.minimum(col, ns - 1)
+        U = ed.tinv_flat[ed.cfg_ubase[cfg] + cr[:, None] * ns + cr[None, :]]
+        w = (cb * ring) @ jnp.where(ring[:, None] & ring[None, :], U.astype(dtype), 0.0)
+        if ed.mmax:
+            rows = jnp.arange(ed.mmax)
+            inside = rows < Kc - ns
+            LW = ed.tinv_flat[ed.cfg_lbase[cfg] + jnp.minimum(rows, Kc - ns - 1)[:, None] * Kc
+                              + colc[None, :]]
+            LW = jnp.where(inside[:, None] & valid[None, :], LW.astype(dtype), 0.0)
+            co = cb[:, jnp.minimum(ns + rows, S - 1)] * inside
+            w = w + co @ LW
+        return w
+
     def one(kind, li, A, x0, x1):
         is_e = kind == EIGEN
         wr = jnp.pad(patch_weights(x0, x1, order).astype(dtype), ((0, 0), (0, S - 16)))
@@ -376,19 +423,23 @@ def query_weights(ed: EngineData, face, u, v, order: int, dtype):
         at_v = ~(m >= 2.0 ** (1 - cap))
         n, scale, k, s, t = _k.subpatch(x0, x1, ~near, L, dtype)
         b = patch_weights(s, t, order).astype(dtype)  # (nd, 16)
+        has_s = ed.cfg_sbase[cfg] >= 0  # else: every query of the leaf takes the exact path
         rows = ed.cfg_sbase[cfg] + (((n - 1) * 3 + k) * 16 + jnp.arange(16))[:, None] * Kc + colc
-        St = jnp.where(valid, ed.stencil_flat[rows].astype(dtype), 0.0)  # (16, S)
+        St = jnp.where(valid & has_s, ed.stencil_flat[jnp.maximum(rows, 0)].astype(dtype), 0.0)
         powers = jnp.array([0, 1, 1, 2, 2, 2][:nd])
         dsc = jnp.where(powers == 0, 1.0, jnp.where(powers == 1, 2.0 * scale, 4.0 * scale * scale))
         wg = (b @ St) * dsc[:, None] * (~near).astype(dtype)  # (nd, S), over C0 - C0[0]
-        t0 = jnp.where(valid, ed.tinv_flat[ed.cfg_tbase[cfg] + colc].astype(dtype), 0.0)
+        ns = ed.cfg_ns[cfg]  # row 0 of T^-1: row 0 of U0^-1, zeros beyond the ring
+        t0 = jnp.where(col < ns, ed.tinv_flat[ed.cfg_ubase[cfg] + jnp.minimum(col, ns - 1)]
+                       .astype(dtype), 0.0)
         first = col == 0
         pos = wg[0] + t0 + first * (1.0 - jnp.sum(wg[0]) - jnp.sum(t0))
         der = wg[1:] - first[None, :] * jnp.sum(wg[1:], axis=1, keepdims=True)
         we = jnp.concatenate([pos[None], der], axis=0)
         ie = jnp.where(valid, flat_idx[jnp.minimum(ed.chat_base[el] + colc, flat_idx.shape[0] - 1)],
                        0)
-        return (jnp.where(is_e, ie, ir), jnp.where(is_e, we, wr), is_e & near & ~at_v)
+        return (jnp.where(is_e, ie, ir), jnp.where(is_e, we, wr),
+                is_e & (near | ~has_s) & ~at_v)
 
     idx, w, deep = jax.vmap(one)(kind, li, A, x0, x1)
     if has_e:
@@ -396,13 +447,12 @@ def query_weights(ed: EngineData, face, u, v, order: int, dtype):
             def one_deep(el, x0, x1):
                 cfg, Kc, valid, colc = config(el)
                 c, _ = _eigen_coefficients(ed, el, jnp.stack([x0, x1]), order, dtype)
-                T = ed.tinv_flat[ed.cfg_tbase[cfg] + colc[:, None] * Kc + colc[None, :]]
-                T = jnp.where(valid[:, None] & valid[None, :], T.astype(dtype), 0.0)
-                return jnp.pad(c, ((0, 0), (0, S - K))) @ T
+                return times_tinv(jnp.pad(c, ((0, 0), (0, S - K))), cfg, Kc, valid, colc)
 
             return jax.vmap(one_deep)(jnp.where(kind[sel] == 1, li[sel], 0), x0[sel], x1[sel])
 
-        w = _patch_deep(deep, w, exact, ed.kmax, ed.deep_share)
+        # a deep query gathers S x S entries of T^-1 (not 16 K): size the chunks for that
+        w = _patch_deep(deep, w, exact, max(ed.kmax, S * S // 16), ed.deep_share)
     Am = A.reshape(-1, 2, 2)
     w = jax.vmap(lambda w, a: _chain(w, a, order))(w, Am)
     return idx, w
