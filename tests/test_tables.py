@@ -551,8 +551,7 @@ def test_corrupted_truncated_or_other_version_files_raise(tmp_path):
 def test_loader_reports_a_broken_file(tmp_path, monkeypatch):
     broken = tmp_path / "broken.npz"
     broken.write_bytes(b"not a zip file")
-    caches = (_tables._shipped, _tables._type_data, _tables._valence_data,
-              _tables._checked_valence_data, _tables._table)
+    caches = (_tables._shipped, _tables._type_data, _tables._valence_data, _tables._table)
     monkeypatch.setattr(_tables, "TABLE_FILE", str(broken))
     for c in caches:
         c.cache_clear()
@@ -594,8 +593,7 @@ def test_crafted_table_with_valid_checksum_is_refused(tmp_path, monkeypatch, nam
     arrays[name] = value
     crafted = tmp_path / "crafted.npz"
     _tables.write_table_file(crafted, arrays)
-    caches = (_tables._shipped, _tables._type_data, _tables._valence_data,
-              _tables._checked_valence_data, _tables._table)
+    caches = (_tables._shipped, _tables._type_data, _tables._valence_data, _tables._table)
     monkeypatch.setattr(_tables, "TABLE_FILE", str(crafted))
     for c in caches:
         c.cache_clear()

@@ -179,7 +179,7 @@ def check_s_decomposition(S, kind, valence, lam, U0, jordan, rotation=()):
     """Raise ValueError unless U0, lam (and the Jordan / rotation blocks) decompose S, with
     the exact eigenvalue-1 column: S U0 - U0 J with S sparse and J applied as column
     operations, O(N^2), not O(N^3). S is the same for every face of a valence (the ring is),
-    so the tables check it once per valence (``tables._checked_valence_data``)."""
+    so the tables check it once per valence (``tables._valence_data``)."""
     jordan = tuple(int(r) for r in np.asarray(jordan).reshape(-1))
     UJ = _times_j(U0, lam, jordan, rotation)
     res_s = np.abs(_sparse(S) @ U0 - UJ).max() / max(1.0, np.abs(U0).max())

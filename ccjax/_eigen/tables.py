@@ -217,24 +217,26 @@ class EigenTable:
         """Size of the ring block (S is ns x ns)."""
         return int(self.U0.shape[0])
 
+    def _dense(self, top_left, bottom_left, bottom_right) -> np.ndarray:
+        """The (K, K) block lower-triangular matrix [[top_left, 0], [bottom_left,
+        bottom_right]] (block order)."""
+        ns = self.ns
+        B = np.zeros((self.K, self.K))
+        B[:ns, :ns], B[ns:, :ns], B[ns:, ns:] = top_left, bottom_left, bottom_right
+        return B
+
     @property
     def Tinv(self) -> np.ndarray:
         """(K, K) T^-1, rows in the sorted order (Chat0 = Tinv @ C0), formed from the blocks
         on every access (not kept: K^2 numbers per face)."""
-        ns = self.ns
-        B = np.zeros((self.K, self.K))
-        B[:ns, :ns], B[ns:, :ns], B[ns:, ns:] = self.U0inv, self.L, self.W1inv
-        B = B[self.order]
+        B = self._dense(self.U0inv, self.L, self.W1inv)[self.order]
         B.setflags(write=False)
         return B
 
     @property
     def T(self) -> np.ndarray:
         """(K, K) T, columns in the sorted order, formed from the blocks on every access."""
-        ns = self.ns
-        B = np.zeros((self.K, self.K))
-        B[:ns, :ns], B[ns:, :ns], B[ns:, ns:] = self.U0, self.U1, self.W1
-        B = B[:, self.order]
+        B = self._dense(self.U0, self.U1, self.W1)[:, self.order]
         B.setflags(write=False)
         return B
 
@@ -407,7 +409,10 @@ def _type_data(type_: str):
 
 @functools.lru_cache(maxsize=None)
 def _valence_data(kind: str, valence: int):
-    """(lam, U0, jordan, inv(U0)) of a valence, from the file or generated beyond it."""
+    """(lam, U0, jordan, inv(U0)) of a valence, from the file or generated beyond it, checked
+    once per valence against the rebuilt S (every face index of the valence has the same S:
+    its ring), read-only (every face table of the valence shares them)."""
+    U0inv = None
     if is_shipped(kind, valence):
         arrays = _shipped()
         lam, U0, jordan = (_get(arrays, key(kind, valence, w)) for w in ("lam", "U0", "jordan"))
@@ -415,34 +420,21 @@ def _valence_data(kind: str, valence: int):
     else:
         d = valence_arrays(kind, valence)  # beyond the shipped range: generate
         lam, U0, jordan = d["lam"], d["U0"], d["jordan"]
-        if d.get("U0inv") is not None:  # the structured route's O(N^2) inverse
-            return _shared(lam, U0, jordan, d["U0inv"])
-    try:
-        U0inv = np.linalg.inv(U0)
-    except np.linalg.LinAlgError:
-        raise TableError(f"eigenbasis table for {kind} valence {valence}: U0 is singular; "
-                         f"{_REGENERATE}") from None
-    return _shared(lam, U0, jordan, U0inv)
-
-
-@functools.lru_cache(maxsize=None)
-def _checked_valence_data(kind: str, valence: int):
-    """``_valence_data``, checked once per valence against the rebuilt S (every face index
-    of the valence has the same S: its ring)."""
-    lam, U0, jordan, U0inv = _valence_data(kind, valence)
+        U0inv = d.get("U0inv")  # the structured route's O(N^2) inverse
+    if U0inv is None:
+        try:
+            U0inv = np.linalg.inv(U0)
+        except np.linalg.LinAlgError:
+            raise TableError(f"eigenbasis table for {kind} valence {valence}: U0 is singular; "
+                             f"{_REGENERATE}") from None
     try:
         check_s_decomposition(configuration(kind, valence, 0).S, kind, valence, lam, U0, jordan)
     except ValueError as exc:
         raise TableError(f"eigenbasis table for {kind} valence {valence} is inconsistent: "
                          f"{exc}; {_REGENERATE}") from None
-    return lam, U0, jordan, U0inv
-
-
-def _shared(*arrays):
-    """The arrays, read-only: every face table of the valence holds these same objects."""
-    for a in arrays:
+    for a in (lam, U0, jordan, U0inv):
         a.setflags(write=False)
-    return arrays
+    return lam, U0, jordan, U0inv
 
 
 def make_table(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
@@ -471,7 +463,7 @@ def _from_completed(kind: str, valence: int, face_index: int, d: dict) -> EigenT
 def _table(kind: str, valence: int, face_index: int) -> EigenTable:
     cfg = configuration(kind, valence, face_index)
     mu, W1 = _type_data(cfg.type)
-    lam, U0, jordan, U0inv = _checked_valence_data(kind, valence)
+    lam, U0, jordan, U0inv = _valence_data(kind, valence)
     return make_table(kind, valence, face_index, lam, U0, jordan, mu, W1, U0inv, check_s=False)
 
 
