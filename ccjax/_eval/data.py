@@ -26,7 +26,7 @@ import equinox as eqx
 import jax
 import numpy as np
 
-from .eigenbasis import limit_normal_pairs, rotation_arrays
+from .eigenbasis import limit_normal_pairs, pair_matrix, rotation_arrays
 from .plan import EIGEN, REGULAR
 from .plan_rows import NODE
 
@@ -153,19 +153,19 @@ def level_stencils(table, L: int) -> np.ndarray:
     lam = np.asarray(table.eigenvalues, np.float64)
     r = int(table.jordan)
     Tinv = np.asarray(table.Tinv, np.float64)
-    G = np.asarray(table.G, np.float64)  # (3, 16, K)
-    G48 = G.reshape(48, K)
-    GJ = np.empty((L, 48, K))
+    G48 = np.asarray(table.G, np.float64).reshape(48, K)
+    # G_k J^(n-1): J is diagonal plus the Jordan entry (r, r+1); the lambda = 1 term (the
+    # limit point, column 0) is left out: it is added apart
+    pw, pj = level_powers(table, L)
+    GJ = G48[None] * pw[:, None, :]
+    if r >= 0:
+        GJ[:, :, r + 1] += pj[:, None] * G48[None, :, r]
     q, angle = int(table.rotation), float(table.angle)
-    for n in range(1, L + 1):  # G_k J^(n-1): J is diagonal plus the Jordan entry (r, r+1)
-        GJ[n - 1] = G48 * lam ** (n - 1)
-        if r >= 0 and n >= 2:
-            GJ[n - 1, :, r + 1] += G48[:, r] * ((n - 1) * lam[r] ** (n - 2))
-        if q >= 0:  # and the rotation block of a complex pair (EigenTable.rotation)
-            cs, sn, pw = np.cos((n - 1) * angle), np.sin((n - 1) * angle), lam[q] ** (n - 1)
-            GJ[n - 1, :, q] = pw * (G48[:, q] * cs - G48[:, q + 1] * sn)
-            GJ[n - 1, :, q + 1] = pw * (G48[:, q] * sn + G48[:, q + 1] * cs)
-    GJ[:, :, 0] = 0.0  # the lambda = 1 term (the limit point) is added apart
+    if q >= 0:  # and the rotation block of a complex pair (EigenTable.rotation)
+        for n in range(1, L + 1):
+            cs, sn, p = np.cos((n - 1) * angle), np.sin((n - 1) * angle), lam[q] ** (n - 1)
+            GJ[n - 1, :, q] = p * (G48[:, q] * cs - G48[:, q + 1] * sn)
+            GJ[n - 1, :, q + 1] = p * (G48[:, q] * sn + G48[:, q + 1] * cs)
     # one (L 48 x K) @ (K x K) product: O(L K^2) per configuration
     return (GJ.reshape(L * 48, K) @ Tinv).reshape(L, 3, 16, K)
 
@@ -176,11 +176,8 @@ def _normal_rows(table):
     S = np.unique(np.concatenate([i, j]))
     if S.size == 0:
         S = np.array([1 if table.K > 1 else 0])
-    W = np.zeros((S.size, S.size))
-    a, b = np.searchsorted(S, i), np.searchsorted(S, j)
-    np.add.at(W, (a, b), w)
-    np.add.at(W, (b, a), -w)
-    return table.tinv_rows(S), W / 2.0
+    return table.tinv_rows(S), pair_matrix(np.searchsorted(S, i), np.searchsorted(S, j), w,
+                                           S.size)
 
 
 def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> EngineData:

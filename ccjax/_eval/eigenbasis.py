@@ -254,8 +254,12 @@ def _diagonal_weights():
 def limit_normal_weights(table, tol=1e-10):
     """(K, K) antisymmetric W with limit normal at the vertex = sum_ij W_ij Chat_i x Chat_j
     (``limit_normal_pairs`` as a dense matrix)."""
-    W = np.zeros((table.K, table.K))
-    i, j, w = limit_normal_pairs(table, tol)
+    return pair_matrix(*limit_normal_pairs(table, tol), table.K)
+
+
+def pair_matrix(i, j, w, n: int) -> np.ndarray:
+    """(n, n) antisymmetric W = sum over the pairs of w (E_ij - E_ji) / 2 (indices in 0..n-1)."""
+    W = np.zeros((n, n))
     np.add.at(W, (i, j), w)
     np.add.at(W, (j, i), -w)
     return W / 2.0
