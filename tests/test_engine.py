@@ -189,7 +189,7 @@ def test_high_valence_tables_are_not_padded():
     c = corpus.to_cage(corpus.case("iev5"))
     s = ccjax.Surface(ccjax.Cage(*_fan_cage(60)))
     Ks = sorted({g.K for g in s._engine.groups})
-    assert Ks[-1] == 2 * 60 + 8 and all(g.idx.shape[1] == g.K for g in s._engine.groups)
+    assert Ks[-1] == 2 * 60 + 8 and all(g.idx.shape[-1] == g.K for g in s._engine.groups)
     rng = np.random.default_rng(8)
     f = rng.integers(0, s.num_ptex, 256)
     d = 2.0 ** -rng.uniform(0, 40, 256)
@@ -202,7 +202,7 @@ def test_high_valence_tables_are_not_padded():
     del c
 
 
-@pytest.mark.parametrize("name", ("bfan5", "pentagon_flower"))
+@pytest.mark.parametrize("name", ("bfan7", "pentagon_flower"))
 def test_grids_from_eigen_coordinates(name, monkeypatch):
     """Configurations without level stencils (beyond STENCIL_BUDGET: e.g. the 500 face
     tables of a boundary vertex of valence 1000; forced here on small cages, one of them
@@ -217,6 +217,9 @@ def test_grids_from_eigen_coordinates(name, monkeypatch):
     s = ccjax.Surface(cage)
     assert all(g.sbase == -1 for g in s._engine.groups) and s._engine.groups
     assert all(g.sbase >= 0 for g in ref._engine.groups)
+    # the configurations of one boundary valence that differ only in their numbers (bfan7:
+    # its two middle faces up to mirror symmetry) are one group, one batched product
+    assert name != "bfan7" or all(any(g.B > 1 for g in t._engine.groups) for t in (s, ref))
     f, u, v = _queries(s, seed=2)
     X = jnp.asarray(s.cage.vertices)
     a, _ = E.evaluate_jit(s._engine, X, f, u, v, order=2)
@@ -234,6 +237,26 @@ def test_grids_from_eigen_coordinates(name, monkeypatch):
     g = jax.grad(lambda Y: jnp.sum(E.evaluate(s._engine, Y, f, u, v, order=1)[0] ** 2))(X)
     h = jax.grad(lambda Y: jnp.sum(E.evaluate(ref._engine, Y, f, u, v, order=1)[0] ** 2))(X)
     np.testing.assert_allclose(np.asarray(g), np.asarray(h), rtol=1e-12, atol=1e-12)
+
+
+def test_stencil_budget_keeps_or_drops_a_valence_whole():
+    """The level-stencil budget drops whole (kind, valence) groups of configurations, the
+    widest valence first, and never a configuration with a complex pair."""
+    from types import SimpleNamespace as NS
+
+    from ccjax._eval.data import keeps_stencils
+
+    def t(kind, N, K, rot=-1):
+        return NS(kind=kind, valence=N, K=K, rotation=rot)
+
+    tabs = [t("boundary", 9, 24), t("boundary", 9, 25), t("interior", 5, 18),
+            t("dart", 12, 32, rot=3), t("boundary", 9, 25), t("interior", 6, 20)]
+    per = 12 * 48 * 8  # bytes per column of a configuration's stencils
+    total = per * sum(x.K for x in tabs)
+    assert keeps_stencils(tabs, 12, budget=total).all()
+    assert keeps_stencils(tabs, 12, budget=total - 1).tolist() == [0, 0, 1, 1, 0, 1]
+    assert keeps_stencils(tabs, 12, budget=per * (18 + 32)).tolist() == [0, 0, 1, 1, 0, 0]
+    assert keeps_stencils(tabs, 12, budget=0).tolist() == [0, 0, 0, 1, 0, 0]
 
 
 def _fan_cage(N):

@@ -142,6 +142,7 @@ class _LocalMesh:
         self.nsect = valence if kind == "interior" else valence - 1
         self.sharp_ray = sharp_ray
         self.ids: dict = {}
+        self._ring = self._ring_rows1 = None
         faces = []
         for s in range(self.nsect):
             for y in range(_SECTOR):
@@ -197,12 +198,30 @@ class _LocalMesh:
 
     def ring(self):
         """Vertex ids [v0, e_0, f_0, e_1, ..., ] (2N + 1 interior, 2N boundary)."""
-        out = [self._vertex(0, 0, 0)]
-        for i in range(self.nsect):
-            out += [self._vertex(i, 1, 0), self._vertex(i, 1, 1)]
-        if self.kind == "boundary":
-            out.append(self._vertex(self.nsect - 1, 0, 1))
-        return out
+        if self._ring is None:
+            out = [self._vertex(0, 0, 0)]
+            for i in range(self.nsect):
+                out += [self._vertex(i, 1, 0), self._vertex(i, 1, 1)]
+            if self.kind == "boundary":
+                out.append(self._vertex(self.nsect - 1, 0, 1))
+            self._ring = tuple(out)
+        return list(self._ring)
+
+    def ring_rows1(self):
+        """Rows of the refinement matrix of the ring one level finer, in ring order (the
+        same for every face of the mesh, so computed once)."""
+        if self._ring_rows1 is None:
+            ring = self.ring()
+            v0 = ring[0]
+            rows1 = [self.vertex_point(v0)]
+            for i in range(self.nsect):
+                e, f = self._vertex(i, 1, 0), self._vertex(i, 1, 1)
+                e1 = self._vertex(i, 0, 1)
+                rows1 += [self.edge_point(v0, e), self.face_point([v0, e, f, e1])]
+            if self.kind == "boundary":
+                rows1.append(self.edge_point(v0, ring[-1]))
+            self._ring_rows1 = tuple(rows1)
+        return list(self._ring_rows1)
 
     def grid0(self, j, a, b):
         """Vertex id at grid coordinates (a, b) of face j (level 0), None where none exists."""
@@ -264,7 +283,10 @@ class Configuration:
         K: number of control points; ns: size of S (2N + 1 interior, 2N boundary).
         outer: grid coordinates of the outer points present (a sub-tuple of OUTER).
         extra: level-1 grid coordinates of the extra rows of Abar (a sub-tuple of EXTRA).
-        A: (K, K) float64; Abar: (K + m, K); P: (3, 16, K + m) picking matrices.
+        abar: Abar as a scipy CSR matrix (a few entries per row but the ring's: the dense
+            form is K^2 numbers, 32 MB at a boundary vertex of valence 1000, for each face);
+            Abar (K + m, K) and A (K, K): dense float64 views of it, formed on access.
+        P: (3, 16, K + m) picking matrices.
         phantom: (3, 16) bool, True where the row of P_k extrapolates across the boundary.
     """
 
@@ -276,22 +298,29 @@ class Configuration:
     ns: int
     outer: tuple
     extra: tuple
-    A: np.ndarray
-    Abar: np.ndarray
+    abar: object
     P: np.ndarray
     phantom: np.ndarray
 
-    @property
-    def S(self):
-        return self.A[:self.ns, :self.ns]
+    @functools.cached_property
+    def Abar(self) -> np.ndarray:
+        return self.abar.toarray()
 
     @property
-    def S11(self):
-        return self.A[self.ns:, :self.ns]
+    def A(self) -> np.ndarray:
+        return self.Abar[:self.K]
 
     @property
-    def S12(self):
-        return self.A[self.ns:, self.ns:]
+    def S(self) -> np.ndarray:
+        return self.abar[:self.ns, :self.ns].toarray()
+
+    @property
+    def S11(self) -> np.ndarray:
+        return self.abar[self.ns:self.K, :self.ns].toarray()
+
+    @property
+    def S12(self) -> np.ndarray:
+        return self.abar[self.ns:self.K, self.ns:self.K].toarray()
 
 
 def _ring_grid(mesh: _LocalMesh, j: int):
@@ -363,15 +392,7 @@ def _configuration(mesh: _LocalMesh, j: int, kind=None, face_index=None) -> Conf
     assert len(set(cols0)) == K
 
     # level-1 configuration C1: the same points one level finer, in the same order
-    v0 = ring[0]
-    rows1 = [mesh.vertex_point(v0)]
-    for i in range(mesh.nsect):
-        e, f = mesh._vertex(i, 1, 0), mesh._vertex(i, 1, 1)
-        e1 = mesh._vertex(i, 0, 1)
-        rows1 += [mesh.edge_point(v0, e), mesh.face_point([v0, e, f, e1])]
-    if mkind == "boundary":
-        rows1.append(mesh.edge_point(v0, ring[-1]))
-    rows1 += [mesh.level1(j, *c) for c in outer]
+    rows1 = mesh.ring_rows1() + [mesh.level1(j, *c) for c in outer]
 
     # which level-1 grid points are C1 points: the ring around the face and the outer points
     grid1 = {}
@@ -396,9 +417,9 @@ def _configuration(mesh: _LocalMesh, j: int, kind=None, face_index=None) -> Conf
     inside[cols0] = True
     assert np.all(inside[Msub.indices[Msub.data != 0]]), \
         "a level-1 point depends on a point outside the configuration"
-    Abar = Msub[:, cols0].toarray()
-    A = Abar[:K]
-    assert not np.any(A[:ns, ns:]), "S must not depend on the outer points"
+    abar = Msub[:, cols0].tocsr()
+    abar.eliminate_zeros()
+    assert abar[:ns, ns:].nnz == 0, "S must not depend on the outer points"
 
     # picking matrices, phantom rows extrapolating 2 p_boundary - p_inner
     P = np.zeros((3, 16, K + len(extra)))
@@ -421,4 +442,4 @@ def _configuration(mesh: _LocalMesh, j: int, kind=None, face_index=None) -> Conf
                 P[k, g, grid1[c]] += w
     return Configuration(kind=label, valence=N, face_index=face_index,
                          type=face_type(label, N, face_index), K=K,
-                         ns=ns, outer=outer, extra=extra, A=A, Abar=Abar, P=P, phantom=phantom)
+                         ns=ns, outer=outer, extra=extra, abar=abar, P=P, phantom=phantom)

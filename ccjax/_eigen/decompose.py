@@ -92,7 +92,8 @@ def solve_u1(S11, S12, lam, U0, jordan, mu, rotation=()):
     """
     m, ns = S11.shape
     lam = np.asarray(lam, dtype=np.float64)
-    rhs = -S11 @ U0  # (m, ns)
+    nz = np.flatnonzero(np.any(S11 != 0.0, axis=0))  # the outer points read a few ring points
+    rhs = -S11[:, nz] @ U0[nz]  # (m, ns)
     I = np.eye(m)
     dist = np.abs(lam[:, None] - np.asarray(mu)[None, :])  # (ns, m)
     shared = dist.min(1) < 1e-9
@@ -238,9 +239,12 @@ def complete(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
     L = -W1inv @ (U1 @ U0inv)
     ev = np.concatenate([lam, mu])
     # G = P_k Abar T, contracted as (P_k Abar) T blockwise (T = [[U0, 0], [U1, W1]]), so no
-    # dense K x K T is formed: 48 rows, O(K^2)
-    PA = cfg.P.reshape(48, -1) @ cfg.Abar
-    G = np.concatenate([PA[:, :ns] @ U0 + PA[:, ns:] @ U1, PA[:, ns:] @ W1], axis=1)
+    # dense K x K T is formed. P_k Abar (48 x K, from the sparse Abar) reads the ring at a
+    # few points near the face (and, at an interior vertex, the vertex rule's whole ring):
+    # only those rows of U0 enter, O(K) per point
+    PA = np.asarray((cfg.abar.T @ cfg.P.reshape(48, -1).T).T)
+    nz = np.flatnonzero(np.any(PA[:, :ns] != 0.0, axis=0))
+    G = np.concatenate([PA[:, nz] @ U0[nz] + PA[:, ns:] @ U1, PA[:, ns:] @ W1], axis=1)
     G = G.reshape(3, 16, K)
     # decreasing eigenvalues over the whole of A; stable, so a Jordan pair stays adjacent
     order = np.argsort(-ev, kind="stable")

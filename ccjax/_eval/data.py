@@ -20,6 +20,10 @@ T^-1 is stored blockwise for every configuration, T^-1 = [[U0^-1, 0], [L, W1^-1]
 order (rows permuted to the sorted order by ``order``): U0^-1 once per valence (every face
 of the valence shares it), [L | W1^-1] (m x K, m <= 7) per configuration, so storage is
 O(N^2) per valence instead of O(N^2) per face (DESIGN.md section 3).
+
+The engine numbers the configurations its own way (``_bundles``): configurations that
+differ only in their numbers (the faces of one boundary valence) are consecutive and form
+one group, evaluated by one batched product.
 """
 
 import equinox as eqx
@@ -43,52 +47,65 @@ CORNER_LEVELS = 3
 #: bytes of level stencils (L 48 K float64 numbers per configuration) a Surface keeps; beyond
 #: it the widest configurations keep none (see the module docstring): their grids are formed
 #: from the eigen-coordinates, and limit stencils / fitting's weights there take the exact
-#: path. 256 MB: a boundary vertex of valence 200 (100 face tables, 188 MB) keeps them all.
+#: path. 256 MB: a boundary vertex of valence 200 (100 face tables, 188 MB) keeps them all;
+#: the 500 of valence 1000 (4.6 GB) keep none.
 STENCIL_BUDGET = 2 ** 28
 
 
 def keeps_stencils(tables, levels: int = LEVELS, budget: int | None = None) -> np.ndarray:
-    """(C,) bool: which configurations keep level stencils. All whose total fits ``budget``
-    (default STENCIL_BUDGET), dropping the widest first; configurations with a complex pair
-    (sharp ones, narrow) always keep them."""
+    """(C,) bool: which configurations keep level stencils. The configurations of one
+    (kind, valence) keep them or not together (one group evaluates them alike); all of
+    them whose total fits ``budget`` (default STENCIL_BUDGET), dropping the widest
+    valences first; configurations with a complex pair (sharp ones, narrow) always keep
+    them."""
     budget = STENCIL_BUDGET if budget is None else budget
     K = np.array([t.K for t in tables], np.int64)
     keep = np.ones(K.size, bool)
     total = int(np.sum(K)) * levels * 48 * 8
-    for c in np.argsort(-K, kind="stable"):
+    droppable = np.array([t.rotation < 0 for t in tables], bool)
+    valences = {}
+    for c, t in enumerate(tables):
+        if droppable[c]:
+            valences.setdefault((t.kind, t.valence), []).append(c)
+    for cs in sorted(valences.values(), key=lambda cs: -int(K[cs].max())):
         if total <= budget:
             break
-        if tables[c].rotation < 0:
-            keep[c] = False
-            total -= int(K[c]) * levels * 48 * 8
+        keep[cs] = False
+        total -= int(K[cs].sum()) * levels * 48 * 8
     return keep
 
 
 class ConfigGroup(eqx.Module):
-    """The eigen leaves of one configuration (kind, valence, face index), K points each.
+    """The eigen leaves of B configurations that share U0^-1 (one valence and kind), K,
+    the Jordan index, whether they keep level stencils, and their number of leaves E_c:
+    engine configurations c0 .. c0 + B - 1, E_c leaves each, evaluated as one batched
+    product (a boundary vertex of valence N has ~N / 2 configurations, one per face up to
+    mirror symmetry, so this is one product instead of N / 2).
 
-    Its level stencils (sbase >= 0) are the slice [sbase, sbase + L 48 K) of
-    ``EngineData.stencil_flat`` (rows ((n - 1) 3 + k) 16 + p, K columns, applied to
-    C0 - C0[0]); without them (sbase = -1) its grids are G_k J^(n-1) Chat0, with
-    ``pw`` (L, K) the powers lambda^(n-1) (column 0, the limit point, zero) and ``pj`` (L,)
-    the Jordan term's (n - 1) lambda_r^(n-2). Its T^-1 blocks: U0^-1 at [ubase, ubase +
-    ns^2) of ``tinv_flat``, [L | W1^-1] (K - ns rows of K) at lbase; ``order`` (K,) maps
-    the sorted eigen-coordinates to block rows.
+    Its level stencils (sbase >= 0) are the slice [sbase, sbase + B L 48 K) of
+    ``EngineData.stencil_flat`` ((B, L 48, K): rows ((n - 1) 3 + k) 16 + p, K columns,
+    applied to C0 - C0[0]); without them (sbase = -1) its grids are G_k J^(n-1) Chat0, with
+    ``pw`` (B, L, K) the powers lambda^(n-1) (column 0, the limit point, zero) and ``pj``
+    (B, L) the Jordan term's (n - 1) lambda_r^(n-2). Its T^-1 blocks: U0^-1 at [ubase,
+    ubase + ns^2) of ``tinv_flat``, [L | W1^-1] ((B, K - ns, K)) at lbase; ``order`` (B, K)
+    maps the sorted eigen-coordinates to block rows.
     """
 
-    idx: jax.Array  # (E_c, K) int32 rows of the plan's points (M)
+    idx: jax.Array  # (B, E_c, K) int32 rows of the plan's points (M)
     t0: jax.Array  # (K,) row 0 of T^-1: limit point = t0 . (C0 - C0[0]) + C0[0]
-    tn: jax.Array  # (S, K) rows of T^-1 that the limit normal at the vertex needs
-    wn: jax.Array  # (S, S) antisymmetric weights of those rows (see limit_normal_weights)
-    order: jax.Array  # (K,) int32 block row of every sorted eigen-coordinate
-    pw: jax.Array  # (L, K) lambda^(n-1) (sbase = -1 only; else (1, 1))
-    pj: jax.Array  # (L,) (n-1) lambda_r^(n-2) of the Jordan pair (sbase = -1 only)
+    tn: jax.Array  # (B, S, K) rows of T^-1 that the limit normal at the vertex needs
+    wn: jax.Array  # (B, S, S) antisymmetric weights of those rows (see limit_normal_weights)
+    order: jax.Array  # (B, K) int32 block row of every sorted eigen-coordinate
+    pw: jax.Array  # (B, L, K) lambda^(n-1) (sbase = -1 only; else (1, 1, 1))
+    pj: jax.Array  # (B, L) (n-1) lambda_r^(n-2) of the Jordan pair (sbase = -1 only)
     K: int = eqx.field(static=True)
     ns: int = eqx.field(static=True)
     sbase: int = eqx.field(static=True)
     ubase: int = eqx.field(static=True)
     lbase: int = eqx.field(static=True)
-    cfg: int = eqx.field(static=True)
+    c0: int = eqx.field(static=True)  # its first engine configuration
+    B: int = eqx.field(static=True)  # its configurations
+    E: int = eqx.field(static=True)  # leaves per configuration (E_c)
     jordan: int = eqx.field(static=True)
 
 
@@ -180,6 +197,29 @@ def _normal_rows(table):
                                            S.size)
 
 
+def _bundles(plan, L: int):
+    """Engine configurations: the plan's, renumbered so that every bundle (configurations
+    sharing U0^-1, K, the Jordan index, whether they keep level stencils and their number
+    of eigen leaves; see ConfigGroup) is consecutive. Returns (tables in engine order, the
+    eigen leaves' engine configurations (E,), bundles [(first, count, keeps stencils)])."""
+    tables = list(plan.tables)
+    eig_cfg = np.asarray(plan.eig_cfg, np.int32).reshape(-1)
+    kept = keeps_stencils(tables, L)
+    leaves = np.bincount(eig_cfg, minlength=len(tables))
+    keys = {}
+    for c, t in enumerate(tables):
+        key = (id(t.U0inv), t.K, int(t.jordan), bool(kept[c]), int(leaves[c]))
+        keys.setdefault(key, []).append(c)
+    perm = np.array([c for cs in keys.values() for c in cs], np.int64)  # engine -> plan
+    new_id = np.empty(len(tables), np.int32)
+    new_id[perm] = np.arange(len(tables))
+    bundles, c0 = [], 0
+    for (_, _, _, keep, _), cs in keys.items():
+        bundles.append((c0, len(cs), keep))
+        c0 += len(cs)
+    return [tables[c] for c in perm], new_id[eig_cfg], bundles
+
+
 def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> EngineData:
     """Pack a PatchPlan (NumPy) into EngineData (NumPy leaves; jnp conversion by the caller)."""
     L = int(levels)
@@ -191,7 +231,8 @@ def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> Engin
     kind = np.asarray(plan.leaf_kind)
     index = np.asarray(plan.leaf_index).copy()
     E = int(np.count_nonzero(kind == EIGEN))
-    eig_cfg = np.asarray(plan.eig_cfg, np.int32).reshape(-1)
+    C = max(len(plan.tables), 1)
+    tables, eig_cfg, bundles = _bundles(plan, L)
     order = np.argsort(eig_cfg, kind="stable")  # eigen leaves grouped by configuration
     rank = np.empty(E, np.int64)
     rank[order] = np.arange(E)
@@ -200,7 +241,6 @@ def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> Engin
     cfg_sorted = eig_cfg[order]
     groups = []
     chat_base = np.zeros(max(E, 1), np.int32)
-    C = max(len(plan.tables), 1)
     cfg_sbase = np.full(C, -1, np.int32)
     cfg_ubase = np.zeros(C, np.int32)
     cfg_lbase = np.zeros(C, np.int32)
@@ -210,50 +250,61 @@ def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> Engin
     stencils, tinvs, orders = [np.zeros(0)], [np.zeros(0)], [np.zeros(0, np.int32)]
     shared = {}  # id(U0^-1) -> its offset: one copy per valence
     base = sbase = tbase = obase = 0
-    kept = keeps_stencils(plan.tables, L)
-    for c, t in enumerate(plan.tables):
+    for c0, B, keep in bundles:
+        cs = range(c0, c0 + B)
+        t = tables[c0]
         K, ns = t.K, t.ns
-        cfg_K[c], cfg_ns[c], cfg_obase[c] = K, ns, obase
-        keep = bool(kept[c])
-        if keep:
-            cfg_sbase[c] = sbase
-            stencils.append(level_stencils(t, L).reshape(-1))
         if id(t.U0inv) not in shared:
             shared[id(t.U0inv)] = tbase
             tinvs.append(np.asarray(t.U0inv, np.float64).reshape(-1))
             tbase += ns * ns
-        cfg_ubase[c], cfg_lbase[c] = shared[id(t.U0inv)], tbase
-        tinvs.append(np.concatenate([t.L, t.W1inv], axis=1).reshape(-1))
-        tbase += (K - ns) * K
-        orders.append(np.asarray(t.order, np.int32))
-        obase += K
-        members = order[cfg_sorted == c]
-        if members.size:
-            tn, wn = _normal_rows(t)
-            pw, pj = level_powers(t, L) if not keep else (np.zeros((1, 1)), np.zeros(1))
+        lbase = tbase
+        for c in cs:  # each configuration's blocks, consecutive within the bundle
+            tc = tables[c]
+            cfg_K[c], cfg_ns[c], cfg_obase[c] = K, ns, obase
+            cfg_ubase[c], cfg_lbase[c] = shared[id(t.U0inv)], tbase
+            tinvs.append(np.concatenate([tc.L, tc.W1inv], axis=1).reshape(-1))
+            tbase += (K - ns) * K
+            orders.append(np.asarray(tc.order, np.int32))
+            obase += K
+            if keep:
+                cfg_sbase[c] = sbase
+                stencils.append(level_stencils(tc, L).reshape(-1))
+                sbase += L * 48 * K
+        e0 = np.flatnonzero((cfg_sorted >= c0) & (cfg_sorted < c0 + B))
+        if e0.size:
+            normal = [_normal_rows(tables[c]) for c in cs]
+            S = max(tn.shape[0] for tn, _ in normal)
+            tn = np.zeros((B, S, K))
+            wn = np.zeros((B, S, S))
+            for b, (tb, wb) in enumerate(normal):  # zero rows and weights pad to S
+                tn[b, :tb.shape[0]] = tb
+                wn[b, :wb.shape[0], :wb.shape[1]] = wb
+            if keep:
+                pw, pj = np.zeros((1, 1, 1)), np.zeros((1, 1))
+            else:
+                pw, pj = map(np.stack, zip(*[level_powers(tables[c], L) for c in cs]))
             groups.append(ConfigGroup(
-                idx=np.asarray(plan.eig_idx[members, :K], np.int32),
-                t0=np.concatenate([t.U0inv[0], np.zeros(K - ns)]), tn=np.asarray(tn, np.float64),
-                wn=np.asarray(wn, np.float64), order=np.asarray(t.order, np.int32), pw=pw,
-                pj=pj, K=int(K), ns=int(ns), sbase=int(cfg_sbase[c]), ubase=int(cfg_ubase[c]),
-                lbase=int(cfg_lbase[c]), cfg=c, jordan=int(t.jordan)))
-            e0 = np.flatnonzero(cfg_sorted == c)
+                idx=np.asarray(plan.eig_idx[order[e0], :K], np.int32).reshape(B, -1, K),
+                t0=np.concatenate([t.U0inv[0], np.zeros(K - ns)]), tn=tn, wn=wn,
+                order=np.stack([np.asarray(tables[c].order, np.int32) for c in cs]), pw=pw,
+                pj=pj, K=int(K), ns=int(ns), sbase=int(cfg_sbase[c0]), ubase=int(cfg_ubase[c0]),
+                lbase=int(lbase), c0=int(c0), B=int(B), E=int(e0.size // B),
+                jordan=int(t.jordan)))
             chat_base[e0] = base + K * np.arange(e0.size)
             base += K * e0.size
-        if keep:
-            sbase += L * 48 * K
-    # configurations are numbered in first-use order and every one has a leaf, so the
-    # groups follow the sorted leaf order
-    K = max([t.K for t in plan.tables], default=1)
+    # the bundles are consecutive engine configurations, so the groups follow the sorted
+    # leaf order
+    K = max([t.K for t in tables], default=1)
     coef = np.zeros((C, 3, 16, K))
     lam = np.zeros((C, K))
     jordan = np.full(C, -1, np.int32)
-    for c, t in enumerate(plan.tables):
+    for c, t in enumerate(tables):
         coef[c, :, :, :t.K] = t.G
         lam[c, :t.K] = t.eigenvalues
         jordan[c] = t.jordan
-    rot, angle = rotation_arrays(plan.tables, C)
-    corner = np.array([t.kind == "boundary" and t.valence == 2 for t in plan.tables] or [False])
+    rot, angle = rotation_arrays(tables, C)
+    corner = np.array([t.kind == "boundary" and t.valence == 2 for t in tables] or [False])
     cfg_deep = np.where(corner, 2.0 ** -CORNER_LEVELS, 2.0 ** -L)
     leaf_deep = cfg_deep[cfg_sorted] if E else np.full(1, 2.0 ** -L)
     # the deep region of an eigen leaf is [0, leaf_deep)^2 in its frame x = A (u, v) + b:
@@ -289,5 +340,5 @@ def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> Engin
         jordan=jordan, rot=rot, angle=angle, eig_cfg=(cfg_sorted if E else np.zeros(1, np.int32)).astype(np.int32),
         chat_base=chat_base, leaf_deep=leaf_deep, num_points=int(plan.M.shape[0]), grid=int(plan.lookup.shape[1]),
         levels=L, num_regular=int(reg_idx.shape[0]), num_eigen=E, kmax=int(K),
-        mmax=max([t.K - t.ns for t in plan.tables], default=1), backend=backend,
+        mmax=max([t.K - t.ns for t in tables], default=1), backend=backend,
         deep_share=round(deep_share, 6))

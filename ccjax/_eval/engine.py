@@ -40,42 +40,49 @@ def points(ed: EngineData, X, backend: str | None = None):
 
 
 def _group_points(ed, P):
-    """Per configuration group: (C0 - C0[0] (E_c, K, 3), C0[0] (E_c, 3))."""
+    """Per group: (C0 - C0[0] (B E_c, K, 3), C0[0] (B E_c, 3)), leaves in sorted order."""
     out = []
     for g in ed.groups:
-        C0 = P[g.idx]
+        C0 = P[g.idx.reshape(-1, g.K)]
         out.append((C0 - C0[:, :1, :], C0[:, 0, :]))
     return out
 
 
 def _stencil(ed, g, dtype):
-    L = ed.levels
-    return jax.lax.slice(ed.stencil_flat, (g.sbase,), (g.sbase + L * 48 * g.K,)) \
-        .reshape(L * 48, g.K).astype(dtype)
+    n = ed.levels * 48
+    return jax.lax.slice(ed.stencil_flat, (g.sbase,), (g.sbase + g.B * n * g.K,)) \
+        .reshape(g.B, n, g.K).astype(dtype)
 
 
 def _eigen_coordinates(ed, g, D):
-    """Chat0 - (limit point in column 0) = T^-1 D for a group's centred C0, D (E_c, K, 3): the
-    blocks U0^-1 (ring rows) and [L | W1^-1] (the other rows), then rows to the sorted order."""
+    """Chat0 - (limit point in column 0) = T^-1 D for a group's centred C0, D (B E_c, K, 3):
+    the blocks U0^-1 (ring rows, shared) and [L | W1^-1] (the other rows, per configuration),
+    then rows to the sorted order. Returns (B E_c, K, 3)."""
     dtype = D.dtype
-    ns, m = g.ns, g.K - g.ns
+    ns, m, K = g.ns, g.K - g.ns, g.K
     U = jax.lax.slice(ed.tinv_flat, (g.ubase,), (g.ubase + ns * ns,)).reshape(ns, ns)
-    top = jnp.einsum("ij,ejc->eic", U.astype(dtype), D[:, :ns])
+    top = jnp.einsum("ij,ejc->eic", U.astype(dtype), D[:, :ns]).reshape(g.B, g.E, ns, 3)
+    Db = D.reshape(g.B, g.E, K, 3)
     if m:
-        LW = jax.lax.slice(ed.tinv_flat, (g.lbase,), (g.lbase + m * g.K,)).reshape(m, g.K)
-        top = jnp.concatenate([top, jnp.einsum("ij,ejc->eic", LW.astype(dtype), D)], axis=1)
-    return top[:, g.order]
+        LW = jax.lax.slice(ed.tinv_flat, (g.lbase,), (g.lbase + g.B * m * K,)).reshape(g.B, m, K)
+        top = jnp.concatenate([top, jnp.einsum("bij,bejc->beic", LW.astype(dtype), Db)], axis=2)
+    ch = jnp.take_along_axis(top, g.order[:, None, :, None], axis=2)
+    return ch.reshape(g.B * g.E, K, 3)
 
 
 def _grids_from_coordinates(ed, g, ch):
-    """(E_c L 3, 48) grids G_k J^(n-1) Chat0 (limit point left out) of a group without level
-    stencils, from its eigen-coordinates ch (E_c, K, 3)."""
+    """(B E_c L 3, 48) grids G_k J^(n-1) Chat0 (limit point left out) of a group without
+    level stencils, from its eigen-coordinates ch (B E_c, K, 3)."""
     dtype = ch.dtype
-    G = ed.coef[g.cfg, :, :, :g.K].reshape(48, g.K).astype(dtype)
-    out = jnp.einsum("qi,ni,eic->enqc", G, g.pw.astype(dtype), ch)
+    K = g.K
+    G = jax.lax.slice(ed.coef, (g.c0, 0, 0, 0), (g.c0 + g.B, 3, 16, K)).reshape(g.B, 48, K) \
+        .astype(dtype)
+    ch = ch.reshape(g.B, g.E, K, 3)
+    out = jnp.einsum("bqi,bni,beic->benqc", G, g.pw.astype(dtype), ch)
     r = g.jordan
     if r >= 0:  # [J^(n-1) Chat0]_r gains (n-1) lambda_r^(n-2) Chat0_(r+1)
-        out = out + jnp.einsum("q,n,ec->enqc", G[:, r], g.pj.astype(dtype), ch[:, r + 1])
+        out = out + jnp.einsum("bq,bn,bec->benqc", G[:, :, r], g.pj.astype(dtype),
+                               ch[:, :, r + 1])
     return out.reshape(-1, 48)
 
 
@@ -91,7 +98,8 @@ def build_grids(ed: EngineData, X, backend: str | None = None):
         ch = None  # the eigen-coordinates where the grids are made from them (kept for reuse)
         if g.sbase >= 0:
             S = _stencil(ed, g, dtype)
-            parts.append(jnp.einsum("qi,eic->eqc", S, D).reshape(-1, 48))
+            Db = D.reshape(g.B, g.E, g.K, 3)
+            parts.append(jnp.einsum("bqi,beic->beqc", S, Db).reshape(-1, 48))
         else:
             ch = _eigen_coordinates(ed, g, D)
             parts.append(_grids_from_coordinates(ed, g, ch))
@@ -108,10 +116,10 @@ def _vertex_normals(ed, gp, dtype):
         # the normal's direction does not depend on the scale of D: divide each leaf by its
         # largest entry, so the cross products neither overflow nor underflow
         m = jax.lax.stop_gradient(jnp.max(jnp.abs(D), axis=(1, 2), keepdims=True))
-        D = D / jnp.where(m > 0, m, 1.0)
-        ch = jnp.einsum("si,eic->esc", g.tn.astype(dtype), D)
-        wc = jnp.einsum("st,etc->esc", g.wn.astype(dtype), ch)
-        out.append(jnp.sum(jnp.cross(ch, wc), axis=1))
+        D = (D / jnp.where(m > 0, m, 1.0)).reshape(g.B, g.E, g.K, 3)
+        ch = jnp.einsum("bsi,beic->besc", g.tn.astype(dtype), D)
+        wc = jnp.einsum("bst,betc->besc", g.wn.astype(dtype), ch)
+        out.append(jnp.sum(jnp.cross(ch, wc), axis=2).reshape(-1, 3))
     return jnp.concatenate(out, axis=0)
 
 

@@ -318,7 +318,7 @@ class PatchPlan:
                 keep.append(outer[w])
             pts = ring + keep
             key = ("boundary", N, jm)
-        return dict(kind=EIGEN, A=A2, b=b2, codes=[self._code(lev, p) for p in pts], key=key)
+        return dict(kind=EIGEN, A=A2, b=b2, codes=L.code0 + np.asarray(pts, np.int64), key=key)
 
     def _classify_sharp(self, lev, corners, verts, special, A, b):
         """The EIGEN leaf of a face whose one irregular corner is a dart, a sharp corner with
@@ -358,7 +358,7 @@ class PatchPlan:
             return None
         pts = ring + [outer[w] for w in wanted]
         return dict(kind=EIGEN, A=ROT[m] @ A, b=ROT[m] @ b + OFF[m],
-                    codes=[self._code(lev, p) for p in pts], key=key)
+                    codes=L.code0 + np.asarray(pts, np.int64), key=key)
 
     # -- assembly ------------------------------------------------------------------------
     def _assemble(self, fast, fast_codes, trees):

@@ -160,23 +160,23 @@ def _ring(topo: Topology, c0: int):
     pos = int(np.flatnonzero(fan == c0)[0])
     src = topo.face_vertices
     nxt, prv = topo.corner_next, topo.corner_prev
-    e = [src[nxt[s]] for s in fan]
-    f = [src[nxt[nxt[s]]] for s in fan]
-    last = src[prv[fan[-1]]]
+    e = src[nxt[fan]].tolist()
+    f = src[nxt[nxt[fan]]].tolist()
+    last = int(src[prv[fan[-1]]])
     return fan, pos, e, f, last
 
 
 def _closed_ring(v0, e, f, pos):
     """The ring [v0, e_0, f_0, e_1, f_1, ...] of an interior vertex (or a dart) with e_0 the
     spoke of fan position ``pos``: ``_eigen.tables``' interior order, from ``_ring``'s lists."""
-    n = len(e)
-    return [v0] + [x for i in range(n) for x in (e[(pos + i) % n], f[(pos + i) % n])]
+    ef = np.roll(np.stack([e, f], axis=1), -pos, axis=0)
+    return [int(v0)] + ef.reshape(-1).tolist()
 
 
 def _open_ring(v0, e, f, last):
     """The ring [v0, e_0, f_0, ..., f_(n-1), e_n] of a boundary vertex (or a sharp corner's
     sector) from its fan's start (``_eigen.tables``' boundary order; e_n = ``last``)."""
-    return [v0] + [x for ei, fi in zip(e, f) for x in (ei, fi)] + [last]
+    return [int(v0)] + np.stack([e, f], axis=1).reshape(-1).tolist() + [int(last)]
 
 
 def _open_ring_kinds(j, N):
