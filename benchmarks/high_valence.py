@@ -9,7 +9,7 @@ around it), run in its own process so that the peak resident memory (ru_maxrss) 
 case's alone. Reported: ``ccjax.Surface(cage)`` wall time (the eigen decomposition of the
 valence, the face tables, the plan and the engine's arrays), the first ``evaluate`` of Q
 random queries (P + D1, float64; compilation included), a second one (after compilation),
-and the peak RSS of the process.
+and the peak RSS of the process (one result alive at a time).
 """
 
 import argparse
@@ -43,12 +43,15 @@ def one(kind: str, N: int, Q: int) -> dict:
     f = rng.integers(0, s.num_ptex, Q)
     u, v = rng.random(Q), rng.random(Q)
     times = []
+    finite = True
     for _ in range(2):
         t = time.perf_counter()
         e = s.evaluate(f, u, v, order=1)
         jax.block_until_ready(e.position)
         times.append(time.perf_counter() - t)
-    finite = bool(np.isfinite(np.asarray(e.position)).all() and np.isfinite(np.asarray(e.du)).all())
+        finite &= bool(np.isfinite(np.asarray(e.position)).all()
+                       and np.isfinite(np.asarray(e.du)).all())
+        del e  # one result alive at a time: the peak is one evaluation's
     return {"kind": kind, "valence": N, "ptex faces": int(s.num_ptex), "queries": Q,
             "setup_s": round(setup, 2), "first_evaluate_s": round(times[0], 2),
             "evaluate_s": round(times[1], 2), "finite": finite,

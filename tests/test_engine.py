@@ -202,7 +202,7 @@ def test_high_valence_tables_are_not_padded():
     del c
 
 
-@pytest.mark.parametrize("name", ("bfan7", "pentagon_flower"))
+@pytest.mark.parametrize("name", ("bfan9", "pentagon_flower"))
 def test_grids_from_eigen_coordinates(name, monkeypatch):
     """Configurations without level stencils (beyond STENCIL_BUDGET: e.g. the 500 face
     tables of a boundary vertex of valence 1000; forced here on small cages, one of them
@@ -211,15 +211,20 @@ def test_grids_from_eigen_coordinates(name, monkeypatch):
     round-off, and the limit stencils' (every query of such a leaf takes the exact path)."""
     from ccjax._eval import data as D
 
-    cage = corpus.to_cage(corpus.case(name))
+    case = corpus.jittered(corpus.boundary_fan(9)) if name == "bfan9" else corpus.case(name)
+    cage = corpus.to_cage(case)
     ref = ccjax.Surface(cage)
     monkeypatch.setattr(D, "STENCIL_BUDGET", 0)
     s = ccjax.Surface(cage)
     assert all(g.sbase == -1 for g in s._engine.groups) and s._engine.groups
     assert all(g.sbase >= 0 for g in ref._engine.groups)
-    # the configurations of one boundary valence that differ only in their numbers (bfan7:
-    # its two middle faces up to mirror symmetry) are one group, one batched product
-    assert name != "bfan7" or all(any(g.B > 1 for g in t._engine.groups) for t in (s, ref))
+    # the configurations of one boundary valence that differ only in their numbers (bfan9:
+    # its three inner faces up to mirror symmetry) are one group, one batched product; its
+    # grids are formed two configurations at a time (a chunk and the rest)
+    wide = [g for g in s._engine.groups if g.B == 3]
+    assert name != "bfan9" or (wide and any(g.B == 3 for g in ref._engine.groups))
+    for g in wide:
+        monkeypatch.setattr(E, "GRID_CHUNK_BYTES", 2 * g.E * s._engine.levels * g.K * 3 * 8)
     f, u, v = _queries(s, seed=2)
     X = jnp.asarray(s.cage.vertices)
     a, _ = E.evaluate_jit(s._engine, X, f, u, v, order=2)

@@ -238,14 +238,9 @@ def complete(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
     U1[:, 0] = 1.0
     L = -W1inv @ (U1 @ U0inv)
     ev = np.concatenate([lam, mu])
-    # G = P_k Abar T, contracted as (P_k Abar) T blockwise (T = [[U0, 0], [U1, W1]]), so no
-    # dense K x K T is formed. P_k Abar (48 x K, from the sparse Abar) reads the ring at a
-    # few points near the face (and, at an interior vertex, the vertex rule's whole ring):
-    # only those rows of U0 enter, O(K) per point
-    PA = np.asarray((cfg.abar.T @ cfg.P.reshape(48, -1).T).T)
-    nz = np.flatnonzero(np.any(PA[:, :ns] != 0.0, axis=0))
-    G = np.concatenate([PA[:, nz] @ U0[nz] + PA[:, ns:] @ U1, PA[:, ns:] @ W1], axis=1)
-    G = G.reshape(3, 16, K)
+    # G = P_k Abar T is kept as P_k Abar's nonzero columns (``g_factor``; G is formed from
+    # them and the blocks of T on access, ``assemble_g``)
+    PA, pa_rows = g_factor(cfg)
     # decreasing eigenvalues over the whole of A; stable, so a Jordan pair stays adjacent
     order = np.argsort(-ev, kind="stable")
     r = -1
@@ -259,10 +254,36 @@ def complete(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
         if order[q + 1] != rotation[0][0] + 1:
             raise ValueError("a complex pair's modulus equals another eigenvalue")
     assert order[0] == 0 and ev[0] == 1.0
-    G = G[:, :, order]
+    d = {"eigenvalues": ev[order], "jordan": r, "PA": PA, "pa_rows": pa_rows, "order": order,
+         "U0": U0, "U1": U1, "W1": W1, "U0inv": U0inv, "L": L, "W1inv": W1inv, "rotation": q,
+         "angle": angle}
+    G = assemble_g(PA, pa_rows, U0, U1, W1, order)
+    if np.abs(G[:, :, 0] - 1.0).max() > 1e-12:  # the rows of P_k Abar sum to 1
+        raise ValueError("the eigenvalue-1 column of G is not all ones")
+    return d
+
+
+def g_factor(cfg):
+    """P_k Abar (48 x K, from the sparse Abar) as (its columns that are not all zero among
+    the ring's, then its m outer columns: (48, r + m); the ring rows read, (r,)). The
+    sub-patches read the ring at a few points near the face (and, at an interior vertex,
+    through the vertex rule, all of it), so G = P_k Abar T costs O(r K), not O(K^2), and
+    needs 48 (r + m) numbers per face instead of 48 K."""
+    ns = cfg.ns
+    PA = np.asarray((cfg.abar.T @ cfg.P.reshape(48, -1).T).T)
+    rows = np.flatnonzero(np.any(PA[:, :ns] != 0.0, axis=0))
+    return np.concatenate([PA[:, rows], PA[:, ns:]], axis=1), rows
+
+
+def assemble_g(PA, rows, U0, U1, W1, order):
+    """(3, 16, K) G = P_k Abar T, columns in the sorted order, from ``g_factor``'s (PA, rows)
+    and the blocks of T = [[U0, 0], [U1, W1]] (block order); column 0 (eigenvalue 1) exactly
+    1.0."""
+    r = rows.size
+    G = np.concatenate([PA[:, :r] @ U0[rows] + PA[:, r:] @ U1, PA[:, r:] @ W1], axis=1)
+    G = G[:, order].reshape(3, 16, -1)
     G[:, :, 0] = 1.0
-    return {"eigenvalues": ev[order], "jordan": r, "G": G, "order": order, "U0": U0, "U1": U1,
-            "W1": W1, "U0inv": U0inv, "L": L, "W1inv": W1inv, "rotation": q, "angle": angle}
+    return G
 
 
 def sharp_arrays(kind: str, valence: int, face_index: int) -> dict:

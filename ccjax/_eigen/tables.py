@@ -120,7 +120,7 @@ from .._mesh.builtin import DATA_DIR
 from .._mesh.files import write_atomic
 from .config import (MIN_BOUNDARY, MIN_INTERIOR, SHARP_KINDS, check_face_index, check_valence,
                      configuration, num_faces)
-from .decompose import check_s_decomposition, complete, sharp_arrays, valence_arrays
+from .decompose import assemble_g, check_s_decomposition, complete, sharp_arrays, valence_arrays
 from .dense import jordan_matrix
 
 FORMAT_VERSION = 1
@@ -141,7 +141,11 @@ class EigenTable:
         K: number of control points C0.
         eigenvalues: (K,) float64, decreasing, eigenvalues[0] == 1.0.
         jordan: r with J[r, r+1] = 1, or -1 if A is diagonalisable.
-        G: (3, 16, K) float64, G[k-1] = P_k Abar T; G[:, :, 0] == 1.0.
+        PA, pa_rows: P_k Abar's nonzero ring columns and its outer columns (48, r + m), and
+            the ring rows they read (r,) (``decompose.g_factor``).
+        G (property): (3, 16, K) float64, G[k-1] = P_k Abar T; G[:, :, 0] == 1.0; formed
+            from PA and the blocks of T on each access (48 (r + m) numbers kept per face
+            instead of 48 K: 0.77 MB a face at a boundary vertex of valence 1000).
         outer: grid positions of the outer points, in C0 order (C0[2N+1:] or C0[2N:]).
         order: (K,) int64, column i of T is column order[i] of the block form.
         U0, U1, W1: the blocks of T = [[U0, 0], [U1, W1]] (block order); U0 (ns, ns) is
@@ -165,7 +169,8 @@ class EigenTable:
     K: int
     eigenvalues: np.ndarray
     jordan: int
-    G: np.ndarray
+    PA: np.ndarray
+    pa_rows: np.ndarray
     outer: tuple
     order: np.ndarray
     U0: np.ndarray
@@ -181,7 +186,9 @@ class EigenTable:
         K = self.K
         ns = self.U0.shape[0]
         m = K - ns
-        for name, shape in (("eigenvalues", (K,)), ("G", (3, 16, K)), ("order", (K,)),
+        r = self.pa_rows.shape[0]
+        for name, shape in (("eigenvalues", (K,)), ("PA", (48, r + m)), ("pa_rows", (r,)),
+                            ("order", (K,)),
                             ("U0", (ns, ns)), ("U1", (m, ns)), ("W1", (m, m)),
                             ("U0inv", (ns, ns)), ("L", (m, ns)), ("W1inv", (m, m))):
             a = getattr(self, name)
@@ -198,7 +205,9 @@ class EigenTable:
         ev = self.eigenvalues
         if ev[0] != 1.0 or np.any(np.abs(ev[1:]) >= 1.0) or np.any(np.diff(ev) > 0):
             raise ValueError("eigenvalues must be decreasing with a simple eigenvalue 1 first")
-        if np.any(self.G[:, :, 0] != 1.0) or self.order[0] != 0 or np.any(self.U0[:, 0] != 1.0) \
+        if r and not (0 <= self.pa_rows.min() and self.pa_rows.max() < ns):
+            raise ValueError("EigenTable.pa_rows must be ring rows (0 .. ns-1)")
+        if self.order[0] != 0 or np.any(self.U0[:, 0] != 1.0) \
                 or np.any(self.U1[:, 0] != 1.0):
             raise ValueError("the eigenvalue-1 column must be exactly all ones")
         r = self.jordan
@@ -224,6 +233,14 @@ class EigenTable:
         B = np.zeros((self.K, self.K))
         B[:ns, :ns], B[ns:, :ns], B[ns:, ns:] = top_left, bottom_left, bottom_right
         return B
+
+    @property
+    def G(self) -> np.ndarray:
+        """(3, 16, K) G_k = P_k Abar T (sorted columns), formed from PA and the blocks of T
+        on every access (``decompose.assemble_g``)."""
+        G = assemble_g(self.PA, self.pa_rows, self.U0, self.U1, self.W1, self.order)
+        G.setflags(write=False)
+        return G
 
     @property
     def Tinv(self) -> np.ndarray:
@@ -453,7 +470,8 @@ def _from_completed(kind: str, valence: int, face_index: int, d: dict) -> EigenT
     """The EigenTable of ``decompose.complete``'s dict for the configuration."""
     cfg = configuration(kind, valence, face_index)
     return EigenTable(kind=kind, valence=valence, face_index=face_index, K=cfg.K,
-                      eigenvalues=d["eigenvalues"], jordan=int(d["jordan"]), G=d["G"],
+                      eigenvalues=d["eigenvalues"], jordan=int(d["jordan"]), PA=d["PA"],
+                      pa_rows=np.asarray(d["pa_rows"], np.int64),
                       outer=cfg.outer, order=d["order"],
                       **{k: d[k] for k in ("U0", "U1", "W1", "U0inv", "L", "W1inv")},
                       rotation=int(d["rotation"]), angle=float(d["angle"]))

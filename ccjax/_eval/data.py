@@ -77,7 +77,8 @@ def keeps_stencils(tables, levels: int = LEVELS, budget: int | None = None) -> n
 
 class ConfigGroup(eqx.Module):
     """The eigen leaves of B configurations that share U0^-1 (one valence and kind), K,
-    the Jordan index, whether they keep level stencils, and their number of leaves E_c:
+    their eigenvalues (hence ``order`` and the Jordan index), whether they keep level
+    stencils, and their number of leaves E_c:
     engine configurations c0 .. c0 + B - 1, E_c leaves each, evaluated as one batched
     product (a boundary vertex of valence N has ~N / 2 configurations, one per face up to
     mirror symmetry, so this is one product instead of N / 2).
@@ -85,9 +86,9 @@ class ConfigGroup(eqx.Module):
     Its level stencils (sbase >= 0) are the slice [sbase, sbase + B L 48 K) of
     ``EngineData.stencil_flat`` ((B, L 48, K): rows ((n - 1) 3 + k) 16 + p, K columns,
     applied to C0 - C0[0]); without them (sbase = -1) its grids are G_k J^(n-1) Chat0, with
-    ``pw`` (B, L, K) the powers lambda^(n-1) (column 0, the limit point, zero) and ``pj``
-    (B, L) the Jordan term's (n - 1) lambda_r^(n-2). Its T^-1 blocks: U0^-1 at [ubase,
-    ubase + ns^2) of ``tinv_flat``, [L | W1^-1] ((B, K - ns, K)) at lbase; ``order`` (B, K)
+    ``pw`` (L, K) the powers lambda^(n-1) (column 0, the limit point, zero) and ``pj``
+    (L,) the Jordan term's (n - 1) lambda_r^(n-2). Its T^-1 blocks: U0^-1 at [ubase,
+    ubase + ns^2) of ``tinv_flat``, [L | W1^-1] ((B, K - ns, K)) at lbase; ``order`` (K,)
     maps the sorted eigen-coordinates to block rows.
     """
 
@@ -95,9 +96,9 @@ class ConfigGroup(eqx.Module):
     t0: jax.Array  # (K,) row 0 of T^-1: limit point = t0 . (C0 - C0[0]) + C0[0]
     tn: jax.Array  # (B, S, K) rows of T^-1 that the limit normal at the vertex needs
     wn: jax.Array  # (B, S, S) antisymmetric weights of those rows (see limit_normal_weights)
-    order: jax.Array  # (B, K) int32 block row of every sorted eigen-coordinate
-    pw: jax.Array  # (B, L, K) lambda^(n-1) (sbase = -1 only; else (1, 1, 1))
-    pj: jax.Array  # (B, L) (n-1) lambda_r^(n-2) of the Jordan pair (sbase = -1 only)
+    order: jax.Array  # (K,) int32 block row of every sorted eigen-coordinate
+    pw: jax.Array  # (L, K) lambda^(n-1) (sbase = -1 only; else (1, 1))
+    pj: jax.Array  # (L,) (n-1) lambda_r^(n-2) of the Jordan pair (sbase = -1 only)
     K: int = eqx.field(static=True)
     ns: int = eqx.field(static=True)
     sbase: int = eqx.field(static=True)
@@ -129,7 +130,8 @@ class EngineData(eqx.Module):
     cfg_obase: jax.Array  # (C,) int32 offset of its order in order_flat
     cfg_ns: jax.Array  # (C,) int32 ring size ns of configuration c
     cfg_K: jax.Array  # (C,) int32 K of configuration c
-    coef: jax.Array  # (C, 3, 16, Kmax) G_k per configuration, zero-padded (deep queries)
+    g_pa: jax.Array  # (C, 3, 16, R) G_k = g_pa[c, k] @ g_rows[c] (``g_factors``), zero-padded
+    g_rows: jax.Array  # (C, R, Kmax)
     lam: jax.Array  # (C, Kmax) eigenvalues, zero-padded
     jordan: jax.Array  # (C,) r of the 2x2 Jordan block, -1 if none
     rot: jax.Array  # (C,) q of the complex-pair rotation block, -1 if none
@@ -148,6 +150,17 @@ class EngineData(eqx.Module):
     # the share of uniformly random queries that are special (deeper than their leaf's
     # leaf_deep): sizes the special-query buffer (engine.deep_buffer)
     deep_share: float = eqx.field(static=True, default=0.0)
+
+    def g_times(self, cfg, k, b, dtype):
+        """b @ G_k of configuration cfg: (nd, 16) -> (nd, Kmax) (the deep queries)."""
+        return (b @ self.g_pa[cfg, k].astype(dtype)) @ self.g_rows[cfg].astype(dtype)
+
+    def g_block(self, c0, n, K, dtype):
+        """(n, 48, K) G of configurations c0 .. c0 + n - 1 (c0 may be traced)."""
+        R = self.g_pa.shape[-1]
+        pa = jax.lax.dynamic_slice(self.g_pa, (c0, 0, 0, 0), (n, 3, 16, R)).reshape(n, 48, R)
+        rows = jax.lax.dynamic_slice(self.g_rows, (c0, 0, 0), (n, R, K))
+        return jax.numpy.einsum("bqr,brk->bqk", pa.astype(dtype), rows.astype(dtype))
 
 
 def level_powers(table, L: int):
@@ -187,6 +200,22 @@ def level_stencils(table, L: int) -> np.ndarray:
     return (GJ.reshape(L * 48, K) @ Tinv).reshape(L, 3, 16, K)
 
 
+def g_factors(table):
+    """G_k = P_k Abar T of a configuration as pa (48, R) @ rows (R, K): where P_k Abar reads
+    fewer than 48 of T's rows (``EigenTable.pa_rows`` and the outer ones: ~21 at a boundary
+    vertex, whatever its valence), pa is ``EigenTable.PA`` and rows those rows of T (sorted
+    columns); else the identity and G itself. 48 K numbers per configuration at most, ~21 K
+    at a boundary vertex (0.17 GB instead of 0.39 GB at valence 1000)."""
+    K, ns = table.K, table.ns
+    r = table.pa_rows.size
+    if table.PA.shape[1] >= 48:
+        return np.eye(48), np.asarray(table.G, np.float64).reshape(48, K)
+    top = np.zeros((r, K))
+    top[:, :ns] = table.U0[table.pa_rows]
+    rows = np.concatenate([top, np.concatenate([table.U1, table.W1], axis=1)])[:, table.order]
+    return np.asarray(table.PA, np.float64), rows
+
+
 def _normal_rows(table):
     """(rows of T^-1 the limit normal at the vertex needs, their (S, S) weights)."""
     i, j, w = limit_normal_pairs(table)
@@ -199,8 +228,8 @@ def _normal_rows(table):
 
 def _bundles(plan, L: int):
     """Engine configurations: the plan's, renumbered so that every bundle (configurations
-    sharing U0^-1, K, the Jordan index, whether they keep level stencils and their number
-    of eigen leaves; see ConfigGroup) is consecutive. Returns (tables in engine order, the
+    sharing U0^-1, K, the eigenvalues and their order, whether they keep level stencils
+    and their number of eigen leaves; see ConfigGroup) is consecutive. Returns (tables in engine order, the
     eigen leaves' engine configurations (E,), bundles [(first, count, keeps stencils)])."""
     tables = list(plan.tables)
     eig_cfg = np.asarray(plan.eig_cfg, np.int32).reshape(-1)
@@ -208,13 +237,15 @@ def _bundles(plan, L: int):
     leaves = np.bincount(eig_cfg, minlength=len(tables))
     keys = {}
     for c, t in enumerate(tables):
-        key = (id(t.U0inv), t.K, int(t.jordan), bool(kept[c]), int(leaves[c]))
+        key = (id(t.U0inv), t.K, np.asarray(t.eigenvalues, np.float64).tobytes(),
+               np.asarray(t.order).tobytes(), int(t.jordan), bool(kept[c]), int(leaves[c]))
         keys.setdefault(key, []).append(c)
     perm = np.array([c for cs in keys.values() for c in cs], np.int64)  # engine -> plan
     new_id = np.empty(len(tables), np.int32)
     new_id[perm] = np.arange(len(tables))
     bundles, c0 = [], 0
-    for (_, _, _, keep, _), cs in keys.items():
+    for key, cs in keys.items():
+        keep = key[-2]
         bundles.append((c0, len(cs), keep))
         c0 += len(cs)
     return [tables[c] for c in perm], new_id[eig_cfg], bundles
@@ -280,14 +311,11 @@ def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> Engin
             for b, (tb, wb) in enumerate(normal):  # zero rows and weights pad to S
                 tn[b, :tb.shape[0]] = tb
                 wn[b, :wb.shape[0], :wb.shape[1]] = wb
-            if keep:
-                pw, pj = np.zeros((1, 1, 1)), np.zeros((1, 1))
-            else:
-                pw, pj = map(np.stack, zip(*[level_powers(tables[c], L) for c in cs]))
+            pw, pj = (np.zeros((1, 1)), np.zeros(1)) if keep else level_powers(t, L)
             groups.append(ConfigGroup(
                 idx=np.asarray(plan.eig_idx[order[e0], :K], np.int32).reshape(B, -1, K),
                 t0=np.concatenate([t.U0inv[0], np.zeros(K - ns)]), tn=tn, wn=wn,
-                order=np.stack([np.asarray(tables[c].order, np.int32) for c in cs]), pw=pw,
+                order=np.asarray(t.order, np.int32), pw=pw,
                 pj=pj, K=int(K), ns=int(ns), sbase=int(cfg_sbase[c0]), ubase=int(cfg_ubase[c0]),
                 lbase=int(lbase), c0=int(c0), B=int(B), E=int(e0.size // B),
                 jordan=int(t.jordan)))
@@ -296,11 +324,16 @@ def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> Engin
     # the bundles are consecutive engine configurations, so the groups follow the sorted
     # leaf order
     K = max([t.K for t in tables], default=1)
-    coef = np.zeros((C, 3, 16, K))
+    factors = [g_factors(t) for t in tables]
+    R = max([pa.shape[1] for pa, _ in factors], default=1)
+    g_pa = np.zeros((C, 48, R))
+    g_rows = np.zeros((C, R, K))
     lam = np.zeros((C, K))
     jordan = np.full(C, -1, np.int32)
     for c, t in enumerate(tables):
-        coef[c, :, :, :t.K] = t.G
+        pa, rows = factors[c]
+        g_pa[c, :, :pa.shape[1]] = pa
+        g_rows[c, :rows.shape[0], :t.K] = rows
         lam[c, :t.K] = t.eigenvalues
         jordan[c] = t.jordan
     rot, angle = rotation_arrays(tables, C)
@@ -336,7 +369,8 @@ def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> Engin
         tinv_flat=np.concatenate(tinvs), order_flat=np.concatenate(orders).astype(np.int32),
         cfg_sbase=cfg_sbase, cfg_ubase=cfg_ubase, cfg_lbase=cfg_lbase, cfg_obase=cfg_obase,
         cfg_ns=cfg_ns, cfg_K=cfg_K,
-        cell_f=cell_f.astype(np.float64), cell_i=cell_i, coef=coef, lam=lam,
+        cell_f=cell_f.astype(np.float64), cell_i=cell_i, g_pa=g_pa.reshape(C, 3, 16, R),
+        g_rows=g_rows, lam=lam,
         jordan=jordan, rot=rot, angle=angle, eig_cfg=(cfg_sorted if E else np.zeros(1, np.int32)).astype(np.int32),
         chat_base=chat_base, leaf_deep=leaf_deep, num_points=int(plan.M.shape[0]), grid=int(plan.lookup.shape[1]),
         levels=L, num_regular=int(reg_idx.shape[0]), num_eigen=E, kmax=int(K),

@@ -59,6 +59,10 @@ class SurfaceData(eqx.Module):
     grid: int = eqx.field(static=True)
     kmax: int = eqx.field(static=True)
 
+    def g_times(self, cfg, k, b, dtype):
+        """b @ G_k of configuration cfg: (nd, 16) -> (nd, Kmax)."""
+        return b @ self.coef[cfg, k].astype(dtype)
+
 
 def surface_data(plan) -> SurfaceData:
     """Pack a PatchPlan into SurfaceData (NumPy arrays; jnp conversion at call time)."""
@@ -143,7 +147,7 @@ def _eigen_coefficients(d: SurfaceData, eidx, x, order, dtype):
     tu = jnp.where(hu, 2.0 * us - 1.0, 2.0 * us)
     tv = jnp.where(hv, 2.0 * vs - 1.0, 2.0 * vs)
     b = patch_weights(tu, tv, order).astype(dtype)  # (nd, 16)
-    y = b @ d.coef[cfg, k].astype(dtype)  # (nd, K)
+    y = d.g_times(cfg, k, b, dtype)  # (nd, K)
     idx = jnp.arange(K)
     nm1 = n - 1
     p = _ipow(lam, nm1, bits)

@@ -66,23 +66,42 @@ def _eigen_coordinates(ed, g, D):
     if m:
         LW = jax.lax.slice(ed.tinv_flat, (g.lbase,), (g.lbase + g.B * m * K,)).reshape(g.B, m, K)
         top = jnp.concatenate([top, jnp.einsum("bij,bejc->beic", LW.astype(dtype), Db)], axis=2)
-    ch = jnp.take_along_axis(top, g.order[:, None, :, None], axis=2)
-    return ch.reshape(g.B * g.E, K, 3)
+    return top[:, :, g.order].reshape(g.B * g.E, K, 3)
+
+
+#: bytes of the level-scaled eigen-coordinates (E_c L K 3 numbers per configuration) that
+#: one step of ``_grids_from_coordinates`` forms: a wide group (the 498 configurations of a
+#: boundary vertex of valence 1000, 0.58 GB) is visited in chunks of configurations
+GRID_CHUNK_BYTES = 2 ** 26
 
 
 def _grids_from_coordinates(ed, g, ch):
     """(B E_c L 3, 48) grids G_k J^(n-1) Chat0 (limit point left out) of a group without
-    level stencils, from its eigen-coordinates ch (B E_c, K, 3)."""
+    level stencils, from its eigen-coordinates ch (B E_c, K, 3): chunks of its
+    configurations (GRID_CHUNK_BYTES), so no intermediate holds all of them."""
     dtype = ch.dtype
-    K = g.K
-    G = jax.lax.slice(ed.coef, (g.c0, 0, 0, 0), (g.c0 + g.B, 3, 16, K)).reshape(g.B, 48, K) \
-        .astype(dtype)
-    ch = ch.reshape(g.B, g.E, K, 3)
-    out = jnp.einsum("bqi,bni,beic->benqc", G, g.pw.astype(dtype), ch)
-    r = g.jordan
-    if r >= 0:  # [J^(n-1) Chat0]_r gains (n-1) lambda_r^(n-2) Chat0_(r+1)
-        out = out + jnp.einsum("bq,bn,bec->benqc", G[:, :, r], g.pj.astype(dtype),
-                               ch[:, :, r + 1])
+    K, E, L, r = g.K, g.E, ed.levels, g.jordan
+    ch = ch.reshape(g.B, E, K, 3)
+    pw = g.pw.astype(dtype)
+
+    def grids(b0, n):  # configurations b0 .. b0 + n - 1 of the group: (n, E, L, 48, 3)
+        G = ed.g_block(g.c0 + b0, n, K, dtype)
+        c = jax.lax.dynamic_slice_in_dim(ch, b0, n)
+        out = jnp.einsum("bqi,ni,beic->benqc", G, pw, c)
+        if r >= 0:  # [J^(n-1) Chat0]_r gains (n-1) lambda_r^(n-2) Chat0_(r+1)
+            out = out + jnp.einsum("bq,n,bec->benqc", G[:, :, r], g.pj.astype(dtype),
+                                   c[:, :, r + 1])
+        return out
+
+    step = max(1, GRID_CHUNK_BYTES // (E * L * K * 3 * 8))
+    full = g.B // step if g.B > step else 0
+    parts = []
+    if full:
+        chunks = jax.lax.map(lambda b0: grids(b0, step), jnp.arange(full) * step)
+        parts.append(chunks.reshape((full * step,) + chunks.shape[2:]))
+    if g.B - full * step:
+        parts.append(grids(full * step, g.B - full * step))
+    out = parts[0] if len(parts) == 1 else jnp.concatenate(parts, axis=0)
     return out.reshape(-1, 48)
 
 
