@@ -257,8 +257,8 @@ def complete(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
     d = {"eigenvalues": ev[order], "jordan": r, "PA": PA, "pa_rows": pa_rows, "order": order,
          "U0": U0, "U1": U1, "W1": W1, "U0inv": U0inv, "L": L, "W1inv": W1inv, "rotation": q,
          "angle": angle}
-    G = assemble_g(PA, pa_rows, U0, U1, W1, order)
-    if np.abs(G[:, :, 0] - 1.0).max() > 1e-12:  # the rows of P_k Abar sum to 1
+    # column 0 of G (eigenvalue 1) is P_k Abar's row sums (column 0 of T is all ones)
+    if np.abs(PA.sum(axis=1) - 1.0).max() > 1e-12:
         raise ValueError("the eigenvalue-1 column of G is not all ones")
     return d
 

@@ -283,8 +283,9 @@ def limit_normal_pairs(table, tol=1e-10):
     times as many while those cannot hold the leading ones.)
     """
     b = _diagonal_weights()
-    yu = b[1] @ table.G[1]
-    yv = b[2] @ table.G[1]
+    G1 = table.G[1]
+    yu = b[1] @ G1
+    yv = b[2] @ G1
     lam = np.asarray(table.eigenvalues)
     # the terms: (index of Chat, lambda, polynomial degree, a^u, a^v)
     idx = np.flatnonzero(lam[1:] != 0) + 1
