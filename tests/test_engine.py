@@ -222,7 +222,7 @@ def test_grids_from_eigen_coordinates(name, monkeypatch):
     # its three inner faces up to mirror symmetry) are one group, one batched product; its
     # grids are formed two configurations at a time (a chunk and the rest)
     wide = [g for g in s._engine.groups if g.B == 3]
-    assert name != "bfan9" or (wide and any(g.B == 3 for g in ref._engine.groups))
+    assert name != "bfan9" or (len(wide) == 1 and any(g.B == 3 for g in ref._engine.groups))
     for g in wide:
         monkeypatch.setattr(E, "GRID_CHUNK_BYTES", 2 * g.E * s._engine.levels * g.K * 3 * 8)
     f, u, v = _queries(s, seed=2)

@@ -194,11 +194,12 @@ def complete(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
     """Everything the evaluator needs for one configuration, from the two decompositions.
 
     Returns a dict: eigenvalues (K,) in decreasing order, jordan (int r with
-    J[r, r+1] = 1, or -1), G (3, 16, K) = P_k Abar T, order (K,): column i of the
+    J[r, r+1] = 1, or -1), PA and pa_rows (``g_factor``: G = P_k Abar T is formed from
+    them and the blocks of T by ``assemble_g``), order (K,): column i of the
     result is column order[i] of the block form T = [[U0, 0], [U1, W1]], the blocks U0,
     U1, W1 of T and U0inv, L (= -W1^-1 U1 U0^-1), W1inv of T^-1 (U0 and U0inv are the
-    arrays passed in, shared by all faces of a valence; no dense K x K matrix is formed). Column 0 (eigenvalue 1) of T is exactly all ones and
-    G[:, :, 0] exactly 1.0. rotation: the complex pairs of S as (q, theta) (sharp
+    arrays passed in, shared by all faces of a valence; no dense K x K matrix is formed).
+    Column 0 (eigenvalue 1) of T is exactly all ones and G[:, :, 0] exactly 1.0. rotation: the complex pairs of S as (q, theta) (sharp
     configurations; ``dense.eig_decomposition(rotations=True)``); the result's 'rotation' is
     the position of the (at most one) pair in the sorted order, -1 if none, and 'angle' its
     theta.

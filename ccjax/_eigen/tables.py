@@ -100,7 +100,8 @@ exactly ones) and ``<kind>_<NNN>_jordan`` (0 or 1 int64: r). That is the
 output of ``numpy.linalg.eig`` plus the Jordan repair, the only step whose
 result depends on the LAPACK build; A, Abar, P_k (rebuilt exactly from
 ``ccjax.refine``), U1, the blocks of T^-1 (U0^-1, the lower-left
--W1^-1 U1 U0^-1, W1^-1) and G = P_k Abar T are completed from it on load by
+-W1^-1 U1 U0^-1, W1^-1) and P_k Abar's nonzero columns (G = P_k Abar T is formed from
+them on access) are completed from it on load by
 ``ccjax._eigen.decompose.complete`` (checking that U0 and W1 really decompose the
 rebuilt S and S12). Storage is O(N^2) per valence.
 """

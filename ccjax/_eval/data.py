@@ -13,7 +13,7 @@ on the configuration only; it is formed here once, in float64, per configuration
 without padding to the largest valence of the cage. Eigen leaves are
 grouped by configuration; a group's grids are one matrix product with its leaves' C0.
 Beyond a memory budget (``STENCIL_BUDGET``; the stencils of the 500 face tables of a
-boundary vertex of valence 1000 would take 4.6 GB) the widest configurations keep none:
+boundary vertex of valence 1000 would take 4.6 GB) the widest valences keep none:
 their grids are G_k J^(n-1) Chat0 from the eigen-coordinates, formed in the jitted graph.
 
 T^-1 is stored blockwise for every configuration, T^-1 = [[U0^-1, 0], [L, W1^-1]] in block
@@ -45,7 +45,7 @@ LEVELS = 12
 CORNER_LEVELS = 3
 
 #: bytes of level stencils (L 48 K float64 numbers per configuration) a Surface keeps; beyond
-#: it the widest configurations keep none (see the module docstring): their grids are formed
+#: it the widest valences' configurations keep none (see the module docstring): their grids are formed
 #: from the eigen-coordinates, and limit stencils / fitting's weights there take the exact
 #: path. 256 MB: a boundary vertex of valence 200 (100 face tables, 188 MB) keeps them all;
 #: the 500 of valence 1000 (4.6 GB) keep none.
@@ -118,7 +118,7 @@ class EngineData(eqx.Module):
     m_cols: jax.Array  # (nnz,) int32
     m_vals: jax.Array  # (nnz,) float64
     reg_idx: jax.Array  # (R, 16) int32
-    groups: tuple  # of ConfigGroup, one per eigen configuration
+    groups: tuple  # of ConfigGroup, one per group of configurations (``_bundles``)
     cell_f: jax.Array  # (P * g * g, 6): leaf frame A (4), b (2) of every lookup cell
     cell_i: jax.Array  # (P * g * g, 2) int32: kind, index in its class (eigen: sorted by config)
     stencil_flat: jax.Array  # level stencils of the configurations that keep them, flat
@@ -136,7 +136,7 @@ class EngineData(eqx.Module):
     jordan: jax.Array  # (C,) r of the 2x2 Jordan block, -1 if none
     rot: jax.Array  # (C,) q of the complex-pair rotation block, -1 if none
     angle: jax.Array  # (C,) its angle
-    eig_cfg: jax.Array  # (E,) configuration of every eigen leaf (sorted order)
+    eig_cfg: jax.Array  # (E,) engine configuration (``_bundles``) of every eigen leaf (sorted)
     chat_base: jax.Array  # (E,) int32 offset of the leaf's K rows in the flat Chat0 array
     leaf_deep: jax.Array  # (E,) per eigen leaf: queries with max(x) below this are DEEP (exact)
     num_points: int = eqx.field(static=True)
@@ -150,6 +150,12 @@ class EngineData(eqx.Module):
     # the share of uniformly random queries that are special (deeper than their leaf's
     # leaf_deep): sizes the special-query buffer (engine.deep_buffer)
     deep_share: float = eqx.field(static=True, default=0.0)
+
+    @property
+    def deep_width(self) -> int:
+        """A deep query's K-wide rows in units of 16 Kmax numbers (``engine.deep_buffer``):
+        it gathers g_rows[cfg], R x Kmax."""
+        return self.kmax * max(16, self.g_rows.shape[1]) // 16
 
     def g_times(self, cfg, k, b, dtype):
         """b @ G_k of configuration cfg: (nd, 16) -> (nd, Kmax) (the deep queries)."""
@@ -204,8 +210,9 @@ def g_factors(table):
     """G_k = P_k Abar T of a configuration as pa (48, R) @ rows (R, K): where P_k Abar reads
     fewer than 48 of T's rows (``EigenTable.pa_rows`` and the outer ones: ~21 at a boundary
     vertex, whatever its valence), pa is ``EigenTable.PA`` and rows those rows of T (sorted
-    columns); else the identity and G itself. 48 K numbers per configuration at most, ~21 K
-    at a boundary vertex (0.17 GB instead of 0.39 GB at valence 1000)."""
+    columns); else the identity and G itself. The engine pads every configuration's rows to
+    the cage's largest R (at most 48): 0.17 GB instead of 0.39 GB at a boundary vertex of
+    valence 1000, no saving where an interior vertex of valence >= 20 sets R = 48."""
     K, ns = table.K, table.ns
     r = table.pa_rows.size
     if table.PA.shape[1] >= 48:

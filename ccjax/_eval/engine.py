@@ -96,8 +96,8 @@ def _grids_from_coordinates(ed, g, ch):
     step = max(1, GRID_CHUNK_BYTES // (E * L * K * 3 * 8))
     full = g.B // step if g.B > step else 0
     parts = []
-    if full:
-        chunks = jax.lax.map(lambda b0: grids(b0, step), jnp.arange(full) * step)
+    if full:  # checkpointed: reverse mode keeps no chunk's G (B 48 K numbers in all)
+        chunks = jax.lax.map(jax.checkpoint(lambda b0: grids(b0, step)), jnp.arange(full) * step)
         parts.append(chunks.reshape((full * step,) + chunks.shape[2:]))
     if g.B - full * step:
         parts.append(grids(full * step, g.B - full * step))
@@ -247,8 +247,8 @@ def deep_buffer(Q: int, kmax: int = 16, share: float = 0.0) -> int:
     at least twice the expected number of special ones among Q uniformly random queries
     (``share`` Q, ``EngineData.deep_share``: the valence-2 corner leaves' deep regions, 2^-3
     wide, make ~1e-3 Q where a crease isolates corners), and small enough that a chunk's
-    K-wide coefficient rows (16 Kmax each) stay under 2^21 numbers (16 MB in float64) at
-    high valence. Random queries make ~3e-5 Q special ones on a cage whose every face
+    K-wide rows (16 kmax numbers per query: ``EngineData.deep_width``) stay under 2^21
+    numbers (16 MB in float64) at high valence. Random queries make ~3e-5 Q special ones on a cage whose every face
     touches an extraordinary vertex: one chunk."""
     want = max(256, Q // 4096, int(math.ceil(2.0 * share * Q)))
     return int(max(1, min(Q, want, max(16, 2 ** 21 // (16 * kmax)))))
@@ -348,8 +348,8 @@ def _fix_special(ed, X, gp, vals, normal, flag, face, u, v, order):
         return vals_s, jnp.where(at_v, nv, normal_s)
 
     if order == 0:
-        return _patch_deep(flag == 1, vals, exact, ed.kmax, ed.deep_share), normal
-    return _patch_deep(flag != 0, (vals, normal), exact, ed.kmax, ed.deep_share)
+        return _patch_deep(flag == 1, vals, exact, ed.deep_width, ed.deep_share), normal
+    return _patch_deep(flag != 0, (vals, normal), exact, ed.deep_width, ed.deep_share)
 
 
 def _kernel_fn(backend):
@@ -479,7 +479,7 @@ def query_weights(ed: EngineData, face, u, v, order: int, dtype):
             return jax.vmap(one_deep)(jnp.where(kind[sel] == 1, li[sel], 0), x0[sel], x1[sel])
 
         # a deep query gathers S x S entries of T^-1 (not 16 K): size the chunks for that
-        w = _patch_deep(deep, w, exact, max(ed.kmax, S * S // 16), ed.deep_share)
+        w = _patch_deep(deep, w, exact, max(ed.deep_width, S * S // 16), ed.deep_share)
     Am = A.reshape(-1, 2, 2)
     w = jax.vmap(lambda w, a: _chain(w, a, order))(w, Am)
     return idx, w
