@@ -195,7 +195,7 @@ def complete(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
 
     Returns a dict: eigenvalues (K,) in decreasing order, jordan (int r with
     J[r, r+1] = 1, or -1), PA and pa_rows (``g_factor``: G = P_k Abar T is formed from
-    them and the blocks of T by ``assemble_g``), order (K,): column i of the
+    them and the blocks of T on access, ``EigenTable.G``), order (K,): column i of the
     result is column order[i] of the block form T = [[U0, 0], [U1, W1]], the blocks U0,
     U1, W1 of T and U0inv, L (= -W1^-1 U1 U0^-1), W1inv of T^-1 (U0 and U0inv are the
     arrays passed in, shared by all faces of a valence; no dense K x K matrix is formed).
@@ -240,8 +240,11 @@ def complete(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
     L = -W1inv @ (U1 @ U0inv)
     ev = np.concatenate([lam, mu])
     # G = P_k Abar T is kept as P_k Abar's nonzero columns (``g_factor``; G is formed from
-    # them and the blocks of T on access, ``assemble_g``)
+    # them and the blocks of T on access, ``EigenTable.G``). Column 0 of G (eigenvalue 1)
+    # is P_k Abar's row sums (column 0 of T is all ones)
     PA, pa_rows = g_factor(cfg)
+    if np.abs(PA.sum(axis=1) - 1.0).max() > 1e-12:
+        raise ValueError("the eigenvalue-1 column of G is not all ones")
     # decreasing eigenvalues over the whole of A; stable, so a Jordan pair stays adjacent
     order = np.argsort(-ev, kind="stable")
     r = -1
@@ -255,13 +258,9 @@ def complete(kind: str, valence: int, face_index: int, lam, U0, jordan, mu, W1,
         if order[q + 1] != rotation[0][0] + 1:
             raise ValueError("a complex pair's modulus equals another eigenvalue")
     assert order[0] == 0 and ev[0] == 1.0
-    d = {"eigenvalues": ev[order], "jordan": r, "PA": PA, "pa_rows": pa_rows, "order": order,
-         "U0": U0, "U1": U1, "W1": W1, "U0inv": U0inv, "L": L, "W1inv": W1inv, "rotation": q,
-         "angle": angle}
-    # column 0 of G (eigenvalue 1) is P_k Abar's row sums (column 0 of T is all ones)
-    if np.abs(PA.sum(axis=1) - 1.0).max() > 1e-12:
-        raise ValueError("the eigenvalue-1 column of G is not all ones")
-    return d
+    return {"eigenvalues": ev[order], "jordan": r, "PA": PA, "pa_rows": pa_rows,
+            "order": order, "U0": U0, "U1": U1, "W1": W1, "U0inv": U0inv, "L": L,
+            "W1inv": W1inv, "rotation": q, "angle": angle}
 
 
 def g_factor(cfg):
@@ -274,17 +273,6 @@ def g_factor(cfg):
     PA = np.asarray((cfg.abar.T @ cfg.P.reshape(48, -1).T).T)
     rows = np.flatnonzero(np.any(PA[:, :ns] != 0.0, axis=0))
     return np.concatenate([PA[:, rows], PA[:, ns:]], axis=1), rows
-
-
-def assemble_g(PA, rows, U0, U1, W1, order):
-    """(3, 16, K) G = P_k Abar T, columns in the sorted order, from ``g_factor``'s (PA, rows)
-    and the blocks of T = [[U0, 0], [U1, W1]] (block order); column 0 (eigenvalue 1) exactly
-    1.0."""
-    r = rows.size
-    G = np.concatenate([PA[:, :r] @ U0[rows] + PA[:, r:] @ U1, PA[:, r:] @ W1], axis=1)
-    G = G[:, order].reshape(3, 16, -1)
-    G[:, :, 0] = 1.0
-    return G
 
 
 def sharp_arrays(kind: str, valence: int, face_index: int) -> dict:

@@ -121,7 +121,7 @@ from .._mesh.builtin import DATA_DIR
 from .._mesh.files import write_atomic
 from .config import (MIN_BOUNDARY, MIN_INTERIOR, SHARP_KINDS, check_face_index, check_valence,
                      configuration, num_faces)
-from .decompose import assemble_g, check_s_decomposition, complete, sharp_arrays, valence_arrays
+from .decompose import check_s_decomposition, complete, sharp_arrays, valence_arrays
 from .dense import jordan_matrix
 
 FORMAT_VERSION = 1
@@ -235,11 +235,19 @@ class EigenTable:
         B[:ns, :ns], B[ns:, :ns], B[ns:, ns:] = top_left, bottom_left, bottom_right
         return B
 
+    def pa_t(self) -> np.ndarray:
+        """(r + m, K) the rows of T (sorted columns) that PA multiplies: U0's rows pa_rows
+        (zero beyond the ring), then [U1 | W1]; G = PA @ pa_t(), reshaped."""
+        top = np.zeros((self.pa_rows.size, self.K))
+        top[:, :self.ns] = self.U0[self.pa_rows]
+        return np.concatenate([top, np.concatenate([self.U1, self.W1], axis=1)])[:, self.order]
+
     @property
     def G(self) -> np.ndarray:
-        """(3, 16, K) G_k = P_k Abar T (sorted columns), formed from PA and the blocks of T
-        on every access (``decompose.assemble_g``)."""
-        G = assemble_g(self.PA, self.pa_rows, self.U0, self.U1, self.W1, self.order)
+        """(3, 16, K) G_k = P_k Abar T (sorted columns), formed from PA and the rows of T it
+        reads (``pa_t``) on every access; column 0 (eigenvalue 1) exactly 1.0."""
+        G = (self.PA @ self.pa_t()).reshape(3, 16, self.K)
+        G[:, :, 0] = 1.0
         G.setflags(write=False)
         return G
 

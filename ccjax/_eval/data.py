@@ -209,18 +209,13 @@ def level_stencils(table, L: int) -> np.ndarray:
 def g_factors(table):
     """G_k = P_k Abar T of a configuration as pa (48, R) @ rows (R, K): where P_k Abar reads
     fewer than 48 of T's rows (``EigenTable.pa_rows`` and the outer ones: ~21 at a boundary
-    vertex, whatever its valence), pa is ``EigenTable.PA`` and rows those rows of T (sorted
-    columns); else the identity and G itself. The engine pads every configuration's rows to
+    vertex, whatever its valence), pa is ``EigenTable.PA`` and rows those rows of T
+    (``EigenTable.pa_t``); else the identity and G itself. The engine pads every configuration's rows to
     the cage's largest R (at most 48): 0.17 GB instead of 0.39 GB at a boundary vertex of
     valence 1000, no saving where an interior vertex of valence >= 20 sets R = 48."""
-    K, ns = table.K, table.ns
-    r = table.pa_rows.size
     if table.PA.shape[1] >= 48:
-        return np.eye(48), np.asarray(table.G, np.float64).reshape(48, K)
-    top = np.zeros((r, K))
-    top[:, :ns] = table.U0[table.pa_rows]
-    rows = np.concatenate([top, np.concatenate([table.U1, table.W1], axis=1)])[:, table.order]
-    return np.asarray(table.PA, np.float64), rows
+        return np.eye(48), np.asarray(table.G, np.float64).reshape(48, table.K)
+    return np.asarray(table.PA, np.float64), table.pa_t()
 
 
 def _normal_rows(table):
