@@ -488,14 +488,21 @@ def test_bake_to_mesh(prism):
 
 # ---------------------------------------------------------------------------- projection
 
-def test_project_against_brute_force(open_surface):
+def test_project_against_brute_force(open_surface, monkeypatch):
     from ccjax import project
+    from ccjax._apps import project as pj
+    from ccjax._eval import batch
 
+    sizes = []
+    kernel = pj._local_kernel
+    monkeypatch.setattr(pj, "_local_kernel", lambda d, X, f, *a: sizes.append(f.shape[0])
+                        or kernel(d, X, f, *a))
     rng = np.random.default_rng(2)
     s = sc.stratified_samples(open_surface, 2, seed=9)
     pts = s.position + rng.uniform(-0.15, 0.15, (len(s), 1)) * s.normal
     pts[:10] = s.position[:10]                        # points on the surface: distance 0
     pr = project(open_surface, pts)
+    assert len(sizes) > 2 and set(sizes) <= set(batch.LADDER)  # the Newton loop's few shapes
     dense = sc.stratified_samples(open_surface, 32, jitter=False)
     import scipy.spatial
 

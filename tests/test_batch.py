@@ -35,3 +35,18 @@ def test_pad_and_chunked_cut_back_to_the_queries(monkeypatch):
     np.testing.assert_array_equal(out["uv"], np.stack([u, v], 1))
     empty = batch.chunked(fn, [], [], [])
     assert empty["f"].shape == (0,)
+
+
+def test_pieces_cover_the_queries_with_few_shapes():
+    """Host loops (a Newton loop's shrinking active set) evaluate CHUNK-sized pieces and one
+    remainder padded to a LADDER size: a few compiled shapes whatever the sizes."""
+    shapes = set()
+    for n in list(range(0, 3000, 7)) + [4097, 65535, 65536, 65537, 100000, 10 ** 6 + 3]:
+        ps = batch.pieces(n)
+        assert ps[0][0] == 0 and ps[-1][1] == n
+        for (s, e, size), nxt in zip(ps, ps[1:] + [None]):
+            assert e - s <= size <= max(4 * (e - s), batch.MIN_BUCKET)
+            if nxt is not None:
+                assert nxt[0] == e and e - s == batch.CHUNK
+        shapes |= {p[2] for p in ps}
+    assert shapes == set(batch.LADDER)

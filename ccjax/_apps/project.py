@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike
 import scipy.spatial
 
 from .._eval import evaluate as evaluate_kernel
-from .._eval.batch import bucket, pad
+from .._eval.batch import pad, pieces
 from .._mesh.checks import check_points, pow2_scale, safe_norm
 from .._mesh.walk import on_boundary, walk, walk_tables
 
@@ -44,12 +44,13 @@ class _Local:
     """Host copy of ``_local_kernel``'s output for n points (float64 NumPy)."""
 
     def __init__(self, surface, X, face, u, v, pts):
-        n = face.size
-        size = bucket(n)
-        out = _local_kernel(surface._engine, X, jnp.asarray(pad(face, size), jnp.int32),
-                            jnp.asarray(pad(u, size), X.dtype), jnp.asarray(pad(v, size), X.dtype),
-                            jnp.asarray(pad(pts, size), X.dtype))
-        self.pos, self.tu, self.tv, self.normal, self.hr = (np.array(a[:n], np.float64) for a in out)
+        parts = []
+        for s, e, size in pieces(face.size):  # a few shapes, whatever the loop's sizes
+            out = _local_kernel(surface._engine, X, jnp.asarray(pad(face[s:e], size), jnp.int32),
+                                *(jnp.asarray(pad(a[s:e], size), X.dtype) for a in (u, v, pts)))
+            parts.append([np.asarray(a[:e - s], np.float64) for a in out])
+        self.pos, self.tu, self.tv, self.normal, self.hr = (
+            np.concatenate(a) if len(parts) > 1 else np.array(a[0]) for a in zip(*parts))
         r = self.pos - pts
         self.dist = safe_norm(r)
         self.g = np.stack([np.sum(self.tu * r, -1), np.sum(self.tv * r, -1)], -1)

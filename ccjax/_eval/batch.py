@@ -3,8 +3,10 @@
 Every new batch shape costs a compilation (seconds on a small CPU), every padded query costs
 a kernel evaluation. ``bucket`` rounds a batch up to 1024 queries, or above that to the next
 of four sizes per octave (2^k times 1, 1.25, 1.5, 1.75): at most 25 % padding and a handful
-of shapes. Large host-side workloads go through ``CHUNK``-sized pieces (``chunked``), so a
-million queries compile one shape.
+of shapes. Host-side loops over many queries go through ``pieces``: ``CHUNK``-sized pieces,
+the last one padded to a power of four (at most ``len(LADDER)`` shapes, whatever the sizes a
+loop meets: a Newton loop whose active set shrinks call by call compiles four kernels, not
+one per size), so a million queries compile one shape.
 """
 
 import jax
@@ -18,6 +20,8 @@ from .engine import evaluate_jit
 CHUNK = 65536
 #: the smallest bucket
 MIN_BUCKET = 1024
+#: the padded sizes of ``pieces``: powers of four from MIN_BUCKET to CHUNK
+LADDER = (1024, 4096, 16384, 65536)
 
 
 def bucket(n: int) -> int:
@@ -27,6 +31,17 @@ def bucket(n: int) -> int:
         return MIN_BUCKET
     step = 1 << (n - 1).bit_length() - 3  # a quarter of the octave [2^(k-1), 2^k)
     return -(-n // step) * step
+
+
+def pieces(n: int):
+    """(start, end, padded size) of the pieces a host loop over n queries evaluates: CHUNK
+    queries each, the last padded to the smallest LADDER size that holds it (at most 4x
+    padding, on a piece below CHUNK)."""
+    out = []
+    for s in range(0, max(int(n), 1), CHUNK):
+        e = min(int(n), s + CHUNK)
+        out.append((s, e, next(b for b in LADDER if b >= e - s)))
+    return out
 
 
 def pad(a, size: int, fill=0) -> np.ndarray:
@@ -40,18 +55,16 @@ def pad(a, size: int, fill=0) -> np.ndarray:
 
 def chunked(fn, face, u, v, *, what="evaluated"):
     """``fn(face, u, v)`` (a jitted function of padded device arrays returning a pytree of
-    (B, ...) arrays) over the queries in CHUNK-sized pieces, each padded to its bucket with
-    (0, 0.5, 0.5) queries; the results as NumPy arrays cut to the Q queries. Progress lines
-    (``_mesh.progress``) say how far a long run is."""
+    (B, ...) arrays) over the queries in ``pieces``, padded with (0, 0.5, 0.5) queries; the
+    results as NumPy arrays cut to the Q queries. Progress lines (``_mesh.progress``) say how
+    far a long run is."""
     face = np.asarray(face, np.int32).reshape(-1)
     u = np.asarray(u, np.float64).reshape(-1)
     v = np.asarray(v, np.float64).reshape(-1)
     Q = face.size
     parts = []
     progress = _progress.start(what, Q)
-    for s in range(0, max(Q, 1), CHUNK):
-        e = min(Q, s + CHUNK)
-        size = bucket(e - s)
+    for s, e, size in pieces(Q):
         out = fn(jnp.asarray(pad(face[s:e], size)), pad(u[s:e], size, 0.5),
                  pad(v[s:e], size, 0.5))
         parts.append(jax.tree_util.tree_map(lambda a, n=e - s: np.asarray(a)[:n], out))

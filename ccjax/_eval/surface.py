@@ -103,10 +103,8 @@ class LimitStencils:
             M = s.plan.M
             parts = {k: [] for k in self.names}
             Q = self.num_queries
-            for a in range(0, Q, batch.CHUNK):
-                b = min(Q, a + batch.CHUNK)
+            for a, b, B in (batch.pieces(Q) if Q else []):
                 n = b - a
-                B = batch.bucket(n)
                 f, uu, vv = (jnp.pad(x[a:b], (0, B - n)) for x in (self.face, self.u, self.v))
                 idx, w = _weights_jit(s._engine, f, uu.astype(dtype), vv.astype(dtype),
                                       order=self.order, dtype=dtype)
