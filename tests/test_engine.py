@@ -10,7 +10,8 @@ import pytest
 
 import ccjax
 import corpus
-from ccjax._eval import engine as E
+from ccjax._eval import engine as E, kernel as _k
+from ccjax._eval.plan_rows import EIGEN
 from ccjax._eval.eigenbasis import evaluate_kernel
 
 CASES = ("cube", "iev5", "bfan2", "bfan5", "pentagon_flower", "planar_irregular")
@@ -77,15 +78,28 @@ def test_float32_matches_float64(name):
     assert np.all(_rel(a, b) < 2e-5)
 
 
-def test_query_weights_reproduce_values():
-    s = corpus.surface("bfan5")
-    f, u, v = _queries(s, seed=2)
+def _weights_match_values(s, f, u, v):
     X = jnp.asarray(s.cage.vertices)
     idx, w = jax.jit(E.query_weights, static_argnames=("order", "dtype"))(
         s._engine, f, u, v, order=2, dtype=jnp.float64)
     vals = jnp.einsum("qks,qsc->qkc", w, E.points(s._engine, X)[idx])
     ref, _ = E.evaluate_jit(s._engine, X, f, u, v, order=2)
     assert np.all(_rel(vals, ref) < 1e-12)
+
+
+def test_query_weights_reproduce_values():
+    s = corpus.surface("bfan5")
+    _weights_match_values(s, *_queries(s, seed=2))
+    # more queries in eigen leaves than the eigen pass's compaction buffer holds (bfan5
+    # refined twice: eigen leaves are 4 % of its area): its chunked branch, the same weights
+    r = ccjax.Surface(ccjax.refine(s.cage, 2).cage)
+    rng = np.random.default_rng(5)
+    f, u, v = rng.integers(0, r.num_ptex, 40 * Q), rng.random(40 * Q), rng.random(40 * Q)
+    kind = np.asarray(_k.frame(r._engine.cell_f, r._engine.cell_i, jnp.asarray(f, jnp.int32),
+                               jnp.asarray(u), jnp.asarray(v), r._engine.grid)[0])
+    f, u, v = (a[kind == EIGEN][:Q] for a in (f, u, v))
+    assert f.size == Q > E.deep_buffer(Q, 16, r._engine.eigen_share)
+    _weights_match_values(r, f, u, v)
 
 
 def test_deep_buffer_overflow_same_numbers():

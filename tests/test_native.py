@@ -413,6 +413,35 @@ def test_points_native_equal_xla():
     np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-14 * np.abs(X).max())
 
 
+def test_weights_products_native_equal_xla_and_dense():
+    """The fit's products with the per-query weights W (idx, w over the plan's points) and
+    with M^T (``weights_products``, ``points_t``): native CSR products (the transposes with
+    thread-private accumulators) against the gather / segment-sum path and a dense W built
+    here from (idx, w), on a cage whose M mixes refined n-gon rows."""
+    xs, ns, X = surfaces("pentagon_flower")
+    f, u, v = queries("pentagon_flower")
+    rng = np.random.default_rng(4)
+    idx, w = jax.jit(engine.query_weights, static_argnames=("order", "dtype"))(
+        xs._engine, f, u, v, order=1, dtype=jnp.float64)
+    idx, w0 = np.asarray(idx), np.asarray(w[:, 0])
+    NP, Qn, V = xs._engine.num_points, idx.shape[0], X.shape[0]
+    W = np.zeros((Qn, NP))
+    np.add.at(W, (np.repeat(np.arange(Qn), idx.shape[1]), idx.reshape(-1)), w0.reshape(-1))
+    M = np.zeros((NP, V))
+    np.add.at(M, (np.asarray(xs._engine.m_rows), np.asarray(xs._engine.m_cols)),
+              np.asarray(xs._engine.m_vals))
+    z, y = rng.normal(size=(NP, 3)), rng.normal(size=(Qn, 3))
+    for surf in (xs, ns):
+        Wz, WTy = engine.weights_products(surf._engine, jnp.asarray(idx), jnp.asarray(w0))
+        np.testing.assert_allclose(np.asarray(Wz(jnp.asarray(z))), W @ z, rtol=0,
+                                   atol=1e-13 * (np.abs(W) @ np.abs(z)).max())
+        np.testing.assert_allclose(np.asarray(WTy(jnp.asarray(y))), W.T @ y, rtol=0,
+                                   atol=1e-13 * (np.abs(W.T) @ np.abs(y)).max())
+        yl = rng.normal(size=(NP, 2))
+        np.testing.assert_allclose(np.asarray(engine.points_t(surf._engine, jnp.asarray(yl), V)),
+                                   M.T @ yl, rtol=0, atol=1e-13 * (np.abs(M.T) @ np.abs(yl)).max())
+
+
 # --------------------------------------------------------------------------- threads, selection
 
 def test_one_thread_same_numbers(monkeypatch):

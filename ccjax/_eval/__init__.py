@@ -19,6 +19,7 @@ Modules, bottom up:
 """
 
 from .data import EngineData, build_engine_data
-from .engine import evaluate, evaluate_jit, points, query_weights
+from .engine import evaluate, evaluate_jit, points, points_t, query_weights, weights_products
 
-__all__ = ["EngineData", "build_engine_data", "evaluate", "evaluate_jit", "points", "query_weights"]
+__all__ = ["EngineData", "build_engine_data", "evaluate", "evaluate_jit", "points", "points_t",
+           "query_weights", "weights_products"]

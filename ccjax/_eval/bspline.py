@@ -48,5 +48,22 @@ def patch_weights(u, v, order: int):
     return jnp.stack(rows)
 
 
+def chain_rule(w, A, order):
+    """Map weights (nd, ...) from the leaf frame x to the user's (u, v): x = A (u, v) + b,
+    A (2, 2)."""
+    out = [w[0]]
+    if order >= 1:
+        out += [A[0, 0] * w[1] + A[1, 0] * w[2], A[0, 1] * w[1] + A[1, 1] * w[2]]
+    if order >= 2:
+        xx, xy, yy = w[3], w[4], w[5]
+
+        def h(c, e):
+            return (A[0, c] * A[0, e] * xx + (A[0, c] * A[1, e] + A[1, c] * A[0, e]) * xy
+                    + A[1, c] * A[1, e] * yy)
+
+        out += [h(0, 0), h(0, 1), h(1, 1)]
+    return jnp.stack(out)
+
+
 def num_derivatives(order: int) -> int:
     return (1, 3, 6)[order]

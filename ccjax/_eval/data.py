@@ -150,6 +150,9 @@ class EngineData(eqx.Module):
     # the share of uniformly random queries that are special (deeper than their leaf's
     # leaf_deep): sizes the special-query buffer (engine.deep_buffer)
     deep_share: float = eqx.field(static=True, default=0.0)
+    # the share of uniformly random queries that fall in eigen leaves: sizes the buffer of
+    # query_weights' eigen pass
+    eigen_share: float = eqx.field(static=True, default=0.0)
 
     @property
     def deep_width(self) -> int:
@@ -344,11 +347,12 @@ def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> Engin
     leaf_deep = cfg_deep[cfg_sorted] if E else np.full(1, 2.0 ** -L)
     # the deep region of an eigen leaf is [0, leaf_deep)^2 in its frame x = A (u, v) + b:
     # ptex area leaf_deep^2 / |det A|
-    deep_share = 0.0
+    deep_share = eigen_share = 0.0
     if E:
         A_e = np.asarray(plan.leaf_A)[kind == EIGEN][order]
         det = np.abs(A_e[:, 0, 0] * A_e[:, 1, 1] - A_e[:, 0, 1] * A_e[:, 1, 0])
         deep_share = float(np.sum(leaf_deep ** 2 / det) / max(int(plan.lookup.shape[0]), 1))
+        eigen_share = float(np.sum(1.0 / det) / max(int(plan.lookup.shape[0]), 1))
     # cells: the top grid, then the quadtree's nodes (4 cells each); a cell split further is
     # (NODE, its first child cell)
     ncell = np.asarray(plan.lookup).size
@@ -377,4 +381,4 @@ def build_engine_data(plan, levels: int = LEVELS, backend: str = "xla") -> Engin
         chat_base=chat_base, leaf_deep=leaf_deep, num_points=int(plan.M.shape[0]), grid=int(plan.lookup.shape[1]),
         levels=L, num_regular=int(reg_idx.shape[0]), num_eigen=E, kmax=int(K),
         mmax=max([t.K - t.ns for t in tables], default=1), backend=backend,
-        deep_share=round(deep_share, 6))
+        deep_share=round(deep_share, 6), eigen_share=round(eigen_share, 6))

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .bspline import num_derivatives, patch_weights
+from .bspline import chain_rule as _chain, num_derivatives, patch_weights
 from .kernel import n_cap as _n_cap
 from .plan_rows import EIGEN, REGULAR
 
@@ -174,22 +174,6 @@ def _eigen_coefficients(d: SurfaceData, eidx, x, order, dtype):
     c = c * jnp.where(powers == 0, 1.0, jnp.where(powers == 1, 2.0 * scale, 4.0 * scale * scale))
     c = jnp.where(at_vertex, jnp.where((row == 0) & (idx[None, :] == 0), 1.0, 0.0), c)
     return c, at_vertex
-
-
-def _chain(w, A, order):
-    """Map weights from the leaf frame x to the user's (u, v): x = A (u, v) + b."""
-    out = [w[0]]
-    if order >= 1:
-        out += [A[0, 0] * w[1] + A[1, 0] * w[2], A[0, 1] * w[1] + A[1, 1] * w[2]]
-    if order >= 2:
-        xx, xy, yy = w[3], w[4], w[5]
-
-        def h(c, e):
-            return (A[0, c] * A[0, e] * xx + (A[0, c] * A[1, e] + A[1, c] * A[0, e]) * xy
-                    + A[1, c] * A[1, e] * yy)
-
-        out += [h(0, 0), h(0, 1), h(1, 1)]
-    return jnp.stack(out)
 
 
 def locate(d: SurfaceData, face, u, v, dtype):

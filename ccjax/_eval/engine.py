@@ -20,9 +20,9 @@ import jax
 import jax.numpy as jnp
 
 from . import kernel as _k
-from .bspline import patch_weights
+from .bspline import chain_rule as _chain, patch_weights
 from .data import EngineData
-from .eigenbasis import _chain, _eigen_coefficients
+from .eigenbasis import _eigen_coefficients
 from .plan_rows import EIGEN
 
 
@@ -37,6 +37,37 @@ def points(ed: EngineData, X, backend: str | None = None):
     vals = ed.m_vals.astype(X.dtype)
     return jax.ops.segment_sum(vals[:, None] * X[ed.m_cols], ed.m_rows,
                                num_segments=ed.num_points, indices_are_sorted=True)
+
+
+def points_t(ed: EngineData, Y, num_vertices: int, backend: str | None = None):
+    """(num_vertices, C): M^T Y for Y (num_points, C), the transpose of ``points``."""
+    backend = ed.backend if backend is None else backend
+    if backend == "native" and Y.dtype in (jnp.float32, jnp.float64):
+        from . import native
+
+        return native.spmv(ed.m_indptr, ed.m_cols, ed.m_vals, Y, num_vertices, transpose=True)
+    return jax.ops.segment_sum(ed.m_vals.astype(Y.dtype)[:, None] * Y[ed.m_rows], ed.m_cols,
+                               num_segments=num_vertices)
+
+
+def weights_products(ed: EngineData, idx, w):
+    """(z -> W z, y -> W^T y) for W (Q, num_points), the per-query weights over the plan's
+    points of one derivative order (``query_weights``' idx (Q, S) and w[:, k] (Q, S)): z
+    (num_points, C) -> (Q, C), y (Q, C) -> (num_points, C). On the native backend both are
+    the native CSR product (the transpose with thread-private accumulators); else a gather
+    and XLA's segment sum, the same numbers."""
+    Q, S = idx.shape
+    flat = idx.reshape(-1)
+    if ed.backend == "native" and w.dtype in (jnp.float32, jnp.float64):
+        from . import native
+
+        ptr = jnp.arange(Q + 1, dtype=jnp.int32) * S
+        data = w.reshape(-1)
+        return (lambda z: native.spmv(ptr, flat, data, z, Q),
+                lambda y: native.spmv(ptr, flat, data, y, ed.num_points, transpose=True))
+    return (lambda z: jnp.einsum("ms,msc->mc", w, z[idx]),
+            lambda y: jax.ops.segment_sum((w[:, :, None] * y[:, None, :]).reshape(-1, y.shape[-1]),
+                                          flat, num_segments=ed.num_points))
 
 
 def _group_points(ed, P):
@@ -437,17 +468,19 @@ def query_weights(ed: EngineData, face, u, v, order: int, dtype):
             w = w + co @ LW
         return w
 
-    def one(kind, li, A, x0, x1):
-        is_e = kind == EIGEN
-        wr = jnp.pad(patch_weights(x0, x1, order).astype(dtype), ((0, 0), (0, S - 16)))
-        ir = jnp.pad(ed.reg_idx[jnp.where(is_e, 0, li)], (0, S - 16))
-        if not has_e:
-            return ir, wr, jnp.zeros((), bool)
-        el = jnp.where(is_e, li, 0)
+    def regular(li, x0, x1):
+        return (jnp.pad(ed.reg_idx[li], (0, S - 16)),
+                jnp.pad(patch_weights(x0, x1, order).astype(dtype), ((0, 0), (0, S - 16))))
+
+    is_e = kind == EIGEN
+    idx, w = jax.vmap(regular)(jnp.where(is_e, 0, li), x0, x1)
+    if not has_e:
+        return idx, jax.vmap(lambda w, a: _chain(w, a, order))(w, A.reshape(-1, 2, 2))
+
+    def one_eigen(el, x0, x1):
+        """The level-stencil weights of a query in eigen leaf el (zero where it is deep)."""
         cfg, Kc, valid, colc = config(el)
-        m = jnp.maximum(x0, x1)
-        near = ~(m >= 2.0 ** (-L))
-        at_v = ~(m >= 2.0 ** (1 - cap))
+        near = ~(jnp.maximum(x0, x1) >= 2.0 ** (-L))
         n, scale, k, s, t = _k.subpatch(x0, x1, ~near, L, dtype)
         b = patch_weights(s, t, order).astype(dtype)  # (nd, 16)
         has_s = ed.cfg_sbase[cfg] >= 0  # else: every query of the leaf takes the exact path
@@ -465,21 +498,30 @@ def query_weights(ed: EngineData, face, u, v, order: int, dtype):
         we = jnp.concatenate([pos[None], der], axis=0)
         ie = jnp.where(valid, flat_idx[jnp.minimum(ed.chat_base[el] + colc, flat_idx.shape[0] - 1)],
                        0)
-        return (jnp.where(is_e, ie, ir), jnp.where(is_e, we, wr),
-                is_e & (near | ~has_s) & ~at_v)
+        return ie, we
 
-    idx, w, deep = jax.vmap(one)(kind, li, A, x0, x1)
-    if has_e:
-        def exact(sel):  # c T^-1, c the eigen coefficients of the level-n expansion
-            def one_deep(el, x0, x1):
-                cfg, Kc, valid, colc = config(el)
-                c, _ = _eigen_coefficients(ed, el, jnp.stack([x0, x1]), order, dtype)
-                return times_tinv(jnp.pad(c, ((0, 0), (0, S - K))), cfg, Kc, valid, colc)
+    def eigen(sel):
+        return jax.vmap(one_eigen)(jnp.where(is_e[sel], li[sel], 0), x0[sel], x1[sel])
 
-            return jax.vmap(one_deep)(jnp.where(kind[sel] == 1, li[sel], 0), x0[sel], x1[sel])
+    # the eigen leaves' queries only (a minority: the corners at extraordinary vertices),
+    # compacted into a buffer as the deep queries are, so a regular query gathers no stencils
+    idx, w = _patch_deep(is_e, (idx, w), eigen, S, ed.eigen_share)
+    m = jnp.maximum(x0, x1)
+    near = ~(m >= 2.0 ** (-L))
+    at_v = ~(m >= 2.0 ** (1 - cap))
+    has_s = ed.cfg_sbase[ed.eig_cfg[jnp.where(is_e, li, 0)]] >= 0
+    deep = is_e & (near | ~has_s) & ~at_v
 
-        # a deep query gathers S x S entries of T^-1 (not 16 K): size the chunks for that
-        w = _patch_deep(deep, w, exact, max(ed.deep_width, S * S // 16), ed.deep_share)
+    def exact(sel):  # c T^-1, c the eigen coefficients of the level-n expansion
+        def one_deep(el, x0, x1):
+            cfg, Kc, valid, colc = config(el)
+            c, _ = _eigen_coefficients(ed, el, jnp.stack([x0, x1]), order, dtype)
+            return times_tinv(jnp.pad(c, ((0, 0), (0, S - K))), cfg, Kc, valid, colc)
+
+        return jax.vmap(one_deep)(jnp.where(kind[sel] == 1, li[sel], 0), x0[sel], x1[sel])
+
+    # a deep query gathers S x S entries of T^-1 (not 16 K): size the chunks for that
+    w = _patch_deep(deep, w, exact, max(ed.deep_width, S * S // 16), ed.deep_share)
     Am = A.reshape(-1, 2, 2)
     w = jax.vmap(lambda w, a: _chain(w, a, order))(w, Am)
     return idx, w

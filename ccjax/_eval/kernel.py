@@ -15,7 +15,10 @@ order 0):
   (extrapolation past the vertex, fitting's lifted steps only) count as at the vertex.
 
 The native kernel (``ccjax._eval.native``) computes the same numbers in C++; this function
-is its specification, the GPU path and the fallback.
+is its specification, the GPU path and the fallback. Both have a custom JVP of the same
+shape: the values are linear in (grids, lp), a map with a transpose of its own
+(``_lin_p`` here, the native transpose kernel there), so reverse mode w.r.t. the control
+points scatters each query's weights once instead of transposing the blocked evaluation.
 
 Layouts: a grid row holds 48 numbers [j (v), i (u), coordinate], i, j in 0..3 (the
 B-spline grid order of ``_eval.bspline``); regular grids are rows 0..R-1, the eigen grid of
@@ -27,10 +30,20 @@ a cell of kind NODE (2) holds the index of its first child cell (2 x 2 children,
 order, appended after the top grid's cells).
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.custom_derivatives import SymbolicZero
+from jax.interpreters import ad, batching, mlir
 
-from .bspline import cubic_basis
+try:  # jax.extend.core.Primitive (the supported home of Primitive) from jax 0.4.3x
+    from jax.extend.core import Primitive
+except ImportError:  # pragma: no cover
+    from jax.core import Primitive
+
+from .bspline import chain_rule, cubic_basis
 from .plan_rows import EIGEN, NODE
 
 
@@ -124,16 +137,10 @@ def normalise(n):
     return jnp.where(ok, n / jnp.sqrt(jnp.where(ok, nn, 1.0)), 0.0)
 
 
-def _block(cell_f, cell_i, grids, lp, face, u, v, deep, grid, levels, num_regular, order):
-    """Outputs (list of (C,) arrays: P, [Du, Dv, [Duu, Duv, Dvv]] x 3 coordinates) and flag.
-
-    XLA's CPU backend emits one loop per output and recomputes a fused producer in every
-    consumer, so the work is split in stages whose results are materialised
-    (optimization_barrier): frame -> gathered grid rows -> basis -> u-contraction ->
-    v-contraction + chain rule.
-    """
-    dtype = grids.dtype
-    C = face.shape[0]
+def _block_frame(cell_f, cell_i, face, u, v, deep, grid, levels, num_regular, dtype):
+    """The queries' grid rows and frames: (fr (C, 8): s, t, ds keep, A00, A01, A10, A11, keep;
+    gid (C,) their grid rows; lix (C,) their eigen leaf, whose limit point they add, or -1;
+    flag (C,))."""
     L = levels
     kind, li, A, x0, x1 = frame(cell_f, cell_i, face, u, v, grid)
     a00, a01, a10, a11 = A[:, 0], A[:, 1], A[:, 2], A[:, 3]
@@ -149,11 +156,22 @@ def _block(cell_f, cell_i, grids, lp, face, u, v, deep, grid, levels, num_regula
     gid = jnp.where(is_e, num_regular + (li * L + (n - 1)) * 3 + k, li)
     ds = jnp.where(is_e, 2.0 * scale, 1.0)  # d(leaf frame)/d(sub-patch frame)
     keep = (~near).astype(dtype)  # zero grid contribution at / near the vertex
-    offp = jnp.where(is_e[:, None], lp[jnp.where(is_e, li, 0)], 0.0).astype(dtype)
     fr = jnp.stack([s, t, ds * keep, a00, a01, a10, a11, keep], axis=1)
-    fr, gid, offp = jax.lax.optimization_barrier((fr, gid, offp))
+    return fr, gid, jnp.where(is_e, li, -1), flag
+
+
+def _block_eval(fr, Gq, offp, order):
+    """Outputs (list of (C,) arrays: P, [Du, Dv, [Duu, Duv, Dvv]] x 3 coordinates) of queries
+    with frames fr, grid rows Gq (C, 48) and added limit points offp (C, 3): linear in (Gq,
+    offp).
+
+    XLA's CPU backend emits one loop per output and recomputes a fused producer in every
+    consumer, so the work is split in stages whose results are materialised
+    (optimization_barrier): frame -> gathered grid rows -> basis -> u-contraction ->
+    v-contraction + chain rule.
+    """
+    C = fr.shape[0]
     s, t, ds, a00, a01, a10, a11, keep = (fr[:, q] for q in range(8))
-    Gq = jax.lax.optimization_barrier(grids[gid])  # (C, 48)
     bu = jax.lax.optimization_barrier(jnp.stack(cubic_basis(s, order), axis=1))  # (C, nu, 4)
     bv = jax.lax.optimization_barrier(jnp.stack(cubic_basis(t, order), axis=1))
     nu = order + 1
@@ -186,31 +204,186 @@ def _block(cell_f, cell_i, grids, lp, face, u, v, deep, grid, levels, num_regula
 
         outs += [h(0, 0, c) for c in range(3)] + [h(0, 1, c) for c in range(3)] + \
             [h(1, 1, c) for c in range(3)]
-    return outs, flag
+    return outs
+
+
+def _added(lp, lix):
+    """(C, 3): the limit point of eigen leaf lix (zeros where lix = -1)."""
+    return jnp.where((lix >= 0)[:, None], lp[jnp.maximum(lix, 0)], 0.0).astype(lp.dtype)
+
+
+def _block(cell_f, cell_i, grids, lp, face, u, v, deep, grid, levels, num_regular, order):
+    """(outputs, flag, fr, gid, lix) of one block of queries (``_block_frame``,
+    ``_block_eval``)."""
+    fr, gid, lix, flag = _block_frame(cell_f, cell_i, face, u, v, deep, grid, levels,
+                                      num_regular, grids.dtype)
+    fr, gid, lix = jax.lax.optimization_barrier((fr, gid, lix))
+    Gq = jax.lax.optimization_barrier(grids[gid])  # (C, 48)
+    return _block_eval(fr, Gq, _added(lp, lix), order), flag, fr, gid, lix
+
+
+def _blocked(fn, xs, Q, block):
+    """fn over the queries' arrays xs (leading axis Q) in blocks of ``block`` (lax.map), the
+    outputs cut back to Q rows."""
+    if Q <= block:
+        return fn(*xs)
+    nb = -(-Q // block)
+    pad = nb * block - Q
+
+    def padr(a):
+        return jnp.pad(a, ((0, pad),) + ((0, 0),) * (a.ndim - 1)).reshape((nb, block) + a.shape[1:])
+
+    out = jax.lax.map(lambda b: fn(*b), tuple(padr(a) for a in xs))
+    return jax.tree_util.tree_map(lambda o: o.reshape((nb * block,) + o.shape[2:])[:Q], out)
+
+
+def _stack(outs, Q, nd):
+    return jnp.stack(outs, axis=-1).reshape(Q, nd, 3)
+
+
+def _values_frames(static, cell_f, cell_i, grids, lp, face, u, v, deep):
+    grid, levels, num_regular, order, block = static
+    Q = face.shape[0]
+    outs, flag, fr, gid, lix = _blocked(
+        lambda f, uu, vv: _block(cell_f, cell_i, grids, lp, f, uu, vv, deep, grid, levels,
+                                 num_regular, order), (face, u, v), Q, block)
+    return _stack(outs, Q, (1, 3, 6)[order]), flag, (fr, gid, lix)
+
+
+# --------------------------------------------------------------------------- the linear map
+# The values are linear in (grids, lp): at fixed frames fr (and grid rows gid, eigen leaves
+# lix), vals = W(fr) grids[gid] + [position row] lp[lix]. ``_lin_p`` is that map as a
+# primitive, so that reverse mode transposes it query by query (``_lin_t_grids``: the
+# cotangent times the query's bicubic weights), scattered once into the grids, not as XLA's
+# transpose of the blocked evaluation (a full-size accumulation per block of the map, or,
+# unblocked, a fused loop that recomputes the basis for every one of a query's 48 outputs:
+# ~15x the forward time, against ~3x).
+
+_lin_p = Primitive("ccjax_xla_grid_linear")
+
+
+def _lin_impl(dg, dl, fr, gid, lix, *, order):
+    Q = fr.shape[0]
+    outs = _blocked(lambda f, g, e: _block_eval(f, dg[g], _added(dl, e), order), (fr, gid, lix),
+                    Q, BLOCK)
+    return _stack(outs, Q, (1, 3, 6)[order])
+
+
+def _lin_abstract(dg, dl, fr, gid, lix, *, order):
+    return jax.core.ShapedArray((fr.shape[0], (1, 3, 6)[order], 3), dg.dtype)
+
+
+def _lin_t_grids(fr, ct, order):
+    """(Q, 48): the transpose of ``_block_eval`` in its grid rows applied to ct (Q, nd, 3):
+    the chain rule's transpose (its vjp) takes ct to the leaf frame, then each row's
+    bicubic weights, an outer product of the u and v bases, times it."""
+    s, t, ds, a00, a01, a10, a11, keep = (fr[:, q] for q in range(8))
+    A = jnp.stack([a00, a01, a10, a11], axis=1).reshape(-1, 2, 2)
+    _, pull = jax.vjp(lambda x: jax.vmap(lambda w, a: chain_rule(w, a, order))(x, A), ct)
+    ds2 = ds * ds
+    cx = pull(ct)[0] * jnp.stack([keep, ds, ds, ds2, ds2, ds2][:ct.shape[1]], axis=1)[:, :, None]
+    bu = jax.lax.optimization_barrier(jnp.stack(cubic_basis(s, order), axis=1))  # (Q, nu, 4)
+    bv = jax.lax.optimization_barrier(jnp.stack(cubic_basis(t, order), axis=1))
+    cx = jax.lax.optimization_barrier(cx)
+    # the rows of patch_weights: (u order, v order) of each
+    pairs = [(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)][:ct.shape[1]]
+    g = sum(bv[:, b, :, None, None] * bu[:, a, None, :, None] * cx[:, r, None, None, :]
+            for r, (a, b) in enumerate(pairs))
+    return g.reshape(-1, 48)
+
+
+def _lin_transpose(ct, dg, dl, fr, gid, lix, *, order):
+    assert not any(ad.is_undefined_primal(a) for a in (fr, gid, lix))
+    gaval = dg.aval if ad.is_undefined_primal(dg) else None
+    laval = dl.aval if ad.is_undefined_primal(dl) else None
+    if type(ct) is ad.Zero:
+        return (gaval and ad.Zero(gaval), laval and ad.Zero(laval), None, None, None)
+    out_g = out_l = None
+    if gaval is not None:
+        out_g = jnp.zeros(gaval.shape, ct.dtype).at[gid].add(_lin_t_grids(fr, ct, order))
+    if laval is not None:
+        out_l = jnp.zeros(laval.shape, ct.dtype).at[jnp.maximum(lix, 0)].add(
+            jnp.where((lix >= 0)[:, None], ct[:, 0], 0.0))
+    return out_g, out_l, None, None, None
+
+
+def _lin_jvp(primals, tangents, *, order):
+    """Linear in (dg, dl); in the frames through JAX's derivative of the evaluation."""
+    dg, dl, fr, gid, lix = primals
+    tdg, tdl, tfr = tangents[:3]
+    out = _lin_p.bind(*primals, order=order)
+    t = None
+    if not (type(tdg) is ad.Zero and type(tdl) is ad.Zero):
+        t = _lin_p.bind(ad.instantiate_zeros(tdg), ad.instantiate_zeros(tdl), fr, gid, lix,
+                        order=order)
+    if type(tfr) is not ad.Zero:
+        tt = jax.jvp(lambda f: _lin_impl(dg, dl, f, gid, lix, order=order), (fr,), (tfr,))[1]
+        t = tt if t is None else t + tt
+    return out, (ad.Zero(_lin_abstract(*primals, order=order)) if t is None else t)
+
+
+def _lin_batch(args, dims, *, order):
+    return jax.vmap(functools.partial(_lin_impl, order=order), in_axes=dims)(*args), 0
+
+
+_lin_p.def_impl(functools.partial(jax.jit, static_argnames="order")(_lin_impl))
+_lin_p.def_abstract_eval(_lin_abstract)
+mlir.register_lowering(_lin_p, mlir.lower_fun(_lin_impl, multiple_results=False))
+ad.primitive_jvps[_lin_p] = _lin_jvp
+ad.primitive_transposes[_lin_p] = _lin_transpose
+batching.primitive_batchers[_lin_p] = _lin_batch
+
+
+def _with_normal(vals, order):
+    return unit_normals(vals[:, 1], vals[:, 2]) if order else jnp.zeros_like(vals[:, 0])
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _values(static, cell_f, cell_i, grids, lp, face, u, v, deep):
+    vals, flag, _ = _values_frames(static, cell_f, cell_i, grids, lp, face, u, v, deep)
+    return vals, flag, _with_normal(vals, static[3])
+
+
+def _values_jvp(static, primals, tangents):
+    """Linear in (grids, lp): the tangent is ``_lin_p`` of their tangents at the queries'
+    frames (its transpose: per-query weights, one scatter-add); in (u, v) through JAX's
+    derivative of the evaluation."""
+    cell_f, cell_i, grids, lp, face, u, v, deep = primals
+    dg, dl, du, dv = tangents[2], tangents[3], tangents[5], tangents[6]
+    order = static[3]
+    t = None
+    if _is_zero(du) and _is_zero(dv):
+        vals, flag, (fr, gid, lix) = _values_frames(static, *primals)
+    else:
+        du = jnp.zeros_like(u) if _is_zero(du) else du
+        dv = jnp.zeros_like(v) if _is_zero(dv) else dv
+        (vals, flag, (fr, gid, lix)), (t, *_) = jax.jvp(
+            lambda uu, vv: _values_frames(static, cell_f, cell_i, grids, lp, face, uu, vv, deep),
+            (u, v), (du, dv))
+    if not (_is_zero(dg) and _is_zero(dl)):
+        dg = jnp.zeros_like(grids) if _is_zero(dg) else dg
+        dl = jnp.zeros_like(lp) if _is_zero(dl) else dl
+        tl = _lin_p.bind(dg, dl, fr, gid, lix, order=order)
+        t = tl if t is None else t + tl
+    if t is None:
+        t = jnp.zeros_like(vals)
+    normal = _with_normal(vals, order)
+    tn = (jax.jvp(unit_normals, (vals[:, 1], vals[:, 2]), (t[:, 1], t[:, 2]))[1] if order
+          else jnp.zeros_like(normal))
+    return (vals, flag, normal), (t, np.zeros(flag.shape, jax.dtypes.float0), tn)
+
+
+_values.defjvp(_values_jvp, symbolic_zeros=True)
+
+
+def _is_zero(t):
+    return isinstance(t, SymbolicZero)
 
 
 def grid_kernel(cell_f, cell_i, grids, lp, face, u, v, deep, *, grid: int, levels: int,
                 num_regular: int, order: int, block: int = BLOCK):
     """(vals (Q, nd, 3), flag (Q,) int32, normal (Q, 3)); see the module docstring."""
-    Q = face.shape[0]
-    nd = (1, 3, 6)[order]
     u = u.astype(grids.dtype)
     v = v.astype(grids.dtype)
-    args = dict(grid=grid, levels=levels, num_regular=num_regular, order=order)
-    if Q <= block:
-        outs, flag = _block(cell_f, cell_i, grids, lp, face, u, v, deep, **args)
-    else:
-        nb = -(-Q // block)
-        pad = nb * block - Q
-
-        def padr(a):
-            return jnp.pad(a, (0, pad)).reshape(nb, block)
-
-        outs, flag = jax.lax.map(
-            lambda xs: _block(cell_f, cell_i, grids, lp, *xs, deep, **args),
-            (padr(face), padr(u), padr(v)))
-        outs = [o.reshape(-1)[:Q] for o in outs]
-        flag = flag.reshape(-1)[:Q]
-    vals = jnp.stack(outs, axis=-1).reshape(Q, nd, 3)
-    normal = unit_normals(vals[:, 1], vals[:, 2]) if order else jnp.zeros((Q, 3), vals.dtype)
-    return vals, flag, normal
+    static = (int(grid), int(levels), int(num_regular), int(order), int(block))
+    return _values(static, cell_f, cell_i, grids, lp, face, u, v, deep)

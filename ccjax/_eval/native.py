@@ -379,14 +379,16 @@ ad.primitive_transposes[_spmv_p] = _spmv_transpose
 batching.primitive_batchers[_spmv_p] = _spmv_batch
 
 
-def spmv(indptr, indices, data, X, rows: int):
+def spmv(indptr, indices, data, X, rows: int, transpose: bool = False):
     """M X for M (rows, V) in CSR (int32 indptr (rows + 1,), indices (nnz,); data (nnz,) in
-    the dtype of X, float32 or float64) and X (V, C): differentiable in X (the transpose runs
-    natively too), vmappable over X."""
+    the dtype of X, float32 or float64) and X (V, C); ``transpose``: M^T X for X (n, C), M's
+    n rows in CSR and its ``rows`` columns (thread-private accumulators, no serial
+    scatter-add). Differentiable in X (the transpose runs natively too), vmappable over X."""
     _register()
     # an array made with x64 on keeps float64 when x64 is turned off; jnp casts to the
     # canonical dtype (float32 then): X and data must agree for the handler
     X = jnp.asarray(X, jax.dtypes.canonicalize_dtype(X.dtype))
     _suffix(X.dtype)
     return _spmv_p.bind(X, jnp.asarray(indptr, jnp.int32), jnp.asarray(indices, jnp.int32),
-                        jnp.asarray(data).astype(X.dtype), rows=int(rows), transpose=False)
+                        jnp.asarray(data).astype(X.dtype), rows=int(rows),
+                        transpose=bool(transpose))

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._eval import points as all_points, query_weights
+from .._eval import points as all_points, points_t, query_weights, weights_products
 from .._eval.batch import bucket, pad
 from .._mesh.walk import walk
 from .problem import (_STEP_OVER_RMS, _Continuation, _boundary_sign, _distances_host,
@@ -61,7 +61,6 @@ def _schur_step(d, X, face, u, v, pts, wts, bsign, metric, lock, lam, mu_t, beta
     """
     V = num_vertices
     dtype = X.dtype
-    NP = d.num_points
     idx, w = query_weights(d, face, u, v, 1, dtype)
     Pl = all_points(d, X)
     vals = jnp.einsum("mks,msc->mkc", w, Pl[idx])
@@ -90,19 +89,13 @@ def _schur_step(d, X, face, u, v, pts, wts, bsign, metric, lock, lam, mu_t, beta
     cs = jnp.where(lock, jnp.sum(G * G, axis=(1, 2)), wts * wts)
 
     m_rows, m_cols, m_vals = d.m_rows, d.m_cols, d.m_vals.astype(dtype)
-    flat_idx = idx.reshape(-1)
-
-    def to_cage(yl):  # M^T
-        return _seg(m_vals[:, None] * yl[m_rows], m_cols, V)
+    W, WT = weights_products(d, idx, w0)  # native CSR products on the native backend
 
     def Jx(z):
-        zl = all_points(d, z)
-        return jnp.einsum("mij,mj->mi", G, jnp.einsum("ms,msc->mc", w0, zl[idx]))
+        return jnp.einsum("mij,mj->mi", G, W(all_points(d, z)))
 
     def JxT(y):
-        y = jnp.einsum("mji,mj->mi", G, y)
-        yl = _seg((w0[:, :, None] * y[:, None, :]).reshape(-1, 3), flat_idx, NP)
-        return to_cage(yl)
+        return points_t(d, WT(jnp.einsum("mji,mj->mi", G, y)), V)
 
     def Lmv(z):
         return _seg(lap_v[:, None] * z[lap_c], lap_r, V)
@@ -111,11 +104,13 @@ def _schur_step(d, X, face, u, v, pts, wts, bsign, metric, lock, lam, mu_t, beta
         return _seg(lap_v[:, None] * z[lap_r], lap_c, V)
 
     # Marquardt scaling of the control points: c_k = sum_i w_ik^2 (cage space, approx.)
-    cl = _seg((w0 * w0 * cs[:, None]).reshape(-1), flat_idx, NP)
+    # (W o W)^T [cs | G^T Pi G]: the squared weights' transpose, one product for both
+    W2T = weights_products(d, idx, w0 * w0)[1]
+    cD = W2T(jnp.concatenate([cs[:, None], GPG.reshape(-1, 9)], axis=1))
+    cl, Dl = cD[:, 0], cD[:, 1:].reshape(-1, 3, 3)
     c = _seg(m_vals * m_vals * cl[m_rows], m_cols, V)
     c = c + 1e-3 * jnp.mean(c) + 1e-30
     lapdiag = _seg(lap_v * lap_v, lap_c, V)
-    Dl = _seg(((w0 * w0)[:, :, None, None] * GPG[:, None, :, :]).reshape(-1, 3, 3), flat_idx, NP)
     Dk = _seg((m_vals * m_vals)[:, None, None] * Dl[m_rows], m_cols, V)
     eye3 = jnp.eye(3, dtype=dtype)
     damp = lam * c

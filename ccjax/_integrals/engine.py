@@ -44,7 +44,7 @@ def _node_weights(order, nd, dtype):
 def _ptex_values(vals, A, order_d):
     """vals (..., nd, Q, 3) in a frame x with x = A (u, v) + b -> values in ptex (u, v).
 
-    The chain rule of ``_eval.eigenbasis._chain`` for a batch: d/du = A^T d/dx, H_u = A^T H_x A.
+    The chain rule of ``_eval.bspline.chain_rule`` for a batch: d/du = A^T d/dx, H_u = A^T H_x A.
     """
     out = [vals[..., :1, :, :]]
     if order_d >= 1:
