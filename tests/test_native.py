@@ -222,6 +222,30 @@ def test_kernel_derivatives():
         assert_close(a, b, jnp.float64, f"kernel derivative {i}", tol=1e-10 if i >= 5 else None)
 
 
+@pytest.mark.parametrize("order", [0, 1, 2])
+def test_xla_linear_map_transpose(order):
+    """The xla kernel's linear map in (grids, lp) (``kernel._lin_p``, its custom JVP's
+    tangent): its own transpose (each query's cotangent through the chain rule's transpose
+    and its bicubic weights, one scatter-add) against JAX's transpose of the same map as
+    plain JAX ops, and its values against the kernel's, on regular, eigen-leaf and near
+    (keep = 0) queries in several blocks."""
+    args, kw = _kernel_args("iev5")
+    block = 128
+    static = (kw["grid"], kw["levels"], kw["num_regular"], order, block)
+    vals, _, (fr, gid, lix) = kernel._values_frames(static, *args)
+    assert np.any(lix >= 0) and np.any(lix < 0) and np.any(fr[:, 7] == 0) and Q > 2 * block
+    grids, lp = args[2], args[3]
+    p = dict(order=order, block=block)
+    own = jax.jit(lambda g, l: kernel._lin_p.bind(g, l, fr, gid, lix, **p))
+    ref = lambda g, l: kernel._lin_impl(g, l, fr, gid, lix, **p)  # noqa: E731
+    assert_close(own(grids, lp), vals, jnp.float64, "values", order=order)
+    ct = jnp.asarray(np.random.default_rng(order).standard_normal(vals.shape))
+    a = jax.jit(jax.linear_transpose(own, grids, lp))(ct)
+    b = jax.jit(jax.linear_transpose(ref, grids, lp))(ct)
+    for x, y, what in zip(a, b, ("grids", "lp")):
+        assert_close(x, y, jnp.float64, f"transpose, {what}", tol=1e-13)
+
+
 def test_kernel_vmap():
     """vmap of the FFI kernel (expand_dims): batched grids, batched queries, both nested, and
     batched along a non-leading axis, against a loop."""

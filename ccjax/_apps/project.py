@@ -46,8 +46,10 @@ class _Local:
     def __init__(self, surface, X, face, u, v, pts):
         parts = []
         for s, e, size in pieces(face.size):  # a few shapes, whatever the loop's sizes
+            # padded with (0, 0.5, 0.5): a regular query in most cages, not one at a vertex
             out = _local_kernel(surface._engine, X, jnp.asarray(pad(face[s:e], size), jnp.int32),
-                                *(jnp.asarray(pad(a[s:e], size), X.dtype) for a in (u, v, pts)))
+                                *(jnp.asarray(pad(a[s:e], size, fill), X.dtype)
+                                  for a, fill in ((u, 0.5), (v, 0.5), (pts, 0.0))))
             parts.append([np.asarray(a[:e - s], np.float64) for a in out])
         self.pos, self.tu, self.tv, self.normal, self.hr = (
             np.concatenate(a) if len(parts) > 1 else np.array(a[0]) for a in zip(*parts))

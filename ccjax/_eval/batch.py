@@ -6,7 +6,8 @@ of four sizes per octave (2^k times 1, 1.25, 1.5, 1.75): at most 25 % padding an
 of shapes. Host-side loops over many queries go through ``pieces``: ``CHUNK``-sized pieces,
 the last one padded to a power of four (at most ``len(LADDER)`` shapes, whatever the sizes a
 loop meets: a Newton loop whose active set shrinks call by call compiles four kernels, not
-one per size), so a million queries compile one shape.
+one per size; the price, at most 4x padding of the last piece, is a few ms of evaluation
+against seconds per compilation), so a million queries compile at most two shapes.
 """
 
 import jax
@@ -20,7 +21,7 @@ from .engine import evaluate_jit
 CHUNK = 65536
 #: the smallest bucket
 MIN_BUCKET = 1024
-#: the padded sizes of ``pieces``: powers of four from MIN_BUCKET to CHUNK
+#: the padded sizes of ``pieces``: powers of four from MIN_BUCKET, and CHUNK
 LADDER = (1024, 4096, 16384, 65536)
 
 
@@ -40,7 +41,7 @@ def pieces(n: int):
     out = []
     for s in range(0, max(int(n), 1), CHUNK):
         e = min(int(n), s + CHUNK)
-        out.append((s, e, next(b for b in LADDER if b >= e - s)))
+        out.append((s, e, next((b for b in LADDER if e - s <= b <= CHUNK), CHUNK)))
     return out
 
 

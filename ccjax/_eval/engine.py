@@ -58,7 +58,7 @@ def weights_products(ed: EngineData, idx, w):
     and XLA's segment sum, the same numbers."""
     Q, S = idx.shape
     flat = idx.reshape(-1)
-    if ed.backend == "native" and w.dtype in (jnp.float32, jnp.float64):
+    if ed.backend == "native" and w.dtype in (jnp.float32, jnp.float64) and Q * S < 2 ** 31:
         from . import native
 
         ptr = jnp.arange(Q + 1, dtype=jnp.int32) * S
@@ -274,7 +274,8 @@ def _exact(ed, chat, fr, order):
 
 
 def deep_buffer(Q: int, kmax: int = 16, share: float = 0.0) -> int:
-    """Queries per chunk of the special-query pass for a batch of Q: Q / 4096, at least 256,
+    """Queries per chunk of the special-query pass (and of query_weights' eigen pass, with
+    its share ``EngineData.eigen_share`` and its S-wide rows) for a batch of Q: Q / 4096, at least 256,
     at least twice the expected number of special ones among Q uniformly random queries
     (``share`` Q, ``EngineData.deep_share``: the valence-2 corner leaves' deep regions, 2^-3
     wide, make ~1e-3 Q where a crease isolates corners), and small enough that a chunk's
@@ -421,6 +422,12 @@ evaluate_jit = jax.jit(evaluate, static_argnames=("order", "backend"))
 build_grids_jit = jax.jit(build_grids)
 
 
+#: query_weights compacts its eigen-leaf queries where they are at most this share of
+#: uniformly random queries (``EngineData.eigen_share``); above it, every query takes both
+#: branches (the compaction's buffer would overflow into its chunked branch)
+EIGEN_COMPACT_BELOW = 0.25
+
+
 def query_weights(ed: EngineData, face, u, v, order: int, dtype):
     """Per-query weights over the plan's points: (idx (Q, S) int32, w (Q, nd, S)), S = max(16, Kmax).
 
@@ -478,7 +485,9 @@ def query_weights(ed: EngineData, face, u, v, order: int, dtype):
         return idx, jax.vmap(lambda w, a: _chain(w, a, order))(w, A.reshape(-1, 2, 2))
 
     def one_eigen(el, x0, x1):
-        """The level-stencil weights of a query in eigen leaf el (zero where it is deep)."""
+        """The level-stencil weights of a query in eigen leaf el (the limit point's weights
+        where it is near the vertex or its configuration keeps no stencils: the deep pass
+        below replaces those)."""
         cfg, Kc, valid, colc = config(el)
         near = ~(jnp.maximum(x0, x1) >= 2.0 ** (-L))
         n, scale, k, s, t = _k.subpatch(x0, x1, ~near, L, dtype)
@@ -503,9 +512,14 @@ def query_weights(ed: EngineData, face, u, v, order: int, dtype):
     def eigen(sel):
         return jax.vmap(one_eigen)(jnp.where(is_e[sel], li[sel], 0), x0[sel], x1[sel])
 
-    # the eigen leaves' queries only (a minority: the corners at extraordinary vertices),
-    # compacted into a buffer as the deep queries are, so a regular query gathers no stencils
-    idx, w = _patch_deep(is_e, (idx, w), eigen, S, ed.eigen_share)
+    if ed.eigen_share <= EIGEN_COMPACT_BELOW:
+        # the eigen leaves' queries only (the corners at extraordinary vertices), compacted
+        # into a buffer as the deep queries are, so a regular query gathers no stencils
+        idx, w = _patch_deep(is_e, (idx, w), eigen, S, ed.eigen_share)
+    else:  # most queries are in eigen leaves (a cube, triangles, n-gons): every query
+        ie, we = jax.vmap(one_eigen)(jnp.where(is_e, li, 0), x0, x1)
+        idx = jnp.where(is_e[:, None], ie, idx)
+        w = jnp.where(is_e[:, None, None], we, w)
     m = jnp.maximum(x0, x1)
     near = ~(m >= 2.0 ** (-L))
     at_v = ~(m >= 2.0 ** (1 - cap))

@@ -209,7 +209,7 @@ def _block_eval(fr, Gq, offp, order):
 
 def _added(lp, lix):
     """(C, 3): the limit point of eigen leaf lix (zeros where lix = -1)."""
-    return jnp.where((lix >= 0)[:, None], lp[jnp.maximum(lix, 0)], 0.0).astype(lp.dtype)
+    return jnp.where((lix >= 0)[:, None], lp[jnp.maximum(lix, 0)], 0.0)
 
 
 def _block(cell_f, cell_i, grids, lp, face, u, v, deep, grid, levels, num_regular, order):
@@ -262,14 +262,14 @@ def _values_frames(static, cell_f, cell_i, grids, lp, face, u, v, deep):
 _lin_p = Primitive("ccjax_xla_grid_linear")
 
 
-def _lin_impl(dg, dl, fr, gid, lix, *, order):
+def _lin_impl(dg, dl, fr, gid, lix, *, order, block):
     Q = fr.shape[0]
     outs = _blocked(lambda f, g, e: _block_eval(f, dg[g], _added(dl, e), order), (fr, gid, lix),
-                    Q, BLOCK)
+                    Q, block)
     return _stack(outs, Q, (1, 3, 6)[order])
 
 
-def _lin_abstract(dg, dl, fr, gid, lix, *, order):
+def _lin_abstract(dg, dl, fr, gid, lix, *, order, block):
     return jax.core.ShapedArray((fr.shape[0], (1, 3, 6)[order], 3), dg.dtype)
 
 
@@ -292,7 +292,7 @@ def _lin_t_grids(fr, ct, order):
     return g.reshape(-1, 48)
 
 
-def _lin_transpose(ct, dg, dl, fr, gid, lix, *, order):
+def _lin_transpose(ct, dg, dl, fr, gid, lix, *, order, block):
     assert not any(ad.is_undefined_primal(a) for a in (fr, gid, lix))
     gaval = dg.aval if ad.is_undefined_primal(dg) else None
     laval = dl.aval if ad.is_undefined_primal(dl) else None
@@ -300,33 +300,35 @@ def _lin_transpose(ct, dg, dl, fr, gid, lix, *, order):
         return (gaval and ad.Zero(gaval), laval and ad.Zero(laval), None, None, None)
     out_g = out_l = None
     if gaval is not None:
-        out_g = jnp.zeros(gaval.shape, ct.dtype).at[gid].add(_lin_t_grids(fr, ct, order))
+        out_g = jnp.zeros(gaval.shape, gaval.dtype).at[gid].add(_lin_t_grids(fr, ct, order))
     if laval is not None:
-        out_l = jnp.zeros(laval.shape, ct.dtype).at[jnp.maximum(lix, 0)].add(
+        out_l = jnp.zeros(laval.shape, laval.dtype).at[jnp.maximum(lix, 0)].add(
             jnp.where((lix >= 0)[:, None], ct[:, 0], 0.0))
     return out_g, out_l, None, None, None
 
 
-def _lin_jvp(primals, tangents, *, order):
+def _lin_jvp(primals, tangents, *, order, block):
     """Linear in (dg, dl); in the frames through JAX's derivative of the evaluation."""
     dg, dl, fr, gid, lix = primals
     tdg, tdl, tfr = tangents[:3]
-    out = _lin_p.bind(*primals, order=order)
+    kw = dict(order=order, block=block)
+    out = _lin_p.bind(*primals, **kw)
     t = None
     if not (type(tdg) is ad.Zero and type(tdl) is ad.Zero):
-        t = _lin_p.bind(ad.instantiate_zeros(tdg), ad.instantiate_zeros(tdl), fr, gid, lix,
-                        order=order)
+        t = _lin_p.bind(ad.instantiate_zeros(tdg), ad.instantiate_zeros(tdl), fr, gid, lix, **kw)
     if type(tfr) is not ad.Zero:
-        tt = jax.jvp(lambda f: _lin_impl(dg, dl, f, gid, lix, order=order), (fr,), (tfr,))[1]
+        tt = jax.jvp(lambda f: _lin_impl(dg, dl, f, gid, lix, **kw), (fr,), (tfr,))[1]
         t = tt if t is None else t + tt
-    return out, (ad.Zero(_lin_abstract(*primals, order=order)) if t is None else t)
+    return out, (ad.Zero(_lin_abstract(*primals, **kw)) if t is None else t)
 
 
-def _lin_batch(args, dims, *, order):
-    return jax.vmap(functools.partial(_lin_impl, order=order), in_axes=dims)(*args), 0
+def _lin_batch(args, dims, *, order, block):
+    # the plain evaluation under vmap: correct, but reverse mode of a vmapped evaluation then
+    # transposes the blocked evaluation (XLA's slow path) rather than _lin_transpose
+    return jax.vmap(functools.partial(_lin_impl, order=order, block=block), in_axes=dims)(*args), 0
 
 
-_lin_p.def_impl(functools.partial(jax.jit, static_argnames="order")(_lin_impl))
+_lin_p.def_impl(functools.partial(jax.jit, static_argnames=("order", "block"))(_lin_impl))
 _lin_p.def_abstract_eval(_lin_abstract)
 mlir.register_lowering(_lin_p, mlir.lower_fun(_lin_impl, multiple_results=False))
 ad.primitive_jvps[_lin_p] = _lin_jvp
@@ -363,7 +365,7 @@ def _values_jvp(static, primals, tangents):
     if not (_is_zero(dg) and _is_zero(dl)):
         dg = jnp.zeros_like(grids) if _is_zero(dg) else dg
         dl = jnp.zeros_like(lp) if _is_zero(dl) else dl
-        tl = _lin_p.bind(dg, dl, fr, gid, lix, order=order)
+        tl = _lin_p.bind(dg, dl, fr, gid, lix, order=order, block=static[4])
         t = tl if t is None else t + tl
     if t is None:
         t = jnp.zeros_like(vals)
@@ -385,5 +387,6 @@ def grid_kernel(cell_f, cell_i, grids, lp, face, u, v, deep, *, grid: int, level
     """(vals (Q, nd, 3), flag (Q,) int32, normal (Q, 3)); see the module docstring."""
     u = u.astype(grids.dtype)
     v = v.astype(grids.dtype)
+    lp = lp.astype(grids.dtype)
     static = (int(grid), int(levels), int(num_regular), int(order), int(block))
     return _values(static, cell_f, cell_i, grids, lp, face, u, v, deep)

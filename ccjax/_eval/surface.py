@@ -105,11 +105,12 @@ class LimitStencils:
             Q = self.num_queries
             for a, b, B in (batch.pieces(Q) if Q else []):
                 n = b - a
-                f, uu, vv = (jnp.pad(x[a:b], (0, B - n)) for x in (self.face, self.u, self.v))
+                f, uu, vv = (jnp.pad(x[a:b], (0, B - n), constant_values=c)
+                             for x, c in ((self.face, 0), (self.u, 0.5), (self.v, 0.5)))
                 idx, w = _weights_jit(s._engine, f, uu.astype(dtype), vv.astype(dtype),
                                       order=self.order, dtype=dtype)
-                idx = np.asarray(idx)[:n]
-                w = np.asarray(w, np.float64)[:n]
+                idx = np.asarray(idx[:n])
+                w = np.asarray(w[:n], np.float64)
                 rows = np.repeat(np.arange(n), idx.shape[1])
                 for k, name in enumerate(self.names):
                     local = scipy.sparse.csr_matrix((w[:, k, :].reshape(-1), (rows, idx.reshape(-1))),
