@@ -246,6 +246,54 @@ def test_xla_linear_map_transpose(order):
         assert_close(x, y, jnp.float64, f"transpose, {what}", tol=1e-13)
 
 
+def test_xla_linear_map_vmap():
+    """``kernel._lin_p`` under vmap: its batching rule folds the batch into the queries
+    (batched grids and lp stacked, their rows offset per batch element), so the primitive,
+    and with it the query-by-query transpose, survives vmap. Batched maps, batched frames
+    and both, each against a loop; the transpose of the vmapped map against the loop's."""
+    args, kw = _kernel_args("iev5", sl=slice(0, 160))
+    static = (kw["grid"], kw["levels"], kw["num_regular"], 1, 64)
+    _, _, (fr, gid, lix) = kernel._values_frames(static, *args)
+    assert np.any(lix >= 0) and np.any(lix < 0)
+    grids, lp = args[2], args[3]
+    rng = np.random.default_rng(6)
+    G = grids[None] * (1 + 0.01 * rng.standard_normal((3, 1, 1)))
+    L = lp[None] * (1 + 0.01 * rng.standard_normal((3, 1, 1)))
+    Fb = jnp.stack([fr.at[:, :2].multiply(1.0 - 0.1 * i) for i in range(3)])
+
+    def lin(g, l, f):
+        return kernel._lin_p.bind(g, l, f, gid, lix, order=1, block=64)
+
+    one = jax.jit(lin)
+    cases = {"maps": ((0, 0, None), lambda i: (G[i], L[i], fr)),
+             "frames": ((None, None, 0), lambda i: (grids, lp, Fb[i])),
+             "both, lp shared": ((0, None, 0), lambda i: (G[i], lp, Fb[i]))}
+    ct = jnp.asarray(rng.standard_normal((3, fr.shape[0], 3, 3)))
+    for what, (axes, at) in cases.items():
+        gb = G if axes[0] == 0 else grids
+        lb = L if axes[1] == 0 else lp
+        fb = Fb if axes[2] == 0 else fr
+        batched = jax.vmap(lin, in_axes=axes)
+        assert "ccjax_xla_grid_linear" in str(jax.make_jaxpr(batched)(gb, lb, fb)), what
+        out = jax.jit(batched)(gb, lb, fb)
+        tg, tl = jax.jit(jax.linear_transpose(lambda g, l: batched(g, l, fb), gb, lb))(ct)
+        sg, sl = [], 0.0
+        for i in range(3):
+            assert_close(out[i], one(*at(i)), jnp.float64, f"{what}, values {i}", tol=1e-15)
+            g_i, l_i, f_i = at(i)
+            a, b = jax.linear_transpose(lambda g, l: lin(g, l, f_i), g_i, l_i)(ct[i])
+            sg.append(a)
+            sl = sl + b if axes[1] is None else sl
+            if axes[1] == 0:
+                assert_close(tl[i], b, jnp.float64, f"{what}, transpose lp {i}", tol=1e-15)
+        if axes[0] == 0:
+            assert_close(tg, jnp.stack(sg), jnp.float64, f"{what}, transpose grids", tol=1e-15)
+        else:
+            assert_close(tg, sum(sg), jnp.float64, f"{what}, transpose grids", tol=1e-14)
+        if axes[1] is None:
+            assert_close(tl, sl, jnp.float64, f"{what}, transpose lp", tol=1e-14)
+
+
 def test_kernel_vmap():
     """vmap of the FFI kernel (expand_dims): batched grids, batched queries, both nested, and
     batched along a non-leading axis, against a loop."""

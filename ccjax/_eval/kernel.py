@@ -323,9 +323,30 @@ def _lin_jvp(primals, tangents, *, order, block):
 
 
 def _lin_batch(args, dims, *, order, block):
-    # the plain evaluation under vmap: correct, but reverse mode of a vmapped evaluation then
-    # transposes the blocked evaluation (XLA's slow path) rather than _lin_transpose
-    return jax.vmap(functools.partial(_lin_impl, order=order, block=block), in_axes=dims)(*args), 0
+    """A batch of n maps folded into one of n Q queries (so that reverse mode still
+    transposes query by query): batched grids (lp) stacked to (n G, 48) ((n E, 3)), each
+    batch element's grid rows gid (eigen leaves lix) offset by its block; unbatched query
+    operands broadcast."""
+    dg, dl, fr, gid, lix = args
+    n = next(a.shape[d] for a, d in zip(args, dims) if d is not None)
+
+    def front(a, d):
+        return (jnp.broadcast_to(a, (n,) + a.shape) if d is None
+                else jnp.moveaxis(a, d, 0))
+
+    fr, gid, lix = (front(a, d) for a, d in zip((fr, gid, lix), dims[2:]))
+    if dims[0] is not None:
+        dg = front(dg, dims[0])
+        gid = gid + (jnp.arange(n, dtype=gid.dtype) * dg.shape[1])[:, None]
+        dg = dg.reshape((-1,) + dg.shape[2:])
+    if dims[1] is not None:
+        dl = front(dl, dims[1])
+        lix = jnp.where(lix >= 0, lix + (jnp.arange(n, dtype=lix.dtype) * dl.shape[1])[:, None], -1)
+        dl = dl.reshape((-1,) + dl.shape[2:])
+    Q = fr.shape[1]
+    out = _lin_p.bind(dg, dl, fr.reshape((n * Q,) + fr.shape[2:]), gid.reshape(-1),
+                      lix.reshape(-1), order=order, block=block)
+    return out.reshape((n, Q) + out.shape[1:]), 0
 
 
 _lin_p.def_impl(functools.partial(jax.jit, static_argnames=("order", "block"))(_lin_impl))
