@@ -18,6 +18,7 @@ import evalhelp as eh
 ccjax = pytest.importorskip("ccjax")
 jax = pytest.importorskip("jax")
 import jax.numpy as jnp  # noqa: E402
+from ccjax._mesh.checks import check_queries, queries_plainly_valid  # noqa: E402
 
 CASES = corpus.case_params(corpus.ALL_CASES)
 OPEN_CASES = corpus.case_params([n for n in corpus.ALL_CASES if n != "spot" and not corpus.case(n).closed])
@@ -433,11 +434,38 @@ def test_bad_queries_eager(kind, make, index, value):
     P = s.num_ptex
     f, u, v = make(P)
     for call in (lambda: s.evaluate(np.array(f), np.array(u), np.array(v), order=1),
+                 lambda: s.evaluate(jnp.asarray(f), jnp.asarray(u), jnp.asarray(v), order=1),
                  lambda: s.limit_stencils(np.array(f), np.array(u), np.array(v), order=1)):
         with pytest.raises(ValueError) as info:
             call()
         msg = str(info.value)
         assert f"query {index}" in msg and value(P) in msg.lower(), msg
+
+
+def test_plain_validity_agrees_with_the_full_check():
+    """queries_plainly_valid (the copy-free min / max path of Surface's query checks) passes
+    valid queries given as NumPy or JAX arrays of any integer / float width, and never passes
+    what check_queries refuses (it then names the query)."""
+    P = 10
+    f, u, v = [0, 9, 3], [0.0, 1.0, 0.5], [0.5, 0.0, 1.0]
+    for fd, ud in ((np.int32, np.float64), (np.int64, np.float32), (np.int16, np.float16)):
+        for conv in (np.asarray, jnp.asarray):
+            a = (conv(np.array(f, fd)), conv(np.array(u, ud)), conv(np.array(v, ud)))
+            assert queries_plainly_valid(*a, P), (fd, ud, conv)
+            check_queries(*a, P)
+    for kind, make, _, _ in BAD:
+        for conv in (np.asarray, jnp.asarray):
+            a = tuple(conv(np.array(x)) for x in make(P))
+            assert not queries_plainly_valid(*a, P), kind
+            with pytest.raises(ValueError):
+                check_queries(*a, P)
+    # not strict: outside [0, 1] passes, non-finite does not
+    assert queries_plainly_valid(f, [0.5, 1.5, -2.0], v, P, strict=False)
+    assert not queries_plainly_valid(f, [0.5, np.inf, 0.0], v, P, strict=False)
+    # left to the full check: float face ids, shapes that differ, empty batches
+    assert not queries_plainly_valid(np.array([0.0, 1.0, 2.0]), u, v, P)
+    assert not queries_plainly_valid(f, u[:2], v, P)
+    assert not queries_plainly_valid([], [], [], P)
 
 
 def test_bad_control_points_and_order():

@@ -14,7 +14,7 @@ import numpy as np
 import scipy.sparse
 
 from .._mesh.cage import Cage, CageError
-from .._mesh.checks import check_queries
+from .._mesh.checks import check_queries, queries_plainly_valid
 from .._mesh.topology import analyse
 from . import build_engine_data
 from . import engine as _engine
@@ -332,6 +332,10 @@ class Surface:
         P = self.num_ptex
         holes = self._static.holes if self.has_holes else None
         if _is_concrete(face, u, v):
+            if not host and holes is None and queries_plainly_valid(face, u, v, P, strict):
+                # valid as given: no copies on the host (face ids fit int32: < num_ptex)
+                dt = jax.dtypes.canonicalize_dtype(np.float64)  # as check_queries' float64
+                return jnp.asarray(face).astype(jnp.int32), jnp.asarray(u, dt), jnp.asarray(v, dt)
             fn, un, vn = check_queries(face, u, v, P, strict, holes)
             if host:
                 return fn, un, vn

@@ -97,6 +97,28 @@ def check_queries(face, u, v, num_ptex: int, strict: bool = True, holes=None):
     return fn.astype(np.int64), out[0], out[1]
 
 
+def queries_plainly_valid(face, u, v, num_ptex: int, strict: bool = True) -> bool:
+    """True when concrete queries are certainly valid by a few reductions (integer face ids
+    within 0..num_ptex - 1, real u and v finite and, if strict, in [0, 1]): the common case
+    costs a min and a max per array and no copy. False means "not shown valid":
+    ``check_queries`` then decides, and names the first bad query."""
+    arrs = [np.asarray(a) for a in (face, u, v)]
+    fn, un, vn = arrs
+    if fn.ndim != 1 or un.shape != fn.shape or vn.shape != fn.shape or fn.size == 0:
+        return False
+    if fn.dtype == bool or not np.issubdtype(fn.dtype, np.integer):
+        return False
+    if not all(np.issubdtype(a.dtype, np.floating) for a in (un, vn)):
+        return False
+    if not (int(fn.min()) >= 0 and int(fn.max()) < num_ptex):
+        return False
+    for a in (un, vn):  # NaN propagates through min and max, and fails every comparison
+        lo, hi = float(a.min()), float(a.max())
+        if not (lo >= 0.0 and hi <= 1.0 if strict else np.isfinite(lo) and np.isfinite(hi)):
+            return False
+    return True
+
+
 def check_memory(count: int, bytes_per_item: int, what: str,
                  hint: str = "ask for fewer, or split the request (e.g. by faces or seeds)") -> None:
     """Refuse (ValueError) a request of ``count`` items of about ``bytes_per_item`` bytes each
