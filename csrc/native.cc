@@ -5,7 +5,8 @@
 // float32 and float64. Two handlers per dtype:
 //
 //   ccjax_grid_{f32,f64}:    (cell_f, cell_i, leaf_deep, grids, lp, face, u, v)
-//                              -> (vals (Q, nd, 3), flag (Q,), normal (Q, 3))
+//                              -> (flag (Q,), normal (Q, 3), row 0 (Q, 3), ..., row nd-1):
+//                                 vals[q, r, c] below is row r [q, c]
 //   ccjax_grid_t_{f32,f64}:  (cell_f, cell_i, leaf_deep, face, u, v, ct (Q, nd, 3))
 //                              -> (dgrids (G, 48), dlp (E, 3)): the transpose of the values'
 //                                 linear map in (grids, lp), for reverse mode
@@ -528,16 +529,20 @@ template <ffi::DataType DT>
 ffi::Error GridImpl(ffi::Buffer<DT> cell_f, ffi::Buffer<ffi::S32> cell_i, ffi::Buffer<DT> leaf_deep,
                     ffi::Buffer<DT> grids, ffi::Buffer<DT> lp, ffi::Buffer<ffi::S32> face,
                     ffi::Buffer<DT> u, ffi::Buffer<DT> v, int64_t grid, int64_t levels,
-                    int64_t num_regular, int64_t order, ffi::ResultBuffer<DT> vals,
-                    ffi::ResultBuffer<ffi::S32> flag, ffi::ResultBuffer<DT> normal) {
+                    int64_t num_regular, int64_t order, ffi::ResultBuffer<ffi::S32> flag,
+                    ffi::ResultBuffer<DT> normal, ffi::RemainingRets rows) {
   using T = ffi::NativeType<DT>;
   if (auto err = CheckAttrs(grid, levels, order); !err.success()) return err;
-  const auto vdims = vals->dimensions();
-  if (vdims.size() < 3) return ffi::Error::InvalidArgument("ccjax native kernel: bad output rank");
-  const std::vector<int64_t> bshape = BatchShape(vdims, 3);
-  const int64_t Q = vdims[vdims.size() - 3];
+  // the output rows (position, d/du, d/dv, ...): one (..., Q, 3) buffer each, so that the
+  // caller's fields need no copies out of an interleaved array
   const int nd = NumRows(order);
-  if (vdims[vdims.size() - 2] != nd) return ffi::Error::InvalidArgument("ccjax native kernel: bad nd");
+  if (static_cast<int64_t>(rows.size()) != nd)
+    return ffi::Error::InvalidArgument("ccjax native kernel: expected one result per row");
+  const auto ndims = normal->dimensions();
+  if (ndims.size() < 2 || ndims[ndims.size() - 1] != 3)
+    return ffi::Error::InvalidArgument("ccjax native kernel: bad normal shape");
+  const std::vector<int64_t> bshape = BatchShape(ndims, 2);
+  const int64_t Q = ndims[ndims.size() - 2];
   const auto cdims = cell_f.dimensions(), gdims = grids.dimensions(), ldims = lp.dimensions();
   if (cdims.size() < 2 || gdims.size() < 2 || ldims.size() < 2 || gdims[gdims.size() - 1] != 48)
     return ffi::Error::InvalidArgument("ccjax native kernel: bad operand shapes");
@@ -549,7 +554,7 @@ ffi::Error GridImpl(ffi::Buffer<DT> cell_f, ffi::Buffer<ffi::S32> cell_i, ffi::B
     return ffi::Error::InvalidArgument("ccjax native kernel: empty cell / grid / limit-point table");
   Operand<const T> oc, od, og, ol, ou, ov;
   Operand<const int32_t> oi, of;
-  Operand<T> oval, onrm;
+  Operand<T> orow[kMaxRows], onrm;
   Operand<int32_t> oflag;
   CCJAX_TRY(MakeOperand<const T>("cell_f", cell_f.typed_data(), cdims, 2, bshape, &oc));
   CCJAX_TRY(MakeOperand<const T>("leaf_deep", leaf_deep.typed_data(), ddims, 1, bshape, &od));
@@ -559,11 +564,15 @@ ffi::Error GridImpl(ffi::Buffer<DT> cell_f, ffi::Buffer<ffi::S32> cell_i, ffi::B
   CCJAX_TRY(MakeOperand<const int32_t>("face", face.typed_data(), face.dimensions(), 1, bshape, &of));
   CCJAX_TRY(MakeOperand<const T>("u", u.typed_data(), u.dimensions(), 1, bshape, &ou));
   CCJAX_TRY(MakeOperand<const T>("v", v.typed_data(), v.dimensions(), 1, bshape, &ov));
-  CCJAX_TRY(MakeOperand<T>("vals", vals->typed_data(), vdims, 3, bshape, &oval));
+  for (int r = 0; r < nd; ++r) {
+    auto row = rows.get<ffi::Buffer<DT>>(r);
+    if (!row.has_value()) return row.error();
+    const auto rdims = (*row)->dimensions();
+    if (rdims.size() != ndims.size() || rdims[rdims.size() - 1] != 3 || rdims[rdims.size() - 2] != Q)
+      return ffi::Error::InvalidArgument("ccjax native kernel: bad row shape");
+    CCJAX_TRY(MakeOperand<T>("row", (*row)->typed_data(), rdims, 2, bshape, &orow[r]));
+  }
   CCJAX_TRY(MakeOperand<int32_t>("flag", flag->typed_data(), flag->dimensions(), 1, bshape, &oflag));
-  const auto ndims = normal->dimensions();
-  if (ndims.size() < 2 || ndims[ndims.size() - 1] != 3)
-    return ffi::Error::InvalidArgument("ccjax native kernel: bad normal shape");
   CCJAX_TRY(MakeOperand<T>("normal", normal->typed_data(), ndims, 2, bshape, &onrm));
   const int64_t nblk = (Q + kBlock - 1) / kBlock;
   ParallelFor(Product(bshape) * nblk, [&](int64_t task) {
@@ -573,7 +582,8 @@ ffi::Error GridImpl(ffi::Buffer<DT> cell_f, ffi::Buffer<ffi::S32> cell_i, ffi::B
             *L = ol.at(b, bshape);
     const T *uu = ou.at(b, bshape), *vv = ov.at(b, bshape);
     const int32_t *ci = oi.at(b, bshape), *ff = of.at(b, bshape);
-    T* out = oval.at(b, bshape);
+    T* out[kMaxRows];
+    for (int r = 0; r < nd; ++r) out[r] = orow[r].at(b, bshape);
     T* nrm = onrm.at(b, bshape);
     int32_t* fl = oflag.at(b, bshape);
     // in groups: locate the group's queries and prefetch their grid rows (random gathers
@@ -589,13 +599,15 @@ ffi::Error GridImpl(ffi::Buffer<DT> cell_f, ffi::Buffer<ffi::S32> cell_i, ffi::B
         const int64_t q = g0 + i;
         const Leaf<T>& leaf = leaves[i];
         fl[q] = leaf.flag;
-        T* o = out + 3 * nd * q;
+        T o[3 * kMaxRows];
         switch (order) {
           case 0: EvaluateFixed<T, 0>(leaf, G, L, o); break;
           case 1: EvaluateFixed<T, 1>(leaf, G, L, o); break;
           case 2: EvaluateFixed<T, 2>(leaf, G, L, o); break;
           default: EvaluateOne<T>(leaf, G, L, static_cast<int>(order), o);
         }
+        for (int r = 0; r < nd; ++r)
+          for (int c = 0; c < 3; ++c) out[r][3 * q + c] = o[3 * r + c];
         T* n = nrm + 3 * q;
         if (order >= 1) {
           UnitNormal<T>(o, n);
@@ -880,9 +892,9 @@ ffi::Error SpmvImpl(ffi::Buffer<ffi::S32> indptr, ffi::Buffer<ffi::S32> indices,
       .Attr<int64_t>("levels")                     \
       .Attr<int64_t>("num_regular")                \
       .Attr<int64_t>("order")                      \
-      .Ret<ffi::Buffer<DT>>()        /* vals */    \
       .Ret<ffi::Buffer<ffi::S32>>()  /* flag */    \
-      .Ret<ffi::Buffer<DT>>()        /* normal */
+      .Ret<ffi::Buffer<DT>>()        /* normal */  \
+      .RemainingRets()               /* the rows */
 
 #define CCJAX_GRID_T_BINDING(DT)                   \
   ffi::Ffi::Bind()                                 \

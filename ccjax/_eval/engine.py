@@ -356,7 +356,8 @@ def _patch_deep(deep, out, exact, kmax, share=0.0):
 
 
 def _fix_special(ed, X, gp, vals, normal, flag, face, u, v, order):
-    """(vals, normal) with the special queries replaced, in one compacted pass: the deep ones
+    """(vals, normal) with the special queries replaced, in one compacted pass (vals an array
+    (Q, nd, 3) or a tuple of its rows, as the kernel gave them): the deep ones
     (flag 1) by the exact eigen expansion; at the vertex (flag 2, order >= 1) the normal by
     the limit normal at the vertex (the kernel's values there, the limit point and zero
     derivatives, are the expansion's too)."""
@@ -371,6 +372,8 @@ def _fix_special(ed, X, gp, vals, normal, flag, face, u, v, order):
     def exact(sel):
         fr = _k.frame(ed.cell_f, ed.cell_i, face[sel], u[sel], v[sel], ed.grid)
         vals_s, normal_s = _exact(ed, chat, fr, order)
+        if isinstance(vals, tuple):  # as the kernel's rows
+            vals_s = tuple(vals_s[:, r] for r in range(len(vals)))
         if not order:
             return vals_s
         _, li, A, _, _ = fr
@@ -395,7 +398,7 @@ def _kernel_fn(backend):
 
 
 def evaluate(ed: EngineData, X, face, u, v, order: int, backend: str | None = None,
-             grids=None):
+             grids=None, as_rows: bool = False):
     """(vals (Q, nd, 3), normal (Q, 3)) at ptex queries for control points X (V, 3).
 
     vals rows: position; du, dv (order >= 1); duu, duv, dvv (order 2), in the dtype of X.
@@ -403,6 +406,8 @@ def evaluate(ed: EngineData, X, face, u, v, order: int, backend: str | None = No
     No checks: face must be in range; (u, v) outside [0, 1]^2 extrapolate the border leaf.
     backend: the kernel ('xla' or 'native'); default the one the data was built for.
     grids: ``build_grids(ed, X)`` when the caller keeps them (fixed control points).
+    as_rows: vals as a tuple of its nd rows (Q, 3) (the native kernel writes them apart:
+    fields without copies).
     """
     backend = ed.backend if backend is None else backend
     dtype = X.dtype
@@ -410,11 +415,16 @@ def evaluate(ed: EngineData, X, face, u, v, order: int, backend: str | None = No
     u = jnp.asarray(u, dtype)
     v = jnp.asarray(v, dtype)
     grids, lp, gp = build_grids(ed, X, backend) if grids is None else grids
+    kw = dict(as_rows=True) if backend == "native" else {}
     vals, flag, normal = _kernel_fn(backend)(ed.cell_f, ed.cell_i, grids, lp, face, u, v,
                                              ed.leaf_deep, grid=ed.grid, levels=ed.levels,
-                                             num_regular=ed.num_regular, order=order)
+                                             num_regular=ed.num_regular, order=order, **kw)
     if ed.num_eigen:
         vals, normal = _fix_special(ed, X, gp, vals, normal, flag, face, u, v, order)
+    if as_rows and not isinstance(vals, tuple):
+        vals = tuple(vals[:, r] for r in range(vals.shape[1]))
+    elif not as_rows and isinstance(vals, tuple):
+        vals = jnp.stack(vals, axis=1)
     return vals, normal
 
 

@@ -131,36 +131,41 @@ def _float0(x):
 
 
 def _uv_tangent(nxt, order, du, dv):
-    """d vals = vals_u du + vals_v dv from the order-(order + 1) rows ``nxt`` (..., Q, nd', 3),
-    du, dv (..., Q) (symbolic zeros skipped); None where both are zero."""
-    if order == MAX_ORDER:  # the derivatives of order MAX_ORDER + 1 are zero
-        pad = jnp.zeros(nxt.shape[:-2] + (order + 2, 3), nxt.dtype)
-        nxt = jnp.concatenate([nxt, pad], axis=-2)
+    """d vals = vals_u du + vals_v dv (a tuple of rows) from the order-(order + 1) rows
+    ``nxt`` (a tuple of (..., Q, 3); at MAX_ORDER the order-MAX_ORDER rows, the next ones
+    being zero), du, dv (..., Q) (symbolic zeros skipped); None where both are zero."""
     ru, rv = _next_rows(order)
-    t = None
-    for r, d in ((ru, du), (rv, dv)):
-        if not _is_zero(d):
-            term = nxt[..., r, :] * d[..., None, None]
-            t = term if t is None else t + term
-    return t
+    terms = [[nxt[rr[i]] * d[..., None] for rr, d in ((ru, du), (rv, dv))
+              if not _is_zero(d) and rr[i] < len(nxt)] for i in range(len(rows(order)))]
+    if all(_is_zero(d) for d in (du, dv)):
+        return None
+    zero = jnp.zeros_like(nxt[0])
+    return tuple(sum(t[1:], t[0]) if t else zero for t in terms)
 
 
 # --------------------------------------------------------------------------- FFI calls
 # static = (grid, levels, num_regular, order)
 
 def _ffi_values(static, cell_f, cell_i, deep, face, grids, lp, u, v):
-    """(vals, flag, normal) of the grid kernel; operands may carry leading batch dimensions
-    that broadcast (under vmap the FFI call adds them itself: "expand_dims")."""
+    """(vals, flag, normal) of the grid kernel, vals a tuple of its nd rows (..., Q, 3) (the
+    kernel writes each row to its own buffer: the caller's fields need no copies); operands
+    may carry leading batch dimensions that broadcast (under vmap the FFI call adds them
+    itself: "expand_dims")."""
     grid, levels, num_regular, order = static
     dtype = grids.dtype
     bs = _batch_shape([a.shape for a in (grids, lp, cell_f, cell_i, deep, face, u, v)])
     Q = face.shape[-1]
-    out = (jax.ShapeDtypeStruct(bs + (Q, len(rows(order)), 3), dtype),
-           jax.ShapeDtypeStruct(bs + (Q,), jnp.int32),
-           jax.ShapeDtypeStruct(bs + (Q, 3), dtype))
+    out = ((jax.ShapeDtypeStruct(bs + (Q,), jnp.int32), jax.ShapeDtypeStruct(bs + (Q, 3), dtype))
+           + (jax.ShapeDtypeStruct(bs + (Q, 3), dtype),) * len(rows(order)))
     call = jax.ffi.ffi_call("ccjax_grid_" + _suffix(dtype), out, vmap_method="expand_dims")
-    return call(cell_f, cell_i, deep, grids, lp, face, u, v, grid=np.int64(grid),
-                levels=np.int64(levels), num_regular=np.int64(num_regular), order=np.int64(order))
+    flag, normal, *vals = call(cell_f, cell_i, deep, grids, lp, face, u, v, grid=np.int64(grid),
+                               levels=np.int64(levels), num_regular=np.int64(num_regular),
+                               order=np.int64(order))
+    return tuple(vals), flag, normal
+
+
+def _stacked(vals):
+    return jnp.stack(vals, axis=-2)
 
 
 def _with_order(static, order):
@@ -189,7 +194,7 @@ def _linear_abstract(*avals, static):
 
 
 def _linear_impl(dg, dl, cell_f, cell_i, deep, face, u, v, *, static):
-    return _ffi_values(static, cell_f, cell_i, deep, face, dg, dl, u, v)[0]
+    return _stacked(_ffi_values(static, cell_f, cell_i, deep, face, dg, dl, u, v)[0])
 
 
 def _ffi_transpose(static, ct, gshape, lshape, cell_f, cell_i, deep, face, u, v):
@@ -240,7 +245,8 @@ def _linear_jvp(primals, tangents, *, static):
         order = static[3]
         nxt = out if order == MAX_ORDER else _linear_p.bind(
             dg, dl, *consts, u, v, static=_with_order(static, order + 1))
-        tt = _uv_tangent(nxt, order, tu, tv)
+        tt = _stacked(_uv_tangent(tuple(nxt[..., r, :] for r in range(nxt.shape[-2])),
+                                  order, tu, tv))
         t = tt if t is None else t + tt
     return out, (ad.Zero(_typeof(out)) if t is None else t)
 
@@ -279,6 +285,7 @@ def _values_jvp(static, primals, tangents):
     cell_f, cell_i, deep, face, grids, lp, u, v = primals
     dg, dl, du, dv = tangents[4:]
     order = static[3]
+    nd = len(rows(order))
     t = None
     if _is_zero(du) and _is_zero(dv):
         vals, flag, normal = _values(static, *primals)
@@ -288,17 +295,18 @@ def _values_jvp(static, primals, tangents):
             nxt = vals
         else:
             nxt, flag, normal = _values(_with_order(static, order + 1), *primals)
-            vals = nxt[:, :len(rows(order))]
+            vals = nxt[:nd]
         t = _uv_tangent(nxt, order, du, dv)
     if not (_is_zero(dg) and _is_zero(dl)):
         tl = _linear_p.bind(jnp.zeros_like(grids) if _is_zero(dg) else dg,
                             jnp.zeros_like(lp) if _is_zero(dl) else dl,
                             cell_f, cell_i, deep, face, u, v, static=static)
-        t = tl if t is None else t + tl
+        tl = tuple(tl[..., r, :] for r in range(nd))
+        t = tl if t is None else tuple(a + b for a, b in zip(t, tl))
     if t is None:
-        t = jnp.zeros_like(vals)
+        t = tuple(jnp.zeros_like(r) for r in vals)
     if order >= 1:
-        tn = jax.jvp(unit_normals, (vals[:, 1], vals[:, 2]), (t[:, 1], t[:, 2]))[1]
+        tn = jax.jvp(unit_normals, (vals[1], vals[2]), (t[1], t[2]))[1]
     else:
         tn = jnp.zeros_like(normal)
     return (vals, flag, normal), (t, _float0(flag), tn)
@@ -308,19 +316,21 @@ _values.defjvp(_values_jvp, symbolic_zeros=True)
 
 
 def grid_kernel(cell_f, cell_i, grids, lp, face, u, v, deep, *, grid: int, levels: int,
-                num_regular: int, order: int):
+                num_regular: int, order: int, as_rows: bool = False):
     """(vals (Q, nd, 3), flag (Q,) int32, normal (Q, 3)), as ``kernel.grid_kernel``, in the
-    dtype of grids."""
+    dtype of grids; as_rows: vals as a tuple of its nd rows (Q, 3), without the copy that
+    stacks them."""
     if order not in (0, 1, 2):
         raise ValueError(f"order must be 0, 1 or 2, got {order!r}")
     _register()
     dtype = grids.dtype
     _suffix(dtype)
     static = (int(grid), int(levels), int(num_regular), int(order))
-    return _values(static, jnp.asarray(cell_f).astype(dtype), jnp.asarray(cell_i, jnp.int32),
-                   jnp.asarray(deep).astype(dtype), jnp.asarray(face, jnp.int32), grids,
-                   jnp.asarray(lp).astype(dtype),
-                   jnp.asarray(u).astype(dtype), jnp.asarray(v).astype(dtype))
+    vals, flag, normal = _values(
+        static, jnp.asarray(cell_f).astype(dtype), jnp.asarray(cell_i, jnp.int32),
+        jnp.asarray(deep).astype(dtype), jnp.asarray(face, jnp.int32), grids,
+        jnp.asarray(lp).astype(dtype), jnp.asarray(u).astype(dtype), jnp.asarray(v).astype(dtype))
+    return (vals if as_rows else _stacked(vals)), flag, normal
 
 
 # --------------------------------------------------------------------------- sparse M

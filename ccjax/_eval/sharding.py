@@ -93,4 +93,4 @@ def evaluate_sharded(surface: "Surface", face: ArrayLike, u: ArrayLike, v: Array
     vals, normal = _sharded_fn(mesh, int(order))(data, X, face, u, v)
     if pad:
         vals, normal = vals[:Q], normal[:Q]
-    return _pack(vals, normal, order)
+    return _pack(tuple(vals[:, r] for r in range(vals.shape[1])), normal, order)

@@ -52,12 +52,12 @@ class LimitEvaluation(eqx.Module):
     normal: jax.Array | None = None
 
 
-def _pack(vals, normal, order):
-    kw = dict(position=vals[:, 0])
+def _pack(rows, normal, order):
+    kw = dict(position=rows[0])
     if order >= 1:
-        kw.update(du=vals[:, 1], dv=vals[:, 2], normal=normal)
+        kw.update(du=rows[1], dv=rows[2], normal=normal)
     if order >= 2:
-        kw.update(duu=vals[:, 3], duv=vals[:, 4], dvv=vals[:, 5])
+        kw.update(duu=rows[3], duv=rows[4], dvv=rows[5])
     return LimitEvaluation(**kw)
 
 
@@ -187,7 +187,7 @@ PAD_BELOW = 65536
 
 @functools.partial(jax.jit, static_argnames=("order",))
 def _evaluate_packed(engine, X, face, u, v, order, grids=None):
-    return _pack(*_engine.evaluate(engine, X, face, u, v, order, grids=grids), order)
+    return _pack(*_engine.evaluate(engine, X, face, u, v, order, grids=grids, as_rows=True), order)
 
 
 @functools.partial(jax.jit, static_argnames=("order", "dtype"))
