@@ -462,6 +462,12 @@ def test_plain_validity_agrees_with_the_full_check():
     # not strict: outside [0, 1] passes, non-finite does not
     assert queries_plainly_valid(f, [0.5, 1.5, -2.0], v, P, strict=False)
     assert not queries_plainly_valid(f, [0.5, np.inf, 0.0], v, P, strict=False)
+    # compared in the caller's dtype: a long double just above 1 is outside [0, 1]
+    if np.finfo(np.longdouble).eps < np.finfo(np.float64).eps:
+        above = np.array([0.5, 0.5, np.nextafter(np.longdouble(1), np.longdouble(2))])
+        assert not queries_plainly_valid(f, above, v, P)
+        with pytest.raises(ValueError):
+            check_queries(f, above, v, P)
     # left to the full check: float face ids, shapes that differ, empty batches
     assert not queries_plainly_valid(np.array([0.0, 1.0, 2.0]), u, v, P)
     assert not queries_plainly_valid(f, u[:2], v, P)

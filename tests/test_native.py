@@ -338,6 +338,22 @@ def test_evaluate_matches_xla(name, order):
         assert_close(x, y, jnp.float64, f"{name} order {order} output {k}")
 
 
+def test_evaluate_as_rows():
+    """engine.evaluate(as_rows=True) (Surface.evaluate's path: the native kernel's rows, each
+    its own buffer, patched at the deep queries row by row) gives the stacked call's numbers
+    bit for bit, on both backends."""
+    sx, sn, X = surfaces("iev5")
+    f, u, v = queries("iev5")
+    for s in (sn, sx):
+        vals, normal = engine.evaluate_jit(s._engine, jnp.asarray(X), f, u, v, order=2)
+        rows, normal_r = engine.evaluate_jit(s._engine, jnp.asarray(X), f, u, v, order=2,
+                                             as_rows=True)
+        assert isinstance(rows, tuple) and len(rows) == 6
+        for r, row in enumerate(rows):
+            np.testing.assert_array_equal(np.asarray(row), np.asarray(vals[:, r]))
+        np.testing.assert_array_equal(np.asarray(normal_r), np.asarray(normal))
+
+
 @SLOW
 def test_evaluate_float32_matches_xla():
     sx, sn, X = surfaces("iev5")

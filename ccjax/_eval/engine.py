@@ -332,8 +332,12 @@ def _patch_deep(deep, out, exact, kmax, share=0.0):
                                       jax.eval_shape(exact, sel))
 
     def put(out, idx, sub):
+        # unique: the compacted queries, each once (the fill Q, out of range, is dropped);
+        # their derivatives are then a scatter and a gather, not JAX's general scheme for
+        # colliding updates (scattered ids compared back: several passes over the Q queries)
         return jax.tree_util.tree_map(
-            lambda o, s: o.at[idx].set(s.reshape(idx.shape + o.shape[1:]), mode="drop"), out, sub)
+            lambda o, s: o.at[idx].set(s.reshape(idx.shape + o.shape[1:]), mode="drop",
+                                       unique_indices=True), out, sub)
 
     def many(out):
         idx = jnp.nonzero(deep, size=nb * B, fill_value=Q)[0].astype(jnp.int32).reshape(nb, B)
@@ -428,7 +432,7 @@ def evaluate(ed: EngineData, X, face, u, v, order: int, backend: str | None = No
     return vals, normal
 
 
-evaluate_jit = jax.jit(evaluate, static_argnames=("order", "backend"))
+evaluate_jit = jax.jit(evaluate, static_argnames=("order", "backend", "as_rows"))
 build_grids_jit = jax.jit(build_grids)
 
 

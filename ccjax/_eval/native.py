@@ -3,7 +3,9 @@
 ``grid_kernel`` takes the arguments of ``kernel.grid_kernel`` and returns the same
 ``(vals (Q, nd, 3), flag (Q,) int32, normal (Q, 3))`` (to round-off), computed by the extension
 ``ccjax._eval._native`` (csrc/native.cc), threaded across queries ($CCJAX_NATIVE_THREADS
-threads, default the hardware concurrency).
+threads, default the hardware concurrency). The extension writes each row of vals (position,
+d/du, d/dv, ...) to a buffer of its own; ``as_rows=True`` returns them as they are, a tuple
+of (Q, 3) arrays (the engine's path into ``Surface.evaluate``'s fields), else stacked.
 
 Derivatives (``jax.custom_jvp``, so jit, grad, jacfwd, jacrev and vmap compose):
 

@@ -99,22 +99,25 @@ def check_queries(face, u, v, num_ptex: int, strict: bool = True, holes=None):
 
 def queries_plainly_valid(face, u, v, num_ptex: int, strict: bool = True) -> bool:
     """True when concrete queries are certainly valid by a few reductions (integer face ids
-    within 0..num_ptex - 1, real u and v finite and, if strict, in [0, 1]): the common case
-    costs a min and a max per array and no copy. False means "not shown valid":
-    ``check_queries`` then decides, and names the first bad query."""
-    arrs = [np.asarray(a) for a in (face, u, v)]
+    within 0..num_ptex - 1, real u and v finite and, if strict, in [0, 1], compared in their
+    own dtype): the common case costs a min and a max per array and no copy (JAX arrays are
+    reduced where they live). False means "not shown valid": ``check_queries`` then decides,
+    and names the first bad query."""
+    arrs = [a if hasattr(a, "dtype") and hasattr(a, "shape") else np.asarray(a)
+            for a in (face, u, v)]
     fn, un, vn = arrs
-    if fn.ndim != 1 or un.shape != fn.shape or vn.shape != fn.shape or fn.size == 0:
+    if fn.ndim != 1 or un.shape != fn.shape or vn.shape != fn.shape or fn.shape[0] == 0:
         return False
     if fn.dtype == bool or not np.issubdtype(fn.dtype, np.integer):
         return False
     if not all(np.issubdtype(a.dtype, np.floating) for a in (un, vn)):
         return False
-    if not (int(fn.min()) >= 0 and int(fn.max()) < num_ptex):
+    if not (fn.min() >= 0 and fn.max() < num_ptex):
         return False
     for a in (un, vn):  # NaN propagates through min and max, and fails every comparison
-        lo, hi = float(a.min()), float(a.max())
-        if not (lo >= 0.0 and hi <= 1.0 if strict else np.isfinite(lo) and np.isfinite(hi)):
+        lo, hi = a.min(), a.max()
+        ok = (lo >= 0) & (hi <= 1) if strict else np.isfinite(lo) & np.isfinite(hi)
+        if not bool(ok):
             return False
     return True
 
