@@ -410,8 +410,8 @@ def evaluate(ed: EngineData, X, face, u, v, order: int, backend: str | None = No
     No checks: face must be in range; (u, v) outside [0, 1]^2 extrapolate the border leaf.
     backend: the kernel ('xla' or 'native'); default the one the data was built for.
     grids: ``build_grids(ed, X)`` when the caller keeps them (fixed control points).
-    as_rows: vals as a tuple of its nd rows (Q, 3) (the native kernel writes them apart:
-    fields without copies).
+    as_rows: vals as a tuple of its nd rows (Q, 3), as the kernel returns them (the native
+    kernel writes them apart: fields without copies).
     """
     backend = ed.backend if backend is None else backend
     dtype = X.dtype
@@ -419,16 +419,12 @@ def evaluate(ed: EngineData, X, face, u, v, order: int, backend: str | None = No
     u = jnp.asarray(u, dtype)
     v = jnp.asarray(v, dtype)
     grids, lp, gp = build_grids(ed, X, backend) if grids is None else grids
-    kw = dict(as_rows=True) if backend == "native" else {}
     vals, flag, normal = _kernel_fn(backend)(ed.cell_f, ed.cell_i, grids, lp, face, u, v,
                                              ed.leaf_deep, grid=ed.grid, levels=ed.levels,
-                                             num_regular=ed.num_regular, order=order, **kw)
+                                             num_regular=ed.num_regular, order=order,
+                                             as_rows=as_rows)
     if ed.num_eigen:
         vals, normal = _fix_special(ed, X, gp, vals, normal, flag, face, u, v, order)
-    if as_rows and not isinstance(vals, tuple):
-        vals = tuple(vals[:, r] for r in range(vals.shape[1]))
-    elif not as_rows and isinstance(vals, tuple):
-        vals = jnp.stack(vals, axis=1)
     return vals, normal
 
 

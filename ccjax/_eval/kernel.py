@@ -404,10 +404,12 @@ def _is_zero(t):
 
 
 def grid_kernel(cell_f, cell_i, grids, lp, face, u, v, deep, *, grid: int, levels: int,
-                num_regular: int, order: int, block: int = BLOCK):
-    """(vals (Q, nd, 3), flag (Q,) int32, normal (Q, 3)); see the module docstring."""
+                num_regular: int, order: int, block: int = BLOCK, as_rows: bool = False):
+    """(vals (Q, nd, 3), flag (Q,) int32, normal (Q, 3)); see the module docstring.
+    as_rows: vals as a tuple of its nd rows (Q, 3), as ``native.grid_kernel``'s."""
     u = u.astype(grids.dtype)
     v = v.astype(grids.dtype)
     lp = lp.astype(grids.dtype)
     static = (int(grid), int(levels), int(num_regular), int(order), int(block))
-    return _values(static, cell_f, cell_i, grids, lp, face, u, v, deep)
+    vals, flag, normal = _values(static, cell_f, cell_i, grids, lp, face, u, v, deep)
+    return (tuple(vals[:, r] for r in range(vals.shape[1])) if as_rows else vals), flag, normal

@@ -136,11 +136,11 @@ def _uv_tangent(nxt, order, du, dv):
     """d vals = vals_u du + vals_v dv (a tuple of rows) from the order-(order + 1) rows
     ``nxt`` (a tuple of (..., Q, 3); at MAX_ORDER the order-MAX_ORDER rows, the next ones
     being zero), du, dv (..., Q) (symbolic zeros skipped); None where both are zero."""
+    if _is_zero(du) and _is_zero(dv):
+        return None
     ru, rv = _next_rows(order)
     terms = [[nxt[rr[i]] * d[..., None] for rr, d in ((ru, du), (rv, dv))
               if not _is_zero(d) and rr[i] < len(nxt)] for i in range(len(rows(order)))]
-    if all(_is_zero(d) for d in (du, dv)):
-        return None
     zero = jnp.zeros_like(nxt[0])
     return tuple(sum(t[1:], t[0]) if t else zero for t in terms)
 
